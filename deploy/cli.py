@@ -1,0 +1,128 @@
+"""``posegrasp`` command line: one subcommand per process, plus ``up`` for all of them.
+
+Heavy modules (pybullet, open3d, gtsam) are imported only by the subcommand that needs them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import logging
+import sys
+import threading
+
+from deploy.config import ConfigError, dump_toml, load_config
+
+# name -> (config class "module:Class", run function "module:func", default listen, default connect)
+NODES = {
+    "sim": ("robot_sim.config:SimConfig", "robot_sim.node:run", "the PyBullet robot simulator"),
+    "frontend": ("estimator.frontend_config:FrontendConfig", "estimator.frontend_node:run",
+                 "the ICP front end (depth -> pose observations)"),
+    "backend": ("estimator.backend_config:BackendConfig", "estimator.backend_node:run",
+                "the GTSAM factor-graph back end (observations -> estimates)"),
+    "executor": ("grasp_executor.config:ExecutorConfig", "grasp_executor.node:run",
+                 "the grasp executor (estimates -> pick)"),
+}
+DEFAULT_PORT = 7447
+
+
+def _load(spec: str):
+    mod, name = spec.split(":")
+    return getattr(importlib.import_module(mod), name)
+
+
+def add_zenoh_args(p: argparse.ArgumentParser, listens_by_default: bool) -> None:
+    g = p.add_argument_group("zenoh (default: peer on loopback, multicast scouting off, no router)")
+    g.add_argument("--mode", choices=("peer", "client", "router"), default="peer")
+    g.add_argument("--connect", action="append", default=None, metavar="ENDPOINT",
+                   help=f"endpoint to connect to (repeatable); default "
+                        f"{'none' if listens_by_default else f'tcp/127.0.0.1:{DEFAULT_PORT}'}")
+    g.add_argument("--listen", action="append", default=None, metavar="ENDPOINT",
+                   help=f"endpoint to listen on (repeatable); default "
+                        f"{f'tcp/127.0.0.1:{DEFAULT_PORT}' if listens_by_default else 'tcp/127.0.0.1:0'}")
+    g.add_argument("--zenoh-config", default="", metavar="FILE", help="zenoh JSON5 config file")
+    g.add_argument("--domain", type=int, default=0, help="ROS domain id in the key expressions")
+
+
+def zenoh_settings(args, listens_by_default: bool):
+    from deploy.zenoh_io import ZenohSettings
+
+    lo = f"tcp/127.0.0.1:{DEFAULT_PORT}"
+    connect = args.connect if args.connect is not None else ([] if listens_by_default else [lo])
+    listen = args.listen if args.listen is not None else ([lo] if listens_by_default else ["tcp/127.0.0.1:0"])
+    return ZenohSettings(mode=args.mode, connect=tuple(connect), listen=tuple(listen),
+                         config_file=args.zenoh_config, domain=args.domain)
+
+
+def _common(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--config", default=None, metavar="FILE",
+                   help="TOML file; each process reads its own table ([sim], [frontend], ...)")
+    p.add_argument("--dump-config", action="store_true", help="print the effective config and exit")
+    p.add_argument("--log-level", default="INFO")
+
+
+def _run_node(name: str, args) -> int:
+    from deploy.node import Node, install_stop_handlers, setup_logging
+
+    cfg_spec, run_spec, _ = NODES[name]
+    cfg = load_config(_load(cfg_spec), args.config, section=name)
+    if args.dump_config:
+        sys.stdout.write(f"[{name}]\n" + dump_toml(cfg, prefix=f"{name}."))
+        return 0
+    setup_logging(name, args.log_level)
+    stop = threading.Event()
+    install_stop_handlers(stop)
+    run = _load(run_spec)
+    node = Node(name, zenoh_settings(args, listens_by_default=(name == "sim")), stop)
+    try:
+        return int(run(cfg, node) or 0)
+    finally:
+        node.close()
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="posegrasp", description="posegrasp: perception-to-grasp "
+                                 "over Zenoh (PyBullet sim, ICP front end, GTSAM back end, executor)")
+    sub = ap.add_subparsers(dest="command", required=True)
+    for name, (_, _, desc) in NODES.items():
+        p = sub.add_parser(name, help=f"run {desc}", description=f"Run {desc} as one process.")
+        _common(p)
+        add_zenoh_args(p, listens_by_default=(name == "sim"))
+    up = sub.add_parser("up", help="run all four processes and pick one object",
+                        description="Start sim, frontend, backend and executor as separate "
+                                    "processes, stream their logs, stop all on completion, "
+                                    "Ctrl-C or when one dies. Exit 0 only on a successful pick; "
+                                    "the last stdout line is a JSON summary.")
+    _common(up)
+    up.add_argument("--seed", type=int, default=None, help="randomise the scenario with this seed")
+    up.add_argument("--timeout-s", type=float, default=240.0, help="wall-clock limit for the run")
+    up.add_argument("--port", type=int, default=0, help="loopback port of the sim's listener (0 = free)")
+    up.add_argument("--real-time-factor", type=float, default=None, help="override [sim] real_time_factor")
+    up.add_argument("--quiet", action="store_true", help="only progress lines, not every log line")
+    topics = sub.add_parser("topics", help="print the topic table (key, type, rate, pub, subs)")
+    topics.add_argument("--domain", type=int, default=0)
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        if args.command in NODES:
+            return _run_node(args.command, args)
+        if args.command == "up":
+            from deploy.launcher import up
+
+            return up(args)
+        if args.command == "topics":
+            from deploy.topics_table import print_topics
+
+            return print_topics(args.domain)
+    except ConfigError as e:
+        logging.getLogger("posegrasp").error("configuration error: %s", e)
+        print(f"posegrasp: configuration error: {e}", file=sys.stderr)
+        return 2
+    return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,336 @@
+"""``posegrasp up``: run the four processes, stream their logs, report one JSON line.
+
+The launcher is the one tool besides tests and benchmarks that reads the truth
+topic — only to report the final estimate's error; it never feeds it back.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import json
+import logging
+import os
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from deploy.node import Node, setup_logging
+from deploy.zenoh_io import ZenohSettings
+from messages.objects import load_object_model
+from messages.se3 import pose_error
+from messages.types import ExecutorStatus, ObjectEstimate, ObjectPoses
+
+__all__ = ["up", "free_port", "Launcher"]
+
+log = logging.getLogger("up")
+ORDER = ("sim", "backend", "frontend", "executor")
+TERMINAL = {"succeeded", "failed", "aborted"}
+
+
+def free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _die_with_parent() -> None:  # runs in the child before exec
+    try:
+        libc = ctypes.CDLL("libc.so.6", use_errno=True)
+        libc.prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    except OSError:
+        pass
+
+
+def _toml_scalar(v) -> str:
+    return json.dumps(v) if isinstance(v, str) else (("true" if v else "false") if isinstance(v, bool) else repr(v))
+
+
+def effective_config(user_path: str | None, seed: int | None, rtf: float | None, out_dir: Path) -> Path:
+    """The user's TOML with the launcher's overrides (seed, real-time factor) merged in."""
+    text = Path(user_path).read_text() if user_path else ""
+    data = tomllib.loads(text) if text else {}
+    sim = dict(data.get("sim", {}))
+    if seed is not None:
+        sim["seed"] = seed
+        if "objects" not in sim:
+            sim["objects"] = [{"object_id": "box_a", "randomize_xy_m": 0.06, "randomize_yaw_rad": 0.8}]
+    if rtf is not None:
+        sim["real_time_factor"] = rtf
+    lines = [text, ""] if "sim" not in data else []
+    if "sim" in data:  # rewrite: drop the user's [sim] table and emit the merged one
+        others = {k: v for k, v in data.items() if k != "sim"}
+        lines += _emit_tables(others)
+    lines += _emit_table("sim", sim)
+    p = out_dir / "posegrasp.toml"
+    p.write_text("\n".join(lines) + "\n")
+    tomllib.loads(p.read_text())  # fail here, not in four processes
+    return p
+
+
+def _emit_table(name: str, d: dict) -> list[str]:
+    out = [f"[{name}]"]
+    subs = []
+    for k, v in d.items():
+        if isinstance(v, dict):
+            subs.append((k, v))
+        elif isinstance(v, list) and v and isinstance(v[0], dict):
+            subs.append((k, v))
+        elif isinstance(v, list):
+            out.append(f"{k} = [{', '.join(_toml_scalar(x) for x in v)}]")
+        else:
+            out.append(f"{k} = {_toml_scalar(v)}")
+    for k, v in subs:
+        if isinstance(v, dict):
+            out += _emit_table(f"{name}.{k}", v)
+        else:
+            for item in v:
+                out.append(f"[[{name}.{k}]]")
+                out += [f"{kk} = {_toml_scalar(vv) if not isinstance(vv, list) else '[' + ', '.join(_toml_scalar(x) for x in vv) + ']'}"
+                        for kk, vv in item.items()]
+    return out
+
+
+def _emit_tables(d: dict) -> list[str]:
+    out: list[str] = []
+    for k, v in d.items():
+        out += _emit_table(k, v) if isinstance(v, dict) else [f"{k} = {_toml_scalar(v)}"]
+    return out
+
+
+@dataclass
+class _Watch:
+    alive: dict = field(default_factory=dict)
+    status: ExecutorStatus | None = None
+    states: list = field(default_factory=list)
+    estimate: ObjectEstimate | None = None
+    n_estimates: int = 0
+    truth: ObjectPoses | None = None
+    lock: threading.Lock = field(default_factory=threading.Lock)
+    changed: threading.Event = field(default_factory=threading.Event)
+
+
+class Launcher:
+    def __init__(self, args, config_path: Path, port: int):
+        self.args, self.config_path, self.port = args, config_path, port
+        self.procs: dict[str, subprocess.Popen] = {}
+        self.watch = _Watch()
+        self._threads: list[threading.Thread] = []
+
+    # ------------------------------------------------------------ processes
+    def _cmd(self, name: str) -> list[str]:
+        ep = f"tcp/127.0.0.1:{self.port}"
+        cmd = [sys.executable, "-u", "-m", "deploy.cli", name, "--config", str(self.config_path),
+               "--log-level", self.args.log_level]
+        cmd += ["--listen", ep] if name == "sim" else ["--connect", ep, "--listen", "tcp/127.0.0.1:0"]
+        return cmd
+
+    def start(self) -> None:
+        root = str(Path(__file__).resolve().parents[1])
+        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        env["PYTHONPATH"] = root + os.pathsep + env.get("PYTHONPATH", "")
+        for name in ORDER:
+            p = subprocess.Popen(self._cmd(name), stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                 stdin=subprocess.DEVNULL, env=env, cwd=root, text=True, bufsize=1,
+                                 preexec_fn=_die_with_parent, start_new_session=True)
+            self.procs[name] = p
+            t = threading.Thread(target=self._pump, args=(name, p), daemon=True)
+            t.start()
+            self._threads.append(t)
+
+    def _pump(self, name: str, p: subprocess.Popen) -> None:
+        assert p.stdout is not None
+        for line in p.stdout:
+            if not self.args.quiet:
+                sys.stdout.write(f"[{name:8s}] {line}")
+                sys.stdout.flush()
+
+    def stop_all(self, grace_s: float = 8.0) -> dict[str, int | None]:
+        for p in self.procs.values():
+            if p.poll() is None:
+                try:
+                    os.killpg(p.pid, signal.SIGTERM)
+                except ProcessLookupError:
+                    pass
+        deadline = time.monotonic() + grace_s
+        for p in self.procs.values():
+            try:
+                p.wait(max(0.1, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                pass
+        for p in self.procs.values():
+            if p.poll() is None:
+                try:
+                    os.killpg(p.pid, signal.SIGKILL)
+                except ProcessLookupError:
+                    pass
+                p.wait(5)
+        for t in self._threads:
+            t.join(2)
+        return {n: p.returncode for n, p in self.procs.items()}
+
+    def dead(self) -> list[str]:
+        return [n for n, p in self.procs.items() if p.poll() is not None]
+
+    # ------------------------------------------------------------ zenoh side
+    def observe(self, node: Node) -> None:
+        w = self.watch
+
+        def alive(name: str, up: bool) -> None:
+            with w.lock:
+                w.alive[name] = up
+            w.changed.set()
+
+        def status(s: ExecutorStatus) -> None:
+            with w.lock:
+                new = w.status is None or (s.state, s.attempt) != (w.status.state, w.status.attempt)
+                w.status = s
+                if new:
+                    w.states.append((s.state, s.attempt))
+            if new:
+                extra = f" — {s.last_error}: {s.detail}" if s.last_error else (f" — {s.detail}" if s.detail else "")
+                progress(f"executor: {s.state} (attempt {s.attempt}){extra}")
+            w.changed.set()
+
+        def estimate(e: ObjectEstimate) -> None:
+            with w.lock:
+                w.estimate = e
+                w.n_estimates += 1
+                n = w.n_estimates
+            if n == 1 or n % 10 == 0:
+                sd = "n/a" if e.cov_bo is None else f"{1e3 * float(np.sqrt(np.trace(e.cov_bo[3:, 3:]))):.1f} mm"
+                progress(f"estimate of {e.object_id}: fused {e.observations_fused}, rejected "
+                         f"{e.observations_rejected}, epoch {e.epoch}, translation std {sd}")
+
+        def truth(t: ObjectPoses) -> None:
+            with w.lock:
+                w.truth = t
+
+        node.watch_nodes(alive)
+        node.subscribe("executor/status", ExecutorStatus, status)
+        node.subscribe("estimator/estimates", ObjectEstimate, estimate)
+        node.subscribe("sim/truth", ObjectPoses, truth)
+
+
+def progress(msg: str) -> None:
+    sys.stdout.write(f"[up      ] {time.strftime('%H:%M:%S')} {msg}\n")
+    sys.stdout.flush()
+
+
+def final_error(est: ObjectEstimate | None, truth: ObjectPoses | None) -> tuple[float | None, float | None]:
+    if est is None or truth is None or est.object_id not in truth.object_ids:
+        return None, None
+    T_true = truth.T_bo[truth.object_ids.index(est.object_id)]
+    try:
+        syms = list(load_object_model(est.object_id).symmetries)
+    except ValueError:
+        syms = []
+    e_t, e_r = pose_error(T_true, est.T_bo, syms)
+    return 1e3 * e_t, float(np.degrees(e_r))
+
+
+def up(args) -> int:
+    setup_logging("up", args.log_level)
+    t0 = time.monotonic()
+    port = args.port or free_port()
+    with tempfile.TemporaryDirectory(prefix="posegrasp-up-") as tmp:
+        cfg = effective_config(args.config, args.seed, args.real_time_factor, Path(tmp))
+        if args.dump_config:
+            sys.stdout.write(cfg.read_text())
+            return 0
+        la = Launcher(args, cfg, port)
+        stop = threading.Event()
+        interrupted = threading.Event()
+
+        def on_signal(signum, _f):
+            interrupted.set()
+            stop.set()
+            la.watch.changed.set()
+
+        signal.signal(signal.SIGINT, on_signal)
+        signal.signal(signal.SIGTERM, on_signal)
+        progress(f"starting {', '.join(ORDER)} (zenoh peers on tcp/127.0.0.1:{port})")
+        la.start()
+        node = Node("launcher", ZenohSettings(connect=(f"tcp/127.0.0.1:{port}",),
+                                              listen=("tcp/127.0.0.1:0",)), stop)
+        result, reason = "error", ""
+        try:
+            la.observe(node)
+            all_up = False
+            deadline = t0 + args.timeout_s
+            while not stop.is_set():
+                la.watch.changed.wait(0.25)
+                la.watch.changed.clear()
+                with la.watch.lock:
+                    alive = dict(la.watch.alive)
+                    st = la.watch.status
+                if not all_up and all(alive.get(n) for n in ORDER):
+                    all_up = True
+                    progress(f"all processes up after {time.monotonic() - t0:.1f} s")
+                if st is not None and st.state in TERMINAL:
+                    result = st.state
+                    reason = st.last_error
+                    break
+                dead = la.dead()
+                if dead:
+                    # the executor exits on its own after a terminal state; give its status a moment
+                    if dead == ["executor"] and la.procs["executor"].returncode in (0, 1):
+                        time.sleep(0.5)
+                        with la.watch.lock:
+                            st = la.watch.status
+                        if st is not None and st.state in TERMINAL:
+                            result, reason = st.state, st.last_error
+                            break
+                    result = "error"
+                    reason = f"process(es) died: {', '.join(f'{d} (exit {la.procs[d].returncode})' for d in dead)}"
+                    progress(reason)
+                    break
+                if all_up and any(alive.get(n) is False for n in ORDER):
+                    gone = [n for n in ORDER if alive.get(n) is False]
+                    result, reason = "error", f"liveliness lost: {', '.join(gone)}"
+                    progress(reason)
+                    break
+                if time.monotonic() > deadline:
+                    result, reason = "timeout", f"no result within {args.timeout_s:.0f} s"
+                    progress(reason)
+                    break
+            if interrupted.is_set():
+                result, reason = "interrupted", "stopped by signal"
+            # give the truth/estimate subscribers a last moment
+            time.sleep(0.3)
+        finally:
+            with la.watch.lock:
+                est, truth, st = la.watch.estimate, la.watch.truth, la.watch.status
+                states = list(la.watch.states)
+            node.close()
+            codes = la.stop_all()
+        e_mm, e_deg = final_error(est, truth)
+        summary = {
+            "result": result,
+            "reason": reason,
+            "attempts": st.attempt if st else 0,
+            "duration_s": round(time.monotonic() - t0, 2),
+            "final_error_mm": None if e_mm is None else round(e_mm, 2),
+            "final_error_deg": None if e_deg is None else round(e_deg, 3),
+            "observations_fused": est.observations_fused if est else 0,
+            "observations_rejected": est.observations_rejected if est else 0,
+            "estimate_epoch": est.epoch if est else None,
+            "executor_detail": st.detail if st else "",
+            "states": [s for s, _ in states],
+            "exit_codes": codes,
+            "seed": args.seed,
+        }
+        progress(f"done: {result}" + (f" ({reason})" if reason else ""))
+        sys.stdout.write(json.dumps(summary) + "\n")
+        sys.stdout.flush()
+        if result == "succeeded":
+            return 0
+        return 130 if result == "interrupted" else 1

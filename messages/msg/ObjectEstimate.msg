@@ -1,0 +1,14 @@
+# Fused pose of one object from the factor-graph back end.
+# header.stamp: sim time of the newest fused observation; header.frame_id: "base".
+# pose: T_bo with its marginal covariance (ROS convention, see PoseObservation.msg).
+uint8 COVARIANCE_OK = 0
+uint8 COVARIANCE_UNAVAILABLE = 1
+std_msgs/Header header
+string object_id
+geometry_msgs/PoseWithCovariance pose
+uint8 covariance_status
+string status_reason
+# Pose epoch: increments when the object may have moved (e.g. after a grasp attempt).
+uint32 epoch
+uint32 observations_fused
+uint32 observations_rejected

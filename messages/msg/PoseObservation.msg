@@ -1,0 +1,18 @@
+# One registration result of the ICP front end: the pose of an object in a camera.
+# header.stamp: sim time of the depth frame; header.frame_id: the camera optical frame.
+# Covariances follow geometry_msgs/PoseWithCovariance: row-major 6x6 over
+# [x, y, z, rx, ry, rz] — position error and small rotation error about the axes of
+# the pose's parent frame (here the camera frame, resp. "base" for camera_pose).
+std_msgs/Header header
+string object_id
+string camera_id
+# T_co: object pose in the camera optical frame, with its covariance.
+geometry_msgs/PoseWithCovariance pose
+# T_bc used for this frame (camera pose in "base") and its calibration covariance.
+geometry_msgs/PoseWithCovariance camera_pose
+# ICP quality: inlier fraction of the scene points [0, 1], inlier RMSE (m),
+# number of correspondences, number of scene points registered.
+float64 fitness
+float64 inlier_rmse_m
+uint32 correspondences
+uint32 points_used

@@ -1,0 +1,196 @@
+"""SE(3) helpers shared by every node (pure numpy, no I/O).
+
+Conventions (DESIGN.md, stated once here and tested in tests/unit/test_se3.py):
+
+* ``T_ab`` is a 4x4 float64 homogeneous transform mapping coordinates in frame b
+  to frame a: ``x_a = T_ab @ x_b``.
+* Tangent vectors follow GTSAM's Pose3: ``xi = [omega (rad), v (m)]`` — rotation
+  first — with a right (body-frame) perturbation ``T = T_hat @ exp_se3(xi)``.
+* ``adjoint(T)`` is the 6x6 matrix with ``T @ exp(xi) @ inv(T) = exp(adjoint(T) @ xi)``
+  in that same [rotation, translation] order.
+* Quaternions are ``[x, y, z, w]`` (ROS order), unit norm.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = [
+    "adjoint",
+    "exp_se3",
+    "exp_so3",
+    "hat",
+    "inv",
+    "log_se3",
+    "log_so3",
+    "make_T",
+    "quat_to_R",
+    "R_to_quat",
+    "rot_x",
+    "rot_y",
+    "rot_z",
+    "rotation_angle_rad",
+    "pose_error",
+]
+
+
+def hat(w: np.ndarray) -> np.ndarray:
+    """Skew-symmetric matrix with ``hat(w) @ u == cross(w, u)``."""
+    x, y, z = np.asarray(w, dtype=float)
+    return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+
+
+def make_T(R: np.ndarray | None = None, t: np.ndarray | None = None) -> np.ndarray:
+    """Build a 4x4 transform from a rotation matrix and a translation (m)."""
+    T = np.eye(4)
+    if R is not None:
+        T[:3, :3] = R
+    if t is not None:
+        T[:3, 3] = np.asarray(t, dtype=float).reshape(3)
+    return T
+
+
+def inv(T: np.ndarray) -> np.ndarray:
+    """Inverse of a rigid transform (exact, no general matrix inverse)."""
+    R = T[:3, :3]
+    out = np.eye(4)
+    out[:3, :3] = R.T
+    out[:3, 3] = -R.T @ T[:3, 3]
+    return out
+
+
+def rot_x(a: float) -> np.ndarray:
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
+
+
+def rot_y(a: float) -> np.ndarray:
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+
+
+def rot_z(a: float) -> np.ndarray:
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def exp_so3(w: np.ndarray) -> np.ndarray:
+    """Rodrigues' formula: rotation matrix of the rotation vector ``w`` (rad)."""
+    w = np.asarray(w, dtype=float)
+    th = float(np.linalg.norm(w))
+    W = hat(w)
+    if th < 1e-9:
+        return np.eye(3) + W + 0.5 * W @ W
+    return np.eye(3) + np.sin(th) / th * W + (1.0 - np.cos(th)) / th**2 * W @ W
+
+
+def log_so3(R: np.ndarray) -> np.ndarray:
+    """Rotation vector (rad) of a rotation matrix; robust near 0 and pi."""
+    c = np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0)
+    th = float(np.arccos(c))
+    if th < 1e-7:
+        return 0.5 * np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    if np.pi - th < 1e-4:
+        # axis from the symmetric part: R = I + 2 n n^T - ... near pi
+        B = (R + np.eye(3)) / 2.0
+        k = int(np.argmax(np.diag(B)))
+        n = B[:, k] / np.sqrt(max(B[k, k], 1e-12))
+        n /= np.linalg.norm(n)
+        # fix the sign with the antisymmetric part when it is informative
+        v = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+        if np.dot(n, v) < 0:
+            n = -n
+        return th * n
+    return th / (2.0 * np.sin(th)) * np.array(
+        [R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]]
+    )
+
+
+def _left_jacobian_so3(w: np.ndarray) -> np.ndarray:
+    th = float(np.linalg.norm(w))
+    W = hat(w)
+    if th < 1e-9:
+        return np.eye(3) + 0.5 * W + W @ W / 6.0
+    return (
+        np.eye(3)
+        + (1.0 - np.cos(th)) / th**2 * W
+        + (th - np.sin(th)) / th**3 * W @ W
+    )
+
+
+def exp_se3(xi: np.ndarray) -> np.ndarray:
+    """Exponential map of ``xi = [omega, v]`` (GTSAM Pose3.Expmap order)."""
+    xi = np.asarray(xi, dtype=float).reshape(6)
+    w, v = xi[:3], xi[3:]
+    return make_T(exp_so3(w), _left_jacobian_so3(w) @ v)
+
+
+def log_se3(T: np.ndarray) -> np.ndarray:
+    """Logarithm map, inverse of :func:`exp_se3`; returns ``[omega, v]``."""
+    w = log_so3(T[:3, :3])
+    V = _left_jacobian_so3(w)
+    return np.concatenate([w, np.linalg.solve(V, T[:3, 3])])
+
+
+def adjoint(T: np.ndarray) -> np.ndarray:
+    """6x6 adjoint of T in [rotation, translation] order."""
+    R, t = T[:3, :3], T[:3, 3]
+    A = np.zeros((6, 6))
+    A[:3, :3] = R
+    A[3:, 3:] = R
+    A[3:, :3] = hat(t) @ R
+    return A
+
+
+def quat_to_R(q_xyzw: np.ndarray) -> np.ndarray:
+    """Rotation matrix of a unit quaternion ``[x, y, z, w]``."""
+    x, y, z, w = np.asarray(q_xyzw, dtype=float) / np.linalg.norm(q_xyzw)
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+def R_to_quat(R: np.ndarray) -> np.ndarray:
+    """Unit quaternion ``[x, y, z, w]`` (w >= 0) of a rotation matrix."""
+    m = np.asarray(R, dtype=float)
+    tr = np.trace(m)
+    if tr > 0:
+        s = 2.0 * np.sqrt(tr + 1.0)
+        q = np.array([(m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s, s / 4])
+    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
+        s = 2.0 * np.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2])
+        q = np.array([s / 4, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s, (m[2, 1] - m[1, 2]) / s])
+    elif m[1, 1] > m[2, 2]:
+        s = 2.0 * np.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2])
+        q = np.array([(m[0, 1] + m[1, 0]) / s, s / 4, (m[1, 2] + m[2, 1]) / s, (m[0, 2] - m[2, 0]) / s])
+    else:
+        s = 2.0 * np.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1])
+        q = np.array([(m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, s / 4, (m[1, 0] - m[0, 1]) / s])
+    q /= np.linalg.norm(q)
+    return -q if q[3] < 0 else q
+
+
+def rotation_angle_rad(R: np.ndarray) -> float:
+    """Angle (rad) of a rotation matrix, in [0, pi]."""
+    return float(np.arccos(np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0)))
+
+
+def pose_error(T_a: np.ndarray, T_b: np.ndarray, symmetries: list[np.ndarray] | None = None) -> tuple[float, float]:
+    """(translation error m, rotation error rad) between two poses of an object.
+
+    ``symmetries`` are object-frame transforms S with ``T @ S`` indistinguishable
+    from ``T``; the smallest error over them is returned (identity always included).
+    """
+    cands = [np.eye(4)] + list(symmetries or [])
+    best = (np.inf, np.inf)
+    for S in cands:
+        T_bs = T_b @ S
+        e_t = float(np.linalg.norm(T_bs[:3, 3] - T_a[:3, 3]))
+        e_r = rotation_angle_rad(T_a[:3, :3].T @ T_bs[:3, :3])
+        if (e_r, e_t) < (best[1], best[0]):
+            best = (e_t, e_r)
+    return best

@@ -1,0 +1,161 @@
+"""Plain dataclasses that nodes exchange; ``codec`` turns them into CDR and back.
+
+Poses are 4x4 float64 ``T_ab``; covariances 6x6 in GTSAM order/frame (see
+``messages.covariance``); stamps are sim time in seconds.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+__all__ = [
+    "Clock",
+    "JointState",
+    "DepthImage",
+    "CameraInfo",
+    "CameraExtrinsic",
+    "JointTrajectory",
+    "GripperCommand",
+    "GripperState",
+    "RobotStop",
+    "CommandStatus",
+    "PoseObservation",
+    "ObjectEstimate",
+    "ExecutorStatus",
+    "ObjectPoses",
+    "COV_OK",
+    "COV_UNAVAILABLE",
+]
+
+COV_OK = 0
+COV_UNAVAILABLE = 1
+
+
+@dataclass(frozen=True)
+class Clock:
+    stamp_s: float
+
+
+@dataclass(frozen=True)
+class JointState:
+    stamp_s: float
+    names: tuple[str, ...]
+    position: np.ndarray  # rad (revolute) / m (prismatic)
+    velocity: np.ndarray
+    effort: np.ndarray
+
+
+@dataclass(frozen=True)
+class DepthImage:
+    stamp_s: float
+    camera_id: str
+    depth_m: np.ndarray  # (H, W) float32, NaN = no return
+
+
+@dataclass(frozen=True)
+class CameraInfo:
+    stamp_s: float
+    camera_id: str
+    width_px: int
+    height_px: int
+    K: np.ndarray  # 3x3
+
+
+@dataclass(frozen=True)
+class CameraExtrinsic:
+    stamp_s: float
+    camera_id: str
+    T_bc: np.ndarray
+    cov_bc: np.ndarray  # 6x6 GTSAM convention
+
+
+@dataclass(frozen=True)
+class JointTrajectory:
+    stamp_s: float
+    joint_names: tuple[str, ...]
+    positions: np.ndarray  # (N, J) rad
+    times_from_start_s: np.ndarray  # (N,)
+    velocities: np.ndarray | None = None  # (N, J) rad/s or None
+
+
+@dataclass(frozen=True)
+class GripperCommand:
+    stamp_s: float
+    width_m: float
+    max_force_n: float
+
+
+@dataclass(frozen=True)
+class GripperState:
+    stamp_s: float
+    width_m: float
+    force_n: float
+    contact: bool
+    stalled: bool
+    moving: bool
+
+
+@dataclass(frozen=True)
+class RobotStop:
+    stamp_s: float
+
+
+@dataclass(frozen=True)
+class CommandStatus:
+    stamp_s: float
+    command: str  # trajectory | gripper | stop
+    command_seq: int
+    state: str  # accepted | rejected | succeeded | aborted
+    reason: str = ""
+
+
+@dataclass(frozen=True)
+class PoseObservation:
+    stamp_s: float
+    object_id: str
+    camera_id: str
+    T_co: np.ndarray
+    cov_co: np.ndarray  # GTSAM convention, object body frame
+    T_bc: np.ndarray
+    cov_bc: np.ndarray  # GTSAM convention, camera body frame
+    fitness: float
+    inlier_rmse_m: float
+    correspondences: int
+    points_used: int
+
+
+@dataclass(frozen=True)
+class ObjectEstimate:
+    stamp_s: float
+    object_id: str
+    T_bo: np.ndarray
+    cov_bo: np.ndarray | None  # GTSAM convention; None when unavailable
+    status_reason: str = ""
+    epoch: int = 0
+    observations_fused: int = 0
+    observations_rejected: int = 0
+
+    @property
+    def covariance_status(self) -> int:
+        return COV_OK if self.cov_bo is not None else COV_UNAVAILABLE
+
+
+@dataclass(frozen=True)
+class ExecutorStatus:
+    stamp_s: float
+    state: str
+    attempt: int = 0
+    object_id: str = ""
+    grasp_id: str = ""
+    T_bg: np.ndarray = field(default_factory=lambda: np.eye(4))
+    last_error: str = ""
+    detail: str = ""
+
+
+@dataclass(frozen=True)
+class ObjectPoses:
+    stamp_s: float
+    object_ids: tuple[str, ...]
+    T_bo: tuple[np.ndarray, ...]

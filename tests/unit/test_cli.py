@@ -1,0 +1,65 @@
+"""Every subcommand has --help and --dump-config, and the dumped config loads back."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import tomllib
+
+import pytest
+
+from deploy.cli import NODES, build_parser, main
+
+SUBCOMMANDS = [*NODES, "up"]
+
+
+@pytest.mark.parametrize("name", SUBCOMMANDS)
+def test_help(name, capsys):
+    with pytest.raises(SystemExit) as e:
+        main([name, "--help"])
+    assert e.value.code == 0
+    out = capsys.readouterr().out
+    assert "--dump-config" in out and "--config" in out
+
+
+@pytest.mark.parametrize("name", list(NODES))
+def test_dump_config_round_trips(name, tmp_path):
+    out = subprocess.run([sys.executable, "-m", "deploy.cli", name, "--dump-config"],
+                         capture_output=True, text=True, timeout=120, check=True).stdout
+    data = tomllib.loads(out)
+    assert name in data
+    cfg_file = tmp_path / "c.toml"
+    cfg_file.write_text(out)
+    again = subprocess.run([sys.executable, "-m", "deploy.cli", name, "--config", str(cfg_file),
+                            "--dump-config"], capture_output=True, text=True, timeout=120, check=True)
+    assert again.stdout == out
+
+
+def test_unknown_config_key_is_a_clear_error(tmp_path):
+    cfg_file = tmp_path / "c.toml"
+    cfg_file.write_text("[backend]\nno_such_key = 1\n")
+    r = subprocess.run([sys.executable, "-m", "deploy.cli", "backend", "--config", str(cfg_file),
+                        "--dump-config"], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2
+    assert "no_such_key" in r.stderr
+
+
+def test_up_dump_config_merges_seed(tmp_path):
+    r = subprocess.run([sys.executable, "-m", "deploy.cli", "up", "--seed", "7", "--dump-config"],
+                       capture_output=True, text=True, timeout=120, check=True)
+    data = tomllib.loads(r.stdout)
+    assert data["sim"]["seed"] == 7
+
+
+def test_topics_table_lists_every_topic(capsys):
+    assert main(["topics"]) == 0
+    out = capsys.readouterr().out
+    from messages.keys import TOPICS
+
+    for t in TOPICS:
+        assert f"`{t.name}`" in out
+
+
+def test_parser_zenoh_defaults():
+    args = build_parser().parse_args(["frontend"])
+    assert args.mode == "peer" and args.connect is None and args.listen is None
