@@ -16,12 +16,21 @@ from deploy.config import ConfigError, dump_toml, load_config
 # name -> (config class "module:Class", run function "module:func", default listen, default connect)
 NODES = {
     "sim": ("robot_sim.config:SimConfig", "robot_sim.node:run", "the PyBullet robot simulator"),
-    "frontend": ("estimator.frontend_config:FrontendConfig", "estimator.frontend_node:run",
-                 "the ICP front end (depth -> pose observations)"),
-    "backend": ("estimator.backend_config:BackendConfig", "estimator.backend_node:run",
-                "the GTSAM factor-graph back end (observations -> estimates)"),
-    "executor": ("grasp_executor.config:ExecutorConfig", "grasp_executor.node:run",
-                 "the grasp executor (estimates -> pick)"),
+    "frontend": (
+        "estimator.frontend_node:FrontendNodeConfig",
+        "estimator.frontend_node:run",
+        "the ICP front end (depth -> pose observations)",
+    ),
+    "backend": (
+        "estimator.backend_config:BackendConfig",
+        "estimator.backend_node:run",
+        "the GTSAM factor-graph back end (observations -> estimates)",
+    ),
+    "executor": (
+        "grasp_executor.config:ExecutorConfig",
+        "grasp_executor.node:run",
+        "the grasp executor (estimates -> pick)",
+    ),
 }
 DEFAULT_PORT = 7447
 
@@ -34,12 +43,22 @@ def _load(spec: str):
 def add_zenoh_args(p: argparse.ArgumentParser, listens_by_default: bool) -> None:
     g = p.add_argument_group("zenoh (default: peer on loopback, multicast scouting off, no router)")
     g.add_argument("--mode", choices=("peer", "client", "router"), default="peer")
-    g.add_argument("--connect", action="append", default=None, metavar="ENDPOINT",
-                   help=f"endpoint to connect to (repeatable); default "
-                        f"{'none' if listens_by_default else f'tcp/127.0.0.1:{DEFAULT_PORT}'}")
-    g.add_argument("--listen", action="append", default=None, metavar="ENDPOINT",
-                   help=f"endpoint to listen on (repeatable); default "
-                        f"{f'tcp/127.0.0.1:{DEFAULT_PORT}' if listens_by_default else 'tcp/127.0.0.1:0'}")
+    g.add_argument(
+        "--connect",
+        action="append",
+        default=None,
+        metavar="ENDPOINT",
+        help=f"endpoint to connect to (repeatable); default "
+        f"{'none' if listens_by_default else f'tcp/127.0.0.1:{DEFAULT_PORT}'}",
+    )
+    g.add_argument(
+        "--listen",
+        action="append",
+        default=None,
+        metavar="ENDPOINT",
+        help=f"endpoint to listen on (repeatable); default "
+        f"{f'tcp/127.0.0.1:{DEFAULT_PORT}' if listens_by_default else 'tcp/127.0.0.1:0'}",
+    )
     g.add_argument("--zenoh-config", default="", metavar="FILE", help="zenoh JSON5 config file")
     g.add_argument("--domain", type=int, default=0, help="ROS domain id in the key expressions")
 
@@ -50,13 +69,22 @@ def zenoh_settings(args, listens_by_default: bool):
     lo = f"tcp/127.0.0.1:{DEFAULT_PORT}"
     connect = args.connect if args.connect is not None else ([] if listens_by_default else [lo])
     listen = args.listen if args.listen is not None else ([lo] if listens_by_default else ["tcp/127.0.0.1:0"])
-    return ZenohSettings(mode=args.mode, connect=tuple(connect), listen=tuple(listen),
-                         config_file=args.zenoh_config, domain=args.domain)
+    return ZenohSettings(
+        mode=args.mode,
+        connect=tuple(connect),
+        listen=tuple(listen),
+        config_file=args.zenoh_config,
+        domain=args.domain,
+    )
 
 
 def _common(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--config", default=None, metavar="FILE",
-                   help="TOML file; each process reads its own table ([sim], [frontend], ...)")
+    p.add_argument(
+        "--config",
+        default=None,
+        metavar="FILE",
+        help="TOML file; each process reads its own table ([sim], [frontend], ...)",
+    )
     p.add_argument("--dump-config", action="store_true", help="print the effective config and exit")
     p.add_argument("--log-level", default="INFO")
 
@@ -81,18 +109,24 @@ def _run_node(name: str, args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="posegrasp", description="posegrasp: perception-to-grasp "
-                                 "over Zenoh (PyBullet sim, ICP front end, GTSAM back end, executor)")
+    ap = argparse.ArgumentParser(
+        prog="posegrasp",
+        description="posegrasp: perception-to-grasp "
+        "over Zenoh (PyBullet sim, ICP front end, GTSAM back end, executor)",
+    )
     sub = ap.add_subparsers(dest="command", required=True)
     for name, (_, _, desc) in NODES.items():
         p = sub.add_parser(name, help=f"run {desc}", description=f"Run {desc} as one process.")
         _common(p)
         add_zenoh_args(p, listens_by_default=(name == "sim"))
-    up = sub.add_parser("up", help="run all four processes and pick one object",
-                        description="Start sim, frontend, backend and executor as separate "
-                                    "processes, stream their logs, stop all on completion, "
-                                    "Ctrl-C or when one dies. Exit 0 only on a successful pick; "
-                                    "the last stdout line is a JSON summary.")
+    up = sub.add_parser(
+        "up",
+        help="run all four processes and pick one object",
+        description="Start sim, frontend, backend and executor as separate "
+        "processes, stream their logs, stop all on completion, "
+        "Ctrl-C or when one dies. Exit 0 only on a successful pick; "
+        "the last stdout line is a JSON summary.",
+    )
     _common(up)
     up.add_argument("--seed", type=int, default=None, help="randomise the scenario with this seed")
     up.add_argument("--timeout-s", type=float, default=240.0, help="wall-clock limit for the run")

@@ -37,7 +37,9 @@ def _convert(tp: Any, value: Any, where: str) -> Any:
             return tuple(_convert(args[0], v, f"{where}[{i}]") for i, v in enumerate(value))
         if len(args) != len(value):
             raise ConfigError(f"{where}: expected {len(args)} values, got {len(value)}")
-        return tuple(_convert(a, v, f"{where}[{i}]") for i, (a, v) in enumerate(zip(args, value)))
+        return tuple(
+            _convert(a, v, f"{where}[{i}]") for i, (a, v) in enumerate(zip(args, value, strict=True))
+        )
     if origin in (typing.Union, getattr(__import__("types"), "UnionType", None)):
         args = [a for a in typing.get_args(tp) if a is not type(None)]
         if value is None:
@@ -152,5 +154,7 @@ def dump_toml(obj: Any, prefix: str = "") -> str:
 
 def _dump_plain(d: dict, name: str) -> str:
     simple = "\n".join(f"{k} = {_toml_value(v)}" for k, v in d.items() if not isinstance(v, (dict,)))
-    nested = "".join(f"\n\n[{name}.{k}]\n" + _dump_plain(v, f"{name}.{k}") for k, v in d.items() if isinstance(v, dict))
+    nested = "".join(
+        f"\n\n[{name}.{k}]\n" + _dump_plain(v, f"{name}.{k}") for k, v in d.items() if isinstance(v, dict)
+    )
     return simple + nested

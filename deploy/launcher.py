@@ -51,7 +51,17 @@ def _die_with_parent() -> None:  # runs in the child before exec
 
 
 def _toml_scalar(v) -> str:
-    return json.dumps(v) if isinstance(v, str) else (("true" if v else "false") if isinstance(v, bool) else repr(v))
+    return (
+        json.dumps(v)
+        if isinstance(v, str)
+        else (("true" if v else "false") if isinstance(v, bool) else repr(v))
+    )
+
+
+def _toml_value(v) -> str:
+    if isinstance(v, list):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    return _toml_scalar(v)
 
 
 def effective_config(user_path: str | None, seed: int | None, rtf: float | None, out_dir: Path) -> Path:
@@ -85,7 +95,7 @@ def _emit_table(name: str, d: dict) -> list[str]:
         elif isinstance(v, list) and v and isinstance(v[0], dict):
             subs.append((k, v))
         elif isinstance(v, list):
-            out.append(f"{k} = [{', '.join(_toml_scalar(x) for x in v)}]")
+            out.append(f"{k} = {_toml_value(v)}")
         else:
             out.append(f"{k} = {_toml_scalar(v)}")
     for k, v in subs:
@@ -94,8 +104,7 @@ def _emit_table(name: str, d: dict) -> list[str]:
         else:
             for item in v:
                 out.append(f"[[{name}.{k}]]")
-                out += [f"{kk} = {_toml_scalar(vv) if not isinstance(vv, list) else '[' + ', '.join(_toml_scalar(x) for x in vv) + ']'}"
-                        for kk, vv in item.items()]
+                out += [f"{kk} = {_toml_value(vv)}" for kk, vv in item.items()]
     return out
 
 
@@ -128,8 +137,17 @@ class Launcher:
     # ------------------------------------------------------------ processes
     def _cmd(self, name: str) -> list[str]:
         ep = f"tcp/127.0.0.1:{self.port}"
-        cmd = [sys.executable, "-u", "-m", "deploy.cli", name, "--config", str(self.config_path),
-               "--log-level", self.args.log_level]
+        cmd = [
+            sys.executable,
+            "-u",
+            "-m",
+            "deploy.cli",
+            name,
+            "--config",
+            str(self.config_path),
+            "--log-level",
+            self.args.log_level,
+        ]
         cmd += ["--listen", ep] if name == "sim" else ["--connect", ep, "--listen", "tcp/127.0.0.1:0"]
         return cmd
 
@@ -138,9 +156,18 @@ class Launcher:
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         env["PYTHONPATH"] = root + os.pathsep + env.get("PYTHONPATH", "")
         for name in ORDER:
-            p = subprocess.Popen(self._cmd(name), stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                                 stdin=subprocess.DEVNULL, env=env, cwd=root, text=True, bufsize=1,
-                                 preexec_fn=_die_with_parent, start_new_session=True)
+            p = subprocess.Popen(
+                self._cmd(name),
+                stdout=subprocess.PIPE,
+                stderr=subprocess.STDOUT,
+                stdin=subprocess.DEVNULL,
+                env=env,
+                cwd=root,
+                text=True,
+                bufsize=1,
+                preexec_fn=_die_with_parent,
+                start_new_session=True,
+            )
             self.procs[name] = p
             t = threading.Thread(target=self._pump, args=(name, p), daemon=True)
             t.start()
@@ -196,7 +223,11 @@ class Launcher:
                 if new:
                     w.states.append((s.state, s.attempt))
             if new:
-                extra = f" — {s.last_error}: {s.detail}" if s.last_error else (f" — {s.detail}" if s.detail else "")
+                extra = (
+                    f" — {s.last_error}: {s.detail}"
+                    if s.last_error
+                    else (f" — {s.detail}" if s.detail else "")
+                )
                 progress(f"executor: {s.state} (attempt {s.attempt}){extra}")
             w.changed.set()
 
@@ -206,9 +237,15 @@ class Launcher:
                 w.n_estimates += 1
                 n = w.n_estimates
             if n == 1 or n % 10 == 0:
-                sd = "n/a" if e.cov_bo is None else f"{1e3 * float(np.sqrt(np.trace(e.cov_bo[3:, 3:]))):.1f} mm"
-                progress(f"estimate of {e.object_id}: fused {e.observations_fused}, rejected "
-                         f"{e.observations_rejected}, epoch {e.epoch}, translation std {sd}")
+                sd = (
+                    "n/a"
+                    if e.cov_bo is None
+                    else f"{1e3 * float(np.sqrt(np.trace(e.cov_bo[3:, 3:]))):.1f} mm"
+                )
+                progress(
+                    f"estimate of {e.object_id}: fused {e.observations_fused}, rejected "
+                    f"{e.observations_rejected}, epoch {e.epoch}, translation std {sd}"
+                )
 
         def truth(t: ObjectPoses) -> None:
             with w.lock:
@@ -259,8 +296,9 @@ def up(args) -> int:
         signal.signal(signal.SIGTERM, on_signal)
         progress(f"starting {', '.join(ORDER)} (zenoh peers on tcp/127.0.0.1:{port})")
         la.start()
-        node = Node("launcher", ZenohSettings(connect=(f"tcp/127.0.0.1:{port}",),
-                                              listen=("tcp/127.0.0.1:0",)), stop)
+        node = Node(
+            "launcher", ZenohSettings(connect=(f"tcp/127.0.0.1:{port}",), listen=("tcp/127.0.0.1:0",)), stop
+        )
         result, reason = "error", ""
         try:
             la.observe(node)
@@ -290,7 +328,9 @@ def up(args) -> int:
                             result, reason = st.state, st.last_error
                             break
                     result = "error"
-                    reason = f"process(es) died: {', '.join(f'{d} (exit {la.procs[d].returncode})' for d in dead)}"
+                    reason = (
+                        f"process(es) died: {', '.join(f'{d} (exit {la.procs[d].returncode})' for d in dead)}"
+                    )
                     progress(reason)
                     break
                 if all_up and any(alive.get(n) is False for n in ORDER):

@@ -13,7 +13,8 @@ import signal
 import threading
 import time
 from collections import Counter
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 from deploy.zenoh_io import Session, ZenohSettings
 from messages import codec, keys
@@ -112,8 +113,14 @@ class Node:
         self._lock = threading.Lock()
         self.session.liveliness_token(keys.liveliness_key(name, self.domain))
         self.clock = SimClock()
-        log.info("node %s up: zenoh %s mode=%s connect=%s listen=%s", name, self.session.zid,
-                 settings.mode, list(settings.connect), list(settings.listen))
+        log.info(
+            "node %s up: zenoh %s mode=%s connect=%s listen=%s",
+            name,
+            self.session.zid,
+            settings.mode,
+            list(settings.connect),
+            list(settings.listen),
+        )
 
     # ------------------------------------------------------------ publish
     def publisher(self, topic_name: str, cls: type, drop_when_congested: bool = False) -> Publisher:
@@ -123,8 +130,14 @@ class Node:
         return Publisher(raw, self.gid, msgtype, topic_name)
 
     # ------------------------------------------------------------ subscribe
-    def subscribe(self, topic_name: str, cls: type, callback: Callable[..., None],
-                  camera_id: str | None = None, with_attachment: bool = False) -> None:
+    def subscribe(
+        self,
+        topic_name: str,
+        cls: type,
+        callback: Callable[..., None],
+        camera_id: str | None = None,
+        with_attachment: bool = False,
+    ) -> None:
         """Decode every sample of ``topic_name`` as ``cls`` and call ``callback(obj)``.
 
         Samples without a valid attachment or failing validation are dropped with a

@@ -4,12 +4,12 @@ from __future__ import annotations
 
 import json
 import logging
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable
 
 import zenoh
 
-__all__ = ["ZenohSettings", "open_session", "RawPublisher", "Session"]
+__all__ = ["ZenohSettings", "RawPublisher", "Session", "LEASE_MS"]
 
 log = logging.getLogger(__name__)
 

@@ -28,8 +28,9 @@ class BackendConfig:
     # in the workspace).
     epoch_walk_sigma_t_m: float = 0.5
     epoch_walk_sigma_r_rad: float = 3.0
-    # Executor states after which the grasped object may have moved (new epoch).
-    disturbing_states: tuple[str, ...] = ("lifting",)
+    # Executor states during which the executor's object is being moved: its observations
+    # are not fused; the first other state afterwards opens a new pose epoch.
+    moving_states: tuple[str, ...] = ("lifting",)
     # How often (sim s) the estimate of every object is republished without new data (0 = never).
     republish_period_s: float = 1.0
 

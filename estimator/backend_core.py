@@ -53,7 +53,7 @@ class AddResult:
     reason: str  # why it was rejected ("" if accepted)
     mahalanobis2: float  # innovation d^2 (nan for the first of an epoch)
     new_epoch: bool
-    estimate: Estimate
+    estimate: Estimate | None  # None only when the object has no estimate yet
 
 
 @dataclass
@@ -65,6 +65,8 @@ class _Track:
     stamp_s: float = 0.0
     started: bool = False  # the epoch variable exists in the graph
     pending_epoch: bool = False  # next accepted observation opens a new epoch
+    moving: bool = False  # the object is being moved (observations are not fused)
+    min_stamp_s: float = -1.0  # observations stamped before this are stale for this epoch
     reject_run: list = field(default_factory=list)  # consecutive consistent gated measurements
 
 
@@ -138,15 +140,38 @@ class FusionCore:
     def _add_motion_prior(self, graph, tr: _Track) -> None:
         c = self.cfg
         sig = np.array([c.epoch_walk_sigma_r_rad] * 3 + [c.epoch_walk_sigma_t_m] * 3)
-        graph.add(gtsam.BetweenFactorPose3(
-            self._key(tr, tr.epoch - 1), self._key(tr), gtsam.Pose3(), gtsam.noiseModel.Diagonal.Sigmas(sig)))
+        graph.add(
+            gtsam.BetweenFactorPose3(
+                self._key(tr, tr.epoch - 1),
+                self._key(tr),
+                gtsam.Pose3(),
+                gtsam.noiseModel.Diagonal.Sigmas(sig),
+            )
+        )
 
     # ------------------------------------------------------------------ API
-    def start_new_epoch(self, object_id: str) -> None:
-        """The object may have moved: the next accepted observation opens a new epoch."""
-        tr = self._tracks.get(object_id)
-        if tr is not None and tr.started:
+    def start_new_epoch(self, object_id: str, not_before_s: float = -1.0) -> None:
+        """The object may have moved: the next accepted observation opens a new epoch.
+
+        Observations stamped before ``not_before_s`` (sim s) are rejected as stale.
+        """
+        tr = self._track(object_id)
+        tr.min_stamp_s = max(tr.min_stamp_s, not_before_s)
+        if tr.started:
             tr.pending_epoch = True
+
+    def set_moving(self, object_id: str, moving: bool, stamp_s: float) -> None:
+        """Mark an object as being moved (e.g. carried by the robot) from ``stamp_s`` on.
+
+        While moving, its observations are rejected (a static-pose factor would smear
+        them); when it stops, a new epoch starts with observations from ``stamp_s`` on.
+        """
+        tr = self._track(object_id)
+        if moving and not tr.moving:
+            tr.moving = True
+        elif not moving and tr.moving:
+            tr.moving = False
+            self.start_new_epoch(object_id, not_before_s=stamp_s)
 
     def _open_epoch(self, tr: _Track) -> None:
         tr.epoch += 1
@@ -157,6 +182,15 @@ class FusionCore:
 
     def add_observation(self, obs: ObservationInput) -> AddResult:
         tr = self._track(obs.object_id)
+        if tr.moving or obs.stamp_s < tr.min_stamp_s:
+            tr.rejected += 1
+            why = (
+                "object is being moved"
+                if tr.moving
+                else (f"stamped {obs.stamp_s:.3f} s, before the current epoch ({tr.min_stamp_s:.3f} s)")
+            )
+            est = self.estimate(obs.object_id) if tr.started else None
+            return AddResult(False, why, float("nan"), False, est)
         if tr.pending_epoch:
             self._open_epoch(tr)
         T_ref = self._current_pose(tr) if tr.started else None
@@ -224,5 +258,13 @@ class FusionCore:
             reason = ""
         except RuntimeError as e:  # GTSAM raises a plain RuntimeError for indeterminant systems
             cov, reason = None, f"covariance unavailable: {e}"
-        return Estimate(object_id=object_id, stamp_s=tr.stamp_s, T_bo=T, cov_bo=cov, reason=reason,
-                        epoch=tr.epoch, fused=tr.fused, rejected=tr.rejected)
+        return Estimate(
+            object_id=object_id,
+            stamp_s=tr.stamp_s,
+            T_bo=T,
+            cov_bo=cov,
+            reason=reason,
+            epoch=tr.epoch,
+            fused=tr.fused,
+            rejected=tr.rejected,
+        )

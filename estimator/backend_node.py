@@ -1,7 +1,7 @@
 """Back-end node: fuses PoseObservation messages, publishes ObjectEstimate after every update.
 
 Thin: decode -> FusionCore -> encode/publish. Also answers late joiners through a
-queryable and opens a new pose epoch when the executor reports a disturbing state.
+queryable and stops fusing an object while the executor reports moving it (then a new epoch).
 """
 
 from __future__ import annotations
@@ -24,8 +24,13 @@ log = logging.getLogger(__name__)
 
 def to_message(e: Estimate) -> ObjectEstimate:
     return ObjectEstimate(
-        stamp_s=e.stamp_s, object_id=e.object_id, T_bo=e.T_bo, cov_bo=e.cov_bo,
-        status_reason=e.reason, epoch=e.epoch, observations_fused=e.fused,
+        stamp_s=e.stamp_s,
+        object_id=e.object_id,
+        T_bo=e.T_bo,
+        cov_bo=e.cov_bo,
+        status_reason=e.reason,
+        epoch=e.epoch,
+        observations_fused=e.fused,
         observations_rejected=e.rejected,
     )
 
@@ -37,7 +42,7 @@ class _Backend:
         self.symmetries: dict = {}
         self.core = FusionCore(cfg, self.symmetries)
         self.pub = node.publisher("estimator/estimates", ObjectEstimate)
-        self._seen_status: set[tuple[int, str, str]] = set()
+        self._moving: dict[str, bool] = {}
         self._q_seq = 0
 
     def _symmetries_of(self, object_id: str) -> None:
@@ -51,27 +56,53 @@ class _Backend:
     def on_observation(self, obs: PoseObservation) -> None:
         with self.lock:
             self._symmetries_of(obs.object_id)
-            r = self.core.add_observation(ObservationInput(
-                object_id=obs.object_id, stamp_s=obs.stamp_s, T_bc=obs.T_bc, cov_bc=obs.cov_bc,
-                T_co=obs.T_co, cov_co=obs.cov_co))
+            r = self.core.add_observation(
+                ObservationInput(
+                    object_id=obs.object_id,
+                    stamp_s=obs.stamp_s,
+                    T_bc=obs.T_bc,
+                    cov_bc=obs.cov_bc,
+                    T_co=obs.T_co,
+                    cov_co=obs.cov_co,
+                )
+            )
         if not r.accepted:
-            self.node.count("observations_rejected")
-            log.info("observation of %s from %s rejected: %s", obs.object_id, obs.camera_id, r.reason)
+            n = self.node.count("observations_rejected")
+            if n <= 20 or n % 50 == 0:
+                log.info(
+                    "observation of %s from %s at %.2f s rejected (#%d): %s",
+                    obs.object_id,
+                    obs.camera_id,
+                    obs.stamp_s,
+                    n,
+                    r.reason,
+                )
         else:
             self.node.count("observations_fused")
         if r.new_epoch:
             log.info("%s: new pose epoch %d", obs.object_id, r.estimate.epoch)
-        self.pub.put(to_message(r.estimate))
+        if r.estimate is not None:
+            self.pub.put(to_message(r.estimate))
 
     def on_status(self, st: ExecutorStatus) -> None:
-        if st.state in self.cfg.disturbing_states and st.object_id:
-            k = (st.attempt, st.state, st.object_id)
-            if k not in self._seen_status:
-                self._seen_status.add(k)
-                with self.lock:
-                    self.core.start_new_epoch(st.object_id)
-                log.info("%s may have moved (executor %s, attempt %d): next observation opens a "
-                         "new epoch", st.object_id, st.state, st.attempt)
+        if not st.object_id:
+            return
+        moving = st.state in self.cfg.moving_states
+        with self.lock:
+            was = self._moving.get(st.object_id, False)
+            self._moving[st.object_id] = moving
+            if moving != was:
+                self.core.set_moving(st.object_id, moving, st.stamp_s)
+        if moving != was:
+            log.info(
+                "%s %s (executor %s, attempt %d)",
+                st.object_id,
+                "is being moved: not fusing"
+                if moving
+                else f"stopped moving: new epoch from {st.stamp_s:.2f} s",
+                st.state,
+                st.attempt,
+            )
 
     def estimates(self) -> list[Estimate]:
         with self.lock:
@@ -84,8 +115,9 @@ class _Backend:
             if want in ("*", "**", e.object_id):
                 self._q_seq += 1
                 att = encode_attachment(self._q_seq, 0, self.node.gid)
-                out.append((keys.estimate_query_key(e.object_id, self.node.domain),
-                            codec.encode(to_message(e)), att))
+                out.append(
+                    (keys.estimate_query_key(e.object_id, self.node.domain), codec.encode(to_message(e)), att)
+                )
         return out
 
 

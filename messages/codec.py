@@ -73,7 +73,7 @@ def _unpose(name: str, p) -> np.ndarray:
 
 def _pose_cov(T: np.ndarray, cov_gtsam: np.ndarray | None):
     cov = np.zeros(36) if cov_gtsam is None else gtsam_to_ros_cov(T, cov_gtsam).reshape(36)
-    return _T("geometry_msgs/msg/PoseWithCovariance")(pose=_pose(T), covariance=cov)
+    return _T("geometry_msgs/msg/PoseWithCovariance")(pose=_pose(T), covariance=np.ascontiguousarray(cov))
 
 
 def _unpose_cov(name: str, pc, allow_unavailable: bool = False):
@@ -114,10 +114,16 @@ def _enc_joint_state(o: m.JointState):
     for nm, a in (("position", o.position), ("velocity", o.velocity), ("effort", o.effort)):
         if len(a) != n:
             raise MessageError(f"joint_state.{nm} has {len(a)} entries for {n} names")
-    f = np.asarray
+
+    def f(a, dt):
+        return np.ascontiguousarray(a, dtype=dt)
+
     return _T("sensor_msgs/msg/JointState")(
-        header=_header(o.stamp_s, FRAME_BASE), name=list(o.names),
-        position=f(o.position, float), velocity=f(o.velocity, float), effort=f(o.effort, float),
+        header=_header(o.stamp_s, FRAME_BASE),
+        name=list(o.names),
+        position=f(o.position, float),
+        velocity=f(o.velocity, float),
+        effort=f(o.effort, float),
     )
 
 
@@ -142,8 +148,13 @@ def _enc_depth(o: m.DepthImage):
         raise MessageError(f"depth image must be 2-D, got shape {d.shape}")
     h, w = d.shape
     return _T("sensor_msgs/msg/Image")(
-        header=_header(o.stamp_s, camera_frame_id(o.camera_id)), height=h, width=w,
-        encoding="32FC1", is_bigendian=0, step=w * 4, data=d.view(np.uint8).reshape(-1),
+        header=_header(o.stamp_s, camera_frame_id(o.camera_id)),
+        height=h,
+        width=w,
+        encoding="32FC1",
+        is_bigendian=0,
+        step=w * 4,
+        data=d.view(np.uint8).reshape(-1),
     )
 
 
@@ -167,11 +178,19 @@ def _enc_camera_info(o: m.CameraInfo):
     P = np.zeros((3, 4))
     P[:, :3] = K
     return _T("sensor_msgs/msg/CameraInfo")(
-        header=_header(o.stamp_s, camera_frame_id(o.camera_id)), height=o.height_px,
-        width=o.width_px, distortion_model="plumb_bob", d=np.zeros(5), k=K.reshape(9),
-        r=np.eye(3).reshape(9), p=P.reshape(12), binning_x=0, binning_y=0,
+        header=_header(o.stamp_s, camera_frame_id(o.camera_id)),
+        height=o.height_px,
+        width=o.width_px,
+        distortion_model="plumb_bob",
+        d=np.zeros(5),
+        k=np.ascontiguousarray(K).reshape(9),
+        r=np.eye(3).reshape(9),
+        p=P.reshape(12),
+        binning_x=0,
+        binning_y=0,
         roi=_T("sensor_msgs/msg/RegionOfInterest")(
-            x_offset=0, y_offset=0, height=0, width=0, do_rectify=False),
+            x_offset=0, y_offset=0, height=0, width=0, do_rectify=False
+        ),
     )
 
 
@@ -184,8 +203,9 @@ def _dec_camera_info(r) -> m.CameraInfo:
         raise MessageError(f"camera_info size {r.width}x{r.height} out of range")
     if np.any(np.asarray(r.d, dtype=float) != 0.0):
         raise MessageError("camera_info: distorted images are not supported (d != 0)")
-    return m.CameraInfo(stamp_s=_stamp(r.header.stamp), camera_id=cam,
-                        width_px=int(r.width), height_px=int(r.height), K=K)
+    return m.CameraInfo(
+        stamp_s=_stamp(r.header.stamp), camera_id=cam, width_px=int(r.width), height_px=int(r.height), K=K
+    )
 
 
 def _enc_extrinsic(o: m.CameraExtrinsic):
@@ -212,12 +232,18 @@ def _enc_trajectory(o: m.JointTrajectory):
     pts = []
     for k in range(len(P)):
         ns = int(round(t[k] * 1e9))
-        pts.append(Pt(
-            positions=P[k], velocities=np.zeros(0) if V is None else V[k], accelerations=np.zeros(0),
-            effort=np.zeros(0), time_from_start=D(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000),
-        ))
+        pts.append(
+            Pt(
+                positions=np.ascontiguousarray(P[k]),
+                velocities=np.zeros(0) if V is None else np.ascontiguousarray(V[k]),
+                accelerations=np.zeros(0),
+                effort=np.zeros(0),
+                time_from_start=D(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000),
+            )
+        )
     return _T("trajectory_msgs/msg/JointTrajectory")(
-        header=_header(o.stamp_s, FRAME_BASE), joint_names=list(o.joint_names), points=pts)
+        header=_header(o.stamp_s, FRAME_BASE), joint_names=list(o.joint_names), points=pts
+    )
 
 
 def _dec_trajectory(r) -> m.JointTrajectory:
@@ -243,13 +269,19 @@ def _dec_trajectory(r) -> m.JointTrajectory:
         t[k] = pt.time_from_start.sec + pt.time_from_start.nanosec * 1e-9
     check_finite("trajectory.positions", P)
     check_finite("trajectory.velocities", V if has_v else 0.0)
-    return m.JointTrajectory(stamp_s=_stamp(r.header.stamp), joint_names=tuple(r.joint_names),
-                             positions=P, times_from_start_s=t, velocities=V if has_v else None)
+    return m.JointTrajectory(
+        stamp_s=_stamp(r.header.stamp),
+        joint_names=tuple(r.joint_names),
+        positions=P,
+        times_from_start_s=t,
+        velocities=V if has_v else None,
+    )
 
 
 def _enc_gripper_cmd(o: m.GripperCommand):
     return _T("posegrasp_msgs/msg/GripperCommand")(
-        header=_header(o.stamp_s, FRAME_BASE), width_m=float(o.width_m), max_force_n=float(o.max_force_n))
+        header=_header(o.stamp_s, FRAME_BASE), width_m=float(o.width_m), max_force_n=float(o.max_force_n)
+    )
 
 
 def _dec_gripper_cmd(r) -> m.GripperCommand:
@@ -261,16 +293,27 @@ def _dec_gripper_cmd(r) -> m.GripperCommand:
 
 def _enc_gripper_state(o: m.GripperState):
     return _T("posegrasp_msgs/msg/GripperState")(
-        header=_header(o.stamp_s, FRAME_BASE), width_m=float(o.width_m), force_n=float(o.force_n),
-        contact=bool(o.contact), stalled=bool(o.stalled), moving=bool(o.moving))
+        header=_header(o.stamp_s, FRAME_BASE),
+        width_m=float(o.width_m),
+        force_n=float(o.force_n),
+        contact=bool(o.contact),
+        stalled=bool(o.stalled),
+        moving=bool(o.moving),
+    )
 
 
 def _dec_gripper_state(r) -> m.GripperState:
     w, f = check_finite("gripper_state", [r.width_m, r.force_n])
     if w < 0:
         raise MessageError(f"gripper_state: negative width {w}")
-    return m.GripperState(stamp_s=_stamp(r.header.stamp), width_m=float(w), force_n=float(f),
-                          contact=bool(r.contact), stalled=bool(r.stalled), moving=bool(r.moving))
+    return m.GripperState(
+        stamp_s=_stamp(r.header.stamp),
+        width_m=float(w),
+        force_n=float(f),
+        contact=bool(r.contact),
+        stalled=bool(r.stalled),
+        moving=bool(r.moving),
+    )
 
 
 def _enc_stop(o: m.RobotStop):
@@ -287,24 +330,38 @@ _CMD_STATES = {"accepted", "rejected", "succeeded", "aborted"}
 
 def _enc_cmd_status(o: m.CommandStatus):
     return _T("posegrasp_msgs/msg/CommandStatus")(
-        header=_header(o.stamp_s, FRAME_BASE), command=o.command, command_seq=int(o.command_seq),
-        state=o.state, reason=o.reason)
+        header=_header(o.stamp_s, FRAME_BASE),
+        command=o.command,
+        command_seq=int(o.command_seq),
+        state=o.state,
+        reason=o.reason,
+    )
 
 
 def _dec_cmd_status(r) -> m.CommandStatus:
     if r.command not in _COMMANDS or r.state not in _CMD_STATES:
         raise MessageError(f"command_status: unknown command {r.command!r} or state {r.state!r}")
-    return m.CommandStatus(stamp_s=_stamp(r.header.stamp), command=r.command,
-                           command_seq=int(r.command_seq), state=r.state,
-                           reason=_check_str("reason", r.reason))
+    return m.CommandStatus(
+        stamp_s=_stamp(r.header.stamp),
+        command=r.command,
+        command_seq=int(r.command_seq),
+        state=r.state,
+        reason=_check_str("reason", r.reason),
+    )
 
 
 def _enc_observation(o: m.PoseObservation):
     return _T("posegrasp_msgs/msg/PoseObservation")(
-        header=_header(o.stamp_s, camera_frame_id(o.camera_id)), object_id=o.object_id,
-        camera_id=o.camera_id, pose=_pose_cov(o.T_co, o.cov_co), camera_pose=_pose_cov(o.T_bc, o.cov_bc),
-        fitness=float(o.fitness), inlier_rmse_m=float(o.inlier_rmse_m),
-        correspondences=int(o.correspondences), points_used=int(o.points_used))
+        header=_header(o.stamp_s, camera_frame_id(o.camera_id)),
+        object_id=o.object_id,
+        camera_id=o.camera_id,
+        pose=_pose_cov(o.T_co, o.cov_co),
+        camera_pose=_pose_cov(o.T_bc, o.cov_bc),
+        fitness=float(o.fitness),
+        inlier_rmse_m=float(o.inlier_rmse_m),
+        correspondences=int(o.correspondences),
+        points_used=int(o.points_used),
+    )
 
 
 def _dec_observation(r) -> m.PoseObservation:
@@ -320,16 +377,31 @@ def _dec_observation(r) -> m.PoseObservation:
     if r.correspondences > r.points_used:
         raise MessageError("observation has more correspondences than points")
     return m.PoseObservation(
-        stamp_s=_stamp(r.header.stamp), object_id=r.object_id, camera_id=cam, T_co=T_co, cov_co=C_co,
-        T_bc=T_bc, cov_bc=C_bc, fitness=float(fit), inlier_rmse_m=float(rmse),
-        correspondences=int(r.correspondences), points_used=int(r.points_used))
+        stamp_s=_stamp(r.header.stamp),
+        object_id=r.object_id,
+        camera_id=cam,
+        T_co=T_co,
+        cov_co=C_co,
+        T_bc=T_bc,
+        cov_bc=C_bc,
+        fitness=float(fit),
+        inlier_rmse_m=float(rmse),
+        correspondences=int(r.correspondences),
+        points_used=int(r.points_used),
+    )
 
 
 def _enc_estimate(o: m.ObjectEstimate):
     return _T("posegrasp_msgs/msg/ObjectEstimate")(
-        header=_header(o.stamp_s, FRAME_BASE), object_id=o.object_id, pose=_pose_cov(o.T_bo, o.cov_bo),
-        covariance_status=o.covariance_status, status_reason=o.status_reason, epoch=int(o.epoch),
-        observations_fused=int(o.observations_fused), observations_rejected=int(o.observations_rejected))
+        header=_header(o.stamp_s, FRAME_BASE),
+        object_id=o.object_id,
+        pose=_pose_cov(o.T_bo, o.cov_bo),
+        covariance_status=o.covariance_status,
+        status_reason=o.status_reason,
+        epoch=int(o.epoch),
+        observations_fused=int(o.observations_fused),
+        observations_rejected=int(o.observations_rejected),
+    )
 
 
 def _dec_estimate(r) -> m.ObjectEstimate:
@@ -342,16 +414,28 @@ def _dec_estimate(r) -> m.ObjectEstimate:
     if unavailable and C is not None:
         raise MessageError("estimate: covariance_status UNAVAILABLE but a covariance is set")
     return m.ObjectEstimate(
-        stamp_s=_stamp(r.header.stamp), object_id=r.object_id, T_bo=T, cov_bo=C,
-        status_reason=_check_str("status_reason", r.status_reason), epoch=int(r.epoch),
-        observations_fused=int(r.observations_fused), observations_rejected=int(r.observations_rejected))
+        stamp_s=_stamp(r.header.stamp),
+        object_id=r.object_id,
+        T_bo=T,
+        cov_bo=C,
+        status_reason=_check_str("status_reason", r.status_reason),
+        epoch=int(r.epoch),
+        observations_fused=int(r.observations_fused),
+        observations_rejected=int(r.observations_rejected),
+    )
 
 
 def _enc_exec_status(o: m.ExecutorStatus):
     return _T("posegrasp_msgs/msg/ExecutorStatus")(
-        header=_header(o.stamp_s, FRAME_BASE), state=o.state, attempt=int(o.attempt),
-        object_id=o.object_id, grasp_id=o.grasp_id, grasp_pose=_pose(o.T_bg),
-        last_error=o.last_error, detail=o.detail)
+        header=_header(o.stamp_s, FRAME_BASE),
+        state=o.state,
+        attempt=int(o.attempt),
+        object_id=o.object_id,
+        grasp_id=o.grasp_id,
+        grasp_pose=_pose(o.T_bg),
+        last_error=o.last_error,
+        detail=o.detail,
+    )
 
 
 def _dec_exec_status(r) -> m.ExecutorStatus:
@@ -360,17 +444,23 @@ def _dec_exec_status(r) -> m.ExecutorStatus:
     for nm in ("object_id", "grasp_id", "last_error", "detail"):
         _check_str(nm, getattr(r, nm))
     return m.ExecutorStatus(
-        stamp_s=_stamp(r.header.stamp), state=r.state, attempt=int(r.attempt), object_id=r.object_id,
-        grasp_id=r.grasp_id, T_bg=_unpose("grasp_pose", r.grasp_pose), last_error=r.last_error,
-        detail=r.detail)
+        stamp_s=_stamp(r.header.stamp),
+        state=r.state,
+        attempt=int(r.attempt),
+        object_id=r.object_id,
+        grasp_id=r.grasp_id,
+        T_bg=_unpose("grasp_pose", r.grasp_pose),
+        last_error=r.last_error,
+        detail=r.detail,
+    )
 
 
 def _enc_object_poses(o: m.ObjectPoses):
     if len(o.object_ids) != len(o.T_bo):
         raise MessageError("object_poses: ids and poses differ in length")
     return _T("posegrasp_msgs/msg/ObjectPoses")(
-        header=_header(o.stamp_s, FRAME_BASE), object_ids=list(o.object_ids),
-        poses=[_pose(T) for T in o.T_bo])
+        header=_header(o.stamp_s, FRAME_BASE), object_ids=list(o.object_ids), poses=[_pose(T) for T in o.T_bo]
+    )
 
 
 def _dec_object_poses(r) -> m.ObjectPoses:
@@ -379,8 +469,11 @@ def _dec_object_poses(r) -> m.ObjectPoses:
         raise MessageError("object_poses: ids and poses differ in length or too many")
     for i in r.object_ids:
         _check_str("object_id", i, ident=True)
-    return m.ObjectPoses(stamp_s=_stamp(r.header.stamp), object_ids=tuple(r.object_ids),
-                         T_bo=tuple(_unpose(f"poses[{k}]", p) for k, p in enumerate(r.poses)))
+    return m.ObjectPoses(
+        stamp_s=_stamp(r.header.stamp),
+        object_ids=tuple(r.object_ids),
+        T_bo=tuple(_unpose(f"poses[{k}]", p) for k, p in enumerate(r.poses)),
+    )
 
 
 # ---------------------------------------------------------------- registry
@@ -391,22 +484,35 @@ _CODECS = {
     m.DepthImage: ("sensor_msgs/msg/Image", _enc_depth, lambda r, c: _dec_depth(r)),
     m.CameraInfo: ("sensor_msgs/msg/CameraInfo", _enc_camera_info, lambda r, c: _dec_camera_info(r)),
     m.CameraExtrinsic: ("geometry_msgs/msg/PoseWithCovarianceStamped", _enc_extrinsic, _dec_extrinsic),
-    m.JointTrajectory: ("trajectory_msgs/msg/JointTrajectory", _enc_trajectory,
-                        lambda r, c: _dec_trajectory(r)),
-    m.GripperCommand: ("posegrasp_msgs/msg/GripperCommand", _enc_gripper_cmd,
-                       lambda r, c: _dec_gripper_cmd(r)),
-    m.GripperState: ("posegrasp_msgs/msg/GripperState", _enc_gripper_state,
-                     lambda r, c: _dec_gripper_state(r)),
+    m.JointTrajectory: (
+        "trajectory_msgs/msg/JointTrajectory",
+        _enc_trajectory,
+        lambda r, c: _dec_trajectory(r),
+    ),
+    m.GripperCommand: (
+        "posegrasp_msgs/msg/GripperCommand",
+        _enc_gripper_cmd,
+        lambda r, c: _dec_gripper_cmd(r),
+    ),
+    m.GripperState: (
+        "posegrasp_msgs/msg/GripperState",
+        _enc_gripper_state,
+        lambda r, c: _dec_gripper_state(r),
+    ),
     m.RobotStop: ("std_msgs/msg/Header", _enc_stop, lambda r, c: _dec_stop(r)),
-    m.CommandStatus: ("posegrasp_msgs/msg/CommandStatus", _enc_cmd_status,
-                      lambda r, c: _dec_cmd_status(r)),
-    m.PoseObservation: ("posegrasp_msgs/msg/PoseObservation", _enc_observation,
-                        lambda r, c: _dec_observation(r)),
+    m.CommandStatus: ("posegrasp_msgs/msg/CommandStatus", _enc_cmd_status, lambda r, c: _dec_cmd_status(r)),
+    m.PoseObservation: (
+        "posegrasp_msgs/msg/PoseObservation",
+        _enc_observation,
+        lambda r, c: _dec_observation(r),
+    ),
     m.ObjectEstimate: ("posegrasp_msgs/msg/ObjectEstimate", _enc_estimate, lambda r, c: _dec_estimate(r)),
-    m.ExecutorStatus: ("posegrasp_msgs/msg/ExecutorStatus", _enc_exec_status,
-                       lambda r, c: _dec_exec_status(r)),
-    m.ObjectPoses: ("posegrasp_msgs/msg/ObjectPoses", _enc_object_poses,
-                    lambda r, c: _dec_object_poses(r)),
+    m.ExecutorStatus: (
+        "posegrasp_msgs/msg/ExecutorStatus",
+        _enc_exec_status,
+        lambda r, c: _dec_exec_status(r),
+    ),
+    m.ObjectPoses: ("posegrasp_msgs/msg/ObjectPoses", _enc_object_poses, lambda r, c: _dec_object_poses(r)),
 }
 _BY_MSGTYPE = {v[0]: k for k, v in _CODECS.items()}
 

@@ -101,9 +101,7 @@ def log_so3(R: np.ndarray) -> np.ndarray:
         if np.dot(n, v) < 0:
             n = -n
         return th * n
-    return th / (2.0 * np.sin(th)) * np.array(
-        [R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]]
-    )
+    return th / (2.0 * np.sin(th)) * np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
 
 
 def _left_jacobian_so3(w: np.ndarray) -> np.ndarray:
@@ -111,11 +109,7 @@ def _left_jacobian_so3(w: np.ndarray) -> np.ndarray:
     W = hat(w)
     if th < 1e-9:
         return np.eye(3) + 0.5 * W + W @ W / 6.0
-    return (
-        np.eye(3)
-        + (1.0 - np.cos(th)) / th**2 * W
-        + (th - np.sin(th)) / th**3 * W @ W
-    )
+    return np.eye(3) + (1.0 - np.cos(th)) / th**2 * W + (th - np.sin(th)) / th**3 * W @ W
 
 
 def exp_se3(xi: np.ndarray) -> np.ndarray:
@@ -179,7 +173,9 @@ def rotation_angle_rad(R: np.ndarray) -> float:
     return float(np.arccos(np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0)))
 
 
-def pose_error(T_a: np.ndarray, T_b: np.ndarray, symmetries: list[np.ndarray] | None = None) -> tuple[float, float]:
+def pose_error(
+    T_a: np.ndarray, T_b: np.ndarray, symmetries: list[np.ndarray] | None = None
+) -> tuple[float, float]:
     """(translation error m, rotation error rad) between two poses of an object.
 
     ``symmetries`` are object-frame transforms S with ``T @ S`` indistinguishable

@@ -15,9 +15,7 @@ __all__ = ["MSG_DIR", "PROJECT_PACKAGE", "typestore", "project_msg_definitions"]
 
 def project_msg_definitions() -> dict[str, str]:
     """``{"posegrasp_msgs/msg/Name": text}`` for every ``.msg`` file in ``msg/``."""
-    return {
-        f"{PROJECT_PACKAGE}/msg/{p.stem}": p.read_text() for p in sorted(MSG_DIR.glob("*.msg"))
-    }
+    return {f"{PROJECT_PACKAGE}/msg/{p.stem}": p.read_text() for p in sorted(MSG_DIR.glob("*.msg"))}
 
 
 @lru_cache(maxsize=1)

@@ -1,0 +1,438 @@
+"""The simulated world: PyBullet physics with a Panda arm, its hand, a table, objects
+and depth cameras. The only module of ``robot_sim`` that imports pybullet.
+
+Frames: ``b`` robot base = world (Panda base at the origin, table top at z = 0),
+``c`` camera optical frame, ``o`` object (mesh) frame, ``g`` TCP (``panda_grasptarget``:
+z approach, y finger closing direction). Units: m, rad, s, N. Time is sim time
+(``steps / physics_hz``, 0 after the initial settling); nothing here reads a wall clock.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import NamedTuple
+
+import numpy as np
+import pybullet as p
+import pybullet_data
+
+from messages.objects import ASSETS_DIR, load_object_model
+from messages.se3 import exp_se3, make_T, quat_to_R
+from robot_sim.camera import (
+    DepthFrame,
+    T_bc_from_look_at,
+    add_depth_noise,
+    extrinsic_covariance,
+    gl_depth_to_metric,
+    gl_projection_matrix,
+    gl_view_matrix,
+    intrinsics,
+)
+from robot_sim.config import CameraConfig, SimConfig
+from robot_sim.trajectory import (
+    JointLimits,
+    Trajectory,
+    TrajectoryStatus,
+    sample_trajectory,
+    validate_trajectory,
+)
+
+__all__ = ["DepthFrame", "GripperState", "JointState", "SimWorld", "TrajectoryStatus"]
+
+ARM_JOINTS = tuple(f"panda_joint{i}" for i in range(1, 8))
+FINGER_JOINTS = ("panda_finger_joint1", "panda_finger_joint2")
+_TCP_LINK = "panda_grasptarget"
+_MOVING_MPS = 0.002  # finger speed (width rate) above which the gripper counts as moving
+_SETTLED_RAD_S = 0.05  # arm speed below which a finished trajectory counts as settled
+# TinyRenderer samples pixel i at window coordinate i (not i + 0.5); measured: with this
+# offset back-projected pixels land on the rendered surfaces to ~1e-7 m.
+_TINY_SAMPLE_OFFSET_PX = 0.0
+_OBJECT_RGBA = (0.2, 0.4, 0.8, 1.0)
+
+
+class JointState(NamedTuple):
+    """Arm joints 1..7 then the two fingers: positions (rad | m), velocities, efforts (Nm | N)."""
+
+    names: tuple[str, ...]
+    positions: np.ndarray
+    velocities: np.ndarray
+    efforts: np.ndarray
+
+
+@dataclass(frozen=True)
+class GripperState:
+    """Width between the fingers (m), squeeze force (N, mean of both fingers) and flags.
+
+    ``stalled``: short of the commanded width, not moving, commanded at least
+    ``gripper_stall_time_s`` ago (e.g. blocked by a grasped object).
+    """
+
+    width_m: float
+    force_n: float
+    contact: bool
+    stalled: bool
+    moving: bool
+    target_width_m: float
+
+
+class _Camera(NamedTuple):
+    cfg: CameraConfig
+    K: np.ndarray
+    T_bc_true: np.ndarray
+    T_bc_published: np.ndarray
+    view_gl: list[float]  # column-major, as pybullet wants
+    proj_gl: list[float]
+
+
+class SimWorld:
+    """A PyBullet DIRECT world stepped explicitly by :meth:`step`."""
+
+    def __init__(self, cfg: SimConfig | None = None, assets_dir: Path = ASSETS_DIR) -> None:
+        self.cfg = cfg = cfg or SimConfig()
+        self._cid = p.connect(p.DIRECT)
+        self._kw = kw = {"physicsClientId": self._cid}
+        self._dt = 1.0 / cfg.physics_hz
+        self._steps = 0
+        p.setGravity(0.0, 0.0, -9.81, **kw)
+        p.setTimeStep(self._dt, **kw)
+        p.setPhysicsEngineParameter(numSolverIterations=cfg.solver_iterations, **kw)
+        self._make_table()
+        self._load_robot()
+        self._objects = self._spawn_objects(assets_dir)
+        self._cameras = self._make_cameras()
+        self._noise_rng = np.random.default_rng([cfg.seed, 1])
+        self._traj: Trajectory | None = None
+        self._traj_t0 = 0.0
+        self._status = TrajectoryStatus("idle", 0, float("nan"))
+        self._next_id = 1
+        self._grip_target_m = cfg.home_gripper_width_m
+        self._grip_t0 = 0.0
+        self._hold(np.asarray(cfg.home_q_rad, dtype=float))
+        self.gripper_command(cfg.home_gripper_width_m, cfg.gripper_max_force_n)
+        for _ in range(int(round(cfg.settle_s * cfg.physics_hz))):
+            p.stepSimulation(**kw)
+        self._steps = 0
+        self._grip_t0 = 0.0
+
+    # ----------------------------------------------------------------- setup
+    def _make_table(self) -> None:
+        c = self.cfg
+        half = [
+            0.5 * (c.table_x_range_m[1] - c.table_x_range_m[0]),
+            0.5 * (c.table_y_range_m[1] - c.table_y_range_m[0]),
+            0.5 * c.table_thickness_m,
+        ]
+        centre = [
+            0.5 * (c.table_x_range_m[0] + c.table_x_range_m[1]),
+            0.5 * (c.table_y_range_m[0] + c.table_y_range_m[1]),
+            -0.5 * c.table_thickness_m,
+        ]
+        kw = self._kw
+        col = p.createCollisionShape(p.GEOM_BOX, halfExtents=half, **kw)
+        vis = p.createVisualShape(p.GEOM_BOX, halfExtents=half, rgbaColor=[0.6, 0.5, 0.4, 1], **kw)
+        self._table = p.createMultiBody(0.0, col, vis, basePosition=centre, **kw)
+        p.changeDynamics(self._table, -1, lateralFriction=c.table_lateral_friction, **kw)
+
+    def _load_robot(self) -> None:
+        c, kw = self.cfg, self._kw
+        urdf = Path(pybullet_data.getDataPath()) / "franka_panda" / "panda.urdf"
+        flags = p.URDF_ENABLE_CACHED_GRAPHICS_SHAPES
+        self._robot = p.loadURDF(str(urdf), [0, 0, 0], useFixedBase=True, flags=flags, **kw)
+        info = {}
+        for j in range(p.getNumJoints(self._robot, **kw)):
+            ji = p.getJointInfo(self._robot, j, **kw)
+            info[ji[1].decode()] = (j, ji[8], ji[9], ji[10], ji[11])
+            if ji[12].decode() == _TCP_LINK:
+                self._tcp_link = j
+        self._arm = [info[n][0] for n in ARM_JOINTS]
+        self._fingers = [info[n][0] for n in FINGER_JOINTS]
+        self._all = self._arm + self._fingers
+        self._arm_effort = [info[n][3] for n in ARM_JOINTS]
+        self.joint_limits = JointLimits(
+            names=ARM_JOINTS,
+            lower_rad=tuple(info[n][1] for n in ARM_JOINTS),
+            upper_rad=tuple(info[n][2] for n in ARM_JOINTS),
+            velocity_rad_s=tuple(info[n][4] for n in ARM_JOINTS),
+        )
+        for j, q in zip(self._arm, c.home_q_rad, strict=True):
+            p.resetJointState(self._robot, j, q, **kw)
+        for j in self._fingers:
+            p.resetJointState(self._robot, j, 0.5 * c.home_gripper_width_m, **kw)
+            p.changeDynamics(
+                self._robot,
+                j,
+                lateralFriction=c.finger_lateral_friction,
+                spinningFriction=c.finger_spinning_friction,
+                **kw,
+            )
+        # The Franka Hand's fingers are mechanically coupled (URDF mimic, which pybullet
+        # ignores): a gear constraint keeps them symmetric, so a squeezed object cannot
+        # drift sideways with both finger motors at their force limit.
+        gear = p.createConstraint(
+            self._robot,
+            self._fingers[0],
+            self._robot,
+            self._fingers[1],
+            p.JOINT_GEAR,
+            [1, 0, 0],
+            [0, 0, 0],
+            [0, 0, 0],
+            **kw,
+        )
+        coupling_n = c.finger_coupling_max_force_n
+        p.changeConstraint(gear, gearRatio=-1, erp=0.1, maxForce=coupling_n, **kw)
+        self._kp = [c.arm_position_gain] * 7
+        self._kd = [c.arm_velocity_gain] * 7
+
+    def _spawn_objects(self, assets_dir: Path) -> dict[str, int]:
+        c, kw = self.cfg, self._kw
+        rng = np.random.default_rng(c.seed)
+        bodies = {}
+        for spawn in c.objects:
+            model = load_object_model(spawn.object_id, assets_dir)
+            dx, dy = rng.uniform(-spawn.randomize_xy_m, spawn.randomize_xy_m, size=2)
+            dyaw = rng.uniform(-spawn.randomize_yaw_rad, spawn.randomize_yaw_rad)
+            roll, pitch, yaw = spawn.rpy_rad
+            xyz = [spawn.xyz_m[0] + dx, spawn.xyz_m[1] + dy, spawn.xyz_m[2]]
+            quat = p.getQuaternionFromEuler([roll, pitch, yaw + dyaw])
+            mesh = str(model.mesh_path)
+            col = p.createCollisionShape(p.GEOM_MESH, fileName=mesh, **kw)
+            vis = p.createVisualShape(p.GEOM_MESH, fileName=mesh, rgbaColor=_OBJECT_RGBA, **kw)
+            body = p.createMultiBody(model.mass_kg, col, vis, xyz, quat, **kw)
+            p.changeDynamics(
+                body,
+                -1,
+                lateralFriction=model.friction,
+                spinningFriction=c.object_spinning_friction,
+                rollingFriction=c.object_rolling_friction,
+                **kw,
+            )
+            bodies[spawn.object_id] = body
+        return bodies
+
+    def _make_cameras(self) -> dict[str, _Camera]:
+        rng = np.random.default_rng([self.cfg.seed, 2])
+        cams = {}
+        for cc in self.cfg.cameras:
+            K = intrinsics(cc)
+            T_true = T_bc_from_look_at(cc.eye_m, cc.target_m, cc.up)
+            T_pub = T_true
+            if cc.extrinsic_error_enabled:
+                xi = rng.multivariate_normal(np.zeros(6), extrinsic_covariance(cc))
+                T_pub = T_true @ exp_se3(xi)
+            view = gl_view_matrix(T_true).flatten(order="F").tolist()
+            proj = gl_projection_matrix(
+                K, cc.width_px, cc.height_px, cc.near_m, cc.far_m, _TINY_SAMPLE_OFFSET_PX
+            )
+            proj_gl = proj.flatten(order="F").tolist()
+            cams[cc.camera_id] = _Camera(cc, K, T_true, T_pub, view, proj_gl)
+        return cams
+
+    # ------------------------------------------------------------- lifecycle
+    def close(self) -> None:
+        """Disconnect from the physics server (idempotent)."""
+        if self._cid >= 0:
+            p.disconnect(**self._kw)
+            self._cid = -1
+
+    def __enter__(self) -> SimWorld:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    @property
+    def time_s(self) -> float:
+        """Sim time (s): physics steps since the end of settling / physics_hz."""
+        return self._steps * self._dt
+
+    @property
+    def step_count(self) -> int:
+        return self._steps
+
+    # ------------------------------------------------------------ simulation
+    def step(self, n_steps: int = 1) -> None:
+        """Advance ``n_steps`` physics steps, applying the active trajectory."""
+        for _ in range(n_steps):
+            executing = self._status.state == "executing"
+            if executing:
+                q, qd = sample_trajectory(self._traj, self.time_s - self._traj_t0)
+                self._command_arm(q, qd)
+            p.stepSimulation(**self._kw)
+            self._steps += 1
+            if executing and self.time_s - self._traj_t0 >= self._traj.duration_s:
+                self._check_goal()
+
+    def _command_arm(self, q: np.ndarray, qd: np.ndarray) -> None:
+        p.setJointMotorControlArray(
+            self._robot,
+            self._arm,
+            p.POSITION_CONTROL,
+            targetPositions=q.tolist(),
+            targetVelocities=qd.tolist(),
+            forces=self._arm_effort,
+            positionGains=self._kp,
+            velocityGains=self._kd,
+            **self._kw,
+        )
+
+    def _hold(self, q: np.ndarray) -> None:
+        self._command_arm(np.asarray(q, dtype=float), np.zeros(7))
+
+    def _arm_qv(self) -> tuple[np.ndarray, np.ndarray]:
+        s = p.getJointStates(self._robot, self._arm, **self._kw)
+        return np.array([x[0] for x in s]), np.array([x[1] for x in s])
+
+    def _check_goal(self) -> None:
+        c, traj = self.cfg, self._traj
+        q, qd = self._arm_qv()
+        err = float(np.max(np.abs(q - traj.final_rad)))
+        tid = self._status.trajectory_id
+        if err <= c.trajectory_goal_tolerance_rad and np.max(np.abs(qd)) <= _SETTLED_RAD_S:
+            self._status = TrajectoryStatus("succeeded", tid, err)
+            self._hold(traj.final_rad)  # drop the last segment's velocity feed-forward
+        elif self.time_s - self._traj_t0 > traj.duration_s + c.trajectory_goal_time_tolerance_s:
+            self._status = TrajectoryStatus("aborted", tid, err)
+            self._hold(q)
+
+    # ----------------------------------------------------------- arm control
+    def start_trajectory(
+        self,
+        joint_names: Sequence[str],
+        positions: np.ndarray,
+        times_from_start_s: np.ndarray,
+    ) -> int:
+        """Validate and start a joint trajectory now; returns its id (1, 2, ...).
+
+        ``positions`` (N x 7, rad) columns follow ``joint_names`` (a permutation of
+        panda_joint1..7); ``times_from_start_s`` (N,) count from this call. Replaces
+        (cancels) any active trajectory. Raises ValueError with the reason if invalid
+        (see :func:`robot_sim.trajectory.validate_trajectory`); nothing changes then.
+        """
+        q_now, _ = self._arm_qv()
+        traj = validate_trajectory(
+            joint_names,
+            positions,
+            times_from_start_s,
+            q_now,
+            self.joint_limits,
+            start_tolerance_rad=self.cfg.trajectory_start_tolerance_rad,
+            velocity_margin=self.cfg.trajectory_velocity_margin,
+        )
+        tid = self._next_id
+        self._next_id += 1
+        self._traj, self._traj_t0 = traj, self.time_s
+        self._status = TrajectoryStatus("executing", tid, float("nan"))
+        return tid
+
+    def trajectory_state(self) -> TrajectoryStatus:
+        """Status of the most recent trajectory (see :class:`TrajectoryStatus`)."""
+        return self._status
+
+    def stop(self) -> None:
+        """Cancel any active trajectory and hold the arm where it is now."""
+        q, _ = self._arm_qv()
+        self._hold(q)
+        if self._status.state == "executing":
+            err = float(np.max(np.abs(q - self._traj.final_rad)))
+            self._status = TrajectoryStatus("canceled", self._status.trajectory_id, err)
+
+    # --------------------------------------------------------------- gripper
+    def gripper_command(self, width_m: float, max_force_n: float) -> None:
+        """Move both fingers to ``width_m / 2`` (0..0.08 m total) pushing at most
+        ``max_force_n`` (0 < F <= gripper_max_force_n) each; raises ValueError otherwise."""
+        c = self.cfg
+        w, f = float(width_m), float(max_force_n)
+        if not (np.isfinite(w) and 0.0 <= w <= c.gripper_max_width_m):
+            raise ValueError(f"gripper width {width_m} m outside [0, {c.gripper_max_width_m}]")
+        if not (np.isfinite(f) and 0.0 < f <= c.gripper_max_force_n):
+            raise ValueError(f"gripper force {max_force_n} N outside (0, {c.gripper_max_force_n}]")
+        for j in self._fingers:
+            p.setJointMotorControl2(
+                self._robot,
+                j,
+                p.POSITION_CONTROL,
+                targetPosition=0.5 * w,
+                force=f,
+                maxVelocity=0.5 * c.gripper_speed_mps,
+                **self._kw,
+            )
+        self._grip_target_m, self._grip_t0 = w, self.time_s
+
+    def gripper_state(self) -> GripperState:
+        """Current gripper width, squeeze force and contact / stall / motion flags."""
+        kw = self._kw
+        s = p.getJointStates(self._robot, self._fingers, **kw)
+        width = s[0][0] + s[1][0]
+        rate = abs(s[0][1]) + abs(s[1][1])
+        force = 0.5 * (abs(s[0][3]) + abs(s[1][3]))
+        contact = False
+        for j in self._fingers:
+            pts = p.getContactPoints(bodyA=self._robot, linkIndexA=j, **kw)
+            contact |= any(pt[2] != self._robot for pt in pts)
+        moving = rate > _MOVING_MPS
+        short = abs(width - self._grip_target_m) > self.cfg.gripper_width_tolerance_m
+        waited = self.time_s - self._grip_t0 >= self.cfg.gripper_stall_time_s
+        stalled = short and not moving and waited
+        return GripperState(width, force, contact, stalled, moving, self._grip_target_m)
+
+    # ------------------------------------------------------------- sensing
+    def joint_state(self) -> JointState:
+        """Positions, velocities and motor efforts of panda_joint1..7 and both fingers."""
+        s = p.getJointStates(self._robot, self._all, **self._kw)
+        a = np.array([(x[0], x[1], x[3]) for x in s])
+        return JointState(ARM_JOINTS + FINGER_JOINTS, a[:, 0], a[:, 1], a[:, 2])
+
+    def tcp_pose(self) -> np.ndarray:
+        """T_bg of the TCP frame (panda_grasptarget) from the simulator's kinematics."""
+        ls = p.getLinkState(
+            self._robot, self._tcp_link, computeForwardKinematics=True, physicsClientId=self._cid
+        )
+        return make_T(quat_to_R(ls[5]), ls[4])
+
+    @property
+    def camera_ids(self) -> tuple[str, ...]:
+        return tuple(self._cameras)
+
+    def camera_calibration(self, camera_id: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(K 3x3 px, published T_bc 4x4, 6x6 covariance of T_bc [rot, trans])."""
+        cc, K, _, T_pub, _, _ = self._camera(camera_id)
+        return K.copy(), T_pub.copy(), extrinsic_covariance(cc)
+
+    def _camera(self, camera_id: str) -> _Camera:
+        if camera_id not in self._cameras:
+            raise ValueError(f"unknown camera {camera_id!r}; have {sorted(self._cameras)}")
+        return self._cameras[camera_id]
+
+    def render_depth(self, camera_id: str) -> DepthFrame:
+        """Render a depth image (TinyRenderer) of the current state, with noise if enabled."""
+        cc, K, _, T_pub, view, proj = self._camera(camera_id)
+        img = p.getCameraImage(
+            cc.width_px,
+            cc.height_px,
+            viewMatrix=view,
+            projectionMatrix=proj,
+            renderer=p.ER_TINY_RENDERER,
+            flags=p.ER_NO_SEGMENTATION_MASK,
+            **self._kw,
+        )
+        buf = np.asarray(img[3], dtype=np.float64).reshape(cc.height_px, cc.width_px)
+        depth = gl_depth_to_metric(buf, cc.near_m, cc.far_m)
+        depth = add_depth_noise(depth, cc, self._noise_rng)
+        return DepthFrame(camera_id, self.time_s, depth, K.copy(), T_pub.copy())
+
+    # ----------------------------------------------------------------- truth
+    def object_poses(self) -> dict[str, np.ndarray]:
+        """Ground truth T_bo of every object (for the truth topic only)."""
+        out = {}
+        for oid, body in self._objects.items():
+            pos, quat = p.getBasePositionAndOrientation(body, **self._kw)
+            out[oid] = make_T(quat_to_R(quat), pos)
+        return out
+
+    def true_camera_poses(self) -> dict[str, np.ndarray]:
+        """Ground truth T_bc of every camera (differs from the published one only with
+        ``extrinsic_error_enabled``)."""
+        return {cid: cam.T_bc_true.copy() for cid, cam in self._cameras.items()}
