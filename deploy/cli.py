@@ -95,7 +95,7 @@ def _run_node(name: str, args) -> int:
     cfg_spec, run_spec, _ = NODES[name]
     cfg = load_config(_load(cfg_spec), args.config, section=name)
     if args.dump_config:
-        sys.stdout.write(f"[{name}]\n" + dump_toml(cfg, prefix=f"{name}."))
+        sys.stdout.write(dump_toml(cfg, prefix=f"{name}."))
         return 0
     setup_logging(name, args.log_level)
     stop = threading.Event()

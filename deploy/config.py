@@ -12,7 +12,7 @@ import typing
 from pathlib import Path
 from typing import Any, TypeVar
 
-__all__ = ["ConfigError", "load_config", "from_dict", "to_dict", "dump_toml"]
+__all__ = ["ConfigError", "load_config", "from_dict", "to_dict", "dump_toml", "dumps_toml"]
 
 C = TypeVar("C")
 
@@ -81,7 +81,7 @@ def from_dict(cls: type[C], data: dict, where: str = "") -> C:
             elif f.default is not dataclasses.MISSING:
                 base = to_dict(f.default)
         if base is not None:
-            merged = {**base, **v}
+            merged = _deep_merge(base, v)
             kwargs[k] = from_dict(hints[k], merged, f"{where}.{k}" if where else k)
         else:
             kwargs[k] = _convert(hints[k], v, f"{where}.{k}" if where else k)
@@ -89,6 +89,13 @@ def from_dict(cls: type[C], data: dict, where: str = "") -> C:
         return cls(**kwargs)
     except (TypeError, ValueError) as e:
         raise ConfigError(f"{where or cls.__name__}: {e}") from None
+
+
+def _deep_merge(base: dict, over: dict) -> dict:
+    out = dict(base)
+    for k, v in over.items():
+        out[k] = _deep_merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
 
 
 def to_dict(obj: Any) -> Any:
@@ -115,12 +122,32 @@ def load_config(cls: type[C], path: str | Path | None = None, section: str | Non
     return from_dict(cls, data)
 
 
+def _toml_string(v: str) -> str:
+    out = []
+    for ch in v:
+        if ch == "\\":
+            out.append("\\\\")
+        elif ch == '"':
+            out.append('\\"')
+        elif ch in "\n\r\t\b\f":
+            out.append({"\n": "\\n", "\r": "\\r", "\t": "\\t", "\b": "\\b", "\f": "\\f"}[ch])
+        elif ord(ch) < 0x20 or ord(ch) == 0x7F:
+            out.append(f"\\u{ord(ch):04x}")
+        else:
+            out.append(ch)
+    return '"' + "".join(out) + '"'
+
+
 def _toml_value(v: Any) -> str:
     if isinstance(v, bool):
         return "true" if v else "false"
     if isinstance(v, str):
-        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+        return _toml_string(v)
     if isinstance(v, float):
+        if v != v:
+            return "nan"
+        if v in (float("inf"), float("-inf")):
+            return "inf" if v > 0 else "-inf"
         return repr(v)
     if isinstance(v, list):
         return "[" + ", ".join(_toml_value(x) for x in v) + "]"
@@ -129,32 +156,31 @@ def _toml_value(v: Any) -> str:
     return str(v)
 
 
-def dump_toml(obj: Any, prefix: str = "") -> str:
-    """TOML text of a config dataclass (tables for nested configs, arrays of tables for lists)."""
-    d = to_dict(obj)
-    lines: list[str] = []
-    tables: list[tuple[str, Any]] = []
+def _is_table_list(v: Any) -> bool:
+    return isinstance(v, list) and bool(v) and all(isinstance(x, dict) for x in v)
+
+
+def _dump_table(d: dict, name: str) -> list[str]:
+    """Lines of table ``name`` (plain keys first, then sub-tables and arrays of tables)."""
+    lines = [
+        f"{k} = {_toml_value(v)}" for k, v in d.items() if not (isinstance(v, dict) or _is_table_list(v))
+    ]
     for k, v in d.items():
+        sub = f"{name}.{k}" if name else k
         if isinstance(v, dict):
-            tables.append((k, v))
-        elif isinstance(v, list) and v and isinstance(v[0], dict):
-            tables.append((k, v))
-        else:
-            lines.append(f"{k} = {_toml_value(v)}")
-    out = "\n".join(lines)
-    for k, v in tables:
-        name = f"{prefix}{k}"
-        if isinstance(v, dict):
-            out += f"\n\n[{name}]\n" + _dump_plain(v, name)
-        else:
+            lines += ["", f"[{sub}]", *_dump_table(v, sub)]
+        elif _is_table_list(v):
             for item in v:
-                out += f"\n\n[[{name}]]\n" + _dump_plain(item, name)
-    return out.strip() + "\n"
+                lines += ["", f"[[{sub}]]", *_dump_table(item, sub)]
+    return lines
 
 
-def _dump_plain(d: dict, name: str) -> str:
-    simple = "\n".join(f"{k} = {_toml_value(v)}" for k, v in d.items() if not isinstance(v, (dict,)))
-    nested = "".join(
-        f"\n\n[{name}.{k}]\n" + _dump_plain(v, f"{name}.{k}") for k, v in d.items() if isinstance(v, dict)
-    )
-    return simple + nested
+def dumps_toml(d: dict, name: str = "") -> str:
+    """TOML text of a plain dict (optionally as the table ``name``)."""
+    lines = ([f"[{name}]"] if name else []) + _dump_table(d, name)
+    return "\n".join(lines).strip() + "\n"
+
+
+def dump_toml(obj: Any, prefix: str = "") -> str:
+    """TOML text of a config dataclass; ``prefix`` ("sim.") names the table it lives in."""
+    return dumps_toml(to_dict(obj), prefix.rstrip("."))

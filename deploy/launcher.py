@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from deploy.config import dumps_toml
 from deploy.node import Node, setup_logging
 from deploy.zenoh_io import ZenohSettings
 from messages.objects import load_object_model
@@ -50,69 +51,22 @@ def _die_with_parent() -> None:  # runs in the child before exec
         pass
 
 
-def _toml_scalar(v) -> str:
-    return (
-        json.dumps(v)
-        if isinstance(v, str)
-        else (("true" if v else "false") if isinstance(v, bool) else repr(v))
-    )
-
-
-def _toml_value(v) -> str:
-    if isinstance(v, list):
-        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
-    return _toml_scalar(v)
-
-
 def effective_config(user_path: str | None, seed: int | None, rtf: float | None, out_dir: Path) -> Path:
     """The user's TOML with the launcher's overrides (seed, real-time factor) merged in."""
-    text = Path(user_path).read_text() if user_path else ""
-    data = tomllib.loads(text) if text else {}
+    data = tomllib.loads(Path(user_path).read_text()) if user_path else {}
     sim = dict(data.get("sim", {}))
     if seed is not None:
         sim["seed"] = seed
-        if "objects" not in sim:
+        if "objects" not in sim:  # a seeded run randomises the default object's pose
             sim["objects"] = [{"object_id": "box_a", "randomize_xy_m": 0.06, "randomize_yaw_rad": 0.8}]
     if rtf is not None:
         sim["real_time_factor"] = rtf
-    lines = [text, ""] if "sim" not in data else []
-    if "sim" in data:  # rewrite: drop the user's [sim] table and emit the merged one
-        others = {k: v for k, v in data.items() if k != "sim"}
-        lines += _emit_tables(others)
-    lines += _emit_table("sim", sim)
+    if sim:
+        data["sim"] = sim
     p = out_dir / "posegrasp.toml"
-    p.write_text("\n".join(lines) + "\n")
+    p.write_text(dumps_toml(data))
     tomllib.loads(p.read_text())  # fail here, not in four processes
     return p
-
-
-def _emit_table(name: str, d: dict) -> list[str]:
-    out = [f"[{name}]"]
-    subs = []
-    for k, v in d.items():
-        if isinstance(v, dict):
-            subs.append((k, v))
-        elif isinstance(v, list) and v and isinstance(v[0], dict):
-            subs.append((k, v))
-        elif isinstance(v, list):
-            out.append(f"{k} = {_toml_value(v)}")
-        else:
-            out.append(f"{k} = {_toml_scalar(v)}")
-    for k, v in subs:
-        if isinstance(v, dict):
-            out += _emit_table(f"{name}.{k}", v)
-        else:
-            for item in v:
-                out.append(f"[[{name}.{k}]]")
-                out += [f"{kk} = {_toml_value(vv)}" for kk, vv in item.items()]
-    return out
-
-
-def _emit_tables(d: dict) -> list[str]:
-    out: list[str] = []
-    for k, v in d.items():
-        out += _emit_table(k, v) if isinstance(v, dict) else [f"{k} = {_toml_scalar(v)}"]
-    return out
 
 
 @dataclass

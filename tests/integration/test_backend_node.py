@@ -1,0 +1,249 @@
+"""The back-end node in-process over loopback Zenoh: PoseObservation in, ObjectEstimate out,
+the estimate queryable for late joiners, executor states that stop/restart fusion, clean stop.
+
+``estimator.backend_node.run`` runs in a thread with its own Node (the listener); a second
+Node plays the front end / executor / sim clock. Scene as in tests/unit/test_backend_core.py.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import threading
+from collections.abc import Iterator
+
+import numpy as np
+import pytest
+from scipy.stats import chi2
+from zenoh_helpers import Collector, free_port, open_nodes, publish_until, wait_for
+
+from deploy.node import Node
+from estimator.backend_config import BackendConfig
+from estimator.backend_core import FusionCore, ObservationInput
+from estimator.backend_node import run
+from messages import codec, keys
+from messages.attachment import ATTACHMENT_SIZE, decode_attachment
+from messages.objects import load_object_model
+from messages.se3 import exp_se3, inv, log_se3, make_T, pose_error, rot_z
+from messages.types import Clock, ExecutorStatus, ObjectEstimate, PoseObservation
+
+pytestmark = pytest.mark.integration
+
+OBJ = "box_a"
+PROBE = "probe_obj"  # no model file: fused without symmetry; used to wait for routes
+SIGMA_CO = np.array([0.01, 0.01, 0.01, 0.002, 0.002, 0.002])  # rad x3, m x3
+COV_CO = np.diag(SIGMA_CO**2)
+COV_BC = np.diag(np.full(6, 1e-4**2))
+T_BO = make_T(rot_z(0.3), (0.5, 0.0, 0.055))
+T_BO_MOVED = make_T(rot_z(-0.4), (0.45, 0.12, 0.055))
+
+
+def look_at(eye, target) -> np.ndarray:
+    """T_bc of an optical camera (x right, y down, z forward)."""
+    eye, target = np.asarray(eye, float), np.asarray(target, float)
+    z = (target - eye) / np.linalg.norm(target - eye)
+    x = np.cross(z, [0.0, 0.0, 1.0])
+    x /= np.linalg.norm(x)
+    return make_T(np.column_stack([x, np.cross(z, x), z]), eye)
+
+
+T_BC = look_at((1.05, 0.0, 0.55), (0.5, 0.0, 0.05))
+
+
+def observation(
+    rng: np.random.Generator, stamp_s: float, T_bo: np.ndarray = T_BO, object_id: str = OBJ
+) -> PoseObservation:
+    xi = np.linalg.cholesky(COV_CO) @ rng.standard_normal(6)
+    return PoseObservation(
+        stamp_s=stamp_s,
+        object_id=object_id,
+        camera_id="front",
+        T_co=inv(T_BC) @ T_bo @ exp_se3(xi),
+        cov_co=COV_CO,
+        T_bc=T_BC,
+        cov_bc=COV_BC,
+        fitness=0.9,
+        inlier_rmse_m=0.002,
+        correspondences=900,
+        points_used=1000,
+    )
+
+
+def status(stamp_s: float, state: str, object_id: str = OBJ) -> ExecutorStatus:
+    return ExecutorStatus(stamp_s=stamp_s, state=state, attempt=1, object_id=object_id)
+
+
+@contextlib.contextmanager
+def running_backend(cfg: BackendConfig) -> Iterator[tuple[Node, Node, dict]]:
+    """(backend node, driver node, result) with run(cfg, backend) in a thread; stops and joins."""
+    with open_nodes("backend", "driver", port=free_port()) as (be, drv):
+        result: dict = {}
+
+        def target() -> None:
+            try:
+                result["rc"] = run(cfg, be)
+            except BaseException as e:  # surfaced by the test, not swallowed by the thread
+                result["error"] = e
+
+        t = threading.Thread(target=target, name="backend-run", daemon=True)
+        t.start()
+        try:
+            yield be, drv, result
+        finally:
+            be.stop.set()
+            t.join(timeout=5.0)
+            result["alive_after_stop"] = t.is_alive()
+
+
+class Driver:
+    """Front end + executor + clock stand-in on the second node; collects published estimates."""
+
+    def __init__(self, drv: Node):
+        self.node = drv
+        self.estimates = Collector()
+        drv.subscribe("estimator/estimates", ObjectEstimate, self.estimates)
+        self.clock = drv.publisher("clock", Clock)
+        self.obs = drv.publisher("estimator/observations", PoseObservation)
+        self.status = drv.publisher("executor/status", ExecutorStatus)
+
+    def of(self, object_id: str) -> list[ObjectEstimate]:
+        return [e for e in self.estimates.snapshot() if e.object_id == object_id]
+
+    def wait_routes(self, rng: np.random.Generator) -> None:
+        """Publish probe observations until an estimate of the probe object comes back."""
+        ok = publish_until(
+            lambda: self.obs.put(observation(rng, 0.0, object_id=PROBE)),
+            lambda: len(self.of(PROBE)) > 0,
+            period_s=0.1,
+        )
+        assert ok, "back end did not answer within the propagation timeout"
+
+    def query(self, object_id: str = "*") -> list[ObjectEstimate]:
+        replies = self.node.session.get(keys.estimate_query_key(object_id))
+        out = []
+        for key, payload, att in replies:
+            assert key.startswith(keys.estimate_query_key("*")[:-1])
+            assert att is not None and len(att) == ATTACHMENT_SIZE
+            decode_attachment(att)
+            out.append(codec.decode(ObjectEstimate, payload))
+        return out
+
+
+def nees(e: ObjectEstimate, T_true: np.ndarray) -> float:
+    xi = log_se3(inv(e.T_bo) @ T_true)
+    return float(xi @ np.linalg.solve(e.cov_bo, xi))
+
+
+def test_backend_fuses_observations_publishes_and_answers_queries():
+    rng = np.random.default_rng(5)
+    with running_backend(BackendConfig(republish_period_s=0)) as (be, drv, result):
+        d = Driver(drv)
+        d.wait_routes(rng)
+        assert publish_until(lambda: d.clock.put(Clock(0.0)), lambda: be.clock.now() is not None)
+        n_obs = 30
+        sent = []
+        for k in range(n_obs):
+            t = 0.1 * (k + 1)
+            d.clock.put(Clock(t))
+            o = observation(rng, t)
+            sent.append(o)
+            d.obs.put(o)
+        assert wait_for(lambda: len(d.of(OBJ)) >= n_obs, timeout_s=10.0), len(d.of(OBJ))
+        ests = d.of(OBJ)
+        assert len(ests) == n_obs  # one estimate per observation, accepted or not
+        assert [e.stamp_s for e in ests] == sorted(e.stamp_s for e in ests)
+        last = ests[-1]
+        assert last.observations_fused + last.observations_rejected == n_obs
+        assert last.observations_rejected <= 2 and last.epoch == 0
+        assert last.cov_bo is not None and last.status_reason == ""
+        e_t, e_r = pose_error(last.T_bo, T_BO, list(load_object_model(OBJ).symmetries))
+        assert e_t < 1.5e-3 and e_r < 1e-2
+        assert nees(last, T_BO) < chi2.ppf(0.999, 6)
+        # Converging: the covariance shrinks from the 1st to the last estimate.
+        assert np.trace(ests[0].cov_bo[3:, 3:]) > 5 * np.trace(last.cov_bo[3:, 3:])
+        # The node is thin: the same decoded observations through FusionCore give the same.
+        core = FusionCore(BackendConfig(), {OBJ: load_object_model(OBJ).symmetries})
+        for o in sent:
+            o = codec.decode(PoseObservation, codec.encode(o))
+            r = core.add_observation(
+                ObservationInput(OBJ, o.stamp_s, o.T_bc, o.cov_bc, o.T_co, o.cov_co)
+            )
+        np.testing.assert_allclose(last.T_bo, r.estimate.T_bo, atol=1e-9)
+        np.testing.assert_allclose(last.cov_bo, r.estimate.cov_bo, rtol=1e-6, atol=1e-13)
+        # Late joiner: the queryable answers every object, or one by id.
+        everything = {e.object_id: e for e in d.query("*")}
+        assert set(everything) == {OBJ, PROBE}
+        q = everything[OBJ]
+        np.testing.assert_allclose(q.T_bo, last.T_bo, atol=1e-12)
+        np.testing.assert_allclose(q.cov_bo, last.cov_bo, rtol=1e-9, atol=1e-15)
+        assert q.observations_fused == last.observations_fused and q.stamp_s == last.stamp_s
+        one = d.query(OBJ)
+        assert [e.object_id for e in one] == [OBJ]
+        assert d.query("box_z") == []
+        assert be.counters["observations_fused"] + be.counters["observations_rejected"] >= n_obs
+        assert be.counters["rejected/estimator/observations"] == 0
+        assert be.counters["callback_errors/estimator/observations"] == 0
+        assert "error" not in result
+    assert result.get("rc") == 0 and not result["alive_after_stop"]
+
+
+def test_executor_moving_state_pauses_fusion_and_opens_a_new_epoch():
+    rng = np.random.default_rng(6)
+    cfg = BackendConfig(republish_period_s=0)
+    moving = cfg.moving_states[0]
+    with running_backend(cfg) as (be, drv, result):
+        d = Driver(drv)
+        d.wait_routes(rng)
+        for k in range(10):
+            d.obs.put(observation(rng, 0.1 * (k + 1)))
+        assert wait_for(lambda: len(d.of(OBJ)) >= 10)
+        assert d.of(OBJ)[-1].epoch == 0
+        assert publish_until(
+            lambda: d.status.put(status(1.1, moving)),
+            lambda: be.counters["received/executor/status"] >= 1,
+        )
+        # While the object is carried: observations (of wherever it is) are not fused.
+        n_before = be.counters["observations_rejected"]
+        assert publish_until(
+            lambda: d.obs.put(observation(rng, 1.2, T_BO_MOVED)),
+            lambda: be.counters["observations_rejected"] > n_before,
+        )
+        n_moving = be.counters["observations_rejected"] - n_before
+        assert wait_for(lambda: len(d.of(OBJ)) >= 10 + n_moving)
+        n = len(d.of(OBJ))
+        n_status = be.counters["received/executor/status"]
+        d.status.put(status(2.0, "idle"))
+        assert wait_for(lambda: be.counters["received/executor/status"] > n_status)
+        d.obs.put(observation(rng, 1.9, T_BO_MOVED))  # taken before the object was put down
+        for k in range(12):
+            d.obs.put(observation(rng, 2.0 + 0.1 * k, T_BO_MOVED))
+        assert wait_for(lambda: len(d.of(OBJ)) >= n + 13)
+        after = d.of(OBJ)[n:]
+        assert after[0].epoch == 0  # the stale one was rejected
+        assert all(e.epoch == 1 for e in after[1:])
+        last = after[-1]
+        assert last.observations_fused == 12
+        e_t, e_r = pose_error(last.T_bo, T_BO_MOVED, list(load_object_model(OBJ).symmetries))
+        assert e_t < 2e-3 and e_r < 1e-2
+        assert "error" not in result
+    assert result.get("rc") == 0 and not result["alive_after_stop"]
+
+
+def test_backend_republishes_on_sim_time_and_stops_while_waiting_for_the_clock():
+    rng = np.random.default_rng(7)
+    with running_backend(BackendConfig(republish_period_s=0.5)) as (be, drv, result):
+        d = Driver(drv)
+        d.wait_routes(rng)
+        assert publish_until(lambda: d.clock.put(Clock(0.0)), lambda: be.clock.now() is not None)
+        d.obs.put(observation(rng, 0.1))
+        assert wait_for(lambda: len(d.of(OBJ)) >= 1)
+        n = len(d.of(OBJ))
+        # Sim time advances 2 s: about 4 republications of every object, with no new data.
+        for k in range(1, 41):
+            d.clock.put(Clock(0.05 * k))
+            if k % 10 == 0:
+                t_k = 0.05 * k
+                wait_for(lambda t_k=t_k: be.clock.now() >= t_k - 1e-9, timeout_s=2.0)
+        assert wait_for(lambda: len(d.of(OBJ)) >= n + 3)
+        assert all(e.observations_fused == 1 for e in d.of(OBJ))
+        assert len(d.of(OBJ)) - n <= 5
+    assert result.get("rc") == 0 and not result["alive_after_stop"]
