@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import logging
 import threading
+import time
 
 from deploy.node import Node
 from estimator.backend_config import BackendConfig
@@ -113,8 +114,10 @@ class _Backend:
         out = []
         for e in self.estimates():
             if want in ("*", "**", e.object_id):
-                self._q_seq += 1
-                att = encode_attachment(self._q_seq, 0, self.node.gid)
+                with self.lock:
+                    self._q_seq += 1
+                    seq = self._q_seq
+                att = encode_attachment(seq, time.time_ns(), self.node.gid)
                 out.append(
                     (keys.estimate_query_key(e.object_id, self.node.domain), codec.encode(to_message(e)), att)
                 )

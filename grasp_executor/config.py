@@ -1,0 +1,230 @@
+"""Configuration of the grasp executor (frozen dataclasses; defaults run with no file).
+
+Units are in the field names (m, rad, s, N, Hz). Frames follow DESIGN.md: ``b`` robot base
+(= world, Panda base at the origin), ``o`` object, ``g`` grasp/TCP frame.
+
+TCP definition (measured on pybullet_data's ``franka_panda/panda.urdf``, checked in
+``tests/unit/test_planning_scene.py``): the grasp frame ``g`` is pybullet link 11
+``panda_grasptarget``, fixed 0.105 m along the hand's z from ``panda_hand``. Its z axis points
+from the palm towards the fingertips (the approach direction) and the two fingers slide along
+its +y / -y axis (``panda_finger_joint1`` axis +y, ``joint2`` axis -y), so ``y`` is the closing
+direction and the origin lies midway between the finger pads. Hence ``T_link11_g`` is the
+identity; it is still a config field (``TcpConfig``) so another hand can change it.
+
+Finger geometry (from ``meshes/collision/finger.obj``): each pad's inner face lies on the
+finger-joint plane, so the opening width is the sum of the two finger joint positions
+(0..0.08 m); the pad spans z_g in [-0.013, +0.007] m and x_g in [-0.0087, +0.0087] m; the
+fingertips end 0.0072 m beyond the TCP; the hand's collision body starts 0.039 m behind the
+TCP (along -z_g).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+__all__ = [
+    "CollisionConfig",
+    "ExecutorConfig",
+    "GraspGenConfig",
+    "GripperConfig",
+    "IKConfig",
+    "PANDA_AMAX_RAD_S2",
+    "PANDA_READY_Q_RAD",
+    "PANDA_VMAX_RAD_S",
+    "SceneConfig",
+    "SelectionConfig",
+    "TcpConfig",
+]
+
+PANDA_READY_Q_RAD = (0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785)
+# Franka Emika Panda datasheet joint limits (velocity rad/s, acceleration rad/s^2).
+PANDA_VMAX_RAD_S = (2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61)
+PANDA_AMAX_RAD_S2 = (15.0, 7.5, 10.0, 12.5, 15.0, 20.0, 20.0)
+
+
+def _check(cond: bool, msg: str) -> None:
+    if not cond:
+        raise ValueError(msg)
+
+
+@dataclass(frozen=True)
+class TcpConfig:
+    """Grasp frame g relative to pybullet link ``link_index`` (identity for the Panda)."""
+
+    link_index: int = 11  # panda_grasptarget
+    offset_xyz_m: tuple[float, float, float] = (0.0, 0.0, 0.0)  # T_link11_g translation
+    rotvec_rad: tuple[float, float, float] = (0.0, 0.0, 0.0)  # T_link11_g rotation vector
+
+    def __post_init__(self) -> None:
+        _check(len(self.offset_xyz_m) == 3, "tcp.offset_xyz_m needs 3 values")
+        _check(len(self.rotvec_rad) == 3, "tcp.rotvec_rad needs 3 values")
+
+
+@dataclass(frozen=True)
+class GripperConfig:
+    """Parallel-jaw geometry in the grasp frame g (see module docstring)."""
+
+    max_width_m: float = 0.08
+    pad_length_m: float = 0.020  # along z_g
+    pad_width_m: float = 0.0175  # along x_g
+    pad_center_z_m: float = -0.003  # pad centre on z_g relative to the TCP
+    tcp_to_fingertip_m: float = 0.0072  # fingertips beyond the TCP along +z_g
+    tcp_to_palm_m: float = 0.039  # hand collision body starts this far along -z_g
+
+    def __post_init__(self) -> None:
+        for name in ("max_width_m", "pad_length_m", "pad_width_m", "tcp_to_palm_m"):
+            _check(getattr(self, name) > 0.0, f"gripper.{name} must be > 0")
+
+
+@dataclass(frozen=True)
+class GraspGenConfig:
+    """Antipodal box-grasp generation (see grasps.py for the quality criterion)."""
+
+    width_margin_m: float = 0.005  # object width must be < max_width - margin
+    depths_m: tuple[float, ...] = (0.015, 0.025, 0.034)  # TCP depth below the entry face
+    lateral_offsets_m: tuple[float, ...] = (-0.015, 0.0, 0.015)  # along the face, from centre
+    palm_clearance_m: float = 0.004  # depth <= tcp_to_palm - clearance
+    min_contact_fraction: float = 0.5  # of the pad area that must lie on the face
+    slack_ref_m: float = 0.010  # per-side opening slack that earns the full slack score
+    gravity_m_s2: float = 9.81
+
+    def __post_init__(self) -> None:
+        _check(len(self.depths_m) > 0, "grasp_gen.depths_m must not be empty")
+        _check(min(self.depths_m) > 0.0, "grasp_gen.depths_m must be > 0")
+        _check(len(self.lateral_offsets_m) > 0, "grasp_gen.lateral_offsets_m must not be empty")
+        _check(0.0 < self.min_contact_fraction <= 1.0, "grasp_gen.min_contact_fraction in (0,1]")
+        _check(self.slack_ref_m > 0.0, "grasp_gen.slack_ref_m must be > 0")
+
+
+@dataclass(frozen=True)
+class IKConfig:
+    """PyBullet IK settings; every solution is verified by FK against the tolerances."""
+
+    max_iterations: int = 100
+    residual_threshold: float = 1e-5
+    refine_iterations: int = 30  # damped Gauss-Newton steps after PyBullet's answer
+    refine_damping: float = 1e-3
+    refine_max_step_rad: float = 0.2
+    restarts: int = 3  # extra seeds: seed + uniform perturbation, the last one is home
+    restart_perturbation_rad: float = 0.4
+    random_restarts: int = 6  # then uniform seeds within the joint limits (other IK branches)
+    position_tol_m: float = 1e-4  # 0.1 mm
+    rotation_tol_rad: float = math.radians(0.1)
+    seed: int = 0  # restarts draw from numpy.random.default_rng(seed): deterministic
+
+    def __post_init__(self) -> None:
+        _check(self.max_iterations > 0, "ik.max_iterations must be > 0")
+        _check(self.refine_iterations >= 0, "ik.refine_iterations must be >= 0")
+        _check(self.refine_damping > 0 and self.refine_max_step_rad > 0, "ik refine params > 0")
+        _check(self.restarts >= 0 and self.random_restarts >= 0, "ik restarts must be >= 0")
+        _check(self.position_tol_m > 0 and self.rotation_tol_rad > 0, "ik tolerances must be > 0")
+
+
+@dataclass(frozen=True)
+class CollisionConfig:
+    env_margin_m: float = 0.003  # robot vs table/objects: collision if distance < margin
+    self_margin_m: float = 0.0  # robot vs itself (non-adjacent links)
+    joint_path_resolution_rad: float = 0.02  # max joint step between checked configs
+
+    def __post_init__(self) -> None:
+        _check(self.env_margin_m >= 0 and self.self_margin_m >= 0, "margins must be >= 0")
+        _check(self.joint_path_resolution_rad > 0, "joint_path_resolution_rad must be > 0")
+
+
+@dataclass(frozen=True)
+class SceneConfig:
+    """The executor's own model of the workcell (base frame b)."""
+
+    table_min_xyz_m: tuple[float, float, float] = (-0.4, -0.7, -0.05)
+    table_max_xyz_m: tuple[float, float, float] = (1.0, 0.7, 0.0)  # top at z = 0
+
+    def __post_init__(self) -> None:
+        lo, hi = np.asarray(self.table_min_xyz_m), np.asarray(self.table_max_xyz_m)
+        _check(lo.shape == (3,) and hi.shape == (3,), "table bounds need 3 values")
+        _check(bool(np.all(hi > lo)), "scene.table_max_xyz_m must exceed table_min_xyz_m")
+
+
+@dataclass(frozen=True)
+class SelectionConfig:
+    """Grasp candidate filtering and ranking (selection.py)."""
+
+    max_approach_up_cos: float = 0.1  # reject if z_g . z_b > this (approach from below)
+    min_pregrasp_height_m: float = 0.02  # pre-grasp TCP height above the table top
+    joint_margin_ref: float = 0.15  # normalised joint-limit margin scale of the score
+    travel_ref_rad: float = 6.0  # sum |dq| scale of the travel factor
+    check_lift: bool = True
+    check_paths: bool = True  # approach / lift Cartesian paths and transit joint path
+    cartesian_step_m: float = 0.01
+    max_joint_step_rad: float = 0.2  # per Cartesian step; larger = IK branch flip
+    follow_up_ik_seeds: int = 3  # grasp / lift IK: seeds tried near the previous solution
+
+    def __post_init__(self) -> None:
+        _check(-1.0 <= self.max_approach_up_cos <= 1.0, "max_approach_up_cos in [-1, 1]")
+        _check(self.joint_margin_ref > 0 and self.travel_ref_rad > 0, "score refs must be > 0")
+        _check(self.cartesian_step_m > 0, "cartesian_step_m must be > 0")
+        _check(self.max_joint_step_rad > 0, "max_joint_step_rad must be > 0")
+        _check(self.follow_up_ik_seeds >= 1, "follow_up_ik_seeds must be >= 1")
+
+
+@dataclass(frozen=True)
+class ExecutorConfig:
+    """Everything the grasp executor core needs. Frames/units in the field names."""
+
+    home_q_rad: tuple[float, ...] = PANDA_READY_Q_RAD
+    pregrasp_offset_m: float = 0.10  # back-off along -z_g from the grasp pose
+    lift_height_m: float = 0.15  # along +z_b after closing
+    gripper_open_width_m: float = 0.08
+    grasp_force_n: float = 40.0
+    joint_vmax_rad_s: tuple[float, ...] = PANDA_VMAX_RAD_S
+    joint_amax_rad_s2: tuple[float, ...] = PANDA_AMAX_RAD_S2
+    velocity_fraction: float = 0.5  # of joint_vmax for joint-space moves
+    acceleration_fraction: float = 0.5  # of joint_amax
+    cartesian_velocity_fraction: float = 0.2  # approach / lift moves (slower, near contact)
+    trajectory_rate_hz: float = 100.0  # sampling of time-parameterised trajectories
+    min_estimate_observations: int = 3  # fused observations before planning a grasp
+    success_width_band_m: float = 0.008  # |measured - expected width| tolerated at closure
+    min_rise_fraction: float = 0.5  # object must rise >= this x lift_height
+    max_attempts: int = 3
+    place_xyz_m: tuple[float, float, float] = (0.45, -0.30, 0.055)  # object centre, frame b
+    place_yaw_rad: float = 0.0
+    tcp: TcpConfig = field(default_factory=TcpConfig)
+    gripper: GripperConfig = field(default_factory=GripperConfig)
+    grasp_gen: GraspGenConfig = field(default_factory=GraspGenConfig)
+    ik: IKConfig = field(default_factory=IKConfig)
+    collision: CollisionConfig = field(default_factory=CollisionConfig)
+    scene: SceneConfig = field(default_factory=SceneConfig)
+    selection: SelectionConfig = field(default_factory=SelectionConfig)
+
+    def __post_init__(self) -> None:
+        _check(len(self.home_q_rad) == 7, "home_q_rad needs 7 joint angles")
+        _check(len(self.joint_vmax_rad_s) == 7, "joint_vmax_rad_s needs 7 values")
+        _check(len(self.joint_amax_rad_s2) == 7, "joint_amax_rad_s2 needs 7 values")
+        _check(min(self.joint_vmax_rad_s) > 0, "joint_vmax_rad_s must be > 0")
+        _check(min(self.joint_amax_rad_s2) > 0, "joint_amax_rad_s2 must be > 0")
+        for name in ("velocity_fraction", "acceleration_fraction", "cartesian_velocity_fraction"):
+            _check(0.0 < getattr(self, name) <= 1.0, f"{name} must be in (0, 1]")
+        _check(self.pregrasp_offset_m > 0, "pregrasp_offset_m must be > 0")
+        _check(self.lift_height_m > 0, "lift_height_m must be > 0")
+        _check(
+            0.0 < self.gripper_open_width_m <= self.gripper.max_width_m,
+            "gripper_open_width_m must be in (0, gripper.max_width_m]",
+        )
+        _check(self.grasp_force_n > 0, "grasp_force_n must be > 0")
+        _check(self.trajectory_rate_hz >= 20.0, "trajectory_rate_hz must be >= 20")
+        _check(self.min_estimate_observations >= 1, "min_estimate_observations must be >= 1")
+        _check(self.success_width_band_m > 0, "success_width_band_m must be > 0")
+        _check(0.0 < self.min_rise_fraction <= 1.0, "min_rise_fraction must be in (0, 1]")
+        _check(self.max_attempts >= 1, "max_attempts must be >= 1")
+        _check(len(self.place_xyz_m) == 3, "place_xyz_m needs 3 values")
+
+    def vmax_rad_s(self, fraction: float | None = None) -> np.ndarray:
+        """Joint velocity limits used for planning: ``fraction`` (default velocity_fraction)."""
+        f = self.velocity_fraction if fraction is None else fraction
+        return f * np.asarray(self.joint_vmax_rad_s, dtype=float)
+
+    def amax_rad_s2(self) -> np.ndarray:
+        """Joint acceleration limits used for planning (acceleration_fraction x datasheet)."""
+        return self.acceleration_fraction * np.asarray(self.joint_amax_rad_s2, dtype=float)

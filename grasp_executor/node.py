@@ -1,0 +1,347 @@
+"""Grasp-executor node: estimate in, pick out.
+
+A sequential state machine on the node's main thread: wait for a confident
+estimate -> select a grasp in the executor's own planning scene -> open ->
+move to pre-grasp -> approach -> close -> lift -> check success from the gripper
+width and the object rising in the next estimate -> retry on failure. Every
+state change is published on ``executor/status`` (and re-sent at 2 Hz). Waits are
+on sim time from ``clock``; it never reads ground truth.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import threading
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from deploy.node import Node
+from grasp_executor.config import ExecutorConfig
+from messages.objects import load_object_model
+from messages.types import (
+    CommandStatus,
+    ExecutorStatus,
+    GripperCommand,
+    GripperState,
+    JointState,
+    JointTrajectory,
+    ObjectEstimate,
+    RobotStop,
+)
+
+__all__ = ["run", "ExecutionError"]
+
+log = logging.getLogger(__name__)
+
+ARM = tuple(f"panda_joint{i}" for i in range(1, 8))
+STARTUP_TIMEOUT_WALL_S = 60.0  # for the first clock / joint state
+ESTIMATE_TIMEOUT_S = 30.0  # sim s to wait for a confident estimate
+CHECK_TIMEOUT_S = 4.0  # sim s to wait for a re-perceived estimate after the lift
+COMMAND_SLACK_S = 3.0  # sim s beyond a command's planned duration before it counts as lost
+
+
+class ExecutionError(RuntimeError):
+    """An attempt failed; ``failure_class`` says how (missed, slipped, unreachable, ...)."""
+
+    def __init__(self, failure_class: str, reason: str):
+        super().__init__(f"{failure_class}: {reason}")
+        self.failure_class, self.reason = failure_class, reason
+
+
+@dataclass
+class _Cmd:
+    states: list
+
+
+class _Executor:
+    def __init__(self, cfg: ExecutorConfig, node: Node, object_id: str = "box_a"):
+        from grasp_executor.grasps import box_grasps  # pybullet, late
+        from grasp_executor.planning_scene import PlanningScene
+
+        self.cfg, self.node, self.object_id = cfg, node, object_id
+        self.model = load_object_model(object_id)
+        self.grasps = box_grasps(self.model, cfg)
+        self.scene = PlanningScene(cfg)
+        self.pub_traj = node.publisher("robot/joint_trajectory", JointTrajectory)
+        self.pub_grip = node.publisher("robot/gripper/command", GripperCommand)
+        self.pub_stop = node.publisher("robot/stop", RobotStop)
+        self.pub_status = node.publisher("executor/status", ExecutorStatus)
+        self._cv = threading.Condition()
+        self.estimate: ObjectEstimate | None = None
+        self.n_estimates = 0
+        self.joints: JointState | None = None
+        self.gripper: GripperState | None = None
+        self.cmd: dict[tuple[str, int], list[CommandStatus]] = {}
+        self.status = ExecutorStatus(0.0, "starting")
+        self.stage_s: dict[str, float] = {}
+        self._stage: tuple[str, float, float] | None = None
+
+    # ------------------------------------------------------------ inputs
+    def on_estimate(self, e: ObjectEstimate) -> None:
+        if e.object_id != self.object_id:
+            return
+        with self._cv:
+            self.estimate = e
+            self.n_estimates += 1
+            self._cv.notify_all()
+
+    def on_joints(self, js: JointState) -> None:
+        self.joints = js
+
+    def on_gripper(self, g: GripperState) -> None:
+        self.gripper = g
+
+    def on_command_status(self, s: CommandStatus) -> None:
+        with self._cv:
+            self.cmd.setdefault((s.command, s.command_seq), []).append(s)
+            self._cv.notify_all()
+
+    # ------------------------------------------------------------ helpers
+    def now(self) -> float:
+        return self.node.clock.now() or 0.0
+
+    def q_now(self) -> np.ndarray:
+        js = self.joints
+        if js is None:
+            raise ExecutionError("no_joint_state", "no joint state received")
+        idx = {n: i for i, n in enumerate(js.names)}
+        return np.array([js.position[idx[n]] for n in ARM])
+
+    def _close_stage(self) -> None:
+        if self._stage is not None:
+            name, t0, _ = self._stage
+            self.stage_s[name] = self.stage_s.get(name, 0.0) + (self.now() - t0)
+            self._stage = None
+
+    def set_state(self, state: str, **kw) -> None:
+        t, w = self.now(), time.monotonic()
+        self._close_stage()
+        self._stage = (state, t, w)
+        fields = {
+            k: getattr(self.status, k)
+            for k in ("attempt", "object_id", "grasp_id", "T_bg", "last_error", "detail")
+        }
+        fields.update(kw)
+        self.status = ExecutorStatus(stamp_s=t, state=state, **fields)
+        self.pub_status.put(self.status)
+        log.info(
+            "state %s (attempt %d)%s",
+            state,
+            self.status.attempt,
+            f": {self.status.detail}" if kw.get("detail") else "",
+        )
+
+    def heartbeat(self) -> None:
+        while not self.node.stop.wait(0.5):
+            st = self.status
+            self.pub_status.put(ExecutorStatus(**{**st.__dict__, "stamp_s": self.now()}))
+
+    def _wait(self, pred, timeout_sim_s: float, what: str):
+        """Wait until pred() is truthy (returns it) or timeout in sim time."""
+        t_end = self.now() + timeout_sim_s
+        with self._cv:
+            while not self.node.stop.is_set():
+                r = pred()
+                if r:
+                    return r
+                if self.now() > t_end:
+                    raise ExecutionError("timeout", f"{what}: nothing within {timeout_sim_s:.1f} s")
+                self._cv.wait(0.05)
+        raise ExecutionError("stopped", "node stopping")
+
+    def _command(self, kind: str, seq: int, duration_s: float) -> CommandStatus:
+        key = (kind, seq)
+
+        def done():
+            for s in self.cmd.get(key, []):
+                if s.state in ("rejected", "succeeded", "aborted"):
+                    return s
+            return None
+
+        s = self._wait(done, duration_s + COMMAND_SLACK_S, f"{kind} #{seq}")
+        if s.state != "succeeded":
+            raise ExecutionError(f"{kind}_{s.state}", s.reason)
+        return s
+
+    def move(self, waypoints: np.ndarray, vel_fraction: float) -> None:
+        from grasp_executor.motion import time_parameterize
+
+        q0 = self.q_now()
+        W = np.vstack([q0, np.asarray(waypoints, dtype=float)])
+        P, t = time_parameterize(
+            W, self.cfg.vmax_rad_s(vel_fraction), self.cfg.amax_rad_s2(), rate_hz=self.cfg.trajectory_rate_hz
+        )
+        if len(P) < 2:
+            return
+        seq = self.pub_traj.put(JointTrajectory(self.now(), ARM, P, t))
+        self._command("trajectory", seq, float(t[-1]))
+
+    def grip(self, width_m: float, force_n: float) -> CommandStatus:
+        seq = self.pub_grip.put(GripperCommand(self.now(), width_m, force_n))
+        return self._command("gripper", seq, 3.0)
+
+    def wait_estimate(
+        self,
+        min_fused: int,
+        min_epoch: int = 0,
+        newer_than_s: float = -1.0,
+        timeout_s: float = ESTIMATE_TIMEOUT_S,
+    ) -> ObjectEstimate:
+        def ok():
+            e = self.estimate
+            if (
+                e is not None
+                and e.cov_bo is not None
+                and e.epoch >= min_epoch
+                and e.observations_fused >= min_fused
+                and e.stamp_s > newer_than_s
+            ):
+                return e
+            return None
+
+        return self._wait(ok, timeout_s, f"estimate of {self.object_id} (>= {min_fused} fused)")
+
+    # ------------------------------------------------------------ one attempt
+    def attempt(self, k: int) -> dict:
+        from grasp_executor.selection import rank_grasps, select_grasp
+        from grasp_executor.success import assess_closure, assess_grasp
+
+        cfg = self.cfg
+        self.set_state("waiting_for_estimate", attempt=k, object_id=self.object_id, last_error="", detail="")
+        epoch0 = self.estimate.epoch if self.estimate is not None else 0
+        est = self.wait_estimate(cfg.min_estimate_observations, min_epoch=epoch0)
+        sd_mm = 1e3 * float(np.sqrt(np.trace(est.cov_bo[3:, 3:])))
+        self.set_state(
+            "planning", detail=f"estimate: {est.observations_fused} fused, translation std {sd_mm:.2f} mm"
+        )
+        w0 = time.monotonic()
+        self.scene.set_object(self.object_id, self.model, est.T_bo)
+        q0 = self.q_now()
+        sel = select_grasp(self.grasps, est.T_bo, self.scene, q0, cfg, object_id=self.object_id)
+        plan_wall_s = time.monotonic() - w0
+        if sel is None:
+            _, rej = rank_grasps(self.grasps, est.T_bo, self.scene, q0, cfg, object_id=self.object_id,
+                                 validate_all=True)
+            reasons = sorted({r.reason for r in rej})
+            raise ExecutionError("unreachable", f"no feasible grasp of {len(self.grasps)}: {reasons}")
+        c = sel.chosen
+        log.info(
+            "chose grasp %s (score %.3f, %s) in %.2f s wall; %d alternatives, %d rejected",
+            c.grasp.grasp_id,
+            c.score,
+            dict(c.factors),
+            plan_wall_s,
+            len(sel.alternatives),
+            len(sel.rejections),
+        )
+        self.set_state(
+            "pregrasp",
+            grasp_id=c.grasp.grasp_id,
+            T_bg=c.T_bg,
+            detail=f"grasp {c.grasp.grasp_id}, score {c.score:.3f}",
+        )
+        self.grip(cfg.gripper_open_width_m, cfg.grasp_force_n)
+        self.move(c.q_pregrasp[None, :], cfg.velocity_fraction)
+        self.set_state("approach")
+        approach = c.approach_path_q if c.approach_path_q is not None else c.q_grasp[None, :]
+        self.move(approach, cfg.cartesian_velocity_fraction)
+        self.set_state("closing")
+        self.grip(0.0, cfg.grasp_force_n)
+        g = self.gripper
+        closure = assess_closure(g.width_m, c.grasp.width_m, cfg.success_width_band_m)
+        if not closure.success:
+            raise ExecutionError(closure.failure_class, closure.reason)
+        z_before = float(est.T_bo[2, 3])
+        epoch_before = self.estimate.epoch if self.estimate is not None else est.epoch
+        self.set_state("lifting", detail=f"closed at {1e3 * g.width_m:.1f} mm")
+        lift = c.lift_path_q if c.lift_path_q is not None else c.q_lift[None, :]
+        self.move(lift, cfg.cartesian_velocity_fraction)
+        t_lifted = self.now()
+        self.set_state("checking")
+        try:
+            after = self.wait_estimate(
+                1, min_epoch=epoch_before + 1, newer_than_s=t_lifted, timeout_s=CHECK_TIMEOUT_S
+            )
+            z_after = float(after.T_bo[2, 3])
+        except ExecutionError:
+            after, z_after = None, None
+        g2 = self.gripper
+        out = assess_grasp(
+            g.width_m,
+            c.grasp.width_m,
+            cfg.success_width_band_m,
+            z_before,
+            z_after,
+            cfg.lift_height_m,
+            width_after_lift_m=g2.width_m,
+            min_rise_fraction=cfg.min_rise_fraction,
+        )
+        if not out.success:
+            raise ExecutionError(out.failure_class, out.reason)
+        return {
+            "grasp_id": c.grasp.grasp_id,
+            "score": round(c.score, 4),
+            "width_mm": round(1e3 * g2.width_m, 2),
+            "rise_mm": round(1e3 * (z_after - z_before), 1),
+            "plan_wall_s": round(plan_wall_s, 3),
+            "observations_fused_before_grasp": est.observations_fused,
+            "estimate_std_t_mm": round(sd_mm, 3),
+            "outcome": out.reason,
+        }
+
+    def recover(self) -> None:
+        """After a failed attempt: open, back off upward, return home."""
+        try:
+            self.grip(self.cfg.gripper_open_width_m, self.cfg.grasp_force_n)
+            self.move(np.asarray(self.cfg.home_q_rad)[None, :], self.cfg.velocity_fraction)
+        except ExecutionError as e:
+            log.warning("recovery move failed: %s", e)
+        # the object may have been disturbed: the back end opens a new epoch on "lifting";
+        # here we just let it re-observe before the next attempt.
+
+    def run(self) -> int:
+        hb = threading.Thread(target=self.heartbeat, daemon=True)
+        hb.start()
+        self.set_state("starting", detail="waiting for clock and joint states")
+        t_end = time.monotonic() + STARTUP_TIMEOUT_WALL_S
+        while (self.node.clock.now() is None or self.joints is None) and not self.node.stop.is_set():
+            if time.monotonic() > t_end:
+                self.set_state("failed", last_error="no_robot", detail="no clock/joint states")
+                return 1
+            self.node.stop.wait(0.1)
+        t0 = self.now()
+        last = ("", "")
+        for k in range(1, self.cfg.max_attempts + 1):
+            try:
+                info = self.attempt(k)
+            except ExecutionError as e:
+                if e.failure_class == "stopped":
+                    return 1
+                last = (e.failure_class, e.reason)
+                log.warning("attempt %d failed: %s", k, e)
+                self.set_state("attempt_failed", last_error=e.failure_class, detail=e.reason)
+                self.recover()
+                continue
+            self._close_stage()
+            info["stage_sim_s"] = {s: round(v, 3) for s, v in self.stage_s.items()}
+            info["sim_time_to_success_s"] = round(self.now() - t0, 2)
+            self.set_state("succeeded", last_error="", detail=json.dumps(info))
+            return 0
+        self.set_state("failed", last_error=last[0], detail=f"{self.cfg.max_attempts} attempts: {last[1]}")
+        return 1
+
+
+def run(cfg: ExecutorConfig, node: Node) -> int:
+    log.info("executor config: %s", cfg)
+    ex = _Executor(cfg, node)
+    node.follow_clock()
+    node.subscribe("estimator/estimates", ObjectEstimate, ex.on_estimate)
+    node.subscribe("robot/joint_states", JointState, ex.on_joints)
+    node.subscribe("robot/gripper/state", GripperState, ex.on_gripper)
+    node.subscribe("robot/command_status", CommandStatus, ex.on_command_status)
+    rc = ex.run()
+    node.stop.wait(1.0)  # let the final status reach subscribers
+    return rc

@@ -1,0 +1,176 @@
+"""PlanningScene: FK/IK (verified), TCP convention, collisions, state restoration."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from grasp_executor.config import ExecutorConfig
+from grasp_executor.planning_scene import PlanningScene
+from messages.objects import load_object_model
+from messages.se3 import make_T, rot_x, rot_z
+
+POS_TOL_M = 1e-4
+ROT_TOL_RAD = math.radians(0.1)
+
+
+@pytest.fixture(scope="module")
+def scene():
+    s = PlanningScene(ExecutorConfig())
+    yield s
+    s.close()
+
+
+@pytest.fixture(scope="module")
+def box_model():
+    return load_object_model("box_a")
+
+
+def _pose_close(scene, T, q):
+    e_t, e_r = scene.pose_error(T, q)
+    return e_t <= POS_TOL_M and e_r <= ROT_TOL_RAD
+
+
+def test_fk_home_is_sane(scene):
+    q = np.asarray(scene.cfg.home_q_rad)
+    T = scene.fk(q)
+    assert np.allclose(T[:3, :3] @ T[:3, :3].T, np.eye(3), atol=1e-9)
+    # Ready pose: TCP ~0.31 m in front of the base, ~0.49 m up, pointing straight down.
+    assert T[:3, 3] == pytest.approx([0.307, 0.0, 0.485], abs=2e-3)
+    assert T[2, 2] == pytest.approx(-1.0, abs=1e-4)
+    assert scene.within_limits(q)
+
+
+def test_tcp_frame_convention(scene):
+    """g = link 11: z from palm to fingertips (approach), fingers slide along +-y (closing)."""
+    q = np.asarray(scene.cfg.home_q_rad)
+    for width in (0.02, 0.08):
+        L = scene.link_poses(q, width)
+        T_gb = np.linalg.inv(L["panda_grasptarget"])
+        hand = T_gb @ L["panda_hand"][:, 3]
+        left = T_gb @ L["panda_leftfinger"][:, 3]
+        right = T_gb @ L["panda_rightfinger"][:, 3]
+        assert hand[:3] == pytest.approx([0.0, 0.0, -0.105], abs=1e-6)  # palm behind, -z_g
+        assert left[:3] == pytest.approx([0.0, width / 2, 0.0584 - 0.105], abs=1e-6)
+        assert right[:3] == pytest.approx([0.0, -width / 2, 0.0584 - 0.105], abs=1e-6)
+    assert np.allclose(scene.T_link_g, np.eye(4))
+
+
+def test_ik_verified_on_reachable_poses(scene):
+    rng = np.random.default_rng(11)
+    lo, hi = scene.joint_lower_rad, scene.joint_upper_rad
+    n, ok = 60, 0
+    for _ in range(n):
+        q_true = rng.uniform(lo + 0.1, hi - 0.1)
+        T = scene.fk(q_true)
+        q = scene.ik(T, q_true + rng.uniform(-0.3, 0.3, 7))
+        if q is not None:
+            ok += 1
+            assert _pose_close(scene, T, q)
+            assert scene.within_limits(q)
+    assert ok / n >= 0.95
+
+
+def test_ik_workspace_targets_from_home(scene):
+    """Top-down and side poses over the table, solved from the ready pose."""
+    home = np.asarray(scene.cfg.home_q_rad)
+    targets = []
+    for x in (0.35, 0.5, 0.65):
+        for y in (-0.2, 0.0, 0.2):
+            targets.append(make_T(rot_x(math.pi) @ rot_z(0.3), (x, y, 0.15)))  # from above
+            targets.append(make_T(rot_x(-math.pi / 2) @ rot_z(0.0), (x, y, 0.20)))  # z_g = +y
+    for T in targets:
+        q = scene.ik(T, home)
+        assert q is not None, T
+        assert _pose_close(scene, T, q)
+
+
+def test_ik_none_on_unreachable(scene):
+    home = np.asarray(scene.cfg.home_q_rad)
+    far = make_T(rot_x(math.pi), (1.5, 0.0, 0.3))  # beyond the arm's length
+    high = make_T(rot_x(math.pi), (0.9, 0.0, 0.9))  # inside the reach sphere, wrong way up
+    for T in (far, high):
+        assert scene.ik(T, home) is None
+    assert not scene.reach_ok(far[:3, 3])
+    assert scene.reach_ok(high[:3, 3])
+
+
+def test_ik_accept_predicate_and_max_seeds(scene):
+    home = np.asarray(scene.cfg.home_q_rad)
+    T = make_T(rot_x(math.pi), (0.5, 0.1, 0.2))
+    q1 = scene.ik(T, home)
+    assert q1 is not None
+    calls = []
+
+    def reject_first(q):
+        calls.append(q)
+        return len(calls) > 1
+
+    q2 = scene.ik(T, home, accept=reject_first)
+    assert q2 is not None and len(calls) >= 2 and _pose_close(scene, T, q2)
+    assert scene.ik(T, home, accept=lambda q: False, max_seeds=2) is None
+
+
+def test_queries_restore_joint_state(scene):
+    before = scene._get_joints()
+    q = np.asarray(scene.cfg.home_q_rad) + 0.2
+    scene.fk(q)
+    scene.ik(scene.fk(q), q)
+    scene.in_collision(q, 0.03)
+    scene.link_poses(q, 0.01)
+    assert scene._get_joints() == pytest.approx(before, abs=1e-12)
+
+
+def test_collisions_table_and_self(scene):
+    home = np.asarray(scene.cfg.home_q_rad)
+    assert not scene.in_collision(home, 0.08)
+    down = home.copy()
+    down[1] = 1.6  # shoulder forward: hand driven through the table
+    hits = scene.collisions(down, 0.08)
+    assert any(other == "table" for _, other, _ in hits)
+    folded = home.copy()
+    folded[5] = scene.joint_lower_rad[5]  # wrist bent back: hand/link7 into link5
+    hits = scene.collisions(folded, 0.08)
+    assert hits and all(other != "table" for _, other, _ in hits)
+    assert ("panda_link5", "panda_link7") in {(a, b) for a, b, _ in hits}
+
+
+def test_object_collision_and_ignore_fingers(scene, box_model):
+    home = np.asarray(scene.cfg.home_q_rad)
+    T_bg = scene.fk(home)
+    # box centred between the open fingers, narrow axis (0.05 m) along the closing axis y_g
+    T_bo = T_bg @ make_T(rot_z(math.pi / 2), (0.0, 0.0, 0.0))
+    scene.set_object("box_a", box_model, T_bo)
+    try:
+        hits = scene.collisions(home, 0.04)  # fingers at 40 mm squeeze a 50 mm box
+        assert {link for link, other, _ in hits if other == "box_a"} >= {"panda_leftfinger"}
+        # fingers may touch the target; the hand (box top is 55 mm up, palm 39 mm) may not
+        hand_hits = scene.collisions(home, 0.04, ignore_object="box_a")
+        assert all(link == "panda_hand" for link, _, _ in hand_hits)
+        assert any(link == "panda_hand" for link, _, _ in hand_hits)
+        # moved down by 0.1 m the box clears the hand: only finger contacts remained
+        scene.set_object("box_a", box_model, make_T(t=(0, 0, -0.04)) @ T_bo)
+        assert scene.in_collision(home, 0.04)
+        assert not scene.in_collision(home, 0.04, ignore_object="box_a")
+        assert not scene.in_collision(home, 0.08)  # open fingers clear the 50 mm box
+    finally:
+        scene.remove_object("box_a")
+    assert scene.object_ids == ()
+    assert not scene.in_collision(home, 0.04)
+
+
+def test_validation_errors(scene, box_model):
+    with pytest.raises(ValueError, match="7 finite"):
+        scene.fk(np.zeros(6))
+    with pytest.raises(ValueError, match="4x4"):
+        scene.ik(np.eye(3), np.zeros(7))
+    with pytest.raises(ValueError, match="unknown object"):
+        scene.in_collision(np.asarray(scene.cfg.home_q_rad), 0.08, ignore_object="nope")
+    with pytest.raises(ValueError, match="finger_width_m"):
+        scene.in_collision(np.asarray(scene.cfg.home_q_rad), 0.2)
+    with pytest.raises(ValueError, match="T_bo"):
+        scene.set_object("box_a", box_model, np.full((4, 4), np.nan))
+    with pytest.raises(ValueError, match="unknown object"):
+        scene.remove_object("nope")

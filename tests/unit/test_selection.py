@@ -1,0 +1,156 @@
+"""Grasp selection on the shared scene: box on the table at (0.5, 0, 0.055)."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from grasp_executor.config import ExecutorConfig, SelectionConfig
+from grasp_executor.grasps import box_grasps
+from grasp_executor.motion import joint_path_collision_free
+from grasp_executor.planning_scene import PlanningScene
+from grasp_executor.selection import REJECTION_REASONS, rank_grasps, select_grasp
+from messages.objects import load_object_model
+from messages.se3 import make_T, rot_x, rot_z
+
+CFG = ExecutorConfig()
+POS_TOL_M = CFG.ik.position_tol_m
+ROT_TOL_RAD = CFG.ik.rotation_tol_rad
+
+
+@pytest.fixture(scope="module")
+def model():
+    return load_object_model("box_a")
+
+
+@pytest.fixture(scope="module")
+def grasps(model):
+    return box_grasps(model, CFG)
+
+
+@pytest.fixture(scope="module")
+def scene():
+    s = PlanningScene(CFG)
+    yield s
+    s.close()
+
+
+def _place(scene, model, T_bo):
+    scene.set_object("box_a", model, T_bo)
+    return T_bo
+
+
+def _assert_valid_selection(scene, sel, T_bo):
+    c = sel.chosen
+    q0 = np.asarray(CFG.home_q_rad)
+    assert np.allclose(c.T_bg, T_bo @ c.grasp.T_og)
+    for T, q in ((c.T_bg_pregrasp, c.q_pregrasp), (c.T_bg, c.q_grasp), (c.T_bg_lift, c.q_lift)):
+        e_t, e_r = scene.pose_error(T, q)
+        assert e_t <= POS_TOL_M and e_r <= ROT_TOL_RAD
+        assert scene.within_limits(q)
+    # pre-grasp backed off along -z_g; lift straight up
+    assert np.allclose(c.T_bg_pregrasp[:3, 3], c.T_bg[:3, 3] - CFG.pregrasp_offset_m * c.T_bg[:3, 2])
+    assert np.allclose(c.T_bg_lift[:3, 3], c.T_bg[:3, 3] + [0, 0, CFG.lift_height_m])
+    assert c.T_bg[2, 2] <= CFG.selection.max_approach_up_cos  # never from below
+    assert not scene.in_collision(c.q_pregrasp, CFG.gripper_open_width_m)
+    assert not scene.in_collision(c.q_grasp, CFG.gripper_open_width_m, ignore_object="box_a")
+    assert joint_path_collision_free(scene, q0, c.q_pregrasp, CFG.collision.joint_path_resolution_rad)
+    assert c.approach_path_q is not None and np.array_equal(c.approach_path_q[-1], c.q_grasp)
+    assert np.array_equal(c.approach_path_q[0], c.q_pregrasp)
+    assert c.lift_path_q is not None and np.array_equal(c.lift_path_q[0], c.q_grasp)
+    # score is the product of its factors; best of the candidates that were left
+    assert c.score == pytest.approx(np.prod([f for _, f in c.factors]))
+    assert all(c.score >= a.score for a in sel.alternatives)
+    assert all(r.reason in REJECTION_REASONS for r in sel.rejections)
+    assert c.grasp.grasp_id not in {r.grasp_id for r in sel.rejections}
+
+
+@pytest.mark.parametrize("yaw", [0.0, 0.4, 1.2])
+def test_selects_reachable_collision_free_grasp(scene, model, grasps, yaw):
+    T_bo = _place(scene, model, make_T(rot_z(yaw), (0.5, 0.0, 0.055)))
+    sel = select_grasp(grasps, T_bo, scene, np.asarray(CFG.home_q_rad), CFG, object_id="box_a")
+    assert sel is not None
+    _assert_valid_selection(scene, sel, T_bo)
+    # from above the upright box wins at these poses (side grasps clip the table or reach)
+    assert sel.chosen.T_bg[2, 2] < -0.99
+    reasons = {r.reason for r in sel.rejections}
+    assert "approach_from_below" in reasons
+    n_from_below = sum(1 for g in grasps if (T_bo @ g.T_og)[2, 2] > CFG.selection.max_approach_up_cos)
+    assert sum(r.reason == "approach_from_below" for r in sel.rejections) == n_from_below
+
+
+def test_rejects_object_out_of_reach_with_reason(scene, model, grasps):
+    T_bo = _place(scene, model, make_T(rot_z(0.4), (1.5, 0.0, 0.055)))
+    q0 = np.asarray(CFG.home_q_rad)
+    assert select_grasp(grasps, T_bo, scene, q0, CFG, object_id="box_a") is None
+    cands, rej = rank_grasps(grasps, T_bo, scene, q0, CFG, object_id="box_a")
+    assert cands == [] and len(rej) == len(grasps)
+    assert {r.reason for r in rej} == {"out_of_reach", "approach_from_below"}
+    assert all("from shoulder" in r.detail for r in rej if r.reason == "out_of_reach")
+
+
+def test_rejects_object_at_edge_of_reach_by_ik(scene, model, grasps):
+    # within the reach bound but no verified IK (the arm cannot point down there)
+    T_bo = _place(scene, model, make_T(rot_z(0.0), (0.95, 0.0, 0.055)))
+    q0 = np.asarray(CFG.home_q_rad)
+    cands, rej = rank_grasps(grasps, T_bo, scene, q0, CFG, object_id="box_a")
+    assert cands == []
+    assert "ik_pregrasp_failed" in {r.reason for r in rej}
+
+
+def test_symmetric_flipped_estimate_still_grasped_from_above(scene, model, grasps):
+    # an estimate upside down (a symmetry of the box) is the same box on the table
+    T_bo = _place(scene, model, make_T(rot_z(0.4) @ rot_x(math.pi), (0.5, 0.0, 0.055)))
+    sel = select_grasp(grasps, T_bo, scene, np.asarray(CFG.home_q_rad), CFG, object_id="box_a")
+    assert sel is not None
+    _assert_valid_selection(scene, sel, T_bo)
+    assert sel.chosen.T_bg[2, 2] < -0.99
+
+
+def test_p_success_factor_changes_the_choice(scene, model, grasps):
+    T_bo = _place(scene, model, make_T(rot_z(0.0), (0.5, 0.0, 0.055)))
+    q0 = np.asarray(CFG.home_q_rad)
+    first = select_grasp(grasps, T_bo, scene, q0, CFG, object_id="box_a")
+    assert first is not None
+    banned = first.chosen.grasp.equivalence_class
+
+    def p_success(grasp, T_bg):
+        assert np.allclose(T_bg, T_bo @ grasp.T_og)
+        return 0.05 if grasp.equivalence_class == banned else 0.9
+
+    second = select_grasp(grasps, T_bo, scene, q0, CFG, object_id="box_a", p_success=p_success)
+    assert second is not None
+    assert second.chosen.grasp.equivalence_class != banned
+    assert dict(second.chosen.factors)["p_success"] == pytest.approx(0.9)
+    _assert_valid_selection(scene, second, T_bo)
+
+
+def test_obstacle_above_forces_side_grasp_or_nothing(scene, model, grasps):
+    """A plate 7 cm above the box: no pre-grasp from above, and no straight lift at all."""
+    T_bo = _place(scene, model, make_T(rot_z(0.0), (0.5, 0.0, 0.055)))
+    plate = dataclasses.replace(model, object_id="plate", extent_m=(0.1, 0.1, 0.02))
+    scene.set_object("plate", plate, make_T(t=(0.5, 0.0, 0.15)))
+    q0 = np.asarray(CFG.home_q_rad)
+    try:
+        assert select_grasp(grasps, T_bo, scene, q0, CFG, object_id="box_a") is None
+        cands, rej = rank_grasps(grasps, T_bo, scene, q0, CFG, object_id="box_a", validate_all=True)
+        assert cands == []
+        by_id = {g.grasp_id: g for g in grasps}
+        top = [r for r in rej if (T_bo @ by_id[r.grasp_id].T_og)[2, 2] < -0.99]
+        side = {r.reason for r in rej if abs((T_bo @ by_id[r.grasp_id].T_og)[2, 2]) < 0.1}
+        # from above, the hand would be inside the plate at the grasp pose
+        assert {r.reason for r in top} == {"grasp_in_collision"}
+        assert all("plate" in r.detail for r in top)
+        assert "lift_path_infeasible" in side  # side grasps would lift the box into the plate
+        # without the lift requirement a side grasp is chosen, passing under the plate
+        cfg = dataclasses.replace(CFG, selection=SelectionConfig(check_lift=False))
+        sel = select_grasp(grasps, T_bo, scene, q0, cfg, object_id="box_a")
+        assert sel is not None and abs(sel.chosen.T_bg[2, 2]) < 1e-6
+        assert sel.chosen.lift_path_q is None
+        assert not scene.in_collision(sel.chosen.q_pregrasp, CFG.gripper_open_width_m)
+        assert not scene.in_collision(sel.chosen.q_grasp, CFG.gripper_open_width_m, "box_a")
+    finally:
+        scene.remove_object("plate")
