@@ -1,0 +1,304 @@
+"""Configuration of the ICP front end (frozen dataclasses; the defaults run with no file).
+
+Every section validates itself on construction and raises ``ValueError`` saying what was
+wrong. Frames: ``b`` robot base (= world), ``c`` camera optical frame, ``o`` object.
+Units are in the field names (m, rad, deg, counts).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+__all__ = [
+    "ClusterConfig",
+    "CovarianceConfig",
+    "FrontendConfig",
+    "GateConfig",
+    "IcpConfig",
+    "InitConfig",
+    "PlaneConfig",
+    "SelfFilterConfig",
+    "WorkspaceConfig",
+]
+
+
+def _positive(name: str, value: float) -> None:
+    if not value > 0:
+        raise ValueError(f"{name} must be > 0, got {value!r}")
+
+
+def _non_negative(name: str, value: float) -> None:
+    if not value >= 0:
+        raise ValueError(f"{name} must be >= 0, got {value!r}")
+
+
+def _fraction(name: str, value: float) -> None:
+    if not 0.0 <= value <= 1.0:
+        raise ValueError(f"{name} must be in [0, 1], got {value!r}")
+
+
+@dataclass(frozen=True)
+class WorkspaceConfig:
+    """Axis-aligned crop box in the base frame b (m); points outside are dropped."""
+
+    x_min_m: float = 0.2
+    x_max_m: float = 0.9
+    y_min_m: float = -0.4
+    y_max_m: float = 0.4
+    z_min_m: float = -0.02
+    z_max_m: float = 0.6
+
+    def __post_init__(self) -> None:
+        for axis in "xyz":
+            lo, hi = getattr(self, f"{axis}_min_m"), getattr(self, f"{axis}_max_m")
+            if not lo < hi:
+                raise ValueError(f"workspace {axis}_min_m ({lo}) must be < {axis}_max_m ({hi})")
+
+
+@dataclass(frozen=True)
+class SelfFilterConfig:
+    """Robot self filter: padded boxes around the Panda links, hand and fingers.
+
+    ``pad_m`` inflates every robot box on all sides (conservative: it removes points near
+    the robot); ``finger_inner_pad_m`` is the smaller padding on the finger faces that look
+    into the gap between the fingers, so an object held there survives the filter.
+    ``base_xyz_m`` / ``base_yaw_rad`` place the Panda base (link0) in frame b.
+    """
+
+    enabled: bool = True
+    pad_m: float = 0.015
+    finger_inner_pad_m: float = 0.002
+    base_xyz_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    base_yaw_rad: float = 0.0
+
+    def __post_init__(self) -> None:
+        _non_negative("self_filter.pad_m", self.pad_m)
+        _non_negative("self_filter.finger_inner_pad_m", self.finger_inner_pad_m)
+        if len(self.base_xyz_m) != 3:
+            raise ValueError(f"self_filter.base_xyz_m needs 3 values, got {self.base_xyz_m!r}")
+
+
+@dataclass(frozen=True)
+class PlaneConfig:
+    """Table removal by RANSAC (Open3D ``segment_plane``) with a near-vertical normal.
+
+    RANSAC runs on at most ``max_points`` points (a fixed-stride subset); the plane is
+    refit by least squares on its inliers and applied to all points. Points within
+    ``distance_threshold_m`` of the plane or lower than ``above_margin_m`` above it are
+    dropped. A plane whose normal is more than ``max_normal_angle_deg`` from base +z is
+    rejected and RANSAC retried without its inliers, up to ``max_attempts`` times; so is
+    a plane whose inliers span less than ``min_extent_m`` (second PCA extent): an object's
+    top face is not the table.
+    """
+
+    distance_threshold_m: float = 0.004
+    ransac_n: int = 3
+    num_iterations: int = 100
+    max_points: int = 4000
+    max_normal_angle_deg: float = 10.0
+    max_attempts: int = 3
+    min_inliers: int = 300
+    min_extent_m: float = 0.25
+    above_margin_m: float = 0.006
+    require_plane: bool = True
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        _positive("plane.distance_threshold_m", self.distance_threshold_m)
+        if self.ransac_n < 3:
+            raise ValueError(f"plane.ransac_n must be >= 3, got {self.ransac_n}")
+        for name in ("num_iterations", "max_points", "max_attempts", "min_inliers"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"plane.{name} must be >= 1, got {getattr(self, name)}")
+        if not 0.0 < self.max_normal_angle_deg < 90.0:
+            raise ValueError(
+                f"plane.max_normal_angle_deg must be in (0, 90), got {self.max_normal_angle_deg}"
+            )
+        _non_negative("plane.above_margin_m", self.above_margin_m)
+        _non_negative("plane.min_extent_m", self.min_extent_m)
+
+
+@dataclass(frozen=True)
+class ClusterConfig:
+    """Euclidean clustering (Open3D DBSCAN) and selection of the object's cluster.
+
+    A cluster is accepted if it has at least ``min_cluster_points`` points, its largest
+    PCA extent is at most ``(1 + extent_tolerance)`` times the model's diagonal, its
+    smallest PCA extent at most ``(1 + extent_tolerance)`` times the model's middle
+    extent, and its largest extent at least ``min_extent_fraction`` times the model's
+    middle extent (a partial view is smaller than the model, never much larger). Too few
+    points in the accepted cluster is a separate gate (``GateConfig.min_points``).
+    """
+
+    eps_m: float = 0.01
+    min_core_points: int = 8
+    min_cluster_points: int = 30
+    extent_tolerance: float = 0.25
+    min_extent_fraction: float = 0.5
+
+    def __post_init__(self) -> None:
+        _positive("cluster.eps_m", self.eps_m)
+        if self.min_core_points < 1 or self.min_cluster_points < 1:
+            raise ValueError("cluster.min_core_points and min_cluster_points must be >= 1")
+        _non_negative("cluster.extent_tolerance", self.extent_tolerance)
+        _fraction("cluster.min_extent_fraction", self.min_extent_fraction)
+
+
+@dataclass(frozen=True)
+class InitConfig:
+    """Coarse initial pose from the cluster (PCA axes matched to the model's axes).
+
+    The visible points' centroid lies in front of the object's centre; candidates push it
+    along the viewing ray by each of ``view_push_fractions`` times the model's half-width
+    along the ray. ``spin_angles_deg`` adds candidates rotated about the cluster's first
+    principal axis (a partial view's minor axes are often off). Each distinct candidate
+    (up to the model's symmetries) runs the first ICP stage on at most
+    ``candidate_source_points`` points and is scored by fitness, then RMSE, at the last
+    stage's distance; the ``refine_top_k`` best run the whole schedule on all points.
+    """
+
+    view_push_fractions: tuple[float, ...] = (0.5,)
+    spin_angles_deg: tuple[float, ...] = (0.0, 45.0, -45.0, 90.0)
+    extent_trim_fraction: float = 0.02
+    candidate_source_points: int = 500
+    refine_top_k: int = 2
+
+    def __post_init__(self) -> None:
+        if not self.view_push_fractions:
+            raise ValueError("init.view_push_fractions must not be empty")
+        if not self.spin_angles_deg:
+            raise ValueError("init.spin_angles_deg must not be empty")
+        if not 0.0 <= self.extent_trim_fraction < 0.5:
+            raise ValueError(
+                f"init.extent_trim_fraction must be in [0, 0.5), got {self.extent_trim_fraction}"
+            )
+        if self.candidate_source_points < 10 or self.refine_top_k < 1:
+            raise ValueError("init.candidate_source_points must be >= 10 and refine_top_k >= 1")
+
+
+@dataclass(frozen=True)
+class IcpConfig:
+    """Point-to-plane ICP, scene cluster (camera frame) onto model samples (object frame).
+
+    Stage k uses correspondence distance ``max_corr_dist_m[k]``, at most
+    ``max_iterations[k]`` iterations and robust-kernel scale ``kernel_k_m[k]``
+    (``kernel`` is "tukey", "huber", "cauchy" or "none"). The model target is
+    ``model_samples`` area-uniform surface samples with exact mesh normals.
+    """
+
+    max_corr_dist_m: tuple[float, ...] = (0.03, 0.012, 0.005)
+    max_iterations: tuple[int, ...] = (25, 25, 30)
+    kernel: str = "tukey"
+    kernel_k_m: tuple[float, ...] = (0.03, 0.012, 0.005)
+    relative_fitness: float = 1e-6
+    relative_rmse: float = 1e-6
+    model_samples: int = 2000
+    model_seed: int = 0
+    max_source_points: int = 3000
+
+    def __post_init__(self) -> None:
+        n = len(self.max_corr_dist_m)
+        if n == 0 or len(self.max_iterations) != n or len(self.kernel_k_m) != n:
+            raise ValueError(
+                "icp.max_corr_dist_m, max_iterations and kernel_k_m must be non-empty and of "
+                f"equal length, got {n}, {len(self.max_iterations)}, {len(self.kernel_k_m)}"
+            )
+        for d in self.max_corr_dist_m + self.kernel_k_m:
+            _positive("icp distances", d)
+        if min(self.max_iterations) < 1:
+            raise ValueError(f"icp.max_iterations must be >= 1, got {self.max_iterations}")
+        if self.kernel not in ("tukey", "huber", "cauchy", "none"):
+            raise ValueError(f"icp.kernel must be tukey|huber|cauchy|none, got {self.kernel!r}")
+        if self.model_samples < 100 or self.max_source_points < 10:
+            raise ValueError("icp.model_samples must be >= 100 and max_source_points >= 10")
+
+
+@dataclass(frozen=True)
+class GateConfig:
+    """Acceptance gates for an observation; each failure yields a reason string.
+
+    ``max_rmse_m`` bounds the point-to-plane RMSE (below the depth noise for a good fit;
+    Open3D's point-to-point RMSE also holds the model sample spacing, so it is not gated).
+    Residuals are truncated at the last ICP distance d, so the bound must be below
+    d / sqrt(3) (the RMSE of uniform residuals in +-d) or it could never fire.
+    ``min_info_eig_ratio`` bounds min/max eigenvalue of the point-to-plane information
+    (see ``registration.censi_covariance``) with the rotation columns scaled by the
+    model's half-diagonal (so both blocks are in metres): below it the pose is
+    unconstrained in some direction (degenerate). Measured on box_a: one visible face
+    ~1e-3, two faces (silhouette fixes their common edge) 6e-3..1.5e-2, three 3e-2..0.1.
+    ``min_view_support`` is the least fraction of the model's camera-facing samples whose
+    pixel depth agrees within ``view_support_tol_m``, counting those the camera sees
+    through (free space) against it: it rejects a wrong object or size that ICP fits
+    well because the visible faces happen to be coplanar with the model's. Samples seen
+    at a grazing angle (incidence cosine below ``view_support_min_cos``) are not counted.
+    """
+
+    min_points: int = 200
+    min_correspondences: int = 150
+    min_fitness: float = 0.7
+    max_rmse_m: float = 0.002
+    min_info_eig_ratio: float = 2e-3
+    min_view_support: float = 0.85
+    view_support_tol_m: float = 0.01
+    view_support_min_cos: float = 0.3
+
+    def __post_init__(self) -> None:
+        if self.min_points < 7 or self.min_correspondences < 7:
+            raise ValueError("gate.min_points and min_correspondences must be >= 7")
+        _fraction("gate.min_fitness", self.min_fitness)
+        _positive("gate.max_rmse_m", self.max_rmse_m)
+        _non_negative("gate.min_info_eig_ratio", self.min_info_eig_ratio)
+        _fraction("gate.min_view_support", self.min_view_support)
+        _positive("gate.view_support_tol_m", self.view_support_tol_m)
+        _fraction("gate.view_support_min_cos", self.view_support_min_cos)
+
+
+@dataclass(frozen=True)
+class CovarianceConfig:
+    """Observation covariance: ``inflation * s2 * inv(J^T J) + diag(floor^2)``.
+
+    ``inflation`` (on the covariance, not the sigma) is UNCALIBRATED: it accounts for
+    noise correlated between neighbouring pixels and model error that the closed form
+    ignores. The floor keeps the covariance from collapsing at high point counts.
+    """
+
+    inflation: float = 2.0
+    floor_sigma_rot_rad: float = 0.005
+    floor_sigma_t_m: float = 0.0005
+
+    def __post_init__(self) -> None:
+        _positive("covariance.inflation", self.inflation)
+        _non_negative("covariance.floor_sigma_rot_rad", self.floor_sigma_rot_rad)
+        _non_negative("covariance.floor_sigma_t_m", self.floor_sigma_t_m)
+
+
+@dataclass(frozen=True)
+class FrontendConfig:
+    """Whole front-end config. ``pixel_stride`` subsamples the depth image (1 = all)."""
+
+    pixel_stride: int = 1
+    min_depth_m: float = 0.1
+    max_depth_m: float = 3.0
+    workspace: WorkspaceConfig = field(default_factory=WorkspaceConfig)
+    self_filter: SelfFilterConfig = field(default_factory=SelfFilterConfig)
+    plane: PlaneConfig = field(default_factory=PlaneConfig)
+    cluster: ClusterConfig = field(default_factory=ClusterConfig)
+    init: InitConfig = field(default_factory=InitConfig)
+    icp: IcpConfig = field(default_factory=IcpConfig)
+    gate: GateConfig = field(default_factory=GateConfig)
+    covariance: CovarianceConfig = field(default_factory=CovarianceConfig)
+
+    def __post_init__(self) -> None:
+        d_last = self.icp.max_corr_dist_m[-1]
+        if not self.gate.max_rmse_m < d_last / np.sqrt(3.0):
+            raise ValueError(
+                f"gate.max_rmse_m ({self.gate.max_rmse_m}) must be < icp.max_corr_dist_m[-1] "
+                f"/ sqrt(3) = {d_last / np.sqrt(3.0):.4f} m, else it can never reject"
+            )
+        if self.pixel_stride < 1:
+            raise ValueError(f"pixel_stride must be >= 1, got {self.pixel_stride}")
+        _positive("min_depth_m", self.min_depth_m)
+        if not self.max_depth_m > self.min_depth_m:
+            raise ValueError(f"max_depth_m ({self.max_depth_m}) must be > min_depth_m ({self.min_depth_m})")

@@ -1,0 +1,383 @@
+"""Model registration: coarse init, point-to-plane ICP, gates, covariance, symmetry.
+
+ICP aligns SOURCE = scene cluster points in the camera frame c onto TARGET = model surface
+samples in the object frame o (exact mesh normals), i.e. it estimates ``T_oc``; the
+observation is ``T_co = inv(T_oc)``. Tangent vectors follow GTSAM's Pose3,
+``xi = [omega (rad), v (m)]`` with ``T_co = T_co_hat @ exp_se3(xi)`` (object body frame).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from estimator import o3d_engine
+from estimator.frontend_config import CovarianceConfig, GateConfig, IcpConfig, InitConfig
+from estimator.segmentation import PcaShape, mesh_surface_shape, pca_shape, transform_points
+from messages.objects import ObjectModel, sample_surface
+from messages.se3 import adjoint, exp_so3, inv, make_T, rotation_angle_rad
+
+__all__ = [
+    "REASON_DEGENERATE",
+    "REASON_FEW_CORRESPONDENCES",
+    "REASON_FREE_SPACE",
+    "REASON_HIGH_RMSE",
+    "REASON_LOW_FITNESS",
+    "FitQuality",
+    "ModelTarget",
+    "Registration",
+    "censi_covariance",
+    "gate_registration",
+    "view_support",
+    "initial_candidates",
+    "point_to_plane_jacobian",
+    "point_to_plane_residuals",
+    "prepare_model_target",
+    "refine_icp",
+    "register_candidates",
+    "resolve_symmetry",
+]
+
+REASON_FEW_CORRESPONDENCES = "few_correspondences"
+REASON_LOW_FITNESS = "low_fitness"
+REASON_HIGH_RMSE = "high_rmse"
+REASON_DEGENERATE = "degenerate"
+REASON_FREE_SPACE = "free_space_violation"
+
+# Proper sign flips of the principal axes (det = +1).
+_SIGN_FLIPS = tuple(np.array(s, dtype=float) for s in ((1, 1, 1), (1, -1, -1), (-1, 1, -1), (-1, -1, 1)))
+
+
+@dataclass(frozen=True)
+class ModelTarget:
+    """The ICP target built once per model: object-frame samples with exact normals."""
+
+    points_o: np.ndarray
+    normals_o: np.ndarray
+    vertices_o: np.ndarray
+    shape: PcaShape
+    flips: tuple[np.ndarray, ...]
+    half_diag_m: float
+    symmetries: tuple[np.ndarray, ...]
+    cloud: o3d_engine.ModelCloud
+
+
+def prepare_model_target(model: ObjectModel, cfg: IcpConfig) -> ModelTarget:
+    """Sample ``cfg.model_samples`` surface points (seeded) and their face normals."""
+    V, F = model.mesh()
+    pts, nrm = sample_surface(V, F, cfg.model_samples, np.random.default_rng(cfg.model_seed))
+    shape = mesh_surface_shape(V, F)
+    syms = tuple(np.asarray(S, dtype=float) for S in model.symmetries)
+    return ModelTarget(
+        points_o=pts,
+        normals_o=nrm,
+        vertices_o=V,
+        shape=shape,
+        flips=_distinct_flips(shape, syms),
+        half_diag_m=0.5 * float(np.linalg.norm(np.asarray(model.extent_m, dtype=float))),
+        symmetries=syms,
+        cloud=o3d_engine.ModelCloud(pts, nrm),
+    )
+
+
+def _distinct_flips(shape: PcaShape, syms: tuple[np.ndarray, ...]) -> tuple[np.ndarray, ...]:
+    """Proper sign flips of the model's principal axes that differ up to its symmetries.
+
+    Flip s turns the object by ``D_s = A diag(s) A^T`` about its centroid; flips whose
+    relative turn is a symmetry (that fixes the centroid) give the same physical pose.
+    """
+    A, c = shape.axes, shape.centroid
+    fixes_c = [S for S in syms if np.linalg.norm(S[:3, :3] @ c + S[:3, 3] - c) < 1e-6]
+    group = [np.eye(3)] + [S[:3, :3] for S in fixes_c]
+    kept: list[np.ndarray] = []
+    for s in _SIGN_FLIPS:
+        D = A @ np.diag(s) @ A.T
+        dup = any(rotation_angle_rad((A @ np.diag(k) @ A.T).T @ D @ G.T) < 1e-6 for k in kept for G in group)
+        if not dup:
+            kept.append(s)
+    return tuple(kept)
+
+
+def initial_candidates(points_c: np.ndarray, target: ModelTarget, cfg: InitConfig) -> list[np.ndarray]:
+    """Coarse ``T_co`` guesses (4x4) from the cluster's PCA; never uses ground truth.
+
+    Principal axes are matched to the model's by extent order, for every proper sign flip
+    and spin about the first axis; the centroid is pushed away from the camera along the
+    viewing ray, because visible points lie on the near side of the object. Guesses equal
+    up to the model's symmetries are kept once (``ModelTarget.flips``).
+    """
+    scene = pca_shape(points_c, cfg.extent_trim_fraction)
+    ray = scene.centroid / max(float(np.linalg.norm(scene.centroid)), 1e-9)
+    A_m = target.shape.axes
+    c_m = target.shape.centroid
+    out: list[np.ndarray] = []
+    for spin in cfg.spin_angles_deg:
+        R_spin = exp_so3(np.deg2rad(spin) * scene.axes[:, 0])
+        for signs in target.flips:
+            R_co = R_spin @ (scene.axes * signs) @ A_m.T
+            proj = target.vertices_o @ (R_co.T @ ray)
+            half_width = 0.5 * float(proj.max() - proj.min())
+            for frac in cfg.view_push_fractions:
+                centre_c = scene.centroid + frac * half_width * ray
+                out.append(make_T(R_co, centre_c - R_co @ c_m))
+    return out
+
+
+@dataclass(frozen=True)
+class Registration:
+    """ICP result: ``T_co`` and Open3D's figures at the last stage's distance.
+
+    ``correspondences`` is Mx2 (row of ``source_points_c``, row of the model samples).
+    """
+
+    T_co: np.ndarray
+    fitness: float
+    inlier_rmse_m: float
+    correspondences: np.ndarray
+    source_points_c: np.ndarray
+
+    @property
+    def n_correspondences(self) -> int:
+        return len(self.correspondences)
+
+
+def _subsample(points: np.ndarray, max_points: int) -> np.ndarray:
+    if len(points) <= max_points:
+        return points
+    return points[:: int(np.ceil(len(points) / max_points))]
+
+
+def refine_icp(
+    points_c: np.ndarray,
+    target: ModelTarget,
+    T_co_init: np.ndarray,
+    cfg: IcpConfig,
+    stages: range | None = None,
+) -> Registration:
+    """Run the coarse-to-fine point-to-plane ICP schedule (or the given stage indices)."""
+    src = _subsample(points_c, cfg.max_source_points)
+    T_oc = inv(T_co_init)
+    out = None
+    for k in stages if stages is not None else range(len(cfg.max_corr_dist_m)):
+        out = o3d_engine.icp_point_to_plane(
+            src,
+            target.cloud,
+            T_oc,
+            cfg.max_corr_dist_m[k],
+            cfg.max_iterations[k],
+            cfg.kernel,
+            cfg.kernel_k_m[k],
+            cfg.relative_fitness,
+            cfg.relative_rmse,
+        )
+        T_oc = out.T_ts
+    if out is None:
+        raise ValueError("refine_icp needs at least one stage")
+    return Registration(inv(T_oc), out.fitness, out.inlier_rmse_m, out.correspondences, src)
+
+
+def register_candidates(
+    points_c: np.ndarray,
+    target: ModelTarget,
+    candidates: list[np.ndarray],
+    init_cfg: InitConfig,
+    icp_cfg: IcpConfig,
+) -> Registration:
+    """Run the first ICP stage from every candidate ``T_co`` on a subset of the points,
+    score each by (fitness, -RMSE) at the last stage's distance, and run the whole
+    schedule from the ``init_cfg.refine_top_k`` best; the best final result is returned.
+    """
+    if not candidates:
+        raise ValueError("register_candidates needs at least one initial T_co")
+    few = _subsample(points_c, init_cfg.candidate_source_points)
+    fine = icp_cfg.max_corr_dist_m[-1]
+    scored = []
+    for T_co0 in candidates:
+        coarse = refine_icp(few, target, T_co0, icp_cfg, stages=range(1))
+        fit, rmse = o3d_engine.evaluate_alignment(few, target.cloud, inv(coarse.T_co), fine)
+        scored.append((-fit, rmse, len(scored), coarse.T_co))
+    scored.sort(key=lambda s: s[:3])
+    best: Registration | None = None
+    for _, _, _, T_co in scored[: init_cfg.refine_top_k]:
+        reg = refine_icp(points_c, target, T_co, icp_cfg)
+        if best is None or (reg.fitness, -reg.inlier_rmse_m) > (best.fitness, -best.inlier_rmse_m):
+            best = reg
+    assert best is not None
+    return best
+
+
+def point_to_plane_residuals(
+    T_co: np.ndarray, points_c: np.ndarray, q_o: np.ndarray, n_o: np.ndarray
+) -> np.ndarray:
+    """Residuals ``n_i . (T_oc p_i - q_i)`` (m) of matched pairs (rows aligned)."""
+    x_o = transform_points(inv(T_co), points_c)
+    return np.einsum("ij,ij->i", n_o, x_o - q_o)
+
+
+def point_to_plane_jacobian(x_o: np.ndarray, n_o: np.ndarray) -> np.ndarray:
+    """Mx6 Jacobian of the residuals w.r.t. ``xi`` in ``T_co = T_co_hat @ exp_se3(xi)``.
+
+    With ``x_i = T_oc_hat p_i`` (scene point in the object frame): ``T_oc`` becomes
+    ``exp(-xi) T_oc_hat`` so ``x_i -> x_i - omega x x_i - v`` and
+    ``J_i = [(n_i x x_i)^T, -n_i^T]`` ([rotation, translation], GTSAM order).
+    """
+    return np.hstack([np.cross(n_o, x_o), -n_o])
+
+
+@dataclass(frozen=True)
+class FitQuality:
+    """Covariance and fit figures at the ICP solution (see :func:`censi_covariance`).
+
+    ``cov`` 6x6 over ``xi = [omega, v]`` (rad, m; NaN if degenerate), ``info_eig_ratio``
+    unit-free (0 = unconstrained direction), ``plane_rmse_m`` the point-to-plane RMSE.
+    """
+
+    cov: np.ndarray
+    info_eig_ratio: float
+    plane_rmse_m: float
+
+
+def censi_covariance(reg: Registration, target: ModelTarget, cfg: CovarianceConfig) -> FitQuality:
+    """Closed-form point-to-plane covariance (Censi) of ``T_co`` at the ICP solution.
+
+    The final correspondences fall in two noise classes. SURFACE pairs, whose model
+    normal faces the camera, have residuals set by the depth noise. EDGE pairs (a scene
+    point near the silhouette matched to a sample on a face the camera cannot see) carry
+    the contour's information along directions the visible faces leave free, with
+    residuals set by sample spacing and pixel size. Each class k gets its own
+    ``s2_k = sum r^2 / dof`` and the information is ``H = sum_k J_k^T J_k / s2_k``
+    (``s2_edge >= s2_surface``); the covariance is ``inflation * inv(H)`` (inflation:
+    an uncalibrated allowance for correlated noise) plus the floor
+    ``diag(floor_sigma_rot^2 x3, floor_sigma_t^2 x3)``. The eigenvalue ratio is min/max
+    of ``s2_surface * H`` with rotation columns divided by the model's half-diagonal
+    (both blocks in metres); ``plane_rmse_m`` is over the surface pairs.
+    """
+    src_idx, tgt_idx = reg.correspondences[:, 0], reg.correspondences[:, 1]
+    q, n = target.points_o[tgt_idx], target.normals_o[tgt_idx]
+    p_c = reg.source_points_c[src_idx]
+    facing = np.einsum("ij,ij->i", n @ reg.T_co[:3, :3].T, p_c) < 0
+    x = transform_points(inv(reg.T_co), p_c)
+    r = np.einsum("ij,ij->i", n, x - q)
+    J = point_to_plane_jacobian(x, n)
+    M = int(facing.sum())
+    if M <= 6:
+        return FitQuality(np.full((6, 6), np.nan), 0.0, float("nan"))
+    r_s, J_s = r[facing], J[facing]
+    s2 = max(float(r_s @ r_s) / (M - 6), 1e-12)
+    H = J_s.T @ J_s / s2
+    r_e, J_e = r[~facing], J[~facing]
+    if len(r_e) > 0:
+        s2_e = max(float(r_e @ r_e) / len(r_e), s2)
+        H = H + J_e.T @ J_e / s2_e
+    scale = np.r_[np.full(3, 1.0 / target.half_diag_m), np.ones(3)]
+    eig = np.linalg.eigvalsh(s2 * H * np.outer(scale, scale))
+    ratio = float(max(eig[0], 0.0) / eig[-1]) if eig[-1] > 0 else 0.0
+    rmse = float(np.sqrt(np.mean(r_s**2)))
+    if ratio < 1e-12:
+        return FitQuality(np.full((6, 6), np.nan), ratio, rmse)
+    cov = cfg.inflation * np.linalg.inv(H)
+    floor = np.r_[np.full(3, cfg.floor_sigma_rot_rad**2), np.full(3, cfg.floor_sigma_t_m**2)]
+    return FitQuality(0.5 * (cov + cov.T) + np.diag(floor), ratio, rmse)
+
+
+def view_support(
+    T_co: np.ndarray,
+    target: ModelTarget,
+    depth_m: np.ndarray,
+    K: np.ndarray,
+    tol_m: float,
+    min_cos_incidence: float = 0.3,
+) -> tuple[int, int]:
+    """(supported, violated) counts of model samples the camera should see at ``T_co``.
+
+    Each model sample facing the camera at an incidence with cosine above
+    ``min_cos_incidence`` (grazing faces project onto slivers where pixel rounding lands
+    on the background) is projected into the depth image: a measured depth within
+    ``tol_m`` of the predicted one supports the pose; a measurement more than ``tol_m``
+    BEHIND it means the camera sees through where the model claims a surface (a
+    free-space violation: wrong object, wrong size, or a wrong local minimum). Nearer
+    measurements (occluders, e.g. fingers) and pixels without a return are not counted.
+    """
+    p_c = transform_points(T_co, target.points_o)
+    n_c = target.normals_o @ T_co[:3, :3].T
+    dist = np.linalg.norm(p_c, axis=1)
+    cos_inc = -np.einsum("ij,ij->i", n_c, p_c) / np.maximum(dist, 1e-9)
+    p_c = p_c[(cos_inc > min_cos_incidence) & (p_c[:, 2] > 1e-6)]
+    u = np.rint(K[0, 0] * p_c[:, 0] / p_c[:, 2] + K[0, 1] * p_c[:, 1] / p_c[:, 2] + K[0, 2])
+    v = np.rint(K[1, 1] * p_c[:, 1] / p_c[:, 2] + K[1, 2])
+    h, w = depth_m.shape
+    inside = (u >= 0) & (u < w) & (v >= 0) & (v < h)
+    z = p_c[inside, 2]
+    d = depth_m[v[inside].astype(np.int64), u[inside].astype(np.int64)].astype(np.float64)
+    with np.errstate(invalid="ignore"):
+        supported = int(np.sum(np.abs(d - z) <= tol_m))
+        violated = int(np.sum(d > z + tol_m))
+    return supported, violated
+
+
+def gate_registration(
+    reg: Registration,
+    fit: FitQuality,
+    cfg: GateConfig,
+    support: tuple[int, int] | None = None,
+) -> str:
+    """Reason string (``"<code>: <detail>"``) if the registration fails a gate, else "".
+
+    Checked in order: correspondences (with none, Open3D reports fitness 0 AND RMSE 0),
+    fitness, point-to-plane RMSE, degeneracy, and, if ``support`` (from
+    :func:`view_support`) is given, free-space consistency.
+    """
+    if reg.n_correspondences < cfg.min_correspondences:
+        return (
+            f"{REASON_FEW_CORRESPONDENCES}: {reg.n_correspondences} ICP correspondences "
+            f"< {cfg.min_correspondences}"
+        )
+    if reg.fitness < cfg.min_fitness:
+        return f"{REASON_LOW_FITNESS}: ICP fitness {reg.fitness:.3f} < {cfg.min_fitness}"
+    if not fit.plane_rmse_m <= cfg.max_rmse_m:
+        return f"{REASON_HIGH_RMSE}: point-to-plane RMSE {fit.plane_rmse_m:.4f} m > {cfg.max_rmse_m}"
+    if not fit.info_eig_ratio >= cfg.min_info_eig_ratio or not np.all(np.isfinite(fit.cov)):
+        return (
+            f"{REASON_DEGENERATE}: information eigenvalue ratio {fit.info_eig_ratio:.2e} "
+            f"< {cfg.min_info_eig_ratio:.2e}"
+        )
+    if support is not None:
+        good, bad = support
+        frac = good / (good + bad) if good + bad > 0 else 0.0
+        if frac < cfg.min_view_support:
+            return (
+                f"{REASON_FREE_SPACE}: only {frac:.2f} of the model's visible surface is "
+                f"seen ({bad} samples see through it) < {cfg.min_view_support}"
+            )
+    return ""
+
+
+def resolve_symmetry(
+    T_co: np.ndarray,
+    cov_co: np.ndarray,
+    T_bc: np.ndarray,
+    symmetries: tuple[np.ndarray, ...],
+    T_bo_ref: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(T_co @ S, Ad(S^-1) cov Ad(S^-1)^T, S) for the chosen representative S.
+
+    With a reference the S in {I} + symmetries whose ``T_bc @ T_co @ S`` is nearest in
+    rotation to ``T_bo_ref`` wins; without one the representative whose object z axis
+    points most along base +z, then whose x axis points most along base +x (ties within
+    1e-6 go to the earlier S, identity first).
+    """
+    cands = (np.eye(4), *symmetries)
+    R_bo = (T_bc @ T_co)[:3, :3]
+    if T_bo_ref is not None:
+        R_ref = np.asarray(T_bo_ref, dtype=float)[:3, :3]
+        errs = [rotation_angle_rad(R_ref.T @ R_bo @ S[:3, :3]) for S in cands]
+        best = int(np.argmin(errs))
+    else:
+        z_up = np.array([(R_bo @ S[:3, :3])[2, 2] for S in cands])
+        x_fwd = np.array([(R_bo @ S[:3, :3])[0, 0] for S in cands])
+        top = np.flatnonzero(z_up >= z_up.max() - 1e-6)
+        best = int(top[np.argmax(x_fwd[top])])
+    S = cands[best]
+    A = adjoint(inv(S))
+    return T_co @ S, A @ cov_co @ A.T, S

@@ -1,0 +1,314 @@
+"""FrontEnd.process on ray-cast synthetic depth frames (Open3D RaycastingScene, test only).
+
+Scene: table top z = 0 in the base frame, box_a standing on it, the shared default camera
+(eye (1.05, 0, 0.55) looking at (0.5, 0, 0.05), 320x240, 45 deg vertical FOV), seeded
+Gaussian depth noise of 1 mm.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import open3d as o3d
+import pybullet as pb
+import pybullet_data
+import pytest
+
+from estimator.frontend_config import (
+    ClusterConfig,
+    CovarianceConfig,
+    FrontendConfig,
+    GateConfig,
+    PlaneConfig,
+    WorkspaceConfig,
+)
+from estimator.frontend_core import (
+    REASON_EMPTY_WORKSPACE,
+    REASON_NO_CLUSTER,
+    REASON_NO_POINTS,
+    REASON_NO_TABLE,
+    REASON_TOO_FEW_POINTS,
+    FrameResult,
+    FrontEnd,
+)
+from estimator.registration import REASON_FREE_SPACE, REASON_LOW_FITNESS
+from estimator.self_filter import PANDA_READY_Q
+from messages.objects import load_obj_mesh, load_object_model
+from messages.se3 import inv, log_se3, make_T, pose_error, quat_to_R, rot_x, rot_z
+
+W_PX, H_PX, FOV_Y_DEG = 320, 240, 45.0
+NOISE_M = 0.001
+POS_TOL_M, ROT_TOL_RAD = 0.003, np.deg2rad(1.5)
+PANDA_URDF = Path(pybullet_data.getDataPath()) / "franka_panda" / "panda.urdf"
+MESH_DIR = PANDA_URDF.parent / "meshes" / "collision"
+
+
+def camera(eye=(1.05, 0.0, 0.55), target=(0.5, 0.0, 0.05)) -> tuple[np.ndarray, np.ndarray]:
+    """(T_bc optical frame, K) of a pinhole camera looking at ``target`` with base +z up."""
+    eye = np.asarray(eye, float)
+    f = np.asarray(target, float) - eye
+    f /= np.linalg.norm(f)
+    r = np.cross(f, [0.0, 0.0, 1.0])
+    r /= np.linalg.norm(r)
+    T = np.eye(4)
+    T[:3, 0], T[:3, 1], T[:3, 2], T[:3, 3] = r, np.cross(f, r), f, eye
+    fy = 0.5 * H_PX / np.tan(0.5 * np.deg2rad(FOV_Y_DEG))
+    K = np.array([[fy, 0.0, 0.5 * W_PX - 0.5], [0.0, fy, 0.5 * H_PX - 0.5], [0.0, 0.0, 1.0]])
+    return T, K
+
+
+def box_mesh(extent_m, T_b) -> tuple[np.ndarray, np.ndarray]:
+    h = 0.5 * np.asarray(extent_m, float)
+    V = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)]) * h
+    F = np.array(
+        [[4, 6, 7], [4, 7, 5], [0, 1, 3], [0, 3, 2], [2, 3, 7], [2, 7, 6]]
+        + [[0, 4, 5], [0, 5, 1], [1, 5, 7], [1, 7, 3], [0, 2, 6], [0, 6, 4]]
+    )
+    return V @ T_b[:3, :3].T + T_b[:3, 3], F
+
+
+TABLE = box_mesh((1.4, 1.4, 0.05), make_T(t=(0.3, 0.0, -0.025)))
+
+
+def render(meshes, T_bc, K, noise_m=NOISE_M, seed=0) -> np.ndarray:
+    """float32 z-depth image (NaN = no hit) of triangle meshes given in frame b."""
+    scene = o3d.t.geometry.RaycastingScene()
+    for V, F in meshes:
+        scene.add_triangles(o3d.core.Tensor(V.astype(np.float32)), o3d.core.Tensor(F.astype(np.uint32)))
+    v, u = np.mgrid[0:H_PX, 0:W_PX]
+    d_c = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones(u.shape)], -1)
+    d_b = d_c.reshape(-1, 3) @ T_bc[:3, :3].T  # z_c = 1, so t_hit is the z-depth
+    rays = np.hstack([np.broadcast_to(T_bc[:3, 3], d_b.shape), d_b]).astype(np.float32)
+    t = scene.cast_rays(o3d.core.Tensor(rays))["t_hit"].numpy().reshape(H_PX, W_PX)
+    depth = np.where(np.isfinite(t), t, np.nan).astype(np.float64)
+    depth += np.random.default_rng(seed).normal(0.0, noise_m, depth.shape)
+    return depth.astype(np.float32)
+
+
+def box_pose(yaw_deg: float, x: float = 0.5, y: float = 0.0, z: float = 0.055) -> np.ndarray:
+    return make_T(rot_z(np.deg2rad(yaw_deg)), (x, y, z))
+
+
+@pytest.fixture(scope="module")
+def model():
+    return load_object_model("box_a")
+
+
+@pytest.fixture(scope="module")
+def frontend(model):
+    return FrontEnd(FrontendConfig(), model)
+
+
+def frame(model, T_bo, seed=0, table=True, extent=None):
+    T_bc, K = camera()
+    meshes = ([TABLE] if table else []) + [box_mesh(extent or model.extent_m, T_bo)]
+    return render(meshes, T_bc, K, seed=seed), K, T_bc
+
+
+def assert_pose_close(T_est, T_true, symmetries, pos_tol_m=POS_TOL_M, rot_tol_rad=ROT_TOL_RAD):
+    e_t, e_r = pose_error(T_est, T_true, list(symmetries))
+    assert e_t < pos_tol_m and e_r < rot_tol_rad, f"error {e_t * 1e3:.2f} mm {np.rad2deg(e_r):.2f}"
+
+
+@pytest.mark.parametrize(
+    "yaw_deg,x,y",
+    [(20, 0.5, 0.0), (35, 0.6, 0.15), (60, 0.4, -0.2), (-25, 0.55, 0.1), (120, 0.45, -0.05)]
+    + [(80, 0.65, -0.15), (10, 0.5, 0.25), (0, 0.5, 0.0)],  # yaw 0: two faces edge-on
+)
+def test_recovers_known_poses(frontend, model, yaw_deg, x, y):
+    T_bo = box_pose(yaw_deg, x, y)
+    depth, K, T_bc = frame(model, T_bo, seed=int(abs(yaw_deg)))
+    res = frontend.process(depth, K, T_bc)
+    assert res.ok, res.reason
+    obs = res.observation
+    assert_pose_close(obs.T_bo, T_bo, model.symmetries)
+    np.testing.assert_allclose(obs.T_bo, T_bc @ obs.T_co, atol=1e-12)
+    assert obs.fitness > 0.9 and obs.correspondences > 500 and obs.view_support > 0.95
+    assert obs.points_used == res.n_points["cluster"]
+    np.testing.assert_allclose(obs.cov_co, obs.cov_co.T, atol=1e-15)
+    assert np.linalg.eigvalsh(obs.cov_co).min() > 0
+    stages = ["back_projection", "crop", "self_filter", "plane", "cluster", "init", "icp"]
+    assert set(stages + ["covariance"]) <= set(res.timings_s)
+    assert all(v >= 0 for v in res.timings_s.values())
+    counts = [res.n_points[s] for s in stages[:5]]
+    assert counts == sorted(counts, reverse=True)
+    a, b, c, d = res.table_plane
+    assert c > np.cos(np.deg2rad(1.0)) and abs(d) < 0.002  # the table z = 0
+
+
+def test_empty_image_is_rejected(frontend, model):
+    T_bc, K = camera()
+    res = frontend.process(np.full((H_PX, W_PX), np.nan, np.float32), K, T_bc)
+    assert res.observation is None and res.reason_code == REASON_NO_POINTS, res.reason
+    # A camera looking away from the workspace: nothing survives the crop.
+    cfg = FrontendConfig(workspace=WorkspaceConfig(x_min_m=2.0, x_max_m=3.0))
+    depth, K, T_bc = frame(model, box_pose(30))
+    res = FrontEnd(cfg, model).process(depth, K, T_bc)
+    assert res.reason_code == REASON_EMPTY_WORKSPACE and res.n_points["crop"] == 0, res.reason
+
+
+def test_table_without_object_has_no_cluster(frontend):
+    T_bc, K = camera()
+    res = frontend.process(render([TABLE], T_bc, K), K, T_bc)
+    assert res.reason_code == REASON_NO_CLUSTER, res.reason
+    assert res.table_plane is not None
+
+
+def test_no_table_is_reported_not_guessed(model):
+    depth, K, T_bc = frame(model, box_pose(30, z=0.2), table=False)
+    res = FrontEnd(FrontendConfig(), model).process(depth, K, T_bc)
+    assert res.reason_code == REASON_NO_TABLE and res.table_plane is None, res.reason
+    # Opting out of the requirement still registers the floating box.
+    cfg = FrontendConfig(plane=PlaneConfig(require_plane=False))
+    res = FrontEnd(cfg, model).process(depth, K, T_bc)
+    assert res.ok and res.table_plane is None, res.reason
+    assert_pose_close(res.observation.T_bo, box_pose(30, z=0.2), model.symmetries)
+
+
+def test_too_few_points_is_rejected(model):
+    depth, K, T_bc = frame(model, box_pose(30))
+    cfg = FrontendConfig(pixel_stride=3, cluster=ClusterConfig(eps_m=0.025))  # ~8 mm spacing
+    res = FrontEnd(cfg, model).process(depth, K, T_bc)
+    assert res.reason_code == REASON_TOO_FEW_POINTS, res.reason
+    assert 30 <= res.n_points["cluster"] < cfg.gate.min_points
+
+
+def test_wrong_object_fails_the_icp_gates(frontend, model):
+    """A 60 mm cube passes the size check but cannot be fitted by the 50x70x110 box."""
+    depth, K, T_bc = frame(model, make_T(rot_z(0.5), (0.5, 0.0, 0.03)), extent=(0.06,) * 3)
+    res = frontend.process(depth, K, T_bc)
+    assert res.observation is None
+    # Its visible faces lie on the fitted box's faces (fitness ~1); the box's extra
+    # volume is where the camera sees the table behind: a free-space violation.
+    assert res.reason_code == REASON_FREE_SPACE, res.reason
+
+
+def test_symmetry_follows_the_reference(frontend, model):
+    T_bo = box_pose(40)
+    depth, K, T_bc = frame(model, T_bo, seed=3)
+    for S in (np.eye(4), *model.symmetries):
+        ref = T_bo @ S @ make_T(rot_x(0.05))  # near one representative
+        obs = frontend.process(depth, K, T_bc, T_bo_ref=ref).observation
+        err = np.arccos(np.clip((np.trace(obs.T_bo[:3, :3].T @ (T_bo @ S)[:3, :3]) - 1) / 2, -1, 1))
+        assert err < ROT_TOL_RAD
+    # Without a reference: object z along base +z, then x along base +x.
+    for seed in (4, 5):
+        depth, K, T_bc = frame(model, box_pose(-140), seed=seed)
+        R = frontend.process(depth, K, T_bc).observation.T_bo[:3, :3]
+        assert R[2, 2] > 0.99 and R[0, 0] > 0
+
+
+def test_covariance_matches_empirical_spread(model):
+    """Censi covariance (no floor) vs the spread of 30 noise draws at generic views."""
+    ratios = []
+    for yaw_deg in (30.0, -50.0):
+        cfg = FrontendConfig(covariance=CovarianceConfig(floor_sigma_rot_rad=0, floor_sigma_t_m=0))
+        fe = FrontEnd(cfg, model)
+        T_bo = box_pose(yaw_deg, 0.5, 0.05)
+        T_bc, _ = camera()
+        T_co_true = inv(T_bc) @ T_bo
+        xi, covs = [], []
+        for seed in range(30):
+            depth, K, T_bc = frame(model, T_bo, seed=100 + seed)
+            res = fe.process(depth, K, T_bc, T_bo_ref=T_bo)
+            assert res.ok, res.reason
+            xi.append(log_se3(inv(T_co_true) @ res.observation.T_co))
+            covs.append(res.observation.cov_co / cfg.covariance.inflation)
+        raw = np.sqrt(np.diag(np.mean(covs, axis=0))) / np.std(xi, axis=0, ddof=1)
+        ratios.append(raw)
+        # raw Censi sigma / empirical sigma per axis [rx ry rz tx ty tz]
+        assert np.all((raw > 0.5) & (raw < 2.0)), f"yaw {yaw_deg}: {np.round(raw, 2)}"
+        inflated = raw * np.sqrt(cfg.covariance.inflation)
+        assert np.all((inflated > 0.7) & (inflated < 2.9)), np.round(inflated, 2)
+
+
+# --- a robot in the view: box held in the gripper, lifted, Panda rendered ----------------
+
+
+def _panda_meshes(q_arm, finger_m):
+    """Panda collision meshes placed by pybullet's own forward kinematics, frame b."""
+    cid = pb.connect(pb.DIRECT)
+    try:
+        rid = pb.loadURDF(str(PANDA_URDF), useFixedBase=True, physicsClientId=cid)
+        for j, q in enumerate(q_arm):
+            pb.resetJointState(rid, j, q, physicsClientId=cid)
+        for j in (9, 10):
+            pb.resetJointState(rid, j, finger_m, physicsClientId=cid)
+        meshes = [(*load_obj_mesh(MESH_DIR / "link0.obj"), np.eye(4))]
+        names = [f"link{i}" for i in range(1, 8)] + [None, "hand", "finger", "finger"]
+        frames = []
+        for link, name in enumerate(names):
+            st = pb.getLinkState(rid, link, computeForwardKinematics=True, physicsClientId=cid)
+            T = make_T(quat_to_R(st[5]), st[4])
+            frames.append(T)
+            if name is not None:
+                T_mesh = T @ make_T(rot_z(np.pi)) if link == 10 else T
+                meshes.append((*load_obj_mesh(MESH_DIR / f"{name}.obj"), T_mesh))
+        st = pb.getLinkState(rid, 11, computeForwardKinematics=True, physicsClientId=cid)
+        T_b_tcp = make_T(quat_to_R(st[5]), st[4])
+    finally:
+        pb.disconnect(cid)
+    return [(V @ T[:3, :3].T + T[:3, 3], F) for V, F, T in meshes], T_b_tcp
+
+
+def _ik_top_down(tcp_xyz, yaw_rad):
+    cid = pb.connect(pb.DIRECT)
+    try:
+        rid = pb.loadURDF(str(PANDA_URDF), useFixedBase=True, physicsClientId=cid)
+        for j, q in enumerate(PANDA_READY_Q):
+            pb.resetJointState(rid, j, q, physicsClientId=cid)
+        quat = pb.getQuaternionFromEuler((np.pi, 0.0, yaw_rad))
+        q = pb.calculateInverseKinematics(
+            rid,
+            11,
+            tcp_xyz,
+            quat,
+            maxNumIterations=200,
+            residualThreshold=1e-6,
+            physicsClientId=cid,
+        )
+    finally:
+        pb.disconnect(cid)
+    return np.asarray(q[:7])
+
+
+def test_box_held_in_gripper_survives_self_filter(frontend, model):
+    width_m = 0.05  # closed on the box's 50 mm faces
+    q = _ik_top_down((0.5, 0.0, 0.30), 0.3)
+    robot, T_b_tcp = _panda_meshes(q, 0.5 * width_m)
+    np.testing.assert_allclose(T_b_tcp[:3, 3], (0.5, 0.0, 0.30), atol=1e-3)
+    # box x (50 mm) along the closing direction (tcp y), hanging 40 mm below the tcp
+    T_bo = T_b_tcp @ make_T(rot_z(np.pi / 2), (0.0, 0.0, 0.04))
+    T_bc, K = camera()
+    depth = render([TABLE, *robot, box_mesh(model.extent_m, T_bo)], T_bc, K, seed=7)
+    res: FrameResult = frontend.process(depth, K, T_bc, arm_q=q, gripper_width_m=width_m)
+    assert res.ok, res.reason
+    assert res.n_points["self_filter"] < res.n_points["crop"]  # robot points removed
+    assert res.table_plane is not None  # lifted object: the table is still seen
+    assert_pose_close(res.observation.T_bo, T_bo, model.symmetries)
+    # Without the self filter the fingers and hand spoil the cluster: rejected.
+    res = frontend.process(depth, K, T_bc)
+    assert res.reason_code in (REASON_NO_CLUSTER, REASON_LOW_FITNESS), res.reason
+
+
+def test_config_validation():
+    with pytest.raises(ValueError, match="x_min_m"):
+        WorkspaceConfig(x_min_m=1.0, x_max_m=0.5)
+    with pytest.raises(ValueError, match="pixel_stride"):
+        FrontendConfig(pixel_stride=0)
+    with pytest.raises(ValueError, match="min_fitness"):
+        GateConfig(min_fitness=1.5)
+    with pytest.raises(ValueError, match="can never reject"):
+        FrontendConfig(gate=GateConfig(max_rmse_m=0.004))  # residuals truncated at 5 mm
+
+
+def test_malformed_inputs_raise(frontend):
+    T_bc, K = camera()
+    depth = np.ones((H_PX, W_PX), np.float32)
+    with pytest.raises(ValueError, match="T_bc"):
+        frontend.process(depth, K, np.eye(3))
+    with pytest.raises(ValueError, match="K"):
+        frontend.process(depth, np.zeros((3, 3)), T_bc)
+    with pytest.raises(ValueError, match="depth_m"):
+        frontend.process(np.ones(5, np.float32), K, T_bc)
