@@ -10,6 +10,7 @@ from dataclasses import dataclass
 
 ATTACHMENT_SIZE = 33
 _FMT = "<qqB16s"
+_INT64_MAX = 2**63 - 1
 
 __all__ = ["ATTACHMENT_SIZE", "Attachment", "encode_attachment", "decode_attachment"]
 
@@ -26,6 +27,10 @@ def encode_attachment(seq: int, stamp_ns: int, gid: bytes) -> bytes:
         raise ValueError(f"attachment gid must be 16 bytes, got {len(gid)}")
     if seq < 1:
         raise ValueError(f"attachment seq must start at 1, got {seq}")
+    if seq > _INT64_MAX:
+        raise ValueError(f"attachment seq {seq} does not fit int64")
+    if not -_INT64_MAX - 1 <= stamp_ns <= _INT64_MAX:
+        raise ValueError(f"attachment stamp_ns {stamp_ns} does not fit int64")
     return struct.pack(_FMT, seq, stamp_ns, 16, gid)
 
 

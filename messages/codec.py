@@ -7,6 +7,7 @@ validation raises :class:`MessageError` with the reason.
 from __future__ import annotations
 
 import math
+import struct
 
 import numpy as np
 
@@ -18,6 +19,7 @@ from messages.validate import (
     FRAME_BASE,
     MessageError,
     camera_frame_id,
+    check_camera_id,
     check_finite,
     check_frame_id,
     check_spd,
@@ -29,6 +31,8 @@ __all__ = ["encode", "decode", "msgtype_of", "MessageError", "MAX_IMAGE_PIXELS",
 MAX_IMAGE_PIXELS = 4096 * 4096
 MAX_TRAJ_POINTS = 100_000
 MAX_STRING = 4096
+RIGID_TOL = 1e-6  # max |R^T R - I| accepted for a pose on encode
+_INT32_MAX = 2**31 - 1
 _ID_CHARS = set("abcdefghijklmnopqrstuvwxyz0123456789_")
 
 
@@ -41,7 +45,17 @@ def _time(stamp_s: float):
     if not math.isfinite(stamp_s) or stamp_s < 0:
         raise MessageError(f"stamp must be finite and >= 0, got {stamp_s}")
     ns = int(round(stamp_s * 1e9))
+    if ns // 1_000_000_000 > _INT32_MAX:
+        raise MessageError(f"stamp {stamp_s} s does not fit builtin_interfaces/Time (sec < 2^31)")
     return _T("builtin_interfaces/msg/Time")(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+
+def _uint(name: str, value, bits: int) -> int:
+    """An unsigned integer field of ``bits`` bits (raises MessageError when out of range)."""
+    v = int(value)
+    if not 0 <= v < 2**bits:
+        raise MessageError(f"{name} = {v} out of range for uint{bits}")
+    return v
 
 
 def _stamp(t) -> float:
@@ -55,8 +69,19 @@ def _header(stamp_s: float, frame_id: str):
 
 
 def _pose(T: np.ndarray):
-    check_finite("pose", T)
-    q = R_to_quat(T[:3, :3])
+    T = check_finite("pose", T)
+    if T.shape != (4, 4):
+        raise MessageError(f"pose must be 4x4, got shape {T.shape}")
+    R = T[:3, :3]
+    err = float(np.max(np.abs(R.T @ R - np.eye(3))))
+    det = float(np.linalg.det(R))
+    if err > RIGID_TOL or det < 0:
+        raise MessageError(
+            f"pose is not rigid: max |R^T R - I| = {err:.3g} (tol {RIGID_TOL:g}), det R = {det:.6g}"
+        )
+    if np.max(np.abs(T[3] - [0.0, 0.0, 0.0, 1.0])) > RIGID_TOL:
+        raise MessageError(f"pose is not rigid: last row {T[3].tolist()} is not [0, 0, 0, 1]")
+    q = R_to_quat(R)
     P = _T("geometry_msgs/msg/Pose")
     return P(
         position=_T("geometry_msgs/msg/Point")(x=float(T[0, 3]), y=float(T[1, 3]), z=float(T[2, 3])),
@@ -179,8 +204,8 @@ def _enc_camera_info(o: m.CameraInfo):
     P[:, :3] = K
     return _T("sensor_msgs/msg/CameraInfo")(
         header=_header(o.stamp_s, camera_frame_id(o.camera_id)),
-        height=o.height_px,
-        width=o.width_px,
+        height=_uint("height_px", o.height_px, 32),
+        width=_uint("width_px", o.width_px, 32),
         distortion_model="plumb_bob",
         d=np.zeros(5),
         k=np.ascontiguousarray(K).reshape(9),
@@ -216,6 +241,7 @@ def _enc_extrinsic(o: m.CameraExtrinsic):
 
 
 def _dec_extrinsic(r, camera_id: str) -> m.CameraExtrinsic:
+    check_camera_id("extrinsic camera_id", camera_id)
     check_frame_id("header.frame_id", r.header.frame_id, "base")
     T, C = _unpose_cov("extrinsic.pose", r.pose)
     return m.CameraExtrinsic(stamp_s=_stamp(r.header.stamp), camera_id=camera_id, T_bc=T, cov_bc=C)
@@ -227,11 +253,18 @@ def _enc_trajectory(o: m.JointTrajectory):
     if P.ndim != 2 or P.shape[1] != len(o.joint_names) or len(t) != len(P):
         raise MessageError(f"trajectory shape {P.shape} / {len(t)} times / {len(o.joint_names)} names")
     V = None if o.velocities is None else np.asarray(o.velocities, dtype=float)
+    if V is not None and V.shape != P.shape:
+        raise MessageError(f"trajectory velocities shape {V.shape} != positions shape {P.shape}")
+    check_finite("trajectory.times_from_start_s", t)
+    if np.any(t < 0):
+        raise MessageError("trajectory: negative time_from_start")
+    t_ns = [int(round(x * 1e9)) for x in t]
+    _check_traj_times(t_ns)
     Pt = _T("trajectory_msgs/msg/JointTrajectoryPoint")
     D = _T("builtin_interfaces/msg/Duration")
     pts = []
     for k in range(len(P)):
-        ns = int(round(t[k] * 1e9))
+        ns = t_ns[k]
         pts.append(
             Pt(
                 positions=np.ascontiguousarray(P[k]),
@@ -246,6 +279,18 @@ def _enc_trajectory(o: m.JointTrajectory):
     )
 
 
+def _check_traj_times(t_ns: list[int]) -> None:
+    """times_from_start (integer ns): >= 0, strictly increasing, seconds fit int32."""
+    for k, ns in enumerate(t_ns):
+        if ns < 0 or ns // 1_000_000_000 > _INT32_MAX:
+            raise MessageError(f"trajectory point {k}: time_from_start {ns * 1e-9} s out of range")
+        if k and ns <= t_ns[k - 1]:
+            raise MessageError(
+                f"trajectory point {k}: time_from_start {ns * 1e-9} s not after {t_ns[k - 1] * 1e-9} s"
+                " (must be strictly increasing)"
+            )
+
+
 def _dec_trajectory(r) -> m.JointTrajectory:
     n = len(r.joint_names)
     if n == 0 or n > 64 or len(set(r.joint_names)) != n:
@@ -255,18 +300,26 @@ def _dec_trajectory(r) -> m.JointTrajectory:
     P = np.empty((len(r.points), n))
     t = np.empty(len(r.points))
     V = np.empty((len(r.points), n))
-    has_v = True
+    t_ns = []
+    with_v = 0
     for k, pt in enumerate(r.points):
         if len(pt.positions) != n:
             raise MessageError(f"trajectory point {k}: {len(pt.positions)} positions for {n} joints")
         P[k] = pt.positions
         if len(pt.velocities) == n:
             V[k] = pt.velocities
-        elif len(pt.velocities) == 0:
-            has_v = False
-        else:
+            with_v += 1
+        elif len(pt.velocities) != 0:
             raise MessageError(f"trajectory point {k}: {len(pt.velocities)} velocities for {n} joints")
-        t[k] = pt.time_from_start.sec + pt.time_from_start.nanosec * 1e-9
+        d = pt.time_from_start
+        if not 0 <= d.nanosec < 1_000_000_000:
+            raise MessageError(f"trajectory point {k}: time_from_start nanosec {d.nanosec} >= 1e9")
+        t_ns.append(int(d.sec) * 1_000_000_000 + int(d.nanosec))
+        t[k] = d.sec + d.nanosec * 1e-9
+    _check_traj_times(t_ns)
+    if 0 < with_v < len(r.points):
+        raise MessageError(f"trajectory: velocities on {with_v} of {len(r.points)} points (need all or none)")
+    has_v = with_v == len(r.points)
     check_finite("trajectory.positions", P)
     check_finite("trajectory.velocities", V if has_v else 0.0)
     return m.JointTrajectory(
@@ -332,7 +385,7 @@ def _enc_cmd_status(o: m.CommandStatus):
     return _T("posegrasp_msgs/msg/CommandStatus")(
         header=_header(o.stamp_s, FRAME_BASE),
         command=o.command,
-        command_seq=int(o.command_seq),
+        command_seq=_uint("command_seq", o.command_seq, 64),
         state=o.state,
         reason=o.reason,
     )
@@ -359,8 +412,8 @@ def _enc_observation(o: m.PoseObservation):
         camera_pose=_pose_cov(o.T_bc, o.cov_bc),
         fitness=float(o.fitness),
         inlier_rmse_m=float(o.inlier_rmse_m),
-        correspondences=int(o.correspondences),
-        points_used=int(o.points_used),
+        correspondences=_uint("correspondences", o.correspondences, 32),
+        points_used=_uint("points_used", o.points_used, 32),
     )
 
 
@@ -398,9 +451,9 @@ def _enc_estimate(o: m.ObjectEstimate):
         pose=_pose_cov(o.T_bo, o.cov_bo),
         covariance_status=o.covariance_status,
         status_reason=o.status_reason,
-        epoch=int(o.epoch),
-        observations_fused=int(o.observations_fused),
-        observations_rejected=int(o.observations_rejected),
+        epoch=_uint("epoch", o.epoch, 32),
+        observations_fused=_uint("observations_fused", o.observations_fused, 32),
+        observations_rejected=_uint("observations_rejected", o.observations_rejected, 32),
     )
 
 
@@ -429,7 +482,7 @@ def _enc_exec_status(o: m.ExecutorStatus):
     return _T("posegrasp_msgs/msg/ExecutorStatus")(
         header=_header(o.stamp_s, FRAME_BASE),
         state=o.state,
-        attempt=int(o.attempt),
+        attempt=_uint("attempt", o.attempt, 32),
         object_id=o.object_id,
         grasp_id=o.grasp_id,
         grasp_pose=_pose(o.T_bg),
@@ -522,13 +575,25 @@ def msgtype_of(cls) -> str:
     return _CODECS[cls][0]
 
 
+# What the per-type encoders and rosbags raise on values the wire types cannot hold
+# (int32/uint overflow, lone surrogates, wrong shapes, non-numeric fields).
+_ENCODE_ERRORS = (struct.error, OverflowError, UnicodeEncodeError, ValueError, TypeError)
+
+
 def encode(obj) -> bytes:
     """Domain object -> CDR bytes (raises MessageError on a malformed object)."""
     try:
         msgtype, enc, _ = _CODECS[type(obj)]
     except KeyError:
         raise MessageError(f"no codec for {type(obj).__name__}") from None
-    return bytes(typestore().serialize_cdr(enc(obj), msgtype))
+    try:
+        return bytes(typestore().serialize_cdr(enc(obj), msgtype))
+    except MessageError:
+        raise
+    except UnicodeEncodeError as e:
+        raise MessageError(f"{type(obj).__name__}: string is not encodable as UTF-8 ({e})") from None
+    except _ENCODE_ERRORS as e:
+        raise MessageError(f"{type(obj).__name__}: cannot encode: {type(e).__name__}: {e}") from None
 
 
 def decode(cls, raw: bytes, camera_id: str | None = None):
@@ -537,7 +602,10 @@ def decode(cls, raw: bytes, camera_id: str | None = None):
     ``camera_id`` names the camera for per-camera topics whose message has no
     camera field (the extrinsic). Raises MessageError with the reason.
     """
-    msgtype, _, dec = _CODECS[cls]
+    try:
+        msgtype, _, dec = _CODECS[cls]
+    except (KeyError, TypeError):  # TypeError: unhashable cls
+        raise MessageError(f"no codec for {getattr(cls, '__name__', repr(cls))}") from None
     try:
         ros = typestore().deserialize_cdr(raw, msgtype)
     except MessageError:

@@ -26,7 +26,7 @@ __all__ = [
     "dds_type_name",
 ]
 
-_TOPIC_RE = re.compile(r"^[a-z][a-z0-9_]*(/[a-z0-9_{}]+)*$")
+_TOPIC_RE = re.compile(r"[a-z][a-z0-9_]*(/[a-z0-9_{}]+)*")  # used with fullmatch
 
 
 @dataclass(frozen=True)
@@ -190,14 +190,14 @@ def dds_type_name(msgtype: str) -> str:
 
 def key_for(name: str, msgtype: str, domain: int = 0) -> str:
     """Full rmw_zenoh key for publishing ``name`` (no leading '/') of ``msgtype``."""
-    if not _TOPIC_RE.match(name) or "{" in name:
+    if not _TOPIC_RE.fullmatch(name) or "{" in name:
         raise ValueError(f"bad topic name {name!r}")
     return f"{domain}/{name}/{dds_type_name(msgtype)}/{typestore().hash_rihs01(msgtype)}"
 
 
 def sub_key_for(name: str, domain: int = 0) -> str:
     """Key expression that matches ``name`` whatever its type and hash."""
-    if not _TOPIC_RE.match(name) or "{" in name:
+    if not _TOPIC_RE.fullmatch(name) or "{" in name:
         raise ValueError(f"bad topic name {name!r}")
     return f"{domain}/{name}/**"
 

@@ -82,6 +82,9 @@ def load_object_model(object_id: str, assets_dir: Path = ASSETS_DIR) -> ObjectMo
     extra = set(d) - known
     if extra:
         raise ValueError(f"{path}: unknown keys {sorted(extra)}")
+    missing = [k for k in ("mesh", "extent_m", "mass_kg") if k not in d]
+    if missing:
+        raise ValueError(f"{path}: missing required keys {missing}")
     if d.get("id") != object_id:
         raise ValueError(f"{path}: id {d.get('id')!r} does not match file name")
     sym = d.get("symmetry", "none")

@@ -74,42 +74,67 @@ def rot_z(a: float) -> np.ndarray:
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
+def _vee_asym(R: np.ndarray) -> np.ndarray:
+    """``vee(R - R^T)`` = ``2 sin(th) n`` for a rotation by ``th`` about unit axis ``n``."""
+    return np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+
+
+def _angle_cos_sin(R: np.ndarray) -> tuple[float, float, float]:
+    """(angle th in [0, pi], cos th, sin th) of a rotation matrix, accurate at 0 and pi."""
+    c = (float(np.trace(R)) - 1.0) / 2.0
+    s = float(np.linalg.norm(_vee_asym(R))) / 2.0
+    return float(np.arctan2(s, c)), c, s
+
+
+_TAYLOR_TH = 1e-4  # below this angle (rad) the Rodrigues coefficients use their series
+
+
+def _rodrigues_ab(th: float) -> tuple[float, float]:
+    """``(1 - cos th) / th^2`` and ``(th - sin th) / th^3``, without cancellation."""
+    if th < _TAYLOR_TH:
+        t2 = th * th
+        return 0.5 - t2 / 24.0 + t2 * t2 / 720.0, 1.0 / 6.0 - t2 / 120.0 + t2 * t2 / 5040.0
+    return 2.0 * np.sin(0.5 * th) ** 2 / th**2, (th - np.sin(th)) / th**3
+
+
 def exp_so3(w: np.ndarray) -> np.ndarray:
     """Rodrigues' formula: rotation matrix of the rotation vector ``w`` (rad)."""
     w = np.asarray(w, dtype=float)
     th = float(np.linalg.norm(w))
     W = hat(w)
-    if th < 1e-9:
-        return np.eye(3) + W + 0.5 * W @ W
-    return np.eye(3) + np.sin(th) / th * W + (1.0 - np.cos(th)) / th**2 * W @ W
+    sinc = 1.0 - th * th / 6.0 if th < _TAYLOR_TH else np.sin(th) / th
+    a, _ = _rodrigues_ab(th)
+    return np.eye(3) + sinc * W + a * W @ W
+
+
+_NEAR_PI = 1e-3  # within this of pi (rad) log_so3 takes the axis from the symmetric part
 
 
 def log_so3(R: np.ndarray) -> np.ndarray:
-    """Rotation vector (rad) of a rotation matrix; robust near 0 and pi."""
-    c = np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0)
-    th = float(np.arccos(c))
-    if th < 1e-7:
-        return 0.5 * np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
-    if np.pi - th < 1e-4:
-        # axis from the symmetric part: R = I + 2 n n^T - ... near pi
-        B = (R + np.eye(3)) / 2.0
+    """Rotation vector (rad, norm in [0, pi]) of a rotation matrix; accurate near 0 and pi."""
+    R = np.asarray(R, dtype=float)
+    v = _vee_asym(R)
+    th, c, s = _angle_cos_sin(R)
+    if th < _TAYLOR_TH:
+        # th / (2 sin th) = (1 + th^2 / 6 + ...) / 2
+        return 0.5 * (1.0 + th * th / 6.0) * v
+    if np.pi - th < _NEAR_PI:
+        # (R + R^T)/2 - cos(th) I = (1 - cos th) n n^T: the axis up to sign, free of the
+        # antisymmetric part; the sign comes from v = 2 sin(th) n (arbitrary at exactly pi).
+        B = 0.5 * (R + R.T) - c * np.eye(3)
         k = int(np.argmax(np.diag(B)))
-        n = B[:, k] / np.sqrt(max(B[k, k], 1e-12))
-        n /= np.linalg.norm(n)
-        # fix the sign with the antisymmetric part when it is informative
-        v = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+        n = B[:, k] / np.linalg.norm(B[:, k])
         if np.dot(n, v) < 0:
             n = -n
         return th * n
-    return th / (2.0 * np.sin(th)) * np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    return th / (2.0 * s) * v
 
 
 def _left_jacobian_so3(w: np.ndarray) -> np.ndarray:
     th = float(np.linalg.norm(w))
     W = hat(w)
-    if th < 1e-9:
-        return np.eye(3) + 0.5 * W + W @ W / 6.0
-    return np.eye(3) + (1.0 - np.cos(th)) / th**2 * W + (th - np.sin(th)) / th**3 * W @ W
+    a, b = _rodrigues_ab(th)
+    return np.eye(3) + a * W + b * W @ W
 
 
 def exp_se3(xi: np.ndarray) -> np.ndarray:
@@ -169,8 +194,8 @@ def R_to_quat(R: np.ndarray) -> np.ndarray:
 
 
 def rotation_angle_rad(R: np.ndarray) -> float:
-    """Angle (rad) of a rotation matrix, in [0, pi]."""
-    return float(np.arccos(np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0)))
+    """Angle (rad) of a rotation matrix, in [0, pi] (atan2 form: accurate at 0 and pi)."""
+    return _angle_cos_sin(np.asarray(R, dtype=float))[0]
 
 
 def pose_error(

@@ -14,10 +14,12 @@ __all__ = [
     "check_frame_id",
     "FRAME_BASE",
     "camera_frame_id",
+    "check_camera_id",
 ]
 
 FRAME_BASE = "base"
-_CAMERA_FRAME = re.compile(r"^camera_[a-z][a-z0-9_]*_optical$")
+_CAMERA_FRAME = re.compile(r"camera_[a-z][a-z0-9_]*_optical")  # used with fullmatch
+CAMERA_ID_RE = re.compile(r"[a-z][a-z0-9_]*")  # used with fullmatch
 QUAT_NORM_TOL = 1e-3
 
 
@@ -29,6 +31,13 @@ def camera_frame_id(camera_id: str) -> str:
     return f"camera_{camera_id}_optical"
 
 
+def check_camera_id(name: str, camera_id) -> str:
+    """A camera id: lower-case letter, then lower-case letters, digits or '_'."""
+    if not isinstance(camera_id, str) or not CAMERA_ID_RE.fullmatch(camera_id):
+        raise MessageError(f"{name}: bad camera id {camera_id!r} (lower-case letters, digits, _)")
+    return camera_id
+
+
 def check_finite(name: str, x) -> np.ndarray:
     a = np.asarray(x, dtype=float)
     if not np.all(np.isfinite(a)):
@@ -38,6 +47,9 @@ def check_finite(name: str, x) -> np.ndarray:
 
 def check_unit_quaternion(name: str, q_xyzw) -> np.ndarray:
     q = check_finite(name, q_xyzw)
+    amax = float(np.max(np.abs(q), initial=0.0))
+    if amax > 2.0:  # reject before the norm so huge components cannot overflow it
+        raise MessageError(f"{name}: quaternion norm >= {amax:.3g} is not 1")
     n = float(np.linalg.norm(q))
     if abs(n - 1.0) > QUAT_NORM_TOL:
         raise MessageError(f"{name}: quaternion norm {n:.6f} is not 1")
@@ -49,18 +61,19 @@ def check_spd(name: str, C, rel_tol: float = 1e-9) -> np.ndarray:
     if C.shape != (6, 6):
         raise MessageError(f"{name}: covariance must be 6x6, got {C.shape}")
     scale = max(float(np.max(np.abs(C))), 1e-300)
-    if np.max(np.abs(C - C.T)) > 1e-9 * scale + 1e-15:
+    Cn = C / scale  # |entries| <= 1: no overflow for huge finite input
+    if np.max(np.abs(Cn - Cn.T)) > 1e-9 + 1e-15 / scale:
         raise MessageError(f"{name}: covariance is not symmetric")
-    w = np.linalg.eigvalsh(0.5 * (C + C.T))
+    w = np.linalg.eigvalsh(0.5 * (Cn + Cn.T)) * scale
     if w[0] <= rel_tol * max(w[-1], 0.0) or w[0] <= 0.0:
         raise MessageError(f"{name}: covariance is not positive definite (min eigenvalue {w[0]:.3g})")
-    return 0.5 * (C + C.T)
+    return 0.5 * C + 0.5 * C.T  # == 0.5 * (C + C.T), without overflow
 
 
 def check_frame_id(name: str, frame_id: str, allowed: str = "any") -> str:
     """allowed: "base", "camera" or "any" (base or a camera optical frame)."""
     ok_base = frame_id == FRAME_BASE
-    ok_cam = bool(_CAMERA_FRAME.match(frame_id))
+    ok_cam = isinstance(frame_id, str) and bool(_CAMERA_FRAME.fullmatch(frame_id))
     ok = {"base": ok_base, "camera": ok_cam, "any": ok_base or ok_cam}[allowed]
     if not ok:
         raise MessageError(f"{name}: unknown frame id {frame_id!r} (expected {allowed} frame)")

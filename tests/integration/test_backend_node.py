@@ -164,9 +164,7 @@ def test_backend_fuses_observations_publishes_and_answers_queries():
         core = FusionCore(BackendConfig(), {OBJ: load_object_model(OBJ).symmetries})
         for o in sent:
             o = codec.decode(PoseObservation, codec.encode(o))
-            r = core.add_observation(
-                ObservationInput(OBJ, o.stamp_s, o.T_bc, o.cov_bc, o.T_co, o.cov_co)
-            )
+            r = core.add_observation(ObservationInput(OBJ, o.stamp_s, o.T_bc, o.cov_bc, o.T_co, o.cov_co))
         np.testing.assert_allclose(last.T_bo, r.estimate.T_bo, atol=1e-9)
         np.testing.assert_allclose(last.cov_bo, r.estimate.cov_bo, rtol=1e-6, atol=1e-13)
         # Late joiner: the queryable answers every object, or one by id.

@@ -99,9 +99,7 @@ def test_garbage_and_missing_attachment_are_rejected_and_counted():
         def put(payload: bytes, attachment: bytes | None = b"valid") -> None:
             pub.put(
                 payload,
-                encode_attachment(next(seq), time.time_ns(), gid)
-                if attachment == b"valid"
-                else attachment,
+                encode_attachment(next(seq), time.time_ns(), gid) if attachment == b"valid" else attachment,
             )
 
         good = codec.encode(estimate(1.0))
@@ -139,9 +137,7 @@ def test_sample_of_another_type_on_the_topic_is_rejected():
         good = s.publisher(estimate_key())
         wrong = s.publisher(keys.key_for(TOPIC, codec.msgtype_of(Clock)))
         att = encode_attachment(1, 0, bytes(16))
-        assert publish_until(
-            lambda: good.put(codec.encode(estimate(1.0)), att), lambda: len(got) > 0
-        )
+        assert publish_until(lambda: good.put(codec.encode(estimate(1.0)), att), lambda: len(got) > 0)
         n0 = len(got)
         wrong.put(codec.encode(Clock(stamp_s=1.0)), att)
         assert wait_counter(a, f"rejected/{TOPIC}", 1)

@@ -119,8 +119,7 @@ def test_outlier_free_stream_converges_like_one_over_sqrt_n():
         assert tr_t[4][-1] > tr_t[16][-1] > tr_t[64][-1]
         assert err_t[64][-1] < 1.5e-3 and err_r[64][-1] < 8e-3
     rms = {
-        n: (np.sqrt(np.mean(np.square(err_t[n]))), np.sqrt(np.mean(np.square(err_r[n]))))
-        for n in checkpoints
+        n: (np.sqrt(np.mean(np.square(err_t[n]))), np.sqrt(np.mean(np.square(err_r[n])))) for n in checkpoints
     }
     # 16x the data: RMS error / 4, covariance / 16 (broad bands: 12 runs, robust reweighting).
     for i in (0, 1):

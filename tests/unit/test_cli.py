@@ -24,29 +24,48 @@ def test_help(name, capsys):
 
 @pytest.mark.parametrize("name", list(NODES))
 def test_dump_config_round_trips(name, tmp_path):
-    out = subprocess.run([sys.executable, "-m", "deploy.cli", name, "--dump-config"],
-                         capture_output=True, text=True, timeout=120, check=True).stdout
+    out = subprocess.run(
+        [sys.executable, "-m", "deploy.cli", name, "--dump-config"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=True,
+    ).stdout
     data = tomllib.loads(out)
     assert name in data
     cfg_file = tmp_path / "c.toml"
     cfg_file.write_text(out)
-    again = subprocess.run([sys.executable, "-m", "deploy.cli", name, "--config", str(cfg_file),
-                            "--dump-config"], capture_output=True, text=True, timeout=120, check=True)
+    again = subprocess.run(
+        [sys.executable, "-m", "deploy.cli", name, "--config", str(cfg_file), "--dump-config"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=True,
+    )
     assert again.stdout == out
 
 
 def test_unknown_config_key_is_a_clear_error(tmp_path):
     cfg_file = tmp_path / "c.toml"
     cfg_file.write_text("[backend]\nno_such_key = 1\n")
-    r = subprocess.run([sys.executable, "-m", "deploy.cli", "backend", "--config", str(cfg_file),
-                        "--dump-config"], capture_output=True, text=True, timeout=120)
+    r = subprocess.run(
+        [sys.executable, "-m", "deploy.cli", "backend", "--config", str(cfg_file), "--dump-config"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert r.returncode == 2
     assert "no_such_key" in r.stderr
 
 
 def test_up_dump_config_merges_seed(tmp_path):
-    r = subprocess.run([sys.executable, "-m", "deploy.cli", "up", "--seed", "7", "--dump-config"],
-                       capture_output=True, text=True, timeout=120, check=True)
+    r = subprocess.run(
+        [sys.executable, "-m", "deploy.cli", "up", "--seed", "7", "--dump-config"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=True,
+    )
     data = tomllib.loads(r.stdout)
     assert data["sim"]["seed"] == 7
 
