@@ -9,6 +9,9 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from collections import deque
+
+import numpy as np
 
 from deploy.node import Node
 from estimator.backend_config import BackendConfig
@@ -44,6 +47,8 @@ class _Backend:
         self.core = FusionCore(cfg, self.symmetries)
         self.pub = node.publisher("estimator/estimates", ObjectEstimate)
         self._moving: dict[str, bool] = {}
+        # wall time of the last fusion updates (gate + iSAM2 + marginal), for the exit report
+        self.update_s: deque[float] = deque(maxlen=10_000)
         self._q_seq = 0
 
     def _symmetries_of(self, object_id: str) -> None:
@@ -57,6 +62,7 @@ class _Backend:
     def on_observation(self, obs: PoseObservation) -> None:
         with self.lock:
             self._symmetries_of(obs.object_id)
+            t0 = time.perf_counter()
             r = self.core.add_observation(
                 ObservationInput(
                     object_id=obs.object_id,
@@ -67,6 +73,7 @@ class _Backend:
                     cov_co=obs.cov_co,
                 )
             )
+            self.update_s.append(time.perf_counter() - t0)
         if not r.accepted:
             n = self.node.count("observations_rejected")
             if n <= 20 or n % 50 == 0:
@@ -139,4 +146,12 @@ def run(cfg: BackendConfig, node: Node) -> int:
             break
         for e in be.estimates():
             be.pub.put(to_message(e))
+    if be.update_s:
+        u = 1e6 * np.asarray(be.update_s)
+        log.info(
+            "fusion updates: %d, time per update (gate + iSAM2 + marginal) median %.0f us, p90 %.0f us",
+            len(u),
+            np.median(u),
+            np.percentile(u, 90),
+        )
     return 0

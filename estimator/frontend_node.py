@@ -21,6 +21,7 @@ from deploy.node import Node
 from estimator.frontend_config import FrontendConfig
 from messages import keys
 from messages.objects import load_object_model
+from messages.robot import arm_and_gripper
 from messages.types import (
     CameraExtrinsic,
     CameraInfo,
@@ -33,9 +34,6 @@ from messages.types import (
 __all__ = ["FrontendNodeConfig", "run"]
 
 log = logging.getLogger(__name__)
-
-ARM = tuple(f"panda_joint{i}" for i in range(1, 8))
-FINGERS = ("panda_finger_joint1", "panda_finger_joint2")
 
 
 @dataclass(frozen=True)
@@ -57,11 +55,7 @@ class _JointHistory:
         self._lock = threading.Lock()
 
     def add(self, js: JointState) -> None:
-        idx = {n: i for i, n in enumerate(js.names)}
-        if not all(n in idx for n in ARM + FINGERS):
-            raise ValueError(f"joint state lacks Panda joints: {js.names}")
-        q = np.array([js.position[idx[n]] for n in ARM])
-        w = float(sum(js.position[idx[n]] for n in FINGERS))
+        q, w = arm_and_gripper(js)
         with self._lock:
             if self._t and js.stamp_s < self._t[-1]:
                 self._t.clear()
@@ -98,6 +92,8 @@ class _Frontend:
         self._frame: DepthImage | None = None
         self._cv = threading.Condition()
         self.n_ok = 0
+        self.n_frames = 0
+        self.stage_sum_s: dict[str, float] = {}
 
     # ------------------------------------------------------------ callbacks
     def on_depth(self, d: DepthImage) -> None:
@@ -206,4 +202,13 @@ def run(cfg: FrontendNodeConfig, node: Node) -> int:
         except ValueError as e:  # malformed inputs: counted, the node keeps running
             node.count("frames_failed")
             log.warning("frame %.2f s failed: %s", f.stamp_s, e)
+    if fe.n_frames:
+        means = {k: round(1e3 * v / fe.n_frames, 2) for k, v in fe.stage_sum_s.items()}
+        log.info(
+            "processed %d frames, %d observations; mean ms per frame by stage: %s (total %.1f)",
+            fe.n_frames,
+            fe.n_ok,
+            means,
+            sum(means.values()),
+        )
     return 0

@@ -21,6 +21,7 @@ import numpy as np
 from deploy.node import Node
 from grasp_executor.config import ExecutorConfig
 from messages.objects import load_object_model
+from messages.robot import PANDA_ARM_JOINTS, arm_and_gripper
 from messages.types import (
     CommandStatus,
     ExecutorStatus,
@@ -36,7 +37,6 @@ __all__ = ["run", "ExecutionError"]
 
 log = logging.getLogger(__name__)
 
-ARM = tuple(f"panda_joint{i}" for i in range(1, 8))
 STARTUP_TIMEOUT_WALL_S = 60.0  # for the first clock / joint state
 ESTIMATE_TIMEOUT_S = 30.0  # sim s to wait for a confident estimate
 CHECK_TIMEOUT_S = 4.0  # sim s to wait for a re-perceived estimate after the lift
@@ -107,8 +107,7 @@ class _Executor:
         js = self.joints
         if js is None:
             raise ExecutionError("no_joint_state", "no joint state received")
-        idx = {n: i for i, n in enumerate(js.names)}
-        return np.array([js.position[idx[n]] for n in ARM])
+        return arm_and_gripper(js)[0]
 
     def _close_stage(self) -> None:
         if self._stage is not None:
@@ -176,7 +175,7 @@ class _Executor:
         )
         if len(P) < 2:
             return
-        seq = self.pub_traj.put(JointTrajectory(self.now(), ARM, P, t))
+        seq = self.pub_traj.put(JointTrajectory(self.now(), PANDA_ARM_JOINTS, P, t))
         self._command("trajectory", seq, float(t[-1]))
 
     def grip(self, width_m: float, force_n: float) -> CommandStatus:
@@ -223,8 +222,9 @@ class _Executor:
         sel = select_grasp(self.grasps, est.T_bo, self.scene, q0, cfg, object_id=self.object_id)
         plan_wall_s = time.monotonic() - w0
         if sel is None:
-            _, rej = rank_grasps(self.grasps, est.T_bo, self.scene, q0, cfg, object_id=self.object_id,
-                                 validate_all=True)
+            _, rej = rank_grasps(
+                self.grasps, est.T_bo, self.scene, q0, cfg, object_id=self.object_id, validate_all=True
+            )
             reasons = sorted({r.reason for r in rej})
             raise ExecutionError("unreachable", f"no feasible grasp of {len(self.grasps)}: {reasons}")
         c = sel.chosen

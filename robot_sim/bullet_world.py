@@ -19,6 +19,7 @@ import pybullet as p
 import pybullet_data
 
 from messages.objects import ASSETS_DIR, load_object_model
+from messages.robot import PANDA_ARM_JOINTS, PANDA_FINGER_JOINTS
 from messages.se3 import exp_se3, make_T, quat_to_R
 from robot_sim.camera import (
     DepthFrame,
@@ -41,8 +42,8 @@ from robot_sim.trajectory import (
 
 __all__ = ["DepthFrame", "GripperState", "JointState", "SimWorld", "TrajectoryStatus"]
 
-ARM_JOINTS = tuple(f"panda_joint{i}" for i in range(1, 8))
-FINGER_JOINTS = ("panda_finger_joint1", "panda_finger_joint2")
+ARM_JOINTS = PANDA_ARM_JOINTS
+FINGER_JOINTS = PANDA_FINGER_JOINTS
 _TCP_LINK = "panda_grasptarget"
 _MOVING_MPS = 0.002  # finger speed (width rate) above which the gripper counts as moving
 _SETTLED_RAD_S = 0.05  # arm speed below which a finished trajectory counts as settled
