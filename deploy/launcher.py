@@ -77,6 +77,9 @@ class _Watch:
     estimate: ObjectEstimate | None = None
     n_estimates: int = 0
     truth: ObjectPoses | None = None
+    first_truth: ObjectPoses | None = None
+    # (estimate, truth) when the executor committed to a grasp (entered "pregrasp")
+    at_grasp: tuple[ObjectEstimate | None, ObjectPoses | None] | None = None
     lock: threading.Lock = field(default_factory=threading.Lock)
     changed: threading.Event = field(default_factory=threading.Event)
 
@@ -176,6 +179,8 @@ class Launcher:
                 w.status = s
                 if new:
                     w.states.append((s.state, s.attempt))
+                    if s.state == "pregrasp":
+                        w.at_grasp = (w.estimate, w.truth)
             if new:
                 extra = (
                     f" — {s.last_error}: {s.detail}"
@@ -204,6 +209,8 @@ class Launcher:
         def truth(t: ObjectPoses) -> None:
             with w.lock:
                 w.truth = t
+                if w.first_truth is None:
+                    w.first_truth = t
 
         node.watch_nodes(alive)
         node.subscribe("executor/status", ExecutorStatus, status)
@@ -226,6 +233,13 @@ def final_error(est: ObjectEstimate | None, truth: ObjectPoses | None) -> tuple[
         syms = []
     e_t, e_r = pose_error(T_true, est.T_bo, syms)
     return 1e3 * e_t, float(np.degrees(e_r))
+
+
+def _maybe_json(text: str):
+    try:
+        return json.loads(text)
+    except ValueError:
+        return text
 
 
 def up(args) -> int:
@@ -303,10 +317,21 @@ def up(args) -> int:
         finally:
             with la.watch.lock:
                 est, truth, st = la.watch.estimate, la.watch.truth, la.watch.status
+                at_grasp, first_truth = la.watch.at_grasp, la.watch.first_truth
                 states = list(la.watch.states)
             node.close()
             codes = la.stop_all()
         e_mm, e_deg = final_error(est, truth)
+        g_mm, g_deg = final_error(*at_grasp) if at_grasp else (None, None)
+        g_est = at_grasp[0] if at_grasp else None
+        start = None
+        if first_truth is not None and first_truth.T_bo:
+            T0 = first_truth.T_bo[0]
+            start = [
+                round(float(T0[0, 3]), 4),
+                round(float(T0[1, 3]), 4),
+                round(float(np.arctan2(T0[1, 0], T0[0, 0])), 4),
+            ]
         summary = {
             "result": result,
             "reason": reason,
@@ -317,10 +342,21 @@ def up(args) -> int:
             "observations_fused": est.observations_fused if est else 0,
             "observations_rejected": est.observations_rejected if est else 0,
             "estimate_epoch": est.epoch if est else None,
-            "executor_detail": st.detail if st else "",
+            "executor_detail": _maybe_json(st.detail) if st else "",
             "states": [s for s, _ in states],
             "exit_codes": codes,
             "seed": args.seed,
+            "object_start_xy_yaw": start,
+            "grasp_estimate": None
+            if g_est is None
+            else {
+                "error_mm": None if g_mm is None else round(g_mm, 2),
+                "error_deg": None if g_deg is None else round(g_deg, 3),
+                "observations_fused": g_est.observations_fused,
+                "std_t_mm": None
+                if g_est.cov_bo is None
+                else round(1e3 * float(np.sqrt(np.trace(g_est.cov_bo[3:, 3:]))), 3),
+            },
         }
         progress(f"done: {result}" + (f" ({reason})" if reason else ""))
         sys.stdout.write(json.dumps(summary) + "\n")

@@ -1,0 +1,107 @@
+"""`posegrasp up` stops every process it started: on Ctrl-C and when one of them dies."""
+
+from __future__ import annotations
+
+import json
+import os
+import queue
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import psutil
+import pytest
+
+from deploy.launcher import free_port
+
+ROOT = Path(__file__).resolve().parents[2]
+pytestmark = pytest.mark.integration
+
+
+def _nodes(port: int) -> dict[str, psutil.Process]:
+    out = {}
+    for p in psutil.process_iter(["cmdline"]):
+        try:
+            cmd = p.info["cmdline"] or []
+        except (psutil.NoSuchProcess, psutil.AccessDenied):
+            continue
+        line = " ".join(cmd)
+        if "deploy.cli" in line and f"127.0.0.1:{port}" in line:
+            name = cmd[cmd.index("deploy.cli") + 1] if "deploy.cli" in cmd else "?"
+            out[name] = p
+    return out
+
+
+class _Up:
+    """A launcher run whose stdout lines are read on a thread."""
+
+    def __init__(self):
+        self.port = free_port()
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "deploy.cli", "up", "--port", str(self.port), "--timeout-s", "200"],
+            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True)
+        self.lines: queue.Queue[str] = queue.Queue()
+        self.all: list[str] = []
+        threading.Thread(target=self._read, daemon=True).start()
+
+    def _read(self):
+        for ln in self.proc.stdout:
+            self.all.append(ln.rstrip("\n"))
+            self.lines.put(ln)
+
+    def wait_for(self, text: str, timeout_s: float) -> None:
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end:
+            try:
+                if text in self.lines.get(timeout=0.5):
+                    return
+            except queue.Empty:
+                if self.proc.poll() is not None:
+                    break
+        raise AssertionError(f"{text!r} not seen; last lines:\n" + "\n".join(self.all[-30:]))
+
+    def finish(self, timeout_s: float) -> dict:
+        self.proc.wait(timeout_s)
+        time.sleep(0.3)
+        return json.loads([ln for ln in self.all if ln.strip()][-1])
+
+    def cleanup(self):
+        if self.proc.poll() is None:
+            os.killpg(self.proc.pid, signal.SIGKILL)
+            self.proc.wait(10)
+        for p in _nodes(self.port).values():
+            try:
+                p.kill()
+            except psutil.NoSuchProcess:
+                pass
+
+
+def test_ctrl_c_stops_everything():
+    up = _Up()
+    try:
+        up.wait_for("all processes up", 120)
+        assert set(_nodes(up.port)) == {"sim", "frontend", "backend", "executor"}
+        up.proc.send_signal(signal.SIGINT)
+        summary = up.finish(60)
+        assert up.proc.returncode == 130
+        assert summary["result"] == "interrupted"
+        assert _nodes(up.port) == {}
+    finally:
+        up.cleanup()
+
+
+def test_a_dying_node_stops_the_run():
+    up = _Up()
+    try:
+        up.wait_for("all processes up", 120)
+        _nodes(up.port)["frontend"].kill()
+        summary = up.finish(60)
+        assert up.proc.returncode == 1
+        assert summary["result"] == "error"
+        assert "frontend" in summary["reason"]
+        assert _nodes(up.port) == {}
+    finally:
+        up.cleanup()
