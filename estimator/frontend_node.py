@@ -144,6 +144,9 @@ class _Frontend:
         arm_q, width = (None, None) if js is None else js
         ref = self.estimate.T_bo if self.estimate is not None else self.last_T_bo
         r = self.core.process(d.depth_m, info.K, ext.T_bc, arm_q=arm_q, gripper_width_m=width, T_bo_ref=ref)
+        self.n_frames += 1
+        for k, v in r.timings_s.items():
+            self.stage_sum_s[k] = self.stage_sum_s.get(k, 0.0) + v
         if r.observation is None:
             n = self.node.count(f"frames_rejected/{r.reason_code}")
             if n <= 5 or n % 20 == 0:
