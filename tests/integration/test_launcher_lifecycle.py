@@ -42,7 +42,12 @@ class _Up:
         self.port = free_port()
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "deploy.cli", "up", "--port", str(self.port), "--timeout-s", "200"],
-            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True)
+            cwd=ROOT,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+            start_new_session=True,
+        )
         self.lines: queue.Queue[str] = queue.Queue()
         self.all: list[str] = []
         threading.Thread(target=self._read, daemon=True).start()
