@@ -133,6 +133,19 @@ def build_parser() -> argparse.ArgumentParser:
     up.add_argument("--port", type=int, default=0, help="loopback port of the sim's listener (0 = free)")
     up.add_argument("--real-time-factor", type=float, default=None, help="override [sim] real_time_factor")
     up.add_argument("--quiet", action="store_true", help="only progress lines, not every log line")
+    bench = sub.add_parser(
+        "bench",
+        help="benchmarks (print a table, write JSON)",
+        description="Benchmarks: each prints a table and writes JSON with --json.",
+    )
+    bsub = bench.add_subparsers(dest="bench", required=True)
+    bs = bsub.add_parser("sim", help="depth frames/s per camera and real-time factor of the simulator")
+    bs.add_argument("--json", default=None, metavar="FILE", help="write the results as JSON here")
+    bs.add_argument("--seconds", type=float, default=10.0, help="measurement window per case (wall s)")
+    bs.add_argument("--warmup", type=float, default=2.0, help="wall s to skip after the sim is up")
+    bs.add_argument("--rate-hz", type=float, default=30.0, help="requested camera rate (sim Hz)")
+    bs.add_argument("--rtf", type=float, default=1.0, help="requested real-time factor")
+    bs.add_argument("--cases", nargs="*", default=None, help="only these case labels")
     topics = sub.add_parser("topics", help="print the topic table (key, type, rate, pub, subs)")
     topics.add_argument("--domain", type=int, default=0)
     return ap
@@ -147,6 +160,10 @@ def main(argv: list[str] | None = None) -> int:
             from deploy.launcher import up
 
             return up(args)
+        if args.command == "bench":
+            from deploy.bench_sim import run_bench_sim
+
+            return {"sim": run_bench_sim}[args.bench](args)
         if args.command == "topics":
             from deploy.topics_table import print_topics
 

@@ -1,0 +1,30 @@
+"""`posegrasp bench sim` runs the real simulator process, prints a table and writes JSON."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+pytestmark = pytest.mark.integration
+
+
+def test_bench_sim_smoke(tmp_path):
+    out = tmp_path / "sim.json"
+    r = subprocess.run(
+        [sys.executable, "-m", "deploy.cli", "bench", "sim", "--seconds", "2", "--warmup", "0.5",
+         "--rate-hz", "10", "--cases", "320x240 fixed", "--json", str(out)],
+        cwd=ROOT, capture_output=True, text=True, timeout=180)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "fps (wall)" in r.stdout and "320x240 fixed" in r.stdout
+    data = json.loads(out.read_text())
+    assert data["bench"] == "sim" and data["machine"]["cpus"] >= 1
+    (res,) = data["results"]
+    assert res["cameras"] == ["fixed"] and res["width_px"] == 320
+    assert res["fps_wall"]["fixed"] > 0 and res["rtf_achieved"] > 0
+    # frames are stamped in sim time at the requested rate: never more than requested
+    assert res["fps_sim"]["fixed"] <= 10.0 * 1.2
