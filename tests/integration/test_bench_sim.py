@@ -16,9 +16,28 @@ pytestmark = pytest.mark.integration
 def test_bench_sim_smoke(tmp_path):
     out = tmp_path / "sim.json"
     r = subprocess.run(
-        [sys.executable, "-m", "deploy.cli", "bench", "sim", "--seconds", "2", "--warmup", "0.5",
-         "--rate-hz", "10", "--cases", "320x240 fixed", "--json", str(out)],
-        cwd=ROOT, capture_output=True, text=True, timeout=180)
+        [
+            sys.executable,
+            "-m",
+            "deploy.cli",
+            "bench",
+            "sim",
+            "--seconds",
+            "2",
+            "--warmup",
+            "0.5",
+            "--rate-hz",
+            "10",
+            "--cases",
+            "320x240 fixed",
+            "--json",
+            str(out),
+        ],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=180,
+    )
     assert r.returncode == 0, r.stdout + r.stderr
     assert "fps (wall)" in r.stdout and "320x240 fixed" in r.stdout
     data = json.loads(out.read_text())
