@@ -1,0 +1,393 @@
+"""Seeded depth-sensor noise model for Kinect / RealSense-class structured-light and stereo cameras.
+
+Pure numpy, no engine imports. Applied to an ideal z-depth image (camera optical frame ``c``,
+metres, float, NaN = no return) with the per-pixel incidence cosine ``|n . r|`` between the
+surface normal and the viewing ray. Stages, in order (each one can be switched off):
+
+1. **Lateral edge noise** (Nguyen et al. 2012, sigma_L ~ 0.8 px): near a depth discontinuity each
+   pixel samples the ideal image at a pixel offset ``rint(N(0, sigma_L^2))`` per axis (clipped to
+   ``ceil(3 sigma_L)``) and takes that depth *only if it lies across a discontinuity*, so edges
+   jitter while smooth surfaces (however slanted) are untouched. Edges with no-return pixels
+   jitter both ways (a pixel may lose or gain a return).
+2. **Axial noise**: ``z + N(0, sigma_z^2)`` with ``sigma_z = s0 + k (z - z0)^2`` m (Nguyen:
+   0.0012 + 0.0019 (z - 0.4)^2), plus optionally Nguyen's angle term
+   ``c / sqrt(z) * theta^2 / (pi/2 - theta)^2`` (theta = incidence angle, clamped).
+3. **Quantisation**: ``"disparity"`` rounds the disparity ``d = f b / z`` (px, f = K[0, 0]) to
+   multiples of ``disparity_subpixel_px``, so the depth step grows as ``z^2 / (f b) * subpixel``;
+   ``"step"`` rounds z to multiples of ``quant_step_m``; ``"none"`` keeps it.
+4. **Dropouts** (NaN): grazing incidence with a probability ramping linearly in angle from 0 at
+   ``grazing_start_deg`` to 1 at ``grazing_full_deg``; independent missing returns with
+   probability ``missing_prob``; speckle clusters (discs of ``speckle_radius_px`` around centres
+   drawn with probability ``speckle_center_prob`` per pixel); measured depth outside
+   ``[min_range_m, max_range_m]`` or <= 0.
+
+All randomness comes from the ``numpy.random.Generator`` passed in.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = [
+    "QUANTISATION_MODES",
+    "DepthNoiseConfig",
+    "apply_depth_noise",
+    "axial_sigma_m",
+    "depth_quantisation_step_m",
+    "depth_sigma_total_m",
+]
+
+QUANTISATION_MODES = ("disparity", "step", "none")
+
+
+def _check(cond: bool, msg: str) -> None:
+    if not cond:
+        raise ValueError(msg)
+
+
+def _finite_ge0(x: float) -> bool:
+    return math.isfinite(x) and x >= 0.0
+
+
+@dataclass(frozen=True)
+class DepthNoiseConfig:
+    """Depth noise parameters; defaults model a Kinect-class sensor (Nguyen et al. 2012).
+
+    Angles are incidence angles (0 = surface facing the camera), in degrees where the name says so.
+    ``enabled=False`` returns the input unchanged (as float32). ``perfect()`` switches every
+    term off.
+    """
+
+    enabled: bool = True
+    # Axial: sigma_z = s0 + k (z - z0)^2 [+ c / sqrt(z) * theta^2 / (pi/2 - theta)^2 if angle terms].
+    axial_sigma0_m: float = 0.0012
+    axial_k_per_m2: float = 0.0019
+    axial_z0_m: float = 0.4
+    angle_terms_enabled: bool = False  # Nguyen's angle-dependent axial and lateral terms
+    axial_angle_coeff_m_sqrtm: float = 0.0001  # c in m * sqrt(m)
+    lateral_angle_coeff_px: float = 0.035  # sigma_L = sigma_L0 + c * theta / (pi/2 - theta)
+    angle_term_max_deg: float = 80.0  # theta is clamped here (the terms diverge at 90 deg)
+    # Lateral (edge) noise.
+    lateral_sigma_px: float = 0.8
+    edge_jump_rel: float = 0.03  # 4-neighbour jump > this x nearer depth = discontinuity
+    # Quantisation.
+    quantisation_mode: str = "disparity"
+    baseline_m: float = 0.075
+    disparity_subpixel_px: float = 0.125
+    quant_step_m: float = 0.001
+    # Dropouts.
+    grazing_enabled: bool = True
+    grazing_start_deg: float = 70.0
+    grazing_full_deg: float = 80.0
+    missing_prob: float = 0.002
+    speckle_center_prob: float = 0.0
+    speckle_radius_px: int = 2
+    min_range_m: float = 0.2
+    max_range_m: float = 4.0
+
+    def __post_init__(self) -> None:
+        for name in ("enabled", "angle_terms_enabled", "grazing_enabled"):
+            _check(isinstance(getattr(self, name), bool), f"{name} must be a bool")
+        for name in (
+            "axial_sigma0_m",
+            "axial_k_per_m2",
+            "axial_z0_m",
+            "axial_angle_coeff_m_sqrtm",
+            "lateral_angle_coeff_px",
+            "lateral_sigma_px",
+        ):
+            _check(_finite_ge0(getattr(self, name)), f"{name} must be finite and >= 0: {getattr(self, name)}")
+        _check(
+            0.0 < self.angle_term_max_deg < 90.0,
+            f"angle_term_max_deg must be in (0, 90): {self.angle_term_max_deg}",
+        )
+        _check(self.lateral_sigma_px <= 10.0, f"lateral_sigma_px must be <= 10: {self.lateral_sigma_px}")
+        _check(
+            math.isfinite(self.edge_jump_rel) and self.edge_jump_rel > 0.0,
+            f"edge_jump_rel must be > 0: {self.edge_jump_rel}",
+        )
+        _check(
+            self.quantisation_mode in QUANTISATION_MODES,
+            f"quantisation_mode must be one of {QUANTISATION_MODES}: {self.quantisation_mode!r}",
+        )
+        for name in ("baseline_m", "disparity_subpixel_px", "quant_step_m"):
+            v = getattr(self, name)
+            _check(math.isfinite(v) and v > 0.0, f"{name} must be finite and > 0: {v}")
+        _check(
+            0.0 <= self.grazing_start_deg <= self.grazing_full_deg <= 90.0,
+            "need 0 <= grazing_start_deg <= grazing_full_deg <= 90: "
+            f"{self.grazing_start_deg}, {self.grazing_full_deg}",
+        )
+        for name in ("missing_prob", "speckle_center_prob"):
+            v = getattr(self, name)
+            _check(0.0 <= v <= 1.0, f"{name} must be a probability in [0, 1]: {v}")
+        _check(
+            isinstance(self.speckle_radius_px, int) and 0 <= self.speckle_radius_px <= 50,
+            f"speckle_radius_px must be an int in [0, 50]: {self.speckle_radius_px}",
+        )
+        _check(
+            _finite_ge0(self.min_range_m) and self.min_range_m < self.max_range_m,
+            f"need 0 <= min_range_m < max_range_m: {self.min_range_m}, {self.max_range_m}",
+        )
+
+    @classmethod
+    def perfect(cls) -> DepthNoiseConfig:
+        """A noiseless sensor: disabled, and every term zero/off (identity even if re-enabled)."""
+        return cls(
+            enabled=False,
+            axial_sigma0_m=0.0,
+            axial_k_per_m2=0.0,
+            angle_terms_enabled=False,
+            lateral_sigma_px=0.0,
+            quantisation_mode="none",
+            grazing_enabled=False,
+            missing_prob=0.0,
+            speckle_center_prob=0.0,
+            min_range_m=0.0,
+            max_range_m=math.inf,
+        )
+
+
+def axial_sigma_m(z: np.ndarray | float, cfg: DepthNoiseConfig, theta: np.ndarray | float | None = None):
+    """Axial noise std (m) at z depth ``z`` (m) and incidence angle ``theta`` (rad, 0 = head-on).
+
+    ``s0 + k (z - z0)^2``, plus ``c / sqrt(z) * t^2 / (pi/2 - t)^2`` with t = theta clamped to
+    ``[0, angle_term_max_deg]`` (NaN -> 0) when ``cfg.angle_terms_enabled`` and ``theta`` is given.
+    This is the configured model; it does not look at ``cfg.enabled``. Broadcasts; NaN z -> NaN.
+    """
+    z = np.asarray(z, dtype=np.float64)
+    t = None
+    if cfg.angle_terms_enabled and theta is not None:
+        t = np.asarray(theta, dtype=np.float64)
+        t = np.clip(np.nan_to_num(t, nan=0.0), 0.0, np.deg2rad(cfg.angle_term_max_deg))
+    return _axial_sigma(z, cfg, t)
+
+
+def _axial_sigma(z: np.ndarray, cfg: DepthNoiseConfig, t: np.ndarray | None) -> np.ndarray:
+    """axial_sigma_m with ``t`` already clamped (or None for no angle term)."""
+    sigma = z - cfg.axial_z0_m
+    sigma *= sigma
+    sigma *= cfg.axial_k_per_m2
+    sigma += cfg.axial_sigma0_m
+    if t is not None and cfg.axial_angle_coeff_m_sqrtm > 0.0:
+        ratio = t / (0.5 * np.pi - t)
+        ratio *= ratio
+        ratio *= cfg.axial_angle_coeff_m_sqrtm
+        with np.errstate(divide="ignore", invalid="ignore"):
+            sigma = sigma + ratio / np.sqrt(z)
+    return sigma
+
+
+def depth_quantisation_step_m(z: np.ndarray | float, cfg: DepthNoiseConfig, focal_px: float):
+    """Depth quantisation step (m) at z (m): ``z^2 / (f b) * subpixel`` (disparity), constant, or 0."""
+    z = np.asarray(z, dtype=np.float64)
+    if cfg.quantisation_mode == "disparity":
+        return z**2 / (focal_px * cfg.baseline_m) * cfg.disparity_subpixel_px
+    if cfg.quantisation_mode == "step":
+        return np.full_like(z, cfg.quant_step_m)
+    return np.zeros_like(z)
+
+
+def depth_sigma_total_m(
+    z: np.ndarray | float, cfg: DepthNoiseConfig, focal_px: float, theta: np.ndarray | float | None = None
+):
+    """Std (m) of a measured depth: ``sqrt(sigma_axial^2 + step^2 / 12)`` (valid for sigma >~ step/2)."""
+    step = depth_quantisation_step_m(z, cfg, focal_px)
+    return np.sqrt(axial_sigma_m(z, cfg, theta) ** 2 + step**2 / 12.0)
+
+
+def _theta_from_cos(cos_inc: np.ndarray, cfg: DepthNoiseConfig) -> np.ndarray:
+    """Incidence angle (rad) from |cos|, clamped to [0, angle_term_max_deg]; NaN cos -> 0."""
+    c = np.fmin(cos_inc, 1.0)  # fmin maps NaN to 1.0
+    np.maximum(c, np.cos(np.deg2rad(cfg.angle_term_max_deg)), out=c)
+    return np.arccos(c, out=c)
+
+
+def _inverse_depth(z: np.ndarray) -> np.ndarray:
+    """1 / z (float32, 1/m) with 0 for no return (NaN, inf, z <= 0)."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        q = np.reciprocal(z, dtype=np.float32)
+    q[~(q > 0.0) | (q == np.inf)] = 0.0
+    return q
+
+
+def _jump(qa: np.ndarray, qb: np.ndarray, cqa: np.ndarray, cqb: np.ndarray) -> np.ndarray:
+    """Depth discontinuity between inverse depths qa, qb (cq = (1 + rel) q precomputed).
+
+    ``max(a, b) > (1 + rel) min(a, b)`` in depth is the same test in inverse depth, and a return
+    next to a no-return (q = 0) always counts as a discontinuity.
+    """
+    return (qa > cqb) | (qb > cqa)
+
+
+def _dilate_square(mask: np.ndarray, k: int) -> np.ndarray:
+    """Binary dilation by a (2k+1) x (2k+1) square (separable)."""
+    out = mask.copy()
+    for s in range(1, k + 1):
+        out[s:] |= mask[:-s]
+        out[:-s] |= mask[s:]
+    rows = out.copy()
+    for s in range(1, k + 1):
+        out[:, s:] |= rows[:, :-s]
+        out[:, :-s] |= rows[:, s:]
+    return out
+
+
+def _lateral_max_sigma_px(cfg: DepthNoiseConfig) -> float:
+    sigma = cfg.lateral_sigma_px
+    if cfg.angle_terms_enabled:
+        t = np.deg2rad(cfg.angle_term_max_deg)
+        sigma += cfg.lateral_angle_coeff_px * t / (0.5 * np.pi - t)
+    return float(sigma)
+
+
+def _lateral_edge_noise(
+    z: np.ndarray, cos_inc: np.ndarray | None, cfg: DepthNoiseConfig, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray | None]:
+    """Edge-position jitter (stage 1), in place on the (private, C-contiguous) z and cos arrays."""
+    h, w = z.shape
+    q = _inverse_depth(z)
+    cq = q * np.float32(1.0 + cfg.edge_jump_rel)
+    radius = max(1, math.ceil(3.0 * _lateral_max_sigma_px(cfg)))
+    jump_h = _jump(q[:, :-1], q[:, 1:], cq[:, :-1], cq[:, 1:])
+    jump_v = _jump(q[:-1, :], q[1:, :], cq[:-1, :], cq[1:, :])
+    edge = np.zeros(z.shape, dtype=bool)
+    edge[:, :-1] |= jump_h
+    edge[:, 1:] |= jump_h
+    edge[:-1, :] |= jump_v
+    edge[1:, :] |= jump_v
+    # A pixel d pixels from a jump can cross it with an offset >= d; offsets are clipped to radius.
+    band = np.flatnonzero(_dilate_square(edge, radius - 1))
+    if band.size == 0:
+        return z, cos_inc
+    vs, us = np.divmod(band, w)
+    sigma = cfg.lateral_sigma_px
+    if cfg.angle_terms_enabled and cos_inc is not None:
+        t = _theta_from_cos(cos_inc.reshape(-1)[band], cfg)
+        sigma = sigma + cfg.lateral_angle_coeff_px * t / (0.5 * np.pi - t)
+    offset = np.clip(np.rint(rng.standard_normal((2, vs.size)) * sigma), -radius, radius).astype(np.intp)
+    sv = np.clip(vs + offset[0], 0, h - 1)
+    su = np.clip(us + offset[1], 0, w - 1)
+    src = sv * w + su
+    qf, cqf = q.reshape(-1), cq.reshape(-1)
+    flip = _jump(qf[band], qf[src], cqf[band], cqf[src])
+    band, src = band[flip], src[flip]
+    zf = z.reshape(-1)
+    zf[band] = zf[src]  # the right side is gathered before the write: sources are the ideal depths
+    if cos_inc is not None:
+        cf = cos_inc.reshape(-1)
+        cf[band] = cf[src]
+    return z, cos_inc
+
+
+def _bernoulli_indices(n: int, p: float, rng: np.random.Generator) -> np.ndarray:
+    """Sorted flat indices of an i.i.d. Bernoulli(p) process over n cells (geometric gaps)."""
+    if p <= 0.0 or n == 0:
+        return np.empty(0, dtype=np.intp)
+    if p >= 1.0:
+        return np.arange(n, dtype=np.intp)
+    mean = n * p
+    chunk = int(mean + 6.0 * math.sqrt(mean) + 16)
+    idx = np.cumsum(rng.geometric(p, size=chunk)) - 1
+    while idx[-1] < n:
+        idx = np.concatenate([idx, idx[-1] + np.cumsum(rng.geometric(p, size=chunk))])
+    return idx[idx < n].astype(np.intp)
+
+
+def _disc_offsets(radius: int) -> tuple[np.ndarray, np.ndarray]:
+    r = np.arange(-radius, radius + 1)
+    dv, du = np.meshgrid(r, r, indexing="ij")
+    inside = dv**2 + du**2 <= radius**2
+    return dv[inside], du[inside]
+
+
+def _check_inputs(depth: np.ndarray, cos_inc: np.ndarray | None, K: np.ndarray, rng: object) -> None:
+    _check(depth.ndim == 2 and depth.size > 0, f"depth_m must be a non-empty H x W image: {depth.shape}")
+    _check(np.issubdtype(depth.dtype, np.floating), f"depth_m must be floating point: {depth.dtype}")
+    if cos_inc is not None:
+        _check(
+            cos_inc.shape == depth.shape,
+            f"cos_incidence shape {cos_inc.shape} != depth shape {depth.shape}",
+        )
+    _check(K.shape == (3, 3), f"K must be 3x3: {K.shape}")
+    _check(bool(np.isfinite(K[0, 0]) and K[0, 0] > 0.0), f"K[0, 0] (fx, px) must be > 0: {K[0, 0]}")
+    _check(isinstance(rng, np.random.Generator), f"rng must be a numpy Generator: {type(rng)}")
+
+
+def apply_depth_noise(
+    depth_m: np.ndarray,
+    cos_incidence: np.ndarray | None,
+    K: np.ndarray,
+    cfg: DepthNoiseConfig,
+    rng: np.random.Generator,
+) -> np.ndarray:
+    """Noisy copy (float32, H x W, m, NaN = no return) of an ideal z-depth image (camera frame c).
+
+    ``cos_incidence`` (H x W) is ``|cos|`` of the angle between surface normal and viewing ray;
+    None skips grazing dropout and the angle terms. ``K`` (3x3, px) supplies fx for disparity
+    quantisation. The input arrays are not modified. Raises ValueError on bad shapes/types.
+    """
+    depth = np.asarray(depth_m)
+    cos_in = None if cos_incidence is None else np.asarray(cos_incidence)
+    K = np.asarray(K, dtype=np.float64)
+    _check_inputs(depth, cos_in, K, rng)
+    if not cfg.enabled:
+        return depth.astype(np.float32, copy=True)
+    z = np.array(depth, dtype=np.float64, order="C")  # always a fresh C-contiguous copy
+    cos_inc = None
+    if cos_in is not None and (cfg.grazing_enabled or cfg.angle_terms_enabled):
+        cos_inc = np.abs(np.asarray(cos_in, dtype=np.float64, order="C"))  # a new C-order array
+    h, w = z.shape
+
+    # 1. Lateral edge noise.
+    if cfg.lateral_sigma_px > 0.0:
+        z, cos_inc = _lateral_edge_noise(z, cos_inc, cfg, rng)
+
+    # 2. Axial noise.
+    if cfg.axial_sigma0_m > 0.0 or cfg.axial_k_per_m2 > 0.0 or cfg.angle_terms_enabled:
+        t = None if not (cfg.angle_terms_enabled and cos_inc is not None) else _theta_from_cos(cos_inc, cfg)
+        noise = rng.standard_normal(z.shape)
+        noise *= _axial_sigma(z, cfg, t)
+        z += noise
+
+    # 3. Quantisation: z_q = C / rint(C / z) with C = f b / subpixel (disparity levels d = k subpixel).
+    with np.errstate(divide="ignore", invalid="ignore"):
+        if cfg.quantisation_mode == "disparity":
+            c_m = K[0, 0] * cfg.baseline_m / cfg.disparity_subpixel_px
+            np.divide(c_m, z, out=z)
+            np.rint(z, out=z)
+            np.divide(c_m, z, out=z)
+        elif cfg.quantisation_mode == "step":
+            z /= cfg.quant_step_m
+            np.rint(z, out=z)
+            z *= cfg.quant_step_m
+
+    # 4. Dropouts.
+    flat = z.reshape(-1)  # z is C-contiguous: a view, writing NaN here writes z
+    if cfg.grazing_enabled and cos_inc is not None:
+        cand = np.flatnonzero(cos_inc < np.cos(np.deg2rad(cfg.grazing_start_deg)))
+        theta_deg = np.rad2deg(np.arccos(np.clip(cos_inc.reshape(-1)[cand], 0.0, 1.0)))
+        span = cfg.grazing_full_deg - cfg.grazing_start_deg
+        if span > 0.0:
+            p_drop = np.clip((theta_deg - cfg.grazing_start_deg) / span, 0.0, 1.0)
+        else:
+            p_drop = (theta_deg >= cfg.grazing_full_deg).astype(np.float64)
+        flat[cand[rng.random(cand.size) < p_drop]] = np.nan
+    flat[_bernoulli_indices(flat.size, cfg.missing_prob, rng)] = np.nan
+    if cfg.speckle_center_prob > 0.0:
+        centres = _bernoulli_indices(flat.size, cfg.speckle_center_prob, rng)
+        dv, du = _disc_offsets(cfg.speckle_radius_px)
+        v = (centres[:, None] // w + dv[None, :]).reshape(-1)
+        u = (centres[:, None] % w + du[None, :]).reshape(-1)
+        inside = (v >= 0) & (v < h) & (u >= 0) & (u < w)
+        z[v[inside], u[inside]] = np.nan
+    bad = (z < cfg.min_range_m) if cfg.min_range_m > 0.0 else (z <= 0.0)
+    if math.isfinite(cfg.max_range_m):
+        bad |= z > cfg.max_range_m
+    else:
+        bad |= z == np.inf  # zero disparity
+    np.copyto(z, np.nan, where=bad)
+    return z.astype(np.float32)
