@@ -20,10 +20,11 @@ import pybullet_data
 
 from messages.objects import ASSETS_DIR, load_object_model
 from messages.robot import PANDA_ARM_JOINTS, PANDA_FINGER_JOINTS
-from messages.se3 import exp_se3, make_T, quat_to_R
+from messages.se3 import exp_se3, inv, make_T, quat_to_R
 from robot_sim.camera import (
     DepthFrame,
     T_bc_from_look_at,
+    T_from_xyz_rpy,
     add_depth_noise,
     extrinsic_covariance,
     gl_depth_to_metric,
@@ -32,6 +33,7 @@ from robot_sim.camera import (
     intrinsics,
 )
 from robot_sim.config import CameraConfig, SimConfig
+from robot_sim.raycast import CameraRays, RaycastRenderer, Shape
 from robot_sim.trajectory import (
     JointLimits,
     Trajectory,
@@ -40,7 +42,7 @@ from robot_sim.trajectory import (
     validate_trajectory,
 )
 
-__all__ = ["DepthFrame", "GripperState", "JointState", "SimWorld", "TrajectoryStatus"]
+__all__ = ["DepthFrame", "GripperState", "JointState", "SimWorld", "Snapshot", "TrajectoryStatus"]
 
 ARM_JOINTS = PANDA_ARM_JOINTS
 FINGER_JOINTS = PANDA_FINGER_JOINTS
@@ -51,6 +53,14 @@ _SETTLED_RAD_S = 0.05  # arm speed below which a finished trajectory counts as s
 # offset back-projected pixels land on the rendered surfaces to ~1e-7 m.
 _TINY_SAMPLE_OFFSET_PX = 0.0
 _OBJECT_RGBA = (0.2, 0.4, 0.8, 1.0)
+_GEOM_KINDS = {
+    p.GEOM_MESH: "mesh",
+    p.GEOM_BOX: "box",
+    p.GEOM_SPHERE: "sphere",
+    p.GEOM_CYLINDER: "cylinder",
+    p.GEOM_CAPSULE: "capsule",
+    p.GEOM_PLANE: "plane",
+}
 
 
 class JointState(NamedTuple):
@@ -78,13 +88,39 @@ class GripperState:
     target_width_m: float
 
 
+@dataclass(frozen=True)
+class Snapshot:
+    """Physics state a frame is rendered from: sim time (s), physics step count and the
+    world pose T_b_link (4x4) of every link slot (every link of every body, base included;
+    read-only array). Taken by :meth:`SimWorld.snapshot` in the physics thread."""
+
+    stamp_s: float
+    step: int
+    T_b_links: np.ndarray
+
+
 class _Camera(NamedTuple):
     cfg: CameraConfig
     K: np.ndarray
-    T_bc_true: np.ndarray
-    T_bc_published: np.ndarray
-    view_gl: list[float]  # column-major, as pybullet wants
-    proj_gl: list[float]
+    mount_slot: int  # link slot the camera is mounted on, -1 = world
+    T_mc_true: np.ndarray  # camera optical frame in the mount frame (world: = T_bc)
+    T_mc_published: np.ndarray
+    rays: CameraRays | None  # raycast renderer only
+    proj_gl: list[float]  # column-major, as pybullet wants
+    rng: np.random.Generator  # depth noise, one stream per camera
+
+
+def _poses_to_T(pos: np.ndarray, quat_xyzw: np.ndarray) -> np.ndarray:
+    """N x 4 x 4 transforms from N positions (m) and N unit quaternions [x, y, z, w]."""
+    q = np.asarray(quat_xyzw, dtype=float)
+    x, y, z, w = (q / np.linalg.norm(q, axis=1, keepdims=True)).T
+    T = np.zeros((len(pos), 4, 4))
+    T[:, 0, :3] = np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], 1)
+    T[:, 1, :3] = np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], 1)
+    T[:, 2, :3] = np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], 1)
+    T[:, :3, 3] = pos
+    T[:, 3, 3] = 1.0
+    return T
 
 
 class SimWorld:
@@ -102,8 +138,10 @@ class SimWorld:
         self._make_table()
         self._load_robot()
         self._objects = self._spawn_objects(assets_dir)
+        self._make_slots()
         self._cameras = self._make_cameras()
-        self._noise_rng = np.random.default_rng([cfg.seed, 1])
+        raycast = any(cc.renderer == "raycast" for cc in cfg.cameras)
+        self._raycaster = self._make_raycaster() if raycast else None
         self._traj: Trajectory | None = None
         self._traj_t0 = 0.0
         self._status = TrajectoryStatus("idle", 0, float("nan"))
@@ -213,22 +251,95 @@ class SimWorld:
             bodies[spawn.object_id] = body
         return bodies
 
+    def _make_slots(self) -> None:
+        """Index every link of every body (base first) as a 'link slot' for snapshots."""
+        kw = self._kw
+        self._bodies: list[tuple[int, int, int, np.ndarray]] = []  # body, slot0, n_links, T_com_link
+        self._slot_of: dict[tuple[int, int], int] = {}
+        n = 0
+        for i in range(p.getNumBodies(**kw)):
+            body = p.getBodyUniqueId(i, **kw)
+            nj = p.getNumJoints(body, **kw)
+            di = p.getDynamicsInfo(body, -1, **kw)  # base pose is reported at its inertial frame
+            T_link_com = make_T(quat_to_R(di[4]), di[3])
+            self._bodies.append((body, n, nj, inv(T_link_com)))
+            for link in range(-1, nj):
+                self._slot_of[(body, link)] = n + 1 + link
+            n += 1 + nj
+        self._n_slots = n
+
+    def _shape(self, slot: int, geom: int, dims, path: bytes, T_ls: np.ndarray) -> Shape:
+        kind = _GEOM_KINDS.get(geom, f"pybullet geometry {geom}")
+        if kind == "mesh":
+            return Shape(slot, kind, T_ls, (), path.decode(), tuple(dims[:3]))
+        if kind == "box":
+            return Shape(slot, kind, T_ls, tuple(dims[:3]))
+        if kind == "sphere":
+            return Shape(slot, kind, T_ls, (dims[0],))
+        return Shape(slot, kind, T_ls, tuple(dims[:2]))  # cylinder / capsule: length, radius
+
+    def _make_raycaster(self) -> RaycastRenderer:
+        visual, collision, n_slots = self.scene_shapes()
+        return RaycastRenderer(visual, n_slots, fallback=collision)
+
+    def scene_shapes(self) -> tuple[list[Shape], list[Shape], int]:
+        """(visual shapes, collision shapes, number of link slots) of every body, in link
+        frames, indexed like :attr:`Snapshot.T_b_links` — what the ray caster renders (a
+        body without visual shapes is drawn from its collision shapes; a link whose visual
+        mesh cannot be read, e.g. .dae, falls back to its collision shapes). Picklable, so
+        another process can build its own :class:`RaycastRenderer` and render snapshots."""
+        kw = self._kw
+        # Visual frames come in the link frame, collision frames in the inertial frame.
+        visual, collision = [], []
+        for body, slot0, nj, _ in self._bodies:
+            vis = p.getVisualShapeData(body, **kw)
+            for v in vis:
+                T_ls = make_T(quat_to_R(v[6]), v[5])
+                visual.append(self._shape(self._slot_of[(body, v[1])], v[2], v[3], v[4], T_ls))
+            for link in range(-1, nj):
+                di = p.getDynamicsInfo(body, link, **kw)
+                T_l_com = make_T(quat_to_R(di[4]), di[3])
+                for c in p.getCollisionShapeData(body, link, **kw):
+                    T_ls = T_l_com @ make_T(quat_to_R(c[6]), c[5])
+                    shape = self._shape(slot0 + 1 + link, c[2], c[3], c[4], T_ls)
+                    (collision if vis else visual).append(shape)
+        return visual, collision, self._n_slots
+
+    def _mount_slot(self, mount: str) -> int:
+        if mount == "world":
+            return -1
+        kw = self._kw
+        names = {p.getBodyInfo(self._robot, **kw)[0].decode(): -1}
+        for j in range(p.getNumJoints(self._robot, **kw)):
+            names[p.getJointInfo(self._robot, j, **kw)[12].decode()] = j
+        if mount not in names:
+            raise ValueError(f"camera mount {mount!r} is not 'world' or a robot link: {sorted(names)}")
+        return self._slot_of[(self._robot, names[mount])]
+
     def _make_cameras(self) -> dict[str, _Camera]:
         rng = np.random.default_rng([self.cfg.seed, 2])
         cams = {}
-        for cc in self.cfg.cameras:
+        for i, cc in enumerate(self.cfg.cameras):
             K = intrinsics(cc)
-            T_true = T_bc_from_look_at(cc.eye_m, cc.target_m, cc.up)
-            T_pub = T_true
+            slot = self._mount_slot(cc.mount)
+            if slot < 0:
+                T_true = T_bc_from_look_at(cc.eye_m, cc.target_m, cc.up)
+            else:
+                T_true = T_from_xyz_rpy(cc.mount_xyz_m, cc.mount_rpy_rad)
+            T_pub = T_true @ T_from_xyz_rpy(cc.calib_error_xyz_m, cc.calib_error_rpy_rad)
             if cc.extrinsic_error_enabled:
                 xi = rng.multivariate_normal(np.zeros(6), extrinsic_covariance(cc))
-                T_pub = T_true @ exp_se3(xi)
-            view = gl_view_matrix(T_true).flatten(order="F").tolist()
+                T_pub = T_pub @ exp_se3(xi)
+            rays = None
+            if cc.renderer == "raycast":
+                rays = CameraRays(K, cc.width_px, cc.height_px, cc.near_m, cc.far_m)
             proj = gl_projection_matrix(
                 K, cc.width_px, cc.height_px, cc.near_m, cc.far_m, _TINY_SAMPLE_OFFSET_PX
             )
-            proj_gl = proj.flatten(order="F").tolist()
-            cams[cc.camera_id] = _Camera(cc, K, T_true, T_pub, view, proj_gl)
+            noise_rng = np.random.default_rng([self.cfg.seed, 1, i])
+            cams[cc.camera_id] = _Camera(
+                cc, K, slot, T_true, T_pub, rays, proj.flatten(order="F").tolist(), noise_rng
+            )
         return cams
 
     # ------------------------------------------------------------- lifecycle
@@ -397,32 +508,86 @@ class SimWorld:
     def camera_ids(self) -> tuple[str, ...]:
         return tuple(self._cameras)
 
-    def camera_calibration(self, camera_id: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(K 3x3 px, published T_bc 4x4, 6x6 covariance of T_bc [rot, trans])."""
-        cc, K, _, T_pub, _, _ = self._camera(camera_id)
-        return K.copy(), T_pub.copy(), extrinsic_covariance(cc)
+    def snapshot(self) -> Snapshot:
+        """Sim time and the world pose of every link now (physics thread; ~0.1 ms).
+
+        Render and calibration calls given this snapshot use it and make no pybullet call,
+        so they may run on another thread while the physics steps on.
+        """
+        kw = self._kw
+        pos = np.empty((self._n_slots, 3))
+        quat = np.empty((self._n_slots, 4))
+        for body, slot0, nj, _ in self._bodies:
+            pos[slot0], quat[slot0] = p.getBasePositionAndOrientation(body, **kw)
+            if nj:
+                ls = p.getLinkStates(body, list(range(nj)), computeForwardKinematics=True, **kw)
+                pos[slot0 + 1 : slot0 + 1 + nj] = [s[4] for s in ls]
+                quat[slot0 + 1 : slot0 + 1 + nj] = [s[5] for s in ls]
+        T = _poses_to_T(pos, quat)
+        for _, slot0, _, T_com_link in self._bodies:
+            T[slot0] = T[slot0] @ T_com_link
+        T.flags.writeable = False
+        return Snapshot(self.time_s, self._steps, T)
 
     def _camera(self, camera_id: str) -> _Camera:
         if camera_id not in self._cameras:
             raise ValueError(f"unknown camera {camera_id!r}; have {sorted(self._cameras)}")
         return self._cameras[camera_id]
 
-    def render_depth(self, camera_id: str) -> DepthFrame:
-        """Render a depth image (TinyRenderer) of the current state, with noise if enabled."""
-        cc, K, _, T_pub, view, proj = self._camera(camera_id)
-        img = p.getCameraImage(
-            cc.width_px,
-            cc.height_px,
-            viewMatrix=view,
-            projectionMatrix=proj,
-            renderer=p.ER_TINY_RENDERER,
-            flags=p.ER_NO_SEGMENTATION_MASK,
-            **self._kw,
-        )
-        buf = np.asarray(img[3], dtype=np.float64).reshape(cc.height_px, cc.width_px)
-        depth = gl_depth_to_metric(buf, cc.near_m, cc.far_m)
-        depth = add_depth_noise(depth, cc, self._noise_rng)
-        return DepthFrame(camera_id, self.time_s, depth, K.copy(), T_pub.copy())
+    def _camera_poses(self, cam: _Camera, snap: Snapshot | None) -> tuple[np.ndarray, np.ndarray]:
+        """(true, published) T_bc of a camera at a snapshot (taken now when None)."""
+        if cam.mount_slot < 0:
+            return cam.T_mc_true, cam.T_mc_published
+        T_bl = (snap or self.snapshot()).T_b_links[cam.mount_slot]
+        return T_bl @ cam.T_mc_true, T_bl @ cam.T_mc_published
+
+    def camera_calibration(
+        self, camera_id: str, snapshot: Snapshot | None = None
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(K 3x3 px, published T_bc 4x4 at ``snapshot`` (now when None), 6x6 covariance
+        of T_bc [rotation, translation], right perturbation).
+
+        A mounted camera's T_bc is the mount link's forward kinematics at the snapshot
+        times the published hand-eye mount; the covariance is that of the mount.
+        """
+        cam = self._camera(camera_id)
+        return cam.K.copy(), self._camera_poses(cam, snapshot)[1].copy(), extrinsic_covariance(cam.cfg)
+
+    def render_depth(self, camera_id: str, snapshot: Snapshot | None = None) -> DepthFrame:
+        """Depth frame of ``snapshot`` (taken now when None), with noise if enabled.
+
+        The frame is stamped with the snapshot's time and carries the published T_bc at
+        that time. ``renderer = "raycast"``: no pybullet call when a snapshot is given, so
+        it may run on another thread than the physics (one thread per camera: each camera
+        has its own noise generator). ``"tiny"``: TinyRenderer draws the current physics
+        state, so a snapshot from an earlier step raises ValueError.
+        """
+        cam = self._camera(camera_id)
+        cc = cam.cfg
+        snap = snapshot or self.snapshot()
+        T_true, T_pub = self._camera_poses(cam, snap)
+        if cam.rays is not None:
+            img = self._raycaster.render(snap.T_b_links, cam.rays, T_true)
+            depth, cos = img.depth_m, img.cos_incidence
+        else:
+            if snap.step != self._steps:
+                raise ValueError(
+                    f"the tiny renderer draws the current state (step {self._steps}), "
+                    f"not snapshot step {snap.step}; use renderer = 'raycast'"
+                )
+            img = p.getCameraImage(
+                cc.width_px,
+                cc.height_px,
+                viewMatrix=gl_view_matrix(T_true).flatten(order="F").tolist(),
+                projectionMatrix=cam.proj_gl,
+                renderer=p.ER_TINY_RENDERER,
+                flags=p.ER_NO_SEGMENTATION_MASK,
+                **self._kw,
+            )
+            buf = np.asarray(img[3], dtype=np.float64).reshape(cc.height_px, cc.width_px)
+            depth, cos = gl_depth_to_metric(buf, cc.near_m, cc.far_m), None
+        depth = add_depth_noise(depth, cc, cam.rng)
+        return DepthFrame(camera_id, snap.stamp_s, depth, cam.K.copy(), T_pub.copy(), cos)
 
     # ----------------------------------------------------------------- truth
     def object_poses(self) -> dict[str, np.ndarray]:
@@ -433,7 +598,8 @@ class SimWorld:
             out[oid] = make_T(quat_to_R(quat), pos)
         return out
 
-    def true_camera_poses(self) -> dict[str, np.ndarray]:
-        """Ground truth T_bc of every camera (differs from the published one only with
-        ``extrinsic_error_enabled``)."""
-        return {cid: cam.T_bc_true.copy() for cid, cam in self._cameras.items()}
+    def true_camera_poses(self, snapshot: Snapshot | None = None) -> dict[str, np.ndarray]:
+        """Ground truth T_bc of every camera at ``snapshot`` (now when None); differs from
+        the published one by the configured calibration error."""
+        snap = snapshot or self.snapshot()
+        return {cid: self._camera_poses(cam, snap)[0].copy() for cid, cam in self._cameras.items()}

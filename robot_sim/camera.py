@@ -22,6 +22,7 @@ from robot_sim.config import CameraConfig
 __all__ = [
     "DepthFrame",
     "T_bc_from_look_at",
+    "T_from_xyz_rpy",
     "add_depth_noise",
     "backproject",
     "depth_noise_sigma_m",
@@ -37,13 +38,20 @@ __all__ = [
 
 @dataclass(frozen=True)
 class DepthFrame:
-    """One depth image: z depth (m, float32, H x W, NaN = no return), K (px), T_bc."""
+    """One depth image: z depth (m, float32, H x W, NaN = no return), K (px), T_bc.
+
+    ``T_bc`` is the *published* (calibrated) extrinsic at ``stamp_s`` (sim time, s).
+    ``cos_incidence``: |cos| of the angle between each pixel's ray and the surface normal
+    it hit (float32, H x W, NaN = no return), from the noise-free render; None when the
+    renderer does not provide it (TinyRenderer).
+    """
 
     camera_id: str
     stamp_s: float
     depth_m: np.ndarray
     K: np.ndarray
     T_bc: np.ndarray
+    cos_incidence: np.ndarray | None = None
 
 
 # OpenGL camera axes (x right, y up, z backward) expressed in the optical frame.
@@ -51,7 +59,11 @@ _GL_FROM_OPTICAL = np.diag([1.0, -1.0, -1.0, 1.0])
 
 
 def intrinsics(cfg: CameraConfig) -> np.ndarray:
-    """3x3 pinhole matrix K (px) from the vertical FOV; square pixels, centred axis."""
+    """3x3 pinhole matrix K (px): ``cfg.intrinsics_px`` (fx, fy, cx, cy) when given, else
+    from the vertical FOV with square pixels and a centred axis."""
+    if cfg.intrinsics_px:
+        fx, fy, cx, cy = (float(x) for x in cfg.intrinsics_px)
+        return np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
     fy = 0.5 * cfg.height_px / np.tan(0.5 * np.deg2rad(cfg.fov_y_deg))
     cx = 0.5 * cfg.width_px - 0.5
     cy = 0.5 * cfg.height_px - 0.5
@@ -80,6 +92,21 @@ def T_bc_from_look_at(eye: np.ndarray, target: np.ndarray, up: np.ndarray) -> np
     T = np.eye(4)
     T[:3, :3] = np.column_stack([x, y, z])
     T[:3, 3] = eye
+    return T
+
+
+def T_from_xyz_rpy(xyz_m: np.ndarray, rpy_rad: np.ndarray) -> np.ndarray:
+    """4x4 transform from a translation (m) and URDF roll-pitch-yaw (rad, fixed axes:
+    R = Rz(yaw) @ Ry(pitch) @ Rx(roll))."""
+    r, p, y = (float(a) for a in np.asarray(rpy_rad, dtype=float).reshape(3))
+    cr, sr, cp, sp, cy, sy = np.cos(r), np.sin(r), np.cos(p), np.sin(p), np.cos(y), np.sin(y)
+    T = np.eye(4)
+    T[:3, :3] = [
+        [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+        [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+        [-sp, cp * sr, cp * cr],
+    ]
+    T[:3, 3] = np.asarray(xyz_m, dtype=float).reshape(3)
     return T
 
 

@@ -7,9 +7,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from messages.se3 import inv
+from messages.se3 import inv, rot_x, rot_y, rot_z
 from robot_sim.camera import (
     T_bc_from_look_at,
+    T_from_xyz_rpy,
     add_depth_noise,
     backproject,
     depth_noise_sigma_m,
@@ -32,6 +33,21 @@ def test_intrinsics_from_vertical_fov() -> None:
     np.testing.assert_allclose(K, [[f, 0, 159.5], [0, f, 119.5], [0, 0, 1]], atol=1e-12)
     # the top edge of the image (v = -0.5) is half the FOV above the optical axis
     assert np.rad2deg(np.arctan((K[1, 2] + 0.5) / K[1, 1])) == pytest.approx(22.5, abs=1e-9)
+
+
+def test_explicit_intrinsics_override_the_fov() -> None:
+    K = intrinsics(CameraConfig(intrinsics_px=(610.0, 605.0, 321.7, 238.2), width_px=640, height_px=480))
+    np.testing.assert_allclose(K, [[610.0, 0, 321.7], [0, 605.0, 238.2], [0, 0, 1]], atol=0.0)
+
+
+@settings(max_examples=50, deadline=None)
+@given(rpy=st.tuples(*[st.floats(-3.1, 3.1)] * 3), xyz=st.tuples(*[st.floats(-1.0, 1.0)] * 3))
+def test_xyz_rpy_is_urdf_fixed_axis_roll_pitch_yaw(rpy: tuple, xyz: tuple) -> None:
+    T = T_from_xyz_rpy(np.array(xyz), np.array(rpy))
+    R = rot_z(rpy[2]) @ rot_y(rpy[1]) @ rot_x(rpy[0])
+    np.testing.assert_allclose(T[:3, :3], R, atol=1e-12)
+    np.testing.assert_allclose(T[:3, 3], xyz, atol=0.0)
+    np.testing.assert_allclose(T[3], [0, 0, 0, 1], atol=0.0)
 
 
 def test_look_at_is_optical_frame() -> None:
