@@ -137,19 +137,23 @@ class Node:
         callback: Callable[..., None],
         camera_id: str | None = None,
         with_attachment: bool = False,
+        on_invalid: Callable[[str, Any], None] | None = None,
     ) -> None:
         """Decode every sample of ``topic_name`` as ``cls`` and call ``callback(obj)``.
 
         Samples without a valid attachment or failing validation are dropped with a
         logged reason and counted under ``rejected/<topic>``; exceptions raised by
         ``callback`` are logged and counted under ``callback_errors/<topic>``.
-        With ``with_attachment`` the callback gets ``(obj, Attachment)``.
+        With ``with_attachment`` the callback gets ``(obj, Attachment)``. ``on_invalid(reason,
+        Attachment | None)`` is told of every rejected sample (a driver acknowledges a malformed
+        command with its reason this way).
         """
         key = keys.sub_key_for(topic_name, self.domain)
         expected = codec.msgtype_of(cls)
         expected_part = keys.dds_type_name(expected)
 
         def _on_sample(key_expr: str, payload: bytes, att: bytes | None) -> None:
+            meta = None
             try:
                 meta = decode_attachment(att)
                 if f"/{expected_part}/" not in key_expr + "/":
@@ -157,6 +161,12 @@ class Node:
                 obj = codec.decode(cls, payload, camera_id=camera_id)
             except (MessageError, ValueError) as e:
                 self._count_reject(topic_name, str(e))
+                if on_invalid is not None:
+                    try:
+                        on_invalid(str(e), meta)
+                    except Exception:
+                        self.count(f"callback_errors/{topic_name}")
+                        log.exception("on_invalid for %s failed", topic_name)
                 return
             self.count(f"received/{topic_name}")
             try:

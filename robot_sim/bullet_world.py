@@ -18,14 +18,13 @@ import numpy as np
 import pybullet as p
 import pybullet_data
 
-from messages.objects import ASSETS_DIR, load_object_model
+from messages.objects import ASSETS_DIR
 from messages.robot import PANDA_ARM_JOINTS, PANDA_FINGER_JOINTS
-from messages.se3 import exp_se3, inv, make_T, quat_to_R
+from messages.se3 import R_to_quat, exp_se3, inv, make_T, quat_to_R
 from robot_sim.camera import (
     DepthFrame,
     T_bc_from_look_at,
     T_from_xyz_rpy,
-    add_depth_noise,
     extrinsic_covariance,
     gl_depth_to_metric,
     gl_projection_matrix,
@@ -33,7 +32,9 @@ from robot_sim.camera import (
     intrinsics,
 )
 from robot_sim.config import CameraConfig, SimConfig
+from robot_sim.depth_noise import apply_depth_noise
 from robot_sim.raycast import CameraRays, RaycastRenderer, Shape
+from robot_sim.scenario import place_objects
 from robot_sim.trajectory import (
     JointLimits,
     Trajectory,
@@ -226,29 +227,43 @@ class SimWorld:
         self._kd = [c.arm_velocity_gain] * 7
 
     def _spawn_objects(self, assets_dir: Path) -> dict[str, int]:
+        """Spawn the scenario's objects (placed by :func:`robot_sim.scenario.place_objects`:
+        fixed or seeded-random, resting on the table, not overlapping); keyed by instance name."""
         c, kw = self.cfg, self._kw
-        rng = np.random.default_rng(c.seed)
         bodies = {}
-        for spawn in c.objects:
-            model = load_object_model(spawn.object_id, assets_dir)
-            dx, dy = rng.uniform(-spawn.randomize_xy_m, spawn.randomize_xy_m, size=2)
-            dyaw = rng.uniform(-spawn.randomize_yaw_rad, spawn.randomize_yaw_rad)
-            roll, pitch, yaw = spawn.rpy_rad
-            xyz = [spawn.xyz_m[0] + dx, spawn.xyz_m[1] + dy, spawn.xyz_m[2]]
-            quat = p.getQuaternionFromEuler([roll, pitch, yaw + dyaw])
-            mesh = str(model.mesh_path)
-            col = p.createCollisionShape(p.GEOM_MESH, fileName=mesh, **kw)
-            vis = p.createVisualShape(p.GEOM_MESH, fileName=mesh, rgbaColor=_OBJECT_RGBA, **kw)
-            body = p.createMultiBody(model.mass_kg, col, vis, xyz, quat, **kw)
+        for placed in place_objects(c, assets_dir):
+            m, T = placed.model, placed.T_bo
+            pos, q = m.T_o_mesh[:3, 3].tolist(), R_to_quat(m.T_o_mesh[:3, :3]).tolist()
+            scale = list(m.mesh_scale)
+            col = p.createCollisionShape(
+                p.GEOM_MESH,
+                fileName=str(m.collision_path),
+                meshScale=scale,
+                collisionFramePosition=pos,
+                collisionFrameOrientation=q,
+                **kw,
+            )
+            vis = p.createVisualShape(
+                p.GEOM_MESH,
+                fileName=str(m.mesh_path),
+                meshScale=scale,
+                visualFramePosition=pos,
+                visualFrameOrientation=q,
+                rgbaColor=_OBJECT_RGBA,
+                **kw,
+            )
+            body = p.createMultiBody(
+                m.mass_kg, col, vis, T[:3, 3].tolist(), R_to_quat(T[:3, :3]).tolist(), **kw
+            )
             p.changeDynamics(
                 body,
                 -1,
-                lateralFriction=model.friction,
+                lateralFriction=m.friction,
                 spinningFriction=c.object_spinning_friction,
                 rollingFriction=c.object_rolling_friction,
                 **kw,
             )
-            bodies[spawn.object_id] = body
+            bodies[placed.name] = body
         return bodies
 
     def _make_slots(self) -> None:
@@ -586,7 +601,7 @@ class SimWorld:
             )
             buf = np.asarray(img[3], dtype=np.float64).reshape(cc.height_px, cc.width_px)
             depth, cos = gl_depth_to_metric(buf, cc.near_m, cc.far_m), None
-        depth = add_depth_noise(depth, cc, cam.rng)
+        depth = apply_depth_noise(depth, cos, cam.K, cc.noise, cam.rng)
         return DepthFrame(camera_id, snap.stamp_s, depth, cam.K.copy(), T_pub.copy(), cos)
 
     # ----------------------------------------------------------------- truth

@@ -23,9 +23,7 @@ __all__ = [
     "DepthFrame",
     "T_bc_from_look_at",
     "T_from_xyz_rpy",
-    "add_depth_noise",
     "backproject",
-    "depth_noise_sigma_m",
     "extrinsic_covariance",
     "gl_depth_to_metric",
     "gl_projection_matrix",
@@ -166,26 +164,6 @@ def metric_to_gl_depth(depth_m: np.ndarray, near_m: float, far_m: float) -> np.n
     z = np.asarray(depth_m, dtype=np.float64)
     buf = (far_m - far_m * near_m / z) / (far_m - near_m)
     return np.where(np.isfinite(buf), buf, 1.0)
-
-
-def depth_noise_sigma_m(depth_m: np.ndarray, cfg: CameraConfig) -> np.ndarray:
-    """Axial noise std (m) at depth z: ``sigma0 + k (z - z0)^2``."""
-    z = np.asarray(depth_m, dtype=np.float64)
-    return cfg.noise_sigma0_m + cfg.noise_k_per_m * (z - cfg.noise_z0_m) ** 2
-
-
-def add_depth_noise(depth_m: np.ndarray, cfg: CameraConfig, rng: np.random.Generator) -> np.ndarray:
-    """Depth image with independent axial Gaussian noise per pixel (float32 copy).
-
-    NaN (no return) stays NaN; noisy depths are clipped to ``near_m``. Returns an
-    unchanged copy when ``cfg.noise_enabled`` is False.
-    """
-    z = np.asarray(depth_m, dtype=np.float64)
-    if not cfg.noise_enabled:
-        return z.astype(np.float32)
-    noisy = z + rng.standard_normal(z.shape) * depth_noise_sigma_m(z, cfg)
-    noisy = np.where(np.isnan(noisy), np.nan, np.maximum(noisy, cfg.near_m))
-    return noisy.astype(np.float32)
 
 
 def backproject(depth_m: np.ndarray, K: np.ndarray) -> np.ndarray:

@@ -7,7 +7,9 @@ robot base frame ``b`` (= world; the Panda base sits at the origin, table top at
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+
+from robot_sim.depth_noise import DepthNoiseConfig
 
 __all__ = ["CameraConfig", "ObjectSpawn", "SimConfig", "PANDA_READY_Q_RAD"]
 
@@ -37,7 +39,8 @@ class CameraConfig:
     ``renderer``: ``"raycast"`` (Open3D ray casting of the link meshes at a physics
     snapshot, any thread) or ``"tiny"`` (PyBullet TinyRenderer, current state only).
 
-    Axial depth noise: ``sigma_z = noise_sigma0_m + noise_k_per_m * (z - noise_z0_m)^2``.
+    ``noise``: the depth sensor model (:mod:`robot_sim.depth_noise`; ``DepthNoiseConfig.perfect()``
+    for exact depth).
     ``extrinsic_sigma_*`` is the calibration uncertainty published with T_bc (GTSAM order,
     right perturbation). Calibration error: the published extrinsic is the true one times
     ``T(calib_error_xyz_m, calib_error_rpy_rad)`` (camera frame, right-multiplied; for a
@@ -56,10 +59,7 @@ class CameraConfig:
     up: tuple[float, float, float] = (0.0, 0.0, 1.0)
     near_m: float = 0.1
     far_m: float = 3.0
-    noise_sigma0_m: float = 0.0012
-    noise_k_per_m: float = 0.0019
-    noise_z0_m: float = 0.4
-    noise_enabled: bool = True
+    noise: DepthNoiseConfig = field(default_factory=DepthNoiseConfig)
     extrinsic_sigma_t_m: float = 0.002
     extrinsic_sigma_r_rad: float = 0.002
     extrinsic_error_enabled: bool = False
@@ -81,7 +81,6 @@ class CameraConfig:
             len(self.eye_m) == 3 and len(self.target_m) == 3 and len(self.up) == 3,
             "eye_m, target_m, up must have 3 components",
         )
-        _check(self.noise_sigma0_m >= 0.0 and self.noise_k_per_m >= 0.0, "noise must be >= 0")
         _check(
             self.extrinsic_sigma_t_m > 0.0 and self.extrinsic_sigma_r_rad > 0.0,
             "extrinsic sigmas must be positive (they form a covariance)",
@@ -211,6 +210,12 @@ class SimConfig:
     trajectory_velocity_margin: float = 1.05  # accept up to this factor x URDF velocity limit
     trajectory_goal_tolerance_rad: float = 0.01
     trajectory_goal_time_tolerance_s: float = 1.0
+    # Driver command policy: a command stamped more than max_command_age_s before the sim
+    # time it arrives at is rejected as stale (never execute a command meant for a state long
+    # gone); a trajectory stamped in the future starts at its stamp (the arm holds until
+    # then); stamp 0 means "now". A gripper command that never settles is aborted.
+    max_command_age_s: float = 0.5
+    gripper_timeout_s: float = 4.0
     # Gripper (Franka Hand): symmetric fingers, width = sum of both finger joints.
     gripper_max_width_m: float = 0.08
     gripper_max_force_n: float = 70.0
@@ -225,6 +230,8 @@ class SimConfig:
 
     def __post_init__(self) -> None:
         _check(self.physics_hz > 0.0, f"physics_hz must be positive: {self.physics_hz}")
+        _check(self.max_command_age_s > 0.0, "max_command_age_s must be positive")
+        _check(self.gripper_timeout_s > 0.0, "gripper_timeout_s must be positive")
         _check(self.real_time_factor > 0.0, "real_time_factor must be positive")
         for name in ("joint_state_rate_hz", "clock_rate_hz", "truth_rate_hz"):
             _check(getattr(self, name) > 0.0, f"{name} must be positive")

@@ -34,8 +34,6 @@ __all__ = ["run"]
 
 log = logging.getLogger(__name__)
 
-GRIPPER_TIMEOUT_S = 4.0  # sim seconds before a gripper command that never settles is aborted
-
 
 class _Sim:
     def __init__(self, cfg: SimConfig, node: Node):
@@ -62,6 +60,7 @@ class _Sim:
             )
         self.traj_active: tuple[int, int] | None = None  # (command seq, world trajectory id)
         self.grip_active: tuple[int, float] | None = None  # (command seq, start sim time)
+        self.scheduled: list[tuple[float, int, JointTrajectory]] = []  # (start stamp, seq, trajectory)
 
     # ------------------------------------------------------------ commands
     def enqueue(self, kind: str):
@@ -71,6 +70,15 @@ class _Sim:
             except queue.Full:
                 self.node.count("commands_dropped")
                 log.error("command queue full: %s %d dropped", kind, meta.seq)
+
+        return _cb
+
+    def invalid(self, kind: str):
+        """on_invalid hook: a malformed command is rejected on the status topic with its reason."""
+
+        def _cb(reason: str, meta) -> None:
+            if meta is not None:  # without an attachment there is no sequence number to answer
+                self.cmds.put_nowait(("invalid", (kind, reason), meta.seq))
 
         return _cb
 
@@ -85,18 +93,61 @@ class _Sim:
                 kind, obj, seq = self.cmds.get_nowait()
             except queue.Empty:
                 return
-            if kind == "trajectory":
+            if kind == "invalid":
+                command, reason = obj
+                self._status(command, seq, "rejected", f"malformed message: {reason}")
+            elif kind == "trajectory":
                 self._on_trajectory(obj, seq)
             elif kind == "gripper":
                 self._on_gripper(obj, seq)
             elif kind == "stop":
                 self.world.stop()
+                for _, s_seq, _tr in self.scheduled:
+                    self._status("trajectory", s_seq, "aborted", "canceled by a stop command")
+                self.scheduled.clear()
                 if self.traj_active:
                     self._status("trajectory", self.traj_active[0], "aborted", "stopped by a stop command")
                     self.traj_active = None
                 self._status("stop", seq, "succeeded", "holding position")
 
+    def _stale(self, stamp_s: float) -> str:
+        """Reason a command stamped ``stamp_s`` is too old to execute ("" if it is not)."""
+        age = self.world.time_s - stamp_s
+        if stamp_s > 0.0 and age > self.cfg.max_command_age_s:
+            return f"stale: stamped {age:.3f} s ago (max_command_age_s {self.cfg.max_command_age_s})"
+        return ""
+
     def _on_trajectory(self, tr: JointTrajectory, seq: int) -> None:
+        from robot_sim.trajectory import validate_trajectory
+
+        w = self.world
+        why = self._stale(tr.stamp_s)
+        if not why and tr.stamp_s > w.time_s + 0.5 / w.cfg.physics_hz:
+            # scheduled: validate now (the start state is checked again when it starts)
+            try:
+                validate_trajectory(
+                    tr.joint_names,
+                    tr.positions,
+                    tr.times_from_start_s,
+                    w.joint_state().positions[:7],
+                    w.joint_limits,
+                    start_tolerance_rad=w.cfg.trajectory_start_tolerance_rad,
+                    velocity_margin=w.cfg.trajectory_velocity_margin,
+                )
+            except ValueError as e:
+                why = str(e)
+            else:
+                self.scheduled.append((tr.stamp_s, seq, tr))
+                self.scheduled.sort(key=lambda x: x[0])
+                self._status("trajectory", seq, "accepted", f"scheduled to start at {tr.stamp_s:.3f} s")
+                return
+        if why:
+            self.node.count("trajectories_rejected")
+            self._status("trajectory", seq, "rejected", why)
+            return
+        self._start_trajectory(tr, seq)
+
+    def _start_trajectory(self, tr: JointTrajectory, seq: int) -> None:
         try:
             tid = self.world.start_trajectory(tr.joint_names, tr.positions, tr.times_from_start_s)
         except ValueError as e:
@@ -109,7 +160,23 @@ class _Sim:
         dur = float(tr.times_from_start_s[-1])
         self._status("trajectory", seq, "accepted", f"{len(tr.positions)} points, {dur:.2f} s")
 
+    def start_scheduled(self) -> None:
+        while self.scheduled and self.scheduled[0][0] <= self.world.time_s:
+            _, seq, tr = self.scheduled.pop(0)
+            try:
+                tid = self.world.start_trajectory(tr.joint_names, tr.positions, tr.times_from_start_s)
+            except ValueError as e:
+                self._status("trajectory", seq, "aborted", f"could not start at its stamp: {e}")
+                continue
+            if self.traj_active:
+                self._status("trajectory", self.traj_active[0], "aborted", f"replaced by #{seq}")
+            self.traj_active = (seq, tid)
+
     def _on_gripper(self, g: GripperCommand, seq: int) -> None:
+        why = self._stale(g.stamp_s)
+        if why:
+            self._status("gripper", seq, "rejected", why)
+            return
         try:
             self.world.gripper_command(g.width_m, g.max_force_n)
         except ValueError as e:
@@ -143,8 +210,8 @@ class _Sim:
                         f"{why} at width {gs.width_m:.4f} m, force {gs.force_n:.1f} N",
                     )
                     self.grip_active = None
-            if self.grip_active and w.time_s - t0 > GRIPPER_TIMEOUT_S:
-                self._status("gripper", seq, "aborted", f"did not settle in {GRIPPER_TIMEOUT_S} s")
+            if self.grip_active and w.time_s - t0 > w.cfg.gripper_timeout_s:
+                self._status("gripper", seq, "aborted", f"did not settle in {w.cfg.gripper_timeout_s} s")
                 self.grip_active = None
 
     # ------------------------------------------------------------ publishing
@@ -154,9 +221,10 @@ class _Sim:
         g = self.world.gripper_state()
         self.pub_grip.put(GripperState(t, g.width_m, g.force_n, g.contact, g.stalled, g.moving))
 
-    def publish_camera(self, cid: str) -> None:
-        f = self.world.render_depth(cid)
-        K, T_bc, cov = self.world.camera_calibration(cid)
+    def publish_camera(self, cid: str, snap) -> None:
+        """Render ``cid`` at the physics snapshot ``snap``; the extrinsic is the one at that stamp."""
+        f = self.world.render_depth(cid, snap)
+        K, T_bc, cov = self.world.camera_calibration(cid, snap)
         dep, info, ext = self.pub_cam[cid]
         h, w = f.depth_m.shape
         dep.put(DepthImage(f.stamp_s, cid, f.depth_m))
@@ -171,9 +239,23 @@ class _Sim:
 def run(cfg: SimConfig, node: Node) -> int:
     log.info("sim config: %s", cfg)
     sim = _Sim(cfg, node)
-    node.subscribe("robot/joint_trajectory", JointTrajectory, sim.enqueue("trajectory"), with_attachment=True)
-    node.subscribe("robot/gripper/command", GripperCommand, sim.enqueue("gripper"), with_attachment=True)
-    node.subscribe("robot/stop", RobotStop, sim.enqueue("stop"), with_attachment=True)
+    node.subscribe(
+        "robot/joint_trajectory",
+        JointTrajectory,
+        sim.enqueue("trajectory"),
+        with_attachment=True,
+        on_invalid=sim.invalid("trajectory"),
+    )
+    node.subscribe(
+        "robot/gripper/command",
+        GripperCommand,
+        sim.enqueue("gripper"),
+        with_attachment=True,
+        on_invalid=sim.invalid("gripper"),
+    )
+    node.subscribe(
+        "robot/stop", RobotStop, sim.enqueue("stop"), with_attachment=True, on_invalid=sim.invalid("stop")
+    )
     w = sim.world
     periods = {
         "clock": 1.0 / cfg.clock_rate_hz,
@@ -193,6 +275,7 @@ def run(cfg: SimConfig, node: Node) -> int:
     )
     while not node.stop.is_set():
         sim.handle_commands()
+        sim.start_scheduled()
         w.step()
         t = w.time_s
         sim.check_progress()
@@ -205,10 +288,12 @@ def run(cfg: SimConfig, node: Node) -> int:
         if t >= next_t["truth"]:
             sim.publish_truth(t)
             next_t["truth"] += periods["truth"]
-        for cid, per in cams.items():
-            if t >= next_t[cid]:
-                sim.publish_camera(cid)
-                next_t[cid] += per
+        due = [cid for cid in cams if t >= next_t[cid]]
+        if due:
+            snap = w.snapshot()  # one physics state for every camera due at this step
+            for cid in due:
+                sim.publish_camera(cid, snap)
+                next_t[cid] += cams[cid]
         if rtf > 0:
             ahead = (t - sim0) / rtf - (time.monotonic() - wall0)
             if ahead > 0.002:

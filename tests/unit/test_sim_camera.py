@@ -11,9 +11,7 @@ from messages.se3 import inv, rot_x, rot_y, rot_z
 from robot_sim.camera import (
     T_bc_from_look_at,
     T_from_xyz_rpy,
-    add_depth_noise,
     backproject,
-    depth_noise_sigma_m,
     extrinsic_covariance,
     gl_depth_to_metric,
     gl_projection_matrix,
@@ -118,35 +116,6 @@ def test_gl_depth_buffer_round_trip_and_background() -> None:
     out = gl_depth_to_metric(np.array([1.0, 0.5, np.nan]), near, far)
     assert np.isnan(out[0]) and np.isnan(out[2]) and np.isfinite(out[1])
     assert out.dtype == np.float32
-
-
-@pytest.mark.parametrize("z", [0.4, 0.8, 1.5, 2.5])
-def test_depth_noise_matches_axial_model(z: float) -> None:
-    rng = np.random.default_rng(7)
-    depth = np.full((200, 300), z, dtype=np.float32)
-    noisy = add_depth_noise(depth, CFG, rng)
-    sigma = CFG.noise_sigma0_m + CFG.noise_k_per_m * (z - CFG.noise_z0_m) ** 2
-    assert float(depth_noise_sigma_m(np.array(z), CFG)) == pytest.approx(sigma)
-    r = noisy.astype(np.float64) - z
-    n = r.size
-    assert abs(r.mean()) < 4.0 * sigma / np.sqrt(n) + 1e-6  # float32 rounding
-    assert r.std() == pytest.approx(sigma, rel=0.03)
-    assert noisy.dtype == np.float32
-
-
-def test_depth_noise_keeps_nan_is_seeded_and_switchable() -> None:
-    depth = np.full((40, 50), 1.0, dtype=np.float32)
-    depth[::3, ::2] = np.nan
-    a = add_depth_noise(depth, CFG, np.random.default_rng(1))
-    b = add_depth_noise(depth, CFG, np.random.default_rng(1))
-    np.testing.assert_array_equal(np.isnan(a), np.isnan(depth))
-    np.testing.assert_array_equal(a, b)
-    assert not np.array_equal(a, add_depth_noise(depth, CFG, np.random.default_rng(2)))
-    off = CameraConfig(noise_enabled=False)
-    np.testing.assert_array_equal(add_depth_noise(depth, off, np.random.default_rng(1)), depth)
-    # clipped to the near plane, never negative
-    huge = CameraConfig(noise_sigma0_m=5.0)
-    assert np.nanmin(add_depth_noise(depth, huge, np.random.default_rng(3))) >= huge.near_m
 
 
 def test_backproject_inverts_project() -> None:

@@ -13,6 +13,7 @@ from messages.se3 import exp_se3, inv, make_T, rot_x, rot_y
 from robot_sim.bullet_world import ARM_JOINTS, SimWorld
 from robot_sim.camera import T_bc_from_look_at, backproject
 from robot_sim.config import CameraConfig, SimConfig
+from robot_sim.depth_noise import DepthNoiseConfig
 from robot_sim.raycast import (
     CameraRays,
     RaycastRenderer,
@@ -25,8 +26,8 @@ from robot_sim.raycast import (
 K_TEST = np.array([[60.0, 0.0, 31.3], [0.0, 55.0, 24.1], [0.0, 0.0, 1.0]])
 # Arm joint goal (rad) that puts the hand in the fixed camera's view (test data, from IK).
 Q_ARM_IN_VIEW = np.array([0.067, 0.102, 0.225, -2.299, -0.034, 2.399, 1.101])
-QUIET = CameraConfig(noise_enabled=False)
-QUIET_TINY = CameraConfig(camera_id="tiny", noise_enabled=False, renderer="tiny")
+QUIET = CameraConfig(noise=DepthNoiseConfig.perfect())
+QUIET_TINY = CameraConfig(camera_id="tiny", noise=DepthNoiseConfig.perfect(), renderer="tiny")
 
 
 def _rays(near: float = 0.05, far: float = 5.0) -> CameraRays:

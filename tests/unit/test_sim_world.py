@@ -13,11 +13,12 @@ import pytest
 
 from messages.se3 import R_to_quat, inv, log_se3, make_T
 from robot_sim.bullet_world import ARM_JOINTS, FINGER_JOINTS, SimWorld
-from robot_sim.camera import T_bc_from_look_at, backproject, depth_noise_sigma_m, intrinsics
+from robot_sim.camera import T_bc_from_look_at, backproject, intrinsics
 from robot_sim.config import PANDA_READY_Q_RAD, CameraConfig, ObjectSpawn, SimConfig
+from robot_sim.depth_noise import DepthNoiseConfig, depth_sigma_total_m
 
 BOX_HALF_M = np.array([0.025, 0.035, 0.055])
-QUIET_CAM = CameraConfig(noise_enabled=False)
+QUIET_CAM = CameraConfig(noise=DepthNoiseConfig.perfect())
 
 
 @pytest.fixture
@@ -119,9 +120,11 @@ def test_table_depth_with_noise_matches_noise_model() -> None:
     with SimWorld(SimConfig(cameras=(cam,), seed=5)) as w:
         f1, f2 = w.render_depth("fixed"), w.render_depth("fixed")
     v, u, z = _table_pixels(f1, cam)
-    r = f1.depth_m[v, u] - z
-    sig = depth_noise_sigma_m(z, cam)
-    assert np.mean(r / sig) == pytest.approx(0.0, abs=4.0 / np.sqrt(len(z)))
+    ok = np.isfinite(f1.depth_m[v, u])  # dropouts (grazing, missing returns) are NaN
+    assert ok.mean() > 0.95
+    r = f1.depth_m[v, u][ok] - z[ok]
+    sig = depth_sigma_total_m(z[ok], cam.noise, f1.K[0, 0])  # axial + quantisation
+    assert np.mean(r / sig) == pytest.approx(0.0, abs=4.0 / np.sqrt(ok.sum()))
     assert np.std(r / sig) == pytest.approx(1.0, abs=0.05)
     assert not np.array_equal(f1.depth_m, f2.depth_m)  # fresh noise per frame
 

@@ -15,6 +15,9 @@ from messages.se3 import R_to_quat, inv, make_T
 from robot_sim.bullet_world import ARM_JOINTS, SimWorld
 from robot_sim.camera import backproject, extrinsic_covariance
 from robot_sim.config import CameraConfig, SimConfig
+from robot_sim.depth_noise import DepthNoiseConfig
+
+PERFECT = DepthNoiseConfig.perfect()
 
 BOX_HALF_M = np.array([0.025, 0.035, 0.055])
 MOUNT_XYZ_M = (0.06, -0.01, 0.035)
@@ -26,13 +29,13 @@ WRIST = CameraConfig(
     mount="panda_hand",
     mount_xyz_m=MOUNT_XYZ_M,
     mount_rpy_rad=MOUNT_RPY_RAD,
-    noise_enabled=False,
+    noise=PERFECT,
 )
 WRIST_ERR = replace(
     WRIST, camera_id="wrist_err", calib_error_xyz_m=ERR_XYZ_M, calib_error_rpy_rad=ERR_RPY_RAD
 )
 WRIST_TINY = replace(WRIST, camera_id="wrist_tiny", renderer="tiny")
-FIXED_ERR = CameraConfig(noise_enabled=False, calib_error_xyz_m=ERR_XYZ_M, calib_error_rpy_rad=ERR_RPY_RAD)
+FIXED_ERR = CameraConfig(noise=PERFECT, calib_error_xyz_m=ERR_XYZ_M, calib_error_rpy_rad=ERR_RPY_RAD)
 
 
 def _T_xyz_rpy(xyz: tuple, rpy: tuple) -> np.ndarray:
@@ -109,7 +112,7 @@ def _over_box(w: SimWorld, kin: _Kin, height_m: float = 0.30) -> None:
 
 # ---------------------------------------------------------------------------
 def test_wrist_extrinsic_follows_hand_forward_kinematics(kin: _Kin) -> None:
-    with SimWorld(SimConfig(cameras=(WRIST, CameraConfig(noise_enabled=False)), settle_s=0.2)) as w:
+    with SimWorld(SimConfig(cameras=(WRIST, CameraConfig(noise=PERFECT)), settle_s=0.2)) as w:
         T_fixed = w.camera_calibration("fixed")[1]
         T_hc = _T_xyz_rpy(MOUNT_XYZ_M, MOUNT_RPY_RAD)
         _start(w, np.asarray(w.cfg.home_q_rad) + [0.8, 0.3, -0.2, 0.3, 0.3, -0.3, 0.5])
@@ -131,7 +134,7 @@ def test_wrist_extrinsic_follows_hand_forward_kinematics(kin: _Kin) -> None:
 
 
 def test_default_mount_is_beside_the_hand_looking_along_the_approach() -> None:
-    cam = CameraConfig(camera_id="wrist", mount="panda_hand", noise_enabled=False)
+    cam = CameraConfig(camera_id="wrist", mount="panda_hand", noise=PERFECT)
     with SimWorld(SimConfig(cameras=(cam,), settle_s=0.1)) as w:
         T_bc, T_bg = w.camera_calibration("wrist")[1], w.tcp_pose()
         f = w.render_depth("wrist")
@@ -176,9 +179,7 @@ def test_calibration_error_moves_the_published_extrinsic_not_the_render(kin: _Ki
 
 
 def test_cameras_are_configurable() -> None:
-    fixed = CameraConfig(
-        width_px=200, height_px=120, intrinsics_px=(150.0, 140.0, 90.3, 70.8), noise_enabled=False
-    )
+    fixed = CameraConfig(width_px=200, height_px=120, intrinsics_px=(150.0, 140.0, 90.3, 70.8), noise=PERFECT)
     tiny = replace(fixed, camera_id="tiny", renderer="tiny")
     with SimWorld(SimConfig(cameras=(fixed, tiny), settle_s=0.1)) as w:
         f, t = w.render_depth("fixed"), w.render_depth("tiny")
