@@ -6,6 +6,7 @@ Heavy modules (pybullet, open3d, gtsam) are imported only by the subcommand that
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import importlib
 import logging
 import sys
@@ -85,23 +86,49 @@ def _common(p: argparse.ArgumentParser) -> None:
         metavar="FILE",
         help="TOML file; each process reads its own table ([sim], [frontend], ...)",
     )
+    p.add_argument(
+        "--scenario",
+        default=None,
+        metavar="NAME",
+        help="a scenario from scenarios/ (e.g. default, clutter5, fast) or a path; instead of --config",
+    )
     p.add_argument("--dump-config", action="store_true", help="print the effective config and exit")
     p.add_argument("--log-level", default="INFO")
+
+
+def config_path(args) -> str | None:
+    """The TOML file to read: ``--config`` or the file of ``--scenario`` (not both)."""
+    scenario = getattr(args, "scenario", None)
+    if scenario and args.config:
+        raise ConfigError("give --config or --scenario, not both")
+    if scenario:
+        from robot_sim.scenario import scenario_path
+
+        try:
+            return str(scenario_path(scenario))
+        except ValueError as e:
+            raise ConfigError(str(e)) from None
+    return args.config
 
 
 def _run_node(name: str, args) -> int:
     from deploy.node import Node, install_stop_handlers, setup_logging
 
     cfg_spec, run_spec, _ = NODES[name]
-    cfg = load_config(_load(cfg_spec), args.config, section=name)
+    cfg = load_config(_load(cfg_spec), config_path(args), section=name)
+    node_name = name
+    if name == "frontend" and args.camera:
+        cfg = dataclasses.replace(cfg, camera_id=args.camera)
+    if name == "frontend":
+        node_name = f"frontend_{cfg.camera_id}"  # one front end per camera
     if args.dump_config:
         sys.stdout.write(dump_toml(cfg, prefix=f"{name}."))
         return 0
-    setup_logging(name, args.log_level)
+    setup_logging(node_name, args.log_level)
     stop = threading.Event()
     install_stop_handlers(stop)
     run = _load(run_spec)
-    node = Node(name, zenoh_settings(args, listens_by_default=(name == "sim")), stop)
+    node = Node(node_name, zenoh_settings(args, listens_by_default=(name == "sim")), stop)
     try:
         return int(run(cfg, node) or 0)
     finally:
@@ -119,6 +146,13 @@ def build_parser() -> argparse.ArgumentParser:
         p = sub.add_parser(name, help=f"run {desc}", description=f"Run {desc} as one process.")
         _common(p)
         add_zenoh_args(p, listens_by_default=(name == "sim"))
+        if name == "frontend":
+            p.add_argument(
+                "--camera",
+                default=None,
+                metavar="ID",
+                help="camera this front end serves (overrides [frontend] camera_id)",
+            )
     up = sub.add_parser(
         "up",
         help="run all four processes and pick one object",

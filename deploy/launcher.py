@@ -33,7 +33,6 @@ from messages.types import ExecutorStatus, ObjectEstimate, ObjectPoses
 __all__ = ["up", "free_port", "Launcher"]
 
 log = logging.getLogger("up")
-ORDER = ("sim", "backend", "frontend", "executor")
 TERMINAL = {"succeeded", "failed", "aborted"}
 
 
@@ -88,18 +87,31 @@ class Launcher:
     def __init__(self, args, config_path: Path, port: int):
         self.args, self.config_path, self.port = args, config_path, port
         self.procs: dict[str, subprocess.Popen] = {}
+        self.names_and_cmds = self.plan()
+        self.names = [n for n, _ in self.names_and_cmds]
         self.watch = _Watch()
         self._threads: list[threading.Thread] = []
 
     # ------------------------------------------------------------ processes
-    def _cmd(self, name: str) -> list[str]:
+    def plan(self) -> list[tuple[str, list[str]]]:
+        """(process name = its liveliness name, subcommand + arguments), one front end per camera."""
+        from deploy.config import load_config
+        from robot_sim.config import SimConfig
+
+        cams = [c.camera_id for c in load_config(SimConfig, self.config_path, section="sim").cameras]
+        out = [("sim", ["sim"]), ("backend", ["backend"])]
+        out += [(f"frontend_{c}", ["frontend", "--camera", c]) for c in cams]
+        out.append(("executor", ["executor"]))
+        return out
+
+    def _cmd(self, name: str, sub: list[str]) -> list[str]:
         ep = f"tcp/127.0.0.1:{self.port}"
         cmd = [
             sys.executable,
             "-u",
             "-m",
             "deploy.cli",
-            name,
+            *sub,
             "--config",
             str(self.config_path),
             "--log-level",
@@ -112,9 +124,9 @@ class Launcher:
         root = str(Path(__file__).resolve().parents[1])
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         env["PYTHONPATH"] = root + os.pathsep + env.get("PYTHONPATH", "")
-        for name in ORDER:
+        for name, sub in self.names_and_cmds:
             p = subprocess.Popen(
-                self._cmd(name),
+                self._cmd(name, sub),
                 stdout=subprocess.PIPE,
                 stderr=subprocess.STDOUT,
                 stdin=subprocess.DEVNULL,
@@ -247,7 +259,9 @@ def up(args) -> int:
     t0 = time.monotonic()
     port = args.port or free_port()
     with tempfile.TemporaryDirectory(prefix="posegrasp-up-") as tmp:
-        cfg = effective_config(args.config, args.seed, args.real_time_factor, Path(tmp))
+        from deploy.cli import config_path
+
+        cfg = effective_config(config_path(args), args.seed, args.real_time_factor, Path(tmp))
         if args.dump_config:
             sys.stdout.write(cfg.read_text())
             return 0
@@ -262,7 +276,7 @@ def up(args) -> int:
 
         signal.signal(signal.SIGINT, on_signal)
         signal.signal(signal.SIGTERM, on_signal)
-        progress(f"starting {', '.join(ORDER)} (zenoh peers on tcp/127.0.0.1:{port})")
+        progress(f"starting {', '.join(la.names)} (zenoh peers on tcp/127.0.0.1:{port})")
         la.start()
         node = Node(
             "launcher", ZenohSettings(connect=(f"tcp/127.0.0.1:{port}",), listen=("tcp/127.0.0.1:0",)), stop
@@ -278,7 +292,7 @@ def up(args) -> int:
                 with la.watch.lock:
                     alive = dict(la.watch.alive)
                     st = la.watch.status
-                if not all_up and all(alive.get(n) for n in ORDER):
+                if not all_up and all(alive.get(n) for n in la.names):
                     all_up = True
                     progress(f"all processes up after {time.monotonic() - t0:.1f} s")
                 if st is not None and st.state in TERMINAL:
@@ -301,8 +315,8 @@ def up(args) -> int:
                     )
                     progress(reason)
                     break
-                if all_up and any(alive.get(n) is False for n in ORDER):
-                    gone = [n for n in ORDER if alive.get(n) is False]
+                if all_up and any(alive.get(n) is False for n in la.names):
+                    gone = [n for n in la.names if alive.get(n) is False]
                     result, reason = "error", f"liveliness lost: {', '.join(gone)}"
                     progress(reason)
                     break

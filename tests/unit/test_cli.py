@@ -82,3 +82,35 @@ def test_topics_table_lists_every_topic(capsys):
 def test_parser_zenoh_defaults():
     args = build_parser().parse_args(["frontend"])
     assert args.mode == "peer" and args.connect is None and args.listen is None
+
+
+def test_scenario_flag_resolves_named_scenarios():
+    out = subprocess.run(
+        [sys.executable, "-m", "deploy.cli", "sim", "--scenario", "clutter5", "--dump-config"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=True,
+    ).stdout
+    ids = [o["object_id"] for o in tomllib.loads(out)["sim"]["objects"]]
+    assert ids[0] == "box_a" and len(ids) >= 5
+    bad = subprocess.run(
+        [sys.executable, "-m", "deploy.cli", "sim", "--scenario", "nope", "--dump-config"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert bad.returncode == 2 and "clutter5" in bad.stderr  # names the known scenarios
+
+
+def test_launcher_starts_one_front_end_per_camera(tmp_path):
+    from argparse import Namespace
+
+    from deploy.launcher import Launcher, effective_config
+    from robot_sim.scenario import scenario_path
+
+    cfg = effective_config(str(scenario_path("wrist_and_fixed")), None, None, tmp_path)
+    la = Launcher(Namespace(log_level="INFO", quiet=True), cfg, 7447)
+    assert la.names == ["sim", "backend", "frontend_fixed", "frontend_wrist", "executor"]
+    cmd = la._cmd("frontend_wrist", dict(la.names_and_cmds)["frontend_wrist"])
+    assert cmd[cmd.index("frontend") + 1 : cmd.index("frontend") + 3] == ["--camera", "wrist"]
