@@ -114,3 +114,14 @@ def test_launcher_starts_one_front_end_per_camera(tmp_path):
     assert la.names == ["sim", "backend", "frontend_fixed", "frontend_wrist", "executor"]
     cmd = la._cmd("frontend_wrist", dict(la.names_and_cmds)["frontend_wrist"])
     assert cmd[cmd.index("frontend") + 1 : cmd.index("frontend") + 3] == ["--camera", "wrist"]
+
+
+def test_readme_topic_table_is_generated_from_the_registry():
+    from pathlib import Path
+
+    from deploy.topics_table import topics_markdown
+
+    readme = (Path(__file__).resolve().parents[2] / "README.md").read_text()
+    assert topics_markdown() in readme + "\n", (
+        "README topic table is stale: regenerate with `posegrasp topics`"
+    )
