@@ -137,11 +137,19 @@ class ClusterConfig:
     min_cluster_points: int = 30
     extent_tolerance: float = 0.25
     min_extent_fraction: float = 0.5
+    # In clutter several clusters fit the model's size: register up to this many (ranked by
+    # distance to the prior estimate, else by size) and keep the best that passes every gate;
+    # stop early at the first whose ICP fitness reaches accept_fitness.
+    max_candidates: int = 3
+    accept_fitness: float = 0.9
 
     def __post_init__(self) -> None:
         _positive("cluster.eps_m", self.eps_m)
         if self.min_core_points < 1 or self.min_cluster_points < 1:
             raise ValueError("cluster.min_core_points and min_cluster_points must be >= 1")
+        if self.max_candidates < 1:
+            raise ValueError("cluster.max_candidates must be >= 1")
+        _fraction("cluster.accept_fitness", self.accept_fitness)
         _non_negative("cluster.extent_tolerance", self.extent_tolerance)
         _fraction("cluster.min_extent_fraction", self.min_extent_fraction)
 
@@ -243,8 +251,12 @@ class GateConfig:
     min_view_support: float = 0.85
     view_support_tol_m: float = 0.01
     view_support_min_cos: float = 0.3
+    # The registered model may not sink into the table further than this (m): a pose half
+    # below the support plane is physically impossible, however well its visible part fits.
+    max_table_penetration_m: float = 0.01
 
     def __post_init__(self) -> None:
+        _positive("gate.max_table_penetration_m", self.max_table_penetration_m)
         if self.min_points < 7 or self.min_correspondences < 7:
             raise ValueError("gate.min_points and min_correspondences must be >= 7")
         _fraction("gate.min_fitness", self.min_fitness)

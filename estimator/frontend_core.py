@@ -51,6 +51,7 @@ REASONS = (
     reg.REASON_HIGH_RMSE,
     reg.REASON_DEGENERATE,
     reg.REASON_FREE_SPACE,
+    reg.REASON_TABLE_PENETRATION,
 )
 
 
@@ -123,6 +124,31 @@ class FrontEnd:
         self.model = model
         self.target = reg.prepare_model_target(model, cfg.icp)
 
+    def _register_cluster(self, cluster_c, depth_m, K, T_bc, plane, lap):
+        """(registration, fit, view support) of one cluster, or the reason it fails a gate."""
+        cfg = self.cfg
+        if len(cluster_c) < cfg.gate.min_points:
+            n = len(cluster_c)
+            return f"{REASON_TOO_FEW_POINTS}: object cluster has {n} < {cfg.gate.min_points} points"
+        cands = reg.initial_candidates(cluster_c, self.target, cfg.init)
+        lap("init", len(cands))
+        result = reg.register_candidates(cluster_c, self.target, cands, cfg.init, cfg.icp)
+        lap("icp", result.n_correspondences)
+        fit = reg.censi_covariance(result, self.target, cfg.covariance)
+        support = reg.view_support(
+            result.T_co, self.target, np.asarray(depth_m), np.asarray(K, dtype=float),
+            cfg.gate.view_support_tol_m, cfg.gate.view_support_min_cos,
+        )
+        reason = reg.gate_registration(result, fit, cfg.gate, support)
+        if not reason and plane is not None:
+            depth_below = reg.table_penetration_m(T_bc @ result.T_co, self.target, plane.coefficients)
+            if depth_below > cfg.gate.max_table_penetration_m:
+                reason = (f"{reg.REASON_TABLE_PENETRATION}: the registered model reaches "
+                          f"{1e3 * depth_below:.1f} mm below the table (max "
+                          f"{1e3 * cfg.gate.max_table_penetration_m:.0f} mm)")
+        lap("covariance")
+        return reason or (result, fit, support)
+
     def process(
         self,
         depth_m: np.ndarray,
@@ -151,7 +177,7 @@ class FrontEnd:
 
         def lap(stage: str, n: int | None = None) -> None:
             now = time.perf_counter()
-            times[stage] = now - clock[0]
+            times[stage] = times.get(stage, 0.0) + now - clock[0]  # summed over cluster candidates
             clock[0] = now
             if n is not None:
                 counts[stage] = int(n)
@@ -200,30 +226,20 @@ class FrontEnd:
         lap("cluster", n_cluster)
         if choice.indices is None:
             return fail(f"{REASON_NO_CLUSTER}: {choice.reason}", plane)
-        if n_cluster < cfg.gate.min_points:
-            detail = f"object cluster has {n_cluster} < {cfg.gate.min_points} points"
-            return fail(f"{REASON_TOO_FEW_POINTS}: {detail}", plane)
-        cluster_c = pts_c[choice.indices]
-        # 6. coarse initial poses
-        cands = reg.initial_candidates(cluster_c, self.target, cfg.init)
-        lap("init", len(cands))
-        # 7. ICP refinement
-        result = reg.register_candidates(cluster_c, self.target, cands, cfg.init, cfg.icp)
-        lap("icp", result.n_correspondences)
-        # 8-9. covariance and gates
-        fit = reg.censi_covariance(result, self.target, cfg.covariance)
-        support = reg.view_support(
-            result.T_co,
-            self.target,
-            np.asarray(depth_m),
-            np.asarray(K, dtype=float),
-            cfg.gate.view_support_tol_m,
-            cfg.gate.view_support_min_cos,
-        )
-        reason = reg.gate_registration(result, fit, cfg.gate, support)
-        lap("covariance")
-        if reason:
-            return fail(reason, plane)
+        # 6-9. per candidate cluster: initial poses, ICP, covariance and gates; keep the best
+        best, first_reason = None, ""
+        for idx in (choice.ranked or (choice.indices,))[: cfg.cluster.max_candidates]:
+            r = self._register_cluster(pts_c[idx], depth_m, K, T_bc, plane, lap)
+            if isinstance(r, str):
+                first_reason = first_reason or r
+                continue
+            if best is None or r[0].fitness > best[0].fitness:
+                best = r
+            if r[0].fitness >= cfg.cluster.accept_fitness:
+                break
+        if best is None:
+            return fail(first_reason, plane)
+        result, fit, support = best
         # 10. symmetry representative
         T_co, cov, _ = reg.resolve_symmetry(result.T_co, fit.cov, T_bc, self.target.symmetries, T_bo_ref)
         lap("symmetry")

@@ -22,6 +22,8 @@ __all__ = [
     "REASON_DEGENERATE",
     "REASON_FEW_CORRESPONDENCES",
     "REASON_FREE_SPACE",
+    "REASON_TABLE_PENETRATION",
+    "table_penetration_m",
     "REASON_HIGH_RMSE",
     "REASON_LOW_FITNESS",
     "FitQuality",
@@ -44,6 +46,7 @@ REASON_LOW_FITNESS = "low_fitness"
 REASON_HIGH_RMSE = "high_rmse"
 REASON_DEGENERATE = "degenerate"
 REASON_FREE_SPACE = "free_space_violation"
+REASON_TABLE_PENETRATION = "penetrates_table"
 
 # Proper sign flips of the principal axes (det = +1).
 _SIGN_FLIPS = tuple(np.array(s, dtype=float) for s in ((1, 1, 1), (1, -1, -1), (-1, 1, -1), (-1, -1, 1)))
@@ -351,6 +354,16 @@ def gate_registration(
                 f"seen ({bad} samples see through it) < {cfg.min_view_support}"
             )
     return ""
+
+
+def table_penetration_m(T_bo: np.ndarray, target: ModelTarget, plane_b: tuple[float, ...]) -> float:
+    """How deep (m, >= 0) the model posed at ``T_bo`` reaches below the plane a x + b y + c z + d = 0
+    (normal towards the free side, frame b)."""
+    n = np.asarray(plane_b[:3], dtype=float)
+    scale = float(np.linalg.norm(n))
+    V_b = target.vertices_o @ T_bo[:3, :3].T + T_bo[:3, 3]
+    signed = (V_b @ n + float(plane_b[3])) / scale
+    return float(max(0.0, -signed.min()))
 
 
 def resolve_symmetry(

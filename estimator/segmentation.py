@@ -204,6 +204,7 @@ class ClusterChoice:
     indices: np.ndarray | None
     reason: str
     n_clusters: int
+    ranked: tuple[np.ndarray, ...] = ()  # every size-compatible cluster, best first
 
 
 def _size_problem(ext: np.ndarray, model_ext: np.ndarray, n: int, cfg: ClusterConfig) -> str | None:
@@ -256,4 +257,4 @@ def select_cluster(
         shown = "; ".join(rejected[:5]) + ("; ..." if len(rejected) > 5 else "")
         return ClusterChoice(None, f"{len(ids)} clusters, none fits the model: {shown}", len(ids))
     good.sort(key=lambda g: g[0])
-    return ClusterChoice(good[0][1], "", len(ids))
+    return ClusterChoice(good[0][1], "", len(ids), tuple(g[1] for g in good))
