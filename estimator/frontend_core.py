@@ -136,16 +136,22 @@ class FrontEnd:
         lap("icp", result.n_correspondences)
         fit = reg.censi_covariance(result, self.target, cfg.covariance)
         support = reg.view_support(
-            result.T_co, self.target, np.asarray(depth_m), np.asarray(K, dtype=float),
-            cfg.gate.view_support_tol_m, cfg.gate.view_support_min_cos,
+            result.T_co,
+            self.target,
+            np.asarray(depth_m),
+            np.asarray(K, dtype=float),
+            cfg.gate.view_support_tol_m,
+            cfg.gate.view_support_min_cos,
         )
         reason = reg.gate_registration(result, fit, cfg.gate, support)
         if not reason and plane is not None:
             depth_below = reg.table_penetration_m(T_bc @ result.T_co, self.target, plane.coefficients)
             if depth_below > cfg.gate.max_table_penetration_m:
-                reason = (f"{reg.REASON_TABLE_PENETRATION}: the registered model reaches "
-                          f"{1e3 * depth_below:.1f} mm below the table (max "
-                          f"{1e3 * cfg.gate.max_table_penetration_m:.0f} mm)")
+                reason = (
+                    f"{reg.REASON_TABLE_PENETRATION}: the registered model reaches "
+                    f"{1e3 * depth_below:.1f} mm below the table (max "
+                    f"{1e3 * cfg.gate.max_table_penetration_m:.0f} mm)"
+                )
         lap("covariance")
         return reason or (result, fit, support)
 

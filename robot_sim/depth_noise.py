@@ -21,7 +21,8 @@ surface normal and the viewing ray. Stages, in order (each one can be switched o
    drawn with probability ``speckle_center_prob`` per pixel); measured depth outside
    ``[min_range_m, max_range_m]`` or <= 0.
 
-All randomness comes from the ``numpy.random.Generator`` passed in.
+All randomness comes from the ``numpy.random.Generator`` passed in (Gaussian draws: Box-Muller on
+its float32 uniforms). The image is processed in float32, the output type: ~5 ms at 640 x 480 here.
 """
 
 from __future__ import annotations
@@ -206,12 +207,37 @@ def _theta_from_cos(cos_inc: np.ndarray, cfg: DepthNoiseConfig) -> np.ndarray:
     return np.arccos(c, out=c)
 
 
+def _standard_normal(n: int, rng: np.random.Generator) -> np.ndarray:
+    """n i.i.d. N(0, 1) samples (float32) by the Box-Muller transform of float32 uniforms.
+
+    Exact in distribution up to the float32 grid (|x| <= 5.77: the uniforms are multiples of
+    2^-24); ~2.5x faster here than ``rng.standard_normal(n, dtype=np.float32)`` (ziggurat).
+    """
+    m = (n + 1) // 2
+    u = rng.random(2 * m, dtype=np.float32)
+    r, a = u[:m], u[m:]
+    np.subtract(np.float32(1.0), r, out=r)  # (0, 1]
+    np.log(r, out=r)
+    r *= np.float32(-2.0)
+    np.sqrt(r, out=r)
+    a *= np.float32(2.0 * np.pi)
+    out = np.empty(2 * m, dtype=np.float32)
+    np.cos(a, out=out[:m])
+    np.sin(a, out=out[m:])
+    out[:m] *= r
+    out[m:] *= r
+    return out[:n]
+
+
 def _inverse_depth(z: np.ndarray) -> np.ndarray:
-    """1 / z (float32, 1/m) with 0 for no return (NaN, inf, z <= 0)."""
-    with np.errstate(divide="ignore", invalid="ignore"):
+    """1 / z (float32, 1/m) with 0 for no return (NaN, inf, z < 0).
+
+    z = 0 (or below 1 / FLT_MAX) gives +inf, which :func:`_jump` treats exactly like 0: both
+    differ from every return by more than any ratio, and such pixels end as no return anyway.
+    """
+    with np.errstate(divide="ignore", over="ignore", invalid="ignore"):
         q = np.reciprocal(z, dtype=np.float32)
-    q[~(q > 0.0) | (q == np.inf)] = 0.0
-    return q
+    return np.fmax(q, np.float32(0.0), out=q)  # fmax maps NaN to 0
 
 
 def _jump(qa: np.ndarray, qb: np.ndarray, cqa: np.ndarray, cqb: np.ndarray) -> np.ndarray:
@@ -220,7 +246,9 @@ def _jump(qa: np.ndarray, qb: np.ndarray, cqa: np.ndarray, cqb: np.ndarray) -> n
     ``max(a, b) > (1 + rel) min(a, b)`` in depth is the same test in inverse depth, and a return
     next to a no-return (q = 0) always counts as a discontinuity.
     """
-    return (qa > cqb) | (qb > cqa)
+    j = np.greater(qa, cqb)
+    j |= np.greater(qb, cqa)
+    return j
 
 
 def _dilate_square(mask: np.ndarray, k: int) -> np.ndarray:
@@ -255,7 +283,7 @@ def _lateral_edge_noise(
     jump_h = _jump(q[:, :-1], q[:, 1:], cq[:, :-1], cq[:, 1:])
     jump_v = _jump(q[:-1, :], q[1:, :], cq[:-1, :], cq[1:, :])
     edge = np.zeros(z.shape, dtype=bool)
-    edge[:, :-1] |= jump_h
+    edge[:, :-1] = jump_h
     edge[:, 1:] |= jump_h
     edge[:-1, :] |= jump_v
     edge[1:, :] |= jump_v
@@ -268,7 +296,11 @@ def _lateral_edge_noise(
     if cfg.angle_terms_enabled and cos_inc is not None:
         t = _theta_from_cos(cos_inc.reshape(-1)[band], cfg)
         sigma = sigma + cfg.lateral_angle_coeff_px * t / (0.5 * np.pi - t)
-    offset = np.clip(np.rint(rng.standard_normal((2, vs.size)) * sigma), -radius, radius).astype(np.intp)
+    offset = _standard_normal(2 * band.size, rng).reshape(2, band.size)
+    offset *= sigma
+    np.rint(offset, out=offset)
+    np.clip(offset, -radius, radius, out=offset)
+    offset = offset.astype(np.intp)
     sv = np.clip(vs + offset[0], 0, h - 1)
     su = np.clip(us + offset[1], 0, w - 1)
     src = sv * w + su
@@ -336,10 +368,11 @@ def apply_depth_noise(
     _check_inputs(depth, cos_in, K, rng)
     if not cfg.enabled:
         return depth.astype(np.float32, copy=True)
-    z = np.array(depth, dtype=np.float64, order="C")  # always a fresh C-contiguous copy
+    # Work in float32 (the output type) on fresh C-contiguous copies.
+    z = np.array(depth, dtype=np.float32, order="C")
     cos_inc = None
     if cos_in is not None and (cfg.grazing_enabled or cfg.angle_terms_enabled):
-        cos_inc = np.abs(np.asarray(cos_in, dtype=np.float64, order="C"))  # a new C-order array
+        cos_inc = np.abs(np.asarray(cos_in, dtype=np.float32, order="C"))  # a new C-order array
     h, w = z.shape
 
     # 1. Lateral edge noise.
@@ -349,27 +382,27 @@ def apply_depth_noise(
     # 2. Axial noise.
     if cfg.axial_sigma0_m > 0.0 or cfg.axial_k_per_m2 > 0.0 or cfg.angle_terms_enabled:
         t = None if not (cfg.angle_terms_enabled and cos_inc is not None) else _theta_from_cos(cos_inc, cfg)
-        noise = rng.standard_normal(z.shape)
+        noise = _standard_normal(z.size, rng).reshape(z.shape)
         noise *= _axial_sigma(z, cfg, t)
         z += noise
 
     # 3. Quantisation: z_q = C / rint(C / z) with C = f b / subpixel (disparity levels d = k subpixel).
     with np.errstate(divide="ignore", invalid="ignore"):
         if cfg.quantisation_mode == "disparity":
-            c_m = K[0, 0] * cfg.baseline_m / cfg.disparity_subpixel_px
+            c_m = np.float32(K[0, 0] * cfg.baseline_m / cfg.disparity_subpixel_px)
             np.divide(c_m, z, out=z)
             np.rint(z, out=z)
             np.divide(c_m, z, out=z)
         elif cfg.quantisation_mode == "step":
-            z /= cfg.quant_step_m
+            z /= np.float32(cfg.quant_step_m)
             np.rint(z, out=z)
-            z *= cfg.quant_step_m
+            z *= np.float32(cfg.quant_step_m)
 
     # 4. Dropouts.
     flat = z.reshape(-1)  # z is C-contiguous: a view, writing NaN here writes z
     if cfg.grazing_enabled and cos_inc is not None:
         cand = np.flatnonzero(cos_inc < np.cos(np.deg2rad(cfg.grazing_start_deg)))
-        theta_deg = np.rad2deg(np.arccos(np.clip(cos_inc.reshape(-1)[cand], 0.0, 1.0)))
+        theta_deg = np.rad2deg(np.arccos(np.clip(cos_inc.reshape(-1)[cand].astype(np.float64), 0.0, 1.0)))
         span = cfg.grazing_full_deg - cfg.grazing_start_deg
         if span > 0.0:
             p_drop = np.clip((theta_deg - cfg.grazing_start_deg) / span, 0.0, 1.0)
@@ -390,4 +423,4 @@ def apply_depth_noise(
     else:
         bad |= z == np.inf  # zero disparity
     np.copyto(z, np.nan, where=bad)
-    return z.astype(np.float32)
+    return z

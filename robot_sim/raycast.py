@@ -9,11 +9,17 @@ frame can be cast from a snapshot while the physics keeps stepping.
 How a frame is cast (the fastest of the approaches measured here): one
 ``RaycastingScene`` per slot, built once in the link frame; per frame the camera rays are
 moved into each link frame and cast only over the image rectangle that the slot's
-bounding box projects to. Cast cost is per ray (~50 ns on 2 cores, nearly independent of
-the triangle count), so this costs one cast per pixel for the table plus the arm links'
-rectangles: ~30-38 ms at 640 x 480 on the default scene. Rebuilding one world-frame
-scene per frame instead costs ~78 ms (the BVH build alone is ~42 ms for the Panda's
-103k visual triangles).
+bounding box projects to. Cast cost is per ray (~30-60 ns for a miss, ~60-150 ns for a hit
+on 2 cores, weakly dependent on the triangle count), so the table, which covers most
+pixels, is not cast: a slot made only of box primitives is intersected analytically
+(:mod:`robot_sim._raycast_frame`: each front face is a convex polygon in the image, its
+pixels take the face plane's depth; agrees with the BVH cast of the same box mesh to
+Embree's float32 error, ~6e-6 relative, and is ~8x closer than it to a float64 reference).
+Measured at 640 x 480 on the default scene: ~6 ms with the arm at home, ~12 ms with the
+hand over the box (was ~45-65 ms casting the table too). Rebuilding one world-frame scene
+per frame instead costs ~78 ms (the BVH build alone is ~42 ms for the Panda's 103k visual
+triangles). Ray directions are built as outer sums (they are separable in u and v) in
+per-thread scratch buffers, so concurrent renders (one thread per camera) are safe.
 
 Rays: pixel ``(u, v)`` (OpenCV: integers are pixel centres) has the camera-frame
 direction ``[(u - cx) / fx, (v - cy) / fy, 1]``; because its z component is 1 the hit
@@ -28,12 +34,15 @@ internally (TBB).
 from __future__ import annotations
 
 import functools
+import threading
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import open3d as o3d
+
+from robot_sim._raycast_frame import BITS, MIN_FRONT_Z_M, Frame, cast_box, inv_T
 
 __all__ = [
     "CameraRays",
@@ -51,7 +60,6 @@ __all__ = [
 
 SHAPE_KINDS = ("mesh", "box", "sphere", "cylinder", "capsule")
 _SEGMENTS = 64  # around a cylinder / sphere: radial error r (1 - cos(pi / 64)) = 0.0012 r
-_MIN_FRONT_Z_M = 1e-4  # bounding boxes are clipped to z_c >= this before projecting
 # The 12 edges of a box whose corners are indexed by bits (x, y, z) = (i >> 2, i >> 1, i) & 1.
 _BOX_EDGES = np.array([(a, a | b) for a in range(8) for b in (1, 2, 4) if not a & b])
 
@@ -91,7 +99,9 @@ class RaycastImage:
 
 class CameraRays:
     """Per-camera ray directions, computed once: ``dirs_c`` (H x W x 3, float32, camera
-    frame, z = 1) for a pinhole ``K`` (px) and ``width_px`` x ``height_px`` image.
+    frame, z = 1) for a pinhole ``K`` (px; fx, fy, cx, cy) and ``width_px`` x ``height_px``
+    image; ``dirs_c[v, u] = [x_n[u], y_n[v], 1]`` (float64 ``x_n``, ``y_n``) and ``inv_norm``
+    = 1 / |dirs_c| (float32, H x W).
 
     Hits closer than ``near_m`` (inside the sensor's minimum range) or farther than
     ``far_m`` give no return (NaN); a too-close surface still blocks what is behind it.
@@ -110,7 +120,9 @@ class CameraRays:
         d = np.stack([(u - cx) / fx, (v - cy) / fy, np.ones_like(u)], axis=-1)
         self.dirs_c = d.astype(np.float32)
         self.inv_norm = (1.0 / np.linalg.norm(d, axis=-1)).astype(np.float32)
-        for a in (self.dirs_c, self.inv_norm):
+        self.x_n = (np.arange(self.width_px) - cx) / fx
+        self.y_n = (np.arange(self.height_px) - cy) / fy
+        for a in (self.dirs_c, self.inv_norm, self.x_n, self.y_n):
             a.flags.writeable = False
 
 
@@ -240,16 +252,10 @@ def shape_mesh(shape: Shape) -> tuple[np.ndarray, np.ndarray]:
 @dataclass(frozen=True)
 class _SlotScene:
     slot: int
-    scene: o3d.t.geometry.RaycastingScene
+    scene: o3d.t.geometry.RaycastingScene | None  # None: only boxes, intersected analytically
+    boxes: tuple[tuple[np.ndarray, np.ndarray], ...]  # (T_lx box frame in link frame, half extents m)
     corners_l: np.ndarray  # 8 x 3 bounding-box corners in the link frame
     n_triangles: int
-
-
-def _inv(T: np.ndarray) -> np.ndarray:
-    out = np.eye(4)
-    out[:3, :3] = T[:3, :3].T
-    out[:3, 3] = -T[:3, :3].T @ T[:3, 3]
-    return out
 
 
 class RaycastRenderer:
@@ -258,8 +264,9 @@ class RaycastRenderer:
     ``shapes``: visual shapes of every slot. ``fallback``: shapes (e.g. collision meshes)
     used *instead of all visual shapes of a slot* when one of that slot's visual shapes
     is unsupported. Raises UnsupportedShape when a slot has neither. Building reads the
-    mesh files (cached per process) and builds one BVH per slot. ``nthreads``: threads
-    per cast (0 = all cores).
+    mesh files (cached per process) and builds one BVH per slot; a slot made only of box
+    shapes (the table) is intersected analytically instead (exact, no BVH). ``nthreads``:
+    threads per cast (0 = all cores). Thread-safe: frames may be rendered concurrently.
     """
 
     def __init__(
@@ -276,20 +283,23 @@ class RaycastRenderer:
         self.n_slots = int(n_slots)
         self.nthreads = int(nthreads)
         self.fallback_slots: tuple[int, ...] = ()
+        self._scratch = threading.local()
         scenes = []
         for slot in sorted(by_slot):
+            slot_shapes = by_slot[slot]
             try:
-                meshes = [shape_mesh(s) for s in by_slot[slot]]
+                meshes = [shape_mesh(s) for s in slot_shapes]
             except UnsupportedShape as e:
                 if slot not in fb:
                     raise UnsupportedShape(f"link slot {slot}: {e}; no fallback shapes") from e
-                meshes = [shape_mesh(s) for s in fb[slot]]
+                slot_shapes = fb[slot]
+                meshes = [shape_mesh(s) for s in slot_shapes]
                 self.fallback_slots += (slot,)
-            scenes.append(self._build(slot, meshes))
+            scenes.append(self._build(slot, meshes, slot_shapes))
         self._slots: tuple[_SlotScene, ...] = tuple(scenes)
 
     @staticmethod
-    def _build(slot: int, meshes: list[tuple[np.ndarray, np.ndarray]]) -> _SlotScene:
+    def _build(slot: int, meshes: list[tuple[np.ndarray, np.ndarray]], shapes: list[Shape]) -> _SlotScene:
         Vs, Fs, off = [], [], 0
         for V, F in meshes:
             Vs.append(V)
@@ -297,12 +307,18 @@ class RaycastRenderer:
             off += len(V)
         V = np.ascontiguousarray(np.concatenate(Vs), dtype=np.float32)
         F = np.ascontiguousarray(np.concatenate(Fs), dtype=np.uint32)
+        lo, hi = V.min(axis=0).astype(float), V.max(axis=0).astype(float)
+        corners = lo + BITS * (hi - lo)
+        if all(s.kind == "box" for s in shapes):
+            boxes = tuple(
+                (np.asarray(s.T_ls, dtype=float), 0.5 * np.abs(np.asarray(s.size[:3], dtype=float)))
+                for s in shapes
+            )
+            return _SlotScene(slot, None, boxes, corners, len(F))
         scene = o3d.t.geometry.RaycastingScene()
         scene.add_triangles(o3d.core.Tensor(V), o3d.core.Tensor(F))
         scene.cast_rays(o3d.core.Tensor(np.zeros((1, 6), np.float32)))  # commit the BVH now
-        lo, hi = V.min(axis=0).astype(float), V.max(axis=0).astype(float)
-        bits = np.array([[(i >> 2) & 1, (i >> 1) & 1, i & 1] for i in range(8)], dtype=float)
-        return _SlotScene(slot, scene, lo + bits * (hi - lo), len(F))
+        return _SlotScene(slot, scene, (), corners, len(F))
 
     @property
     def n_triangles(self) -> int:
@@ -314,14 +330,14 @@ class RaycastRenderer:
         """Pixel rectangle [v0, v1) x [u0, u1) holding every ray that can hit the box."""
         c = corners_l @ T_cl[:3, :3].T + T_cl[:3, 3]
         z = c[:, 2]
-        if z.max() <= _MIN_FRONT_Z_M or z.min() > cam.far_m:
+        if z.max() <= MIN_FRONT_Z_M or z.min() > cam.far_m:
             return None
-        if z.min() < _MIN_FRONT_Z_M:  # clip the box at the plane z = _MIN_FRONT_Z_M
+        if z.min() < MIN_FRONT_Z_M:  # clip the box at the plane z = MIN_FRONT_Z_M
             a, b = c[_BOX_EDGES[:, 0]], c[_BOX_EDGES[:, 1]]
-            za, zb = a[:, 2] - _MIN_FRONT_Z_M, b[:, 2] - _MIN_FRONT_Z_M
+            za, zb = a[:, 2] - MIN_FRONT_Z_M, b[:, 2] - MIN_FRONT_Z_M
             cross = za * zb < 0.0
             t = za[cross] / (za[cross] - zb[cross])
-            c = np.vstack([c[z >= _MIN_FRONT_Z_M], a[cross] + t[:, None] * (b[cross] - a[cross])])
+            c = np.vstack([c[z >= MIN_FRONT_Z_M], a[cross] + t[:, None] * (b[cross] - a[cross])])
         uv = (c[:, :2] / c[:, 2:3]) @ cam.K[:2, :2].T + cam.K[:2, 2]
         u0, v0 = np.floor(uv.min(axis=0)).astype(int) - 1
         u1, v1 = np.ceil(uv.max(axis=0)).astype(int) + 2
@@ -330,6 +346,29 @@ class RaycastRenderer:
         if u0 >= u1 or v0 >= v1:
             return None
         return int(v0), int(v1), int(u0), int(u1)
+
+    def _cast_mesh(self, s: _SlotScene, T_cl: np.ndarray, f: Frame, cull: bool) -> None:
+        cam = f.cam
+        rect = self._image_rect(s.corners_l, T_cl, cam) if cull else (0, cam.height_px, 0, cam.width_px)
+        if rect is None:
+            return
+        v0, v1, u0, u1 = rect
+        T_lc = inv_T(T_cl)
+        rays = f.buf("rays", (v1 - v0, u1 - u0, 6))
+        rays[..., :3] = T_lc[:3, 3]
+        for r in range(3):
+            f.lin(T_lc[r, :3], rect, rays[..., 3 + r])
+        ans = s.scene.cast_rays(o3d.core.Tensor.from_numpy(rays), nthreads=self.nthreads)
+        t = ans["t_hit"].numpy()
+        if not (t < f.z[v0:v1, u0:u1]).any():
+            return
+        n = ans["primitive_normals"].numpy()
+        d = np.multiply(n[..., 0], rays[..., 3], out=f.buf("dot", t.shape))
+        d += n[..., 1] * rays[..., 4]
+        d += n[..., 2] * rays[..., 5]
+        np.abs(d, out=d)
+        d *= cam.inv_norm[v0:v1, u0:u1]
+        f.merge(rect, t, d, s.slot)
 
     def render(
         self, T_b_links: np.ndarray, cam: CameraRays, T_bc: np.ndarray, cull: bool = True
@@ -341,39 +380,12 @@ class RaycastRenderer:
         T_b_links = np.asarray(T_b_links, dtype=np.float64)
         if T_b_links.shape != (self.n_slots, 4, 4):
             raise ValueError(f"T_b_links must be ({self.n_slots}, 4, 4), got {T_b_links.shape}")
-        H, W = cam.height_px, cam.width_px
-        z = np.full((H, W), np.inf, dtype=np.float32)
-        dot = np.full((H, W), np.nan, dtype=np.float32)  # n . ray direction of the nearest hit
-        slot_img = np.full((H, W), -1, dtype=np.int32)
-        buf = np.empty(H * W * 6, dtype=np.float32)
+        f = Frame(cam, self._scratch)
+        T_cb = inv_T(np.asarray(T_bc, dtype=np.float64))
         for s in self._slots:
-            T_lc = _inv(T_b_links[s.slot]) @ T_bc
-            rect = self._image_rect(s.corners_l, _inv(T_lc), cam) if cull else (0, H, 0, W)
-            if rect is None:
-                continue
-            v0, v1, u0, u1 = rect
-            h, w = v1 - v0, u1 - u0
-            rays2 = buf[: h * w * 6].reshape(h * w, 6)
-            rays2[:, :3] = T_lc[:3, 3]
-            d_c = cam.dirs_c[v0:v1, u0:u1].reshape(h * w, 3)  # a view for full-width rects
-            np.matmul(d_c, T_lc[:3, :3].T.astype(np.float32), out=rays2[:, 3:])
-            rays = rays2.reshape(h, w, 6)
-            ans = s.scene.cast_rays(o3d.core.Tensor.from_numpy(rays), nthreads=self.nthreads)
-            t = ans["t_hit"].numpy()
-            zs = z[v0:v1, u0:u1]
-            closer = t < zs
-            if not closer.any():
-                continue
-            n = ans["primitive_normals"].numpy()
-            d = n[..., 0] * rays[..., 3]
-            d += n[..., 1] * rays[..., 4]
-            d += n[..., 2] * rays[..., 5]
-            np.copyto(zs, t, where=closer)
-            np.copyto(dot[v0:v1, u0:u1], d, where=closer)
-            np.copyto(slot_img[v0:v1, u0:u1], s.slot, where=closer)
-        none = ~np.isfinite(z) | (z < cam.near_m) | (z > cam.far_m)
-        z[none], slot_img[none] = np.nan, -1
-        cos = np.abs(dot, out=dot)
-        cos *= cam.inv_norm
-        cos[none] = np.nan
-        return RaycastImage(z, np.minimum(cos, 1.0), slot_img)
+            T_cl = T_cb @ T_b_links[s.slot]
+            if s.scene is not None:
+                self._cast_mesh(s, T_cl, f, cull)
+            for T_lx, half_m in s.boxes:
+                cast_box(f, T_cl @ T_lx, half_m, s.slot, cull)
+        return RaycastImage(*f.finish())

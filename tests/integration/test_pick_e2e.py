@@ -77,7 +77,8 @@ class _Recorder:
         return f
 
 
-def test_up_picks_the_box(tmp_path):
+@pytest.mark.parametrize("scenario", ["default", "clutter5"])
+def test_up_picks_the_box(tmp_path, scenario):
     port = free_port()
     proc = subprocess.Popen(
         [
@@ -85,6 +86,8 @@ def test_up_picks_the_box(tmp_path):
             "-m",
             "deploy.cli",
             "up",
+            "--scenario",
+            scenario,
             "--port",
             str(port),
             "--quiet",
@@ -138,8 +141,9 @@ def test_up_picks_the_box(tmp_path):
     assert e.cov_bo is not None
 
     # (c) the box ends at least 5 cm above the table (its resting centre height + 5 cm)
-    z0 = rec.truth[0].T_bo[0][2, 3]
-    z_end = rec.truth[-1].T_bo[0][2, 3]
+    i = rec.truth[0].object_ids.index("box_a")
+    z0 = rec.truth[0].T_bo[i][2, 3]
+    z_end = rec.truth[-1].T_bo[i][2, 3]
     assert z_end - z0 >= 0.05, (z0, z_end)
 
     # no process left behind

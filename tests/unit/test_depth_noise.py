@@ -135,6 +135,24 @@ def test_axial_std_on_flat_plane_matches_model(z_m):
     assert err.std() == pytest.approx(sigma, rel=5.0 / math.sqrt(2.0 * n))  # 5 SE ~ 0.6 %
 
 
+def test_axial_noise_is_gaussian():
+    # Shape, not just the std: the normalised errors follow N(0, 1) (Kolmogorov-Smirnov distance
+    # within its 0.1 % critical value, tail masses within 5 binomial SE), independently per pixel.
+    cfg = only(axial_sigma0_m=0.0012, axial_k_per_m2=0.0019)
+    z_m, n = 1.0, H * W
+    out = apply_depth_noise(plane(z_m), None, K, cfg, np.random.default_rng(21))
+    x = np.sort((out.astype(np.float64) - z_m).ravel()) / float(axial_sigma_m(z_m, cfg))
+    cdf = 0.5 * (1.0 + np.vectorize(math.erf)(x / math.sqrt(2.0)))
+    ks = max(np.max(np.arange(1, n + 1) / n - cdf), np.max(cdf - np.arange(n) / n))
+    assert ks < 1.95 / math.sqrt(n)
+    for k in (1.0, 2.0, 3.0, 4.0):
+        p = 2.0 * phi_upper(k)
+        assert abs(np.mean(np.abs(x) > k) - p) <= 5.0 * math.sqrt(p * (1.0 - p) / n) + 1e-12, k
+    e = (out.astype(np.float64) - z_m).reshape(H, W)
+    r = np.mean(e[:, 1:] * e[:, :-1]) / np.mean(e * e)  # neighbour correlation ~ N(0, 1 / n)
+    assert abs(r) < 5.0 / math.sqrt(n)
+
+
 def test_axial_angle_term_in_images():
     cfg = only(axial_sigma0_m=0.0012, axial_k_per_m2=0.0019, angle_terms_enabled=True)
     theta = math.radians(60.0)

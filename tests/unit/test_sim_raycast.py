@@ -19,6 +19,7 @@ from robot_sim.raycast import (
     RaycastRenderer,
     Shape,
     UnsupportedShape,
+    box_mesh,
     load_mesh_file,
 )
 
@@ -94,6 +95,93 @@ def test_curved_primitives_within_tessellation_error(kind: str) -> None:
         dist = np.linalg.norm(p_l - np.column_stack([0 * z, 0 * z, z]), axis=1)
     assert len(dist) > 100
     assert np.all(dist <= r_m + 1e-5) and np.all(dist >= r_m * (1.0 - 0.005))
+
+
+def _box_obj(path: Path, extents_m: tuple[float, float, float]) -> str:
+    """The same closed box as a triangle mesh file (so it goes through the BVH)."""
+    V, F = box_mesh(extents_m)
+    lines = [f"v {x!r} {y!r} {z!r}" for x, y, z in V.tolist()] + [
+        f"f {a + 1} {b + 1} {c + 1}" for a, b, c in F
+    ]
+    path.write_text("\n".join(lines) + "\n")
+    return str(path)
+
+
+def _box_depth_f64(T_xc: np.ndarray, half_m: np.ndarray, cam: CameraRays) -> np.ndarray:
+    """Float64 slab-method z depth of a box (frame x, camera pose T_xc); NaN = miss."""
+    v, u = np.mgrid[0 : cam.height_px, 0 : cam.width_px]
+    d = np.stack([(u - cam.K[0, 2]) / cam.K[0, 0], (v - cam.K[1, 2]) / cam.K[1, 1], np.ones(u.shape)], -1)
+    D, o = d.reshape(-1, 3) @ T_xc[:3, :3].T, T_xc[:3, 3]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t1, t2 = (-half_m - o) / D, (half_m - o) / D
+    t_in, t_out = np.fmax.reduce(np.minimum(t1, t2), 1), np.fmin.reduce(np.maximum(t1, t2), 1)
+    t = np.where(t_in > 0.0, t_in, t_out)
+    return np.where((t_in <= t_out) & (t_out > 0.0), t, np.nan).reshape(u.shape)
+
+
+def test_box_slots_are_analytic_and_match_the_box_mesh(tmp_path: Path) -> None:
+    """A slot made of a box is intersected analytically: it agrees with the BVH cast of the
+    same box mesh (camera outside, inside, and the box reaching behind the camera) and is
+    closer than it to a float64 ray / box intersection."""
+    rng = np.random.default_rng(11)
+    K = np.array([[300.0, 0.0, 159.7], [0.0, 290.0, 121.3], [0.0, 0.0, 1.0]])
+    cam = CameraRays(K, 320, 240, 0.01, 10.0)
+    n_hits = n_diff = 0
+    for i in range(16):
+        ext = tuple(rng.uniform(0.05, 1.5, 3))
+        if i == 0:  # a table seen from just above it: corners behind the camera
+            ext = (1.4, 1.4, 0.05)
+        T_ls = exp_se3(rng.normal(0.0, 0.3, 6))
+        analytic = RaycastRenderer([Shape(0, "box", T_ls, ext)], 1)
+        mesh = RaycastRenderer([Shape(0, "mesh", T_ls, mesh_path=_box_obj(tmp_path / f"b{i}.obj", ext))], 1)
+        T_bl = exp_se3(rng.normal(0.0, 0.5, 6))
+        T_bx = T_bl @ T_ls
+        if i == 0:
+            T_bc = T_bx @ make_T(rot_x(-0.6 * np.pi), [0.0, 0.0, 0.15])
+        elif i % 4 == 1:  # inside the box: every ray leaves through a back face
+            T_bc = T_bx @ exp_se3(np.r_[rng.normal(0, 1, 3), 0.2 * rng.uniform(-1, 1, 3) * ext])
+        else:
+            c0 = T_bx[:3, 3]
+            T_bc = T_bc_from_look_at(c0 + rng.normal(0, 1.5, 3), c0 + rng.normal(0, 0.2, 3), [0, 0, 1])
+        a, b = analytic.render(T_bl[None], cam, T_bc), mesh.render(T_bl[None], cam, T_bc)
+        assert _same(a.depth_m, analytic.render(T_bl[None], cam, T_bc, cull=False).depth_m)
+        truth = _box_depth_f64(inv(T_bx) @ T_bc, 0.5 * np.array(ext), cam)
+        fa, fb = np.isfinite(a.depth_m), np.isfinite(b.depth_m)
+        n_hits, n_diff = n_hits + fa.sum(), n_diff + (fa != fb).sum()
+        both = fa & fb & np.isfinite(truth)
+        np.testing.assert_allclose(a.depth_m[both], b.depth_m[both], rtol=3e-5)
+        np.testing.assert_allclose(a.depth_m[both], truth[both], rtol=2e-6)  # Embree: ~6e-6
+        np.testing.assert_allclose(a.cos_incidence[both], b.cos_incidence[both], atol=1e-5)
+        assert np.array_equal(a.slot == 0, fa)
+    assert n_hits > 200_000 and n_diff <= 1e-4 * n_hits  # silhouettes: measured 0 differ
+
+
+def test_concurrent_renders_equal_sequential_ones() -> None:
+    rng = np.random.default_rng(5)
+    shapes, T_b_links = _random_scene(rng)
+    shapes.append(Shape(len(shapes), "box", np.eye(4), (3.0, 3.0, 0.05)))  # an analytic floor
+    T_b_links = np.concatenate([T_b_links, make_T(None, [0.0, 0.0, -0.8])[None]])
+    r = RaycastRenderer(shapes, len(T_b_links))
+    cams = [T_bc_from_look_at(rng.normal(0, 1.5, 3), rng.normal(0, 0.2, 3), [0, 0, 1]) for _ in range(6)]
+    sizes = [(64, 48), (96, 80), (40, 30)]
+    rays = [CameraRays(K_TEST * [[w / 64], [h / 48], [1]], w, h, 0.01, 5.0) for w, h in sizes]
+    jobs = [(rays[i % 3], T_bc) for i, T_bc in enumerate(cams)]
+    expect = [r.render(T_b_links, c, T_bc) for c, T_bc in jobs]
+    got: dict[int, list] = {}
+
+    def work(k: int) -> None:
+        got[k] = [r.render(T_b_links, c, T_bc) for _ in range(5) for c, T_bc in jobs[k::2]]
+
+    threads = [threading.Thread(target=work, args=(k,)) for k in range(2)]
+    for th in threads:
+        th.start()
+    for th in threads:
+        th.join()
+    for k in range(2):
+        for img, ref in zip(got[k], expect[k::2] * 5, strict=True):
+            assert _same(img.depth_m, ref.depth_m) and _same(img.cos_incidence, ref.cos_incidence)
+            assert _same(img.slot, ref.slot)
+    assert sum(np.isfinite(e.depth_m).sum() for e in expect) > 3000
 
 
 # ----------------------------------------------------------- culling, frames
