@@ -14,10 +14,15 @@ import open3d as o3d
 __all__ = [
     "IcpOutcome",
     "ModelCloud",
+    "RansacOutcome",
     "cluster_dbscan",
+    "estimate_normals",
     "evaluate_alignment",
+    "fpfh_features",
     "icp_point_to_plane",
+    "ransac_feature_matching",
     "segment_plane",
+    "voxel_downsample",
 ]
 
 _reg = o3d.pipelines.registration
@@ -149,3 +154,95 @@ def evaluate_alignment(
         np.ascontiguousarray(T_ts, dtype=np.float64),
     )
     return float(res.fitness), float(res.inlier_rmse)
+
+
+def voxel_downsample(points: np.ndarray, voxel_m: float) -> np.ndarray:
+    """Centroid of the points in each occupied cube of side ``voxel_m`` (Mx3)."""
+    if len(points) == 0:
+        return np.zeros((0, 3))
+    return np.asarray(_cloud(points).voxel_down_sample(float(voxel_m)).points, dtype=float)
+
+
+def estimate_normals(
+    points: np.ndarray, radius_m: float, max_nn: int, viewpoint: tuple[float, float, float]
+) -> np.ndarray:
+    """Unit normals (Nx3) from local PCA (hybrid radius / k-NN), each turned to face ``viewpoint``
+    (same frame as the points, e.g. the camera origin for a camera-frame cloud)."""
+    pcd = _cloud(points)
+    pcd.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=float(radius_m), max_nn=int(max_nn)))
+    pcd.orient_normals_towards_camera_location(np.asarray(viewpoint, dtype=float))
+    return np.asarray(pcd.normals, dtype=float)
+
+
+def fpfh_features(points: np.ndarray, normals: np.ndarray, radius_m: float, max_nn: int) -> np.ndarray:
+    """Fast Point Feature Histograms (33xN, Rusu 2009) over a ``radius_m`` neighbourhood."""
+    pcd = _cloud(points)
+    pcd.normals = o3d.utility.Vector3dVector(np.ascontiguousarray(normals, dtype=np.float64))
+    feat = _reg.compute_fpfh_feature(
+        pcd, o3d.geometry.KDTreeSearchParamHybrid(radius=float(radius_m), max_nn=int(max_nn))
+    )
+    return np.array(feat.data, dtype=float)
+
+
+@dataclass(frozen=True)
+class RansacOutcome:
+    """RANSAC feature-matching result: ``T_ts`` maps source to target coordinates;
+    ``fitness`` and ``inlier_rmse_m`` at the RANSAC inlier distance, ``n_correspondences``
+    the inlier count."""
+
+    T_ts: np.ndarray
+    fitness: float
+    inlier_rmse_m: float
+    n_correspondences: int
+
+
+def _feature(data: np.ndarray) -> object:
+    f = _reg.Feature()
+    f.data = np.ascontiguousarray(data, dtype=np.float64)
+    return f
+
+
+def ransac_feature_matching(
+    source_points: np.ndarray,
+    target_points: np.ndarray,
+    source_features: np.ndarray,
+    target_features: np.ndarray,
+    max_corr_dist_m: float,
+    edge_length_ratio: float,
+    mutual_filter: bool,
+    ransac_n: int,
+    max_iterations: int,
+    confidence: float,
+    seed: int,
+) -> RansacOutcome:
+    """Open3D RANSAC on FPFH correspondences with edge-length and distance checkers.
+
+    Features are 33xN (from :func:`fpfh_features`). ``seed`` seeds Open3D's global RNG; the
+    hypothesis loop runs in parallel threads, so the result is reproducible only up to thread
+    scheduling (callers should judge results by their fit, not bitwise).
+    """
+    checkers = [
+        _reg.CorrespondenceCheckerBasedOnEdgeLength(float(edge_length_ratio)),
+        _reg.CorrespondenceCheckerBasedOnDistance(float(max_corr_dist_m)),
+    ]
+    o3d.utility.random.seed(int(seed))
+    # Open3D warns (on stdout) when the mutual filter leaves too few pairs and falls back to all.
+    with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):
+        res = _reg.registration_ransac_based_on_feature_matching(
+            _cloud(source_points),
+            _cloud(target_points),
+            _feature(source_features),
+            _feature(target_features),
+            bool(mutual_filter),
+            float(max_corr_dist_m),
+            _reg.TransformationEstimationPointToPoint(False),
+            int(ransac_n),
+            checkers,
+            _reg.RANSACConvergenceCriteria(int(max_iterations), float(confidence)),
+        )
+    return RansacOutcome(
+        T_ts=np.array(res.transformation, dtype=float),
+        fitness=float(res.fitness),
+        inlier_rmse_m=float(res.inlier_rmse),
+        n_correspondences=len(res.correspondence_set),
+    )
