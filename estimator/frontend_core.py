@@ -22,6 +22,7 @@ from estimator import segmentation as seg
 from estimator.frontend_config import FrontendConfig
 from estimator.self_filter import self_filter_mask
 from messages.objects import ObjectModel
+from messages.se3 import inv
 
 __all__ = [
     "REASONS",
@@ -123,14 +124,41 @@ class FrontEnd:
         self.cfg = cfg
         self.model = model
         self.target = reg.prepare_model_target(model, cfg.icp)
+        self._global_model = None  # FPFH features of the model, on first global registration
+        self._n_global = 0
 
-    def _register_cluster(self, cluster_c, depth_m, K, T_bc, plane, lap):
+    def _initial_poses(self, cluster_c, T_bc, T_bo_ref) -> list[np.ndarray]:
+        """Initial T_co guesses: the prior estimate if any (else global registration), then PCA."""
+        cfg = self.cfg
+        cands = reg.initial_candidates(cluster_c, self.target, cfg.init)
+        if T_bo_ref is not None and cfg.init.use_prior:
+            T_co_prior = inv(T_bc) @ T_bo_ref
+            # only where the prior lies near this cluster (another cluster is another object)
+            near = np.linalg.norm(cluster_c.mean(axis=0) - T_co_prior[:3, 3]) < 2.0 * self.target.half_diag_m
+            if near:
+                cands.insert(0, T_co_prior)
+        elif cfg.init.global_when_no_prior:
+            from estimator import global_registration as glob  # FPFH features: built on first use
+
+            if self._global_model is None:
+                self._global_model = glob.prepare_global_model(self.target, cfg.global_registration)
+            self._n_global += 1
+            try:
+                g = glob.global_register(
+                    cluster_c, self.target, cfg.global_registration, self._n_global, model=self._global_model
+                )
+                cands.insert(0, g.T_co)
+            except ValueError:  # too few points for features: the PCA candidates remain
+                pass
+        return cands
+
+    def _register_cluster(self, cluster_c, depth_m, K, T_bc, plane, lap, T_bo_ref=None):
         """(registration, fit, view support) of one cluster, or the reason it fails a gate."""
         cfg = self.cfg
         if len(cluster_c) < cfg.gate.min_points:
             n = len(cluster_c)
             return f"{REASON_TOO_FEW_POINTS}: object cluster has {n} < {cfg.gate.min_points} points"
-        cands = reg.initial_candidates(cluster_c, self.target, cfg.init)
+        cands = self._initial_poses(cluster_c, T_bc, T_bo_ref)
         lap("init", len(cands))
         result = reg.register_candidates(cluster_c, self.target, cands, cfg.init, cfg.icp)
         lap("icp", result.n_correspondences)
@@ -235,7 +263,7 @@ class FrontEnd:
         # 6-9. per candidate cluster: initial poses, ICP, covariance and gates; keep the best
         best, first_reason = None, ""
         for idx in (choice.ranked or (choice.indices,))[: cfg.cluster.max_candidates]:
-            r = self._register_cluster(pts_c[idx], depth_m, K, T_bc, plane, lap)
+            r = self._register_cluster(pts_c[idx], depth_m, K, T_bc, plane, lap, T_bo_ref)
             if isinstance(r, str):
                 first_reason = first_reason or r
                 continue

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from estimator import o3d_engine
-from estimator.frontend_config import IcpConfig
+from estimator.frontend_config import GlobalRegConfig
 from estimator.registration import ModelTarget, refine_icp
 from messages.se3 import inv
 
@@ -38,87 +38,6 @@ __all__ = [
 def _positive(name: str, value: float) -> None:
     if not value > 0.0:
         raise ValueError(f"global_registration.{name} must be > 0, got {value}")
-
-
-@dataclass(frozen=True)
-class GlobalRegConfig:
-    """FPFH + RANSAC + ICP settings (distances in metres).
-
-    ``voxel_m`` downsampling cube side for both clouds; ``normal_radius_m`` /
-    ``normal_max_nn`` the scene normal neighbourhood; ``feature_radius_m`` /
-    ``feature_max_nn`` the FPFH neighbourhood; RANSAC accepts a correspondence within
-    ``ransac_max_corr_dist_m``, rejects samples whose edge lengths differ by more than
-    ``edge_length_ratio`` (0..1, 1 = identical), samples ``ransac_n`` pairs, and stops after
-    ``max_iterations`` or at ``confidence``. Up to ``n_trials`` RANSAC runs use seeds
-    ``rng_seed + seed_offset + k``, stopping early once a refined fit reaches
-    ``accept_fitness`` (inlier fraction at the last refinement distance). The refinement is
-    point-to-plane ICP with the ``refine_*`` stage schedule (tuples of equal length) on at
-    most ``max_source_points`` cluster points.
-    """
-
-    voxel_m: float = 0.005
-    normal_radius_m: float = 0.012
-    normal_max_nn: int = 30
-    feature_radius_m: float = 0.025
-    feature_max_nn: int = 100
-    ransac_max_corr_dist_m: float = 0.0075
-    edge_length_ratio: float = 0.9
-    mutual_filter: bool = True
-    ransac_n: int = 3
-    max_iterations: int = 100000
-    confidence: float = 0.999
-    n_trials: int = 3
-    accept_fitness: float = 0.9
-    seed_offset: int = 0
-    refine_max_corr_dist_m: tuple[float, ...] = (0.012, 0.005)
-    refine_max_iterations: tuple[int, ...] = (25, 30)
-    refine_kernel: str = "tukey"
-    refine_kernel_k_m: tuple[float, ...] = (0.012, 0.005)
-    max_source_points: int = 3000
-
-    def __post_init__(self) -> None:
-        for name in (
-            "voxel_m",
-            "normal_radius_m",
-            "feature_radius_m",
-            "ransac_max_corr_dist_m",
-        ):
-            _positive(name, getattr(self, name))
-        if not 0.0 < self.edge_length_ratio <= 1.0:
-            raise ValueError(
-                f"global_registration.edge_length_ratio must be in (0, 1], got {self.edge_length_ratio}"
-            )
-        if not 0.0 <= self.accept_fitness <= 1.0:
-            raise ValueError(
-                f"global_registration.accept_fitness must be in [0, 1], got {self.accept_fitness}"
-            )
-        if not 0.0 < self.confidence <= 1.0:
-            raise ValueError(f"global_registration.confidence must be in (0, 1], got {self.confidence}")
-        if self.ransac_n < 3 or self.max_iterations < 1 or self.n_trials < 1:
-            raise ValueError(
-                "global_registration.ransac_n must be >= 3, max_iterations >= 1 and n_trials >= 1, "
-                f"got {self.ransac_n}, {self.max_iterations}, {self.n_trials}"
-            )
-        if self.normal_max_nn < 3 or self.feature_max_nn < 3:
-            raise ValueError(
-                "global_registration.normal_max_nn and feature_max_nn must be >= 3, "
-                f"got {self.normal_max_nn}, {self.feature_max_nn}"
-            )
-        # IcpConfig validates the refinement schedule (lengths, distances, kernel).
-        self.refine_icp_config()
-
-    def refine_icp_config(self) -> IcpConfig:
-        """The refinement schedule as the :class:`IcpConfig` that ``refine_icp`` takes."""
-        try:
-            return IcpConfig(
-                max_corr_dist_m=self.refine_max_corr_dist_m,
-                max_iterations=self.refine_max_iterations,
-                kernel=self.refine_kernel,
-                kernel_k_m=self.refine_kernel_k_m,
-                max_source_points=self.max_source_points,
-            )
-        except ValueError as e:
-            raise ValueError(f"global_registration refinement: {e}") from None
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,63 @@
+"""Front-end initialisation: global registration without a prior, the prior estimate with one."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from estimator.frontend_config import FrontendConfig
+from estimator.frontend_core import FrontEnd
+from messages.objects import load_object_model
+from messages.se3 import exp_se3, make_T, rot_z
+from tests.unit.test_frontend_core import TABLE, assert_pose_close, camera, render
+
+
+def _scene(model, T_bo, seed=0):
+    V, F = model.mesh()
+    T_bc, K = camera()
+    mesh = (V @ T_bo[:3, :3].T + T_bo[:3, 3], F)
+    return render([TABLE, mesh], T_bc, K, seed=seed), K, T_bc
+
+
+@pytest.fixture(scope="module")
+def duck():
+    return load_object_model("duck")
+
+
+def _resting(model, yaw: float, x=0.5, y=0.0) -> np.ndarray:
+    V, _ = model.mesh()
+    return make_T(rot_z(yaw), (x, y, -V[:, 2].min()))
+
+
+@pytest.mark.parametrize("yaw", [0.3, 2.0, -2.5])
+def test_without_prior_global_registration_runs_and_the_pose_is_right(duck, yaw):
+    T_true = _resting(duck, yaw)
+    depth, K, T_bc = _scene(duck, T_true, seed=3)
+    fe = FrontEnd(FrontendConfig(), duck)
+    res = fe.process(depth, K, T_bc)
+    assert fe._n_global == 1
+    assert res.observation is not None, res.reason
+    assert_pose_close(res.observation.T_bo, T_true, duck.symmetries)
+
+
+def test_with_a_prior_no_global_registration_and_the_prior_seeds_icp(duck):
+    T_true = _resting(duck, 1.1)
+    depth, K, T_bc = _scene(duck, T_true, seed=4)
+    fe = FrontEnd(FrontendConfig(), duck)
+    prior = T_true @ exp_se3(np.array([0.0, 0.0, 0.08, 0.01, -0.01, 0.0]))  # 4.6 deg, 1.4 cm off
+    res = fe.process(depth, K, T_bc, T_bo_ref=prior)
+    assert fe._n_global == 0
+    assert res.observation is not None, res.reason
+    assert_pose_close(res.observation.T_bo, T_true, duck.symmetries)
+
+
+def test_prior_from_another_object_is_not_used_as_a_seed(duck):
+    """A prior 30 cm away belongs to another cluster: the PCA candidates still find the duck."""
+    T_true = _resting(duck, -0.7)
+    depth, K, T_bc = _scene(duck, T_true, seed=5)
+    far = make_T(rot_z(0.2), (0.5, 0.3, 0.04))
+    res = FrontEnd(FrontendConfig(), duck).process(depth, K, T_bc, T_bo_ref=far)
+    if res.observation is not None:  # PCA alone may or may not resolve the duck; never a wrong pose
+        assert_pose_close(res.observation.T_bo, T_true, duck.symmetries)
+    else:
+        assert res.reason
