@@ -166,6 +166,12 @@ def build_parser() -> argparse.ArgumentParser:
     up.add_argument("--timeout-s", type=float, default=240.0, help="wall-clock limit for the run")
     up.add_argument("--port", type=int, default=0, help="loopback port of the sim's listener (0 = free)")
     up.add_argument("--real-time-factor", type=float, default=None, help="override [sim] real_time_factor")
+    up.add_argument(
+        "--liveliness-grace-s",
+        type=float,
+        default=5.0,
+        help="how long a running process may lose its liveliness token before the run fails",
+    )
     up.add_argument("--quiet", action="store_true", help="only progress lines, not every log line")
     bench = sub.add_parser(
         "bench",

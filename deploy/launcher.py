@@ -154,6 +154,7 @@ class Launcher:
             if p.poll() is None:
                 try:
                     os.killpg(p.pid, signal.SIGTERM)
+                    os.killpg(p.pid, signal.SIGCONT)  # a stopped (hung) process must see it too
                 except ProcessLookupError:
                     pass
         deadline = time.monotonic() + grace_s
@@ -285,6 +286,7 @@ def up(args) -> int:
         try:
             la.observe(node)
             all_up = False
+            lost_since: dict[str, float] = {}
             deadline = t0 + args.timeout_s
             while not stop.is_set():
                 la.watch.changed.wait(0.25)
@@ -315,9 +317,24 @@ def up(args) -> int:
                     )
                     progress(reason)
                     break
-                if all_up and any(alive.get(n) is False for n in la.names):
-                    gone = [n for n in la.names if alive.get(n) is False]
-                    result, reason = "error", f"liveliness lost: {', '.join(gone)}"
+                # A dead process is caught above by its exit; a token that vanishes while the
+                # process still runs (a stalled, starved or partitioned node) gets a grace period
+                # to come back before the run is declared broken.
+                gone = [n for n in la.names if all_up and alive.get(n) is False]
+                now = time.monotonic()
+                for n in list(lost_since):
+                    if n not in gone:
+                        progress(f"liveliness of {n} is back after {now - lost_since.pop(n):.1f} s")
+                for n in gone:
+                    if n not in lost_since:
+                        lost_since[n] = now
+                        progress(
+                            f"liveliness of {n} lost (process still running); waiting "
+                            f"{args.liveliness_grace_s:.0f} s for it to return"
+                        )
+                expired = [n for n in gone if now - lost_since[n] > args.liveliness_grace_s]
+                if expired:
+                    result, reason = "error", f"liveliness lost: {', '.join(expired)}"
                     progress(reason)
                     break
                 if time.monotonic() > deadline:

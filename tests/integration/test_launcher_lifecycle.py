@@ -38,10 +38,20 @@ def _nodes(port: int) -> dict[str, psutil.Process]:
 class _Up:
     """A launcher run whose stdout lines are read on a thread."""
 
-    def __init__(self):
+    def __init__(self, *extra: str):
         self.port = free_port()
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "deploy.cli", "up", "--port", str(self.port), "--timeout-s", "200"],
+            [
+                sys.executable,
+                "-m",
+                "deploy.cli",
+                "up",
+                "--port",
+                str(self.port),
+                "--timeout-s",
+                "200",
+                *extra,
+            ],
             cwd=ROOT,
             stdout=subprocess.PIPE,
             stderr=subprocess.STDOUT,
@@ -107,6 +117,22 @@ def test_a_dying_node_stops_the_run():
         assert up.proc.returncode == 1
         assert summary["result"] == "error"
         assert "frontend" in summary["reason"]
+        assert _nodes(up.port) == {}
+    finally:
+        up.cleanup()
+
+
+def test_a_hung_node_loses_liveliness_and_the_run_stops_after_the_grace():
+    up = _Up("--liveliness-grace-s", "2")
+    try:
+        up.wait_for("all processes up", 120)
+        t0 = time.monotonic()
+        os.kill(_nodes(up.port)["backend"].pid, signal.SIGSTOP)  # alive but unresponsive
+        up.wait_for("liveliness of backend lost", 30)
+        summary = up.finish(60)
+        assert up.proc.returncode == 1
+        assert summary["result"] == "error" and "liveliness lost: backend" in summary["reason"]
+        assert time.monotonic() - t0 >= 2.0  # not before the grace period
         assert _nodes(up.port) == {}
     finally:
         up.cleanup()
