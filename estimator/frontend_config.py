@@ -172,6 +172,9 @@ class InitConfig:
     # candidate. The PCA candidates are always tried too; the best after ICP wins.
     use_prior: bool = True
     global_when_no_prior: bool = True
+    # Tracking lost: after this many frames in a row without an observation the prior is
+    # ignored for initialisation (global registration again) until an observation succeeds.
+    reinit_after_failures: int = 3
     view_push_fractions: tuple[float, ...] = (0.5,)
     spin_angles_deg: tuple[float, ...] = (0.0, 45.0, -45.0, 90.0)
     extent_trim_fraction: float = 0.02
@@ -181,6 +184,8 @@ class InitConfig:
     def __post_init__(self) -> None:
         if not self.view_push_fractions:
             raise ValueError("init.view_push_fractions must not be empty")
+        if self.reinit_after_failures < 1:
+            raise ValueError("init.reinit_after_failures must be >= 1")
         if not self.spin_angles_deg:
             raise ValueError("init.spin_angles_deg must not be empty")
         if not 0.0 <= self.extent_trim_fraction < 0.5:

@@ -126,6 +126,7 @@ class FrontEnd:
         self.target = reg.prepare_model_target(model, cfg.icp)
         self._global_model = None  # FPFH features of the model, on first global registration
         self._n_global = 0
+        self._failures = 0  # frames in a row without an observation
 
     def _initial_poses(self, cluster_c, T_bc, T_bo_ref) -> list[np.ndarray]:
         """Initial T_co guesses: the prior estimate if any (else global registration), then PCA."""
@@ -218,7 +219,12 @@ class FrontEnd:
 
         def fail(reason: str, plane: seg.TablePlane | None = None) -> FrameResult:
             coeffs = plane.coefficients if plane is not None else None
+            self._failures += 1
             return FrameResult(None, reason, times, counts, coeffs)
+
+        # Tracking: seed from the prior; after reinit_after_failures frames in a row without an
+        # observation the prior is not trusted for initialisation (global registration again).
+        T_init_ref = T_bo_ref if self._failures < cfg.init.reinit_after_failures else None
 
         # 1. back-projection to the camera and base frames
         pts_c = seg.backproject(depth_m, K, cfg.pixel_stride, cfg.min_depth_m, cfg.max_depth_m)
@@ -263,7 +269,7 @@ class FrontEnd:
         # 6-9. per candidate cluster: initial poses, ICP, covariance and gates; keep the best
         best, first_reason = None, ""
         for idx in (choice.ranked or (choice.indices,))[: cfg.cluster.max_candidates]:
-            r = self._register_cluster(pts_c[idx], depth_m, K, T_bc, plane, lap, T_bo_ref)
+            r = self._register_cluster(pts_c[idx], depth_m, K, T_bc, plane, lap, T_init_ref)
             if isinstance(r, str):
                 first_reason = first_reason or r
                 continue
@@ -289,4 +295,5 @@ class FrontEnd:
             info_eig_ratio=fit.info_eig_ratio,
             view_support=support[0] / max(support[0] + support[1], 1),
         )
+        self._failures = 0
         return FrameResult(obs, "", times, counts, None if plane is None else plane.coefficients)

@@ -61,3 +61,24 @@ def test_prior_from_another_object_is_not_used_as_a_seed(duck):
         assert_pose_close(res.observation.T_bo, T_true, duck.symmetries)
     else:
         assert res.reason
+
+
+def test_tracking_lost_reinitialises_globally(duck):
+    """After reinit_after_failures empty frames the prior no longer seeds ICP: global registration runs."""
+    T_true = _resting(duck, 0.9)
+    depth, K, T_bc = _scene(duck, T_true, seed=6)
+    empty = np.full_like(depth, np.nan)
+    fe = FrontEnd(FrontendConfig(), duck)
+    n = FrontendConfig().init.reinit_after_failures
+    for _ in range(n - 1):
+        assert fe.process(empty, K, T_bc, T_bo_ref=T_true).observation is None
+    fe.process(depth, K, T_bc, T_bo_ref=T_true)
+    assert fe._n_global == 0  # still tracking: the prior seeds ICP
+    for _ in range(n):
+        assert fe.process(empty, K, T_bc, T_bo_ref=T_true).observation is None
+    res = fe.process(depth, K, T_bc, T_bo_ref=T_true)
+    assert fe._n_global == 1  # lost: global registration again
+    assert res.observation is not None, res.reason
+    assert_pose_close(res.observation.T_bo, T_true, duck.symmetries)
+    fe.process(depth, K, T_bc, T_bo_ref=T_true)
+    assert fe._n_global == 1  # the success reset the failure count
