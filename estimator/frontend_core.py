@@ -161,7 +161,21 @@ class FrontEnd:
             return f"{REASON_TOO_FEW_POINTS}: object cluster has {n} < {cfg.gate.min_points} points"
         cands = self._initial_poses(cluster_c, T_bc, T_bo_ref)
         lap("init", len(cands))
-        result = reg.register_candidates(cluster_c, self.target, cands, cfg.init, cfg.icp)
+        depth_np, K_np = np.asarray(depth_m), np.asarray(K, dtype=float)
+
+        def rank(r: reg.Registration) -> tuple:  # free-space consistent first, then the fit
+            good, bad = reg.view_support(
+                r.T_co,
+                self.target,
+                depth_np,
+                K_np,
+                cfg.gate.view_support_tol_m,
+                cfg.gate.view_support_min_cos,
+            )
+            consistent = good / max(good + bad, 1) >= cfg.gate.min_view_support
+            return (consistent, r.fitness, -r.inlier_rmse_m)
+
+        result = reg.register_candidates(cluster_c, self.target, cands, cfg.init, cfg.icp, rank=rank)
         lap("icp", result.n_correspondences)
         fit = reg.censi_covariance(result, self.target, cfg.covariance)
         support = reg.view_support(

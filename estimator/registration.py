@@ -8,6 +8,7 @@ observation is ``T_co = inv(T_oc)``. Tangent vectors follow GTSAM's Pose3,
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -186,11 +187,20 @@ def register_candidates(
     candidates: list[np.ndarray],
     init_cfg: InitConfig,
     icp_cfg: IcpConfig,
+    rank: Callable[[Registration], tuple] | None = None,
 ) -> Registration:
     """Run the first ICP stage from every candidate ``T_co`` on a subset of the points,
     score each by (fitness, -RMSE) at the last stage's distance, and run the whole
-    schedule from the ``init_cfg.refine_top_k`` best; the best final result is returned.
+    schedule from the ``init_cfg.refine_top_k`` best; the final result with the highest
+    ``rank(reg)`` (default ``(fitness, -RMSE)``) is returned. A caller ranks by more than
+    the fit, e.g. free-space consistency first: a 90-degree turn of a box that fits its
+    two visible faces has a high fitness but sees through the table.
     """
+    if rank is None:
+
+        def rank(r: Registration) -> tuple:
+            return (r.fitness, -r.inlier_rmse_m)
+
     if not candidates:
         raise ValueError("register_candidates needs at least one initial T_co")
     few = _subsample(points_c, init_cfg.candidate_source_points)
@@ -202,10 +212,12 @@ def register_candidates(
         scored.append((-fit, rmse, len(scored), coarse.T_co))
     scored.sort(key=lambda s: s[:3])
     best: Registration | None = None
+    best_rank: tuple = ()
     for _, _, _, T_co in scored[: init_cfg.refine_top_k]:
         reg = refine_icp(points_c, target, T_co, icp_cfg)
-        if best is None or (reg.fitness, -reg.inlier_rmse_m) > (best.fitness, -best.inlier_rmse_m):
-            best = reg
+        r = rank(reg)
+        if best is None or r > best_rank:
+            best, best_rank = reg, r
     assert best is not None
     return best
 
