@@ -186,6 +186,19 @@ def build_parser() -> argparse.ArgumentParser:
     bs.add_argument("--rate-hz", type=float, default=30.0, help="requested camera rate (sim Hz)")
     bs.add_argument("--rtf", type=float, default=1.0, help="requested real-time factor")
     bs.add_argument("--cases", nargs="*", default=None, help="only these case labels")
+    bf = bsub.add_parser(
+        "frontend",
+        help="front-end accuracy vs the Cramer-Rao bound, covariance calibration, time per stage",
+        description="Objects x depth-noise levels x prior offsets on frames from the simulator's "
+        "renderer: success rate, errors against the Cramer-Rao bound, covariance calibration per "
+        "axis, median time per stage and frames/s.",
+    )
+    bf.add_argument("--json", default=None, metavar="FILE", help="write the results as JSON here")
+    bf.add_argument("--png", default=None, metavar="FILE", help="plot error against predicted std here")
+    bf.add_argument("--trials", type=int, default=None, help="random poses per object (default 30, quick 2)")
+    bf.add_argument("--objects", nargs="*", default=None, help="object models (default box_a duck)")
+    bf.add_argument("--seed", type=int, default=0, help="seed of the poses, noise and prior offsets")
+    bf.add_argument("--quick", action="store_true", help="smallest run (2 poses per object)")
     topics = sub.add_parser("topics", help="print the topic table (key, type, rate, pub, subs)")
     topics.add_argument("--domain", type=int, default=0)
     return ap
@@ -201,6 +214,10 @@ def main(argv: list[str] | None = None) -> int:
 
             return up(args)
         if args.command == "bench":
+            if args.bench == "frontend":
+                from deploy.bench_frontend import run_bench_frontend
+
+                return run_bench_frontend(args)
             from deploy.bench_sim import run_bench_sim
 
             return {"sim": run_bench_sim}[args.bench](args)

@@ -1,0 +1,72 @@
+"""`posegrasp bench frontend --quick` renders real sim frames, runs the front end, writes JSON and a PNG."""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+pytestmark = pytest.mark.integration
+
+
+def test_bench_frontend_quick(tmp_path):
+    out, png = tmp_path / "frontend.json", tmp_path / "frontend.png"
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "deploy.cli",
+            "bench",
+            "frontend",
+            "--quick",
+            "--trials",
+            "1",
+            "--objects",
+            "box_a",
+            "--json",
+            str(out),
+            "--png",
+            str(png),
+        ],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "succ%" in r.stdout and "frames/s" in r.stdout and "box_a" in r.stdout
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 10_000
+    data = json.loads(out.read_text())
+    assert data["bench"] == "frontend" and data["machine"]["cpus"] >= 1
+    assert data["settings"]["trials_per_object"] == 1 and data["settings"]["objects"] == ["box_a"]
+    conds = data["conditions"]
+    # one object x 3 noise levels x 3 prior offsets, one frame each
+    assert {(c["noise"], c["offset"]) for c in conds} == {
+        (n, o) for n in ("perfect", "default", "axial_x2") for o in ("none", "1cm/5deg", "3cm/15deg")
+    }
+    assert len(data["trials"]) == 9 and data["sustained_fps"] > 0
+    for c in conds:
+        s = c["stats"]
+        assert s["trials"] == 1 and s["fps"] > 0
+        assert set(s["median_stage_s"]) == {"back_projection", "segmentation", "global", "icp", "covariance"}
+        assert all(v >= 0 for v in s["median_stage_s"].values())
+    by = {(c["noise"], c["offset"]): c["stats"] for c in conds}
+    # a noise-free frame of a box with a good prior: the front end must succeed, sub-mm / sub-degree
+    clean = by[("perfect", "1cm/5deg")]
+    assert clean["success_rate"] == 1.0
+    assert clean["median_e_t_m"] < 1e-3 and clean["median_e_r_rad"] < math.radians(1.0)
+    assert clean["mean_crb_std"] == [0.0] * 6  # no depth noise: no bound
+    assert len(clean["calibration_ratio"]) == 6 and all(v >= 0 for v in clean["calibration_ratio"])
+    # with noise the bound is positive and (a lower bound) below the predicted std on every axis
+    noisy = by[("default", "1cm/5deg")]
+    crb = noisy["mean_crb_std"]
+    assert all(v > 0 for v in crb)
+    if noisy["successes"]:
+        assert all(c < p for c, p in zip(crb, noisy["mean_pred_std"], strict=True))
+    # no prior: the global-registration stage does the work; with a prior it is nearly free
+    assert by[("default", "none")]["median_stage_s"]["global"] > noisy["median_stage_s"]["global"]
