@@ -13,7 +13,8 @@ from estimator.frontend_core import FrontEnd
 from estimator.registration import REASON_FREE_SPACE, REASON_TABLE_PENETRATION, table_penetration_m
 from messages.objects import load_object_model
 from messages.se3 import make_T, rot_y, rot_z
-from tests.unit.test_frontend_core import TABLE, assert_pose_close, box_mesh, camera, render
+from tests.unit.synthetic_scene import TABLE, box_mesh, camera, render
+from tests.unit.test_frontend_core import assert_pose_close
 
 
 @pytest.fixture(scope="module")

@@ -9,7 +9,8 @@ from estimator.frontend_config import FrontendConfig
 from estimator.frontend_core import FrontEnd
 from messages.objects import load_object_model
 from messages.se3 import exp_se3, make_T, rot_z
-from tests.unit.test_frontend_core import TABLE, assert_pose_close, camera, render
+from tests.unit.synthetic_scene import TABLE, camera, render
+from tests.unit.test_frontend_core import assert_pose_close
 
 
 def _scene(model, T_bo, seed=0):

@@ -9,7 +9,6 @@ Success = within 5 mm and 5 deg of the truth modulo the model's symmetries.
 from __future__ import annotations
 
 import numpy as np
-import open3d as o3d
 import pytest
 
 from estimator.frontend_config import IcpConfig
@@ -23,39 +22,16 @@ from estimator.registration import prepare_model_target
 from estimator.segmentation import backproject
 from messages.objects import load_object_model
 from messages.se3 import exp_so3, inv, make_T, pose_error
+from tests.unit.synthetic_scene import camera
+from tests.unit.synthetic_scene import render as scene_render
 
-W_PX, H_PX, FOV_Y_DEG = 320, 240, 45.0
-NOISE_M = 0.001
 POS_TOL_M, ROT_TOL_RAD = 0.005, np.deg2rad(5.0)
 N_POSES = 50
 
 
-def camera(eye=(1.05, 0.0, 0.55), target=(0.5, 0.0, 0.05)) -> tuple[np.ndarray, np.ndarray]:
-    """(T_bc optical frame, K) of a pinhole camera looking at ``target`` with base +z up."""
-    eye = np.asarray(eye, float)
-    f = np.asarray(target, float) - eye
-    f /= np.linalg.norm(f)
-    r = np.cross(f, [0.0, 0.0, 1.0])
-    r /= np.linalg.norm(r)
-    T = np.eye(4)
-    T[:3, 0], T[:3, 1], T[:3, 2], T[:3, 3] = r, np.cross(f, r), f, eye
-    fy = 0.5 * H_PX / np.tan(0.5 * np.deg2rad(FOV_Y_DEG))
-    K = np.array([[fy, 0.0, 0.5 * W_PX - 0.5], [0.0, fy, 0.5 * H_PX - 0.5], [0.0, 0.0, 1.0]])
-    return T, K
-
-
 def render(V_b, F, T_bc, K, seed) -> np.ndarray:
     """float32 z-depth image (NaN = no hit) of one triangle mesh given in frame b."""
-    scene = o3d.t.geometry.RaycastingScene()
-    scene.add_triangles(o3d.core.Tensor(V_b.astype(np.float32)), o3d.core.Tensor(F.astype(np.uint32)))
-    v, u = np.mgrid[0:H_PX, 0:W_PX]
-    d_c = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones(u.shape)], -1)
-    d_b = d_c.reshape(-1, 3) @ T_bc[:3, :3].T  # z_c = 1, so t_hit is the z-depth
-    rays = np.hstack([np.broadcast_to(T_bc[:3, 3], d_b.shape), d_b]).astype(np.float32)
-    t = scene.cast_rays(o3d.core.Tensor(rays))["t_hit"].numpy().reshape(H_PX, W_PX)
-    depth = np.where(np.isfinite(t), t, np.nan).astype(np.float64)
-    depth += np.random.default_rng(seed).normal(0.0, NOISE_M, depth.shape)
-    return depth.astype(np.float32)
+    return scene_render([(V_b, F)], T_bc, K, seed=seed)
 
 
 def random_rotation(rng: np.random.Generator) -> np.ndarray:
