@@ -438,8 +438,22 @@ class SimWorld:
         (cancels) any active trajectory. Raises ValueError with the reason if invalid
         (see :func:`robot_sim.trajectory.validate_trajectory`); nothing changes then.
         """
+        traj = self.check_trajectory(joint_names, positions, times_from_start_s)
+        tid = self._next_id
+        self._next_id += 1
+        self._traj, self._traj_t0 = traj, self.time_s
+        self._status = TrajectoryStatus("executing", tid, float("nan"))
+        return tid
+
+    def check_trajectory(
+        self,
+        joint_names: Sequence[str],
+        positions: np.ndarray,
+        times_from_start_s: np.ndarray,
+    ) -> Trajectory:
+        """The validated trajectory (canonical joint order) as if started now; ValueError if invalid."""
         q_now, _ = self._arm_qv()
-        traj = validate_trajectory(
+        return validate_trajectory(
             joint_names,
             positions,
             times_from_start_s,
@@ -448,11 +462,6 @@ class SimWorld:
             start_tolerance_rad=self.cfg.trajectory_start_tolerance_rad,
             velocity_margin=self.cfg.trajectory_velocity_margin,
         )
-        tid = self._next_id
-        self._next_id += 1
-        self._traj, self._traj_t0 = traj, self.time_s
-        self._status = TrajectoryStatus("executing", tid, float("nan"))
-        return tid
 
     def trajectory_state(self) -> TrajectoryStatus:
         """Status of the most recent trajectory (see :class:`TrajectoryStatus`)."""

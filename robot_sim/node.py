@@ -118,22 +118,12 @@ class _Sim:
         return ""
 
     def _on_trajectory(self, tr: JointTrajectory, seq: int) -> None:
-        from robot_sim.trajectory import validate_trajectory
-
         w = self.world
         why = self._stale(tr.stamp_s)
         if not why and tr.stamp_s > w.time_s + 0.5 / w.cfg.physics_hz:
-            # scheduled: validate now (the start state is checked again when it starts)
+            # scheduled: checked now against the current state, and again when it starts
             try:
-                validate_trajectory(
-                    tr.joint_names,
-                    tr.positions,
-                    tr.times_from_start_s,
-                    w.joint_state().positions[:7],
-                    w.joint_limits,
-                    start_tolerance_rad=w.cfg.trajectory_start_tolerance_rad,
-                    velocity_margin=w.cfg.trajectory_velocity_margin,
-                )
+                w.check_trajectory(tr.joint_names, tr.positions, tr.times_from_start_s)
             except ValueError as e:
                 why = str(e)
             else:
@@ -145,32 +135,31 @@ class _Sim:
             self.node.count("trajectories_rejected")
             self._status("trajectory", seq, "rejected", why)
             return
-        self._start_trajectory(tr, seq)
+        self._start_trajectory(tr, seq, scheduled=False)
 
-    def _start_trajectory(self, tr: JointTrajectory, seq: int) -> None:
+    def _start_trajectory(self, tr: JointTrajectory, seq: int, scheduled: bool) -> None:
+        """Start ``tr`` now. A fresh command that fails is rejected; a scheduled one (already
+        accepted) that cannot start at its stamp is aborted."""
         try:
             tid = self.world.start_trajectory(tr.joint_names, tr.positions, tr.times_from_start_s)
         except ValueError as e:
-            self.node.count("trajectories_rejected")
-            self._status("trajectory", seq, "rejected", str(e))
+            if scheduled:
+                self._status("trajectory", seq, "aborted", f"could not start at its stamp: {e}")
+            else:
+                self.node.count("trajectories_rejected")
+                self._status("trajectory", seq, "rejected", str(e))
             return
         if self.traj_active:
             self._status("trajectory", self.traj_active[0], "aborted", f"replaced by #{seq}")
         self.traj_active = (seq, tid)
-        dur = float(tr.times_from_start_s[-1])
-        self._status("trajectory", seq, "accepted", f"{len(tr.positions)} points, {dur:.2f} s")
+        if not scheduled:
+            dur = float(tr.times_from_start_s[-1])
+            self._status("trajectory", seq, "accepted", f"{len(tr.positions)} points, {dur:.2f} s")
 
     def start_scheduled(self) -> None:
         while self.scheduled and self.scheduled[0][0] <= self.world.time_s:
             _, seq, tr = self.scheduled.pop(0)
-            try:
-                tid = self.world.start_trajectory(tr.joint_names, tr.positions, tr.times_from_start_s)
-            except ValueError as e:
-                self._status("trajectory", seq, "aborted", f"could not start at its stamp: {e}")
-                continue
-            if self.traj_active:
-                self._status("trajectory", self.traj_active[0], "aborted", f"replaced by #{seq}")
-            self.traj_active = (seq, tid)
+            self._start_trajectory(tr, seq, scheduled=True)
 
     def _on_gripper(self, g: GripperCommand, seq: int) -> None:
         why = self._stale(g.stamp_s)
