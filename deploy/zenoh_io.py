@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 import logging
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import zenoh
 
@@ -30,7 +30,6 @@ class ZenohSettings:
     listen: tuple[str, ...] = ("tcp/127.0.0.1:0",)
     config_file: str = ""  # a zenoh JSON5 config; CLI endpoints still override it
     domain: int = 0
-    extra: dict = field(default_factory=dict)  # raw zenoh config insertions (json5 values)
 
 
 def _config(s: ZenohSettings) -> zenoh.Config:
@@ -43,8 +42,6 @@ def _config(s: ZenohSettings) -> zenoh.Config:
     cfg.insert_json5("listen/endpoints", json.dumps(list(s.listen)))
     cfg.insert_json5("transport/link/tx/lease", str(LEASE_MS))
     cfg.insert_json5("transport/link/tx/keep_alive", "4")
-    for k, v in s.extra.items():
-        cfg.insert_json5(k, v)
     return cfg
 
 

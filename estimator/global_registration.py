@@ -35,11 +35,6 @@ __all__ = [
 ]
 
 
-def _positive(name: str, value: float) -> None:
-    if not value > 0.0:
-        raise ValueError(f"global_registration.{name} must be > 0, got {value}")
-
-
 @dataclass(frozen=True)
 class GlobalModelFeatures:
     """Downsampled model (object frame o) with exact normals and FPFH (33xN), built once."""

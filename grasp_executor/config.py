@@ -173,6 +173,7 @@ class SelectionConfig:
 class ExecutorConfig:
     """Everything the grasp executor core needs. Frames/units in the field names."""
 
+    object_id: str = "box_a"  # the object model to pick (assets/objects/<id>.toml)
     home_q_rad: tuple[float, ...] = PANDA_READY_Q_RAD
     pregrasp_offset_m: float = 0.10  # back-off along -z_g from the grasp pose
     lift_height_m: float = 0.15  # along +z_b after closing

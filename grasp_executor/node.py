@@ -10,11 +10,11 @@ on sim time from ``clock``; it never reads ground truth.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import threading
 import time
-from dataclasses import dataclass
 
 import numpy as np
 
@@ -51,18 +51,13 @@ class ExecutionError(RuntimeError):
         self.failure_class, self.reason = failure_class, reason
 
 
-@dataclass
-class _Cmd:
-    states: list
-
-
 class _Executor:
-    def __init__(self, cfg: ExecutorConfig, node: Node, object_id: str = "box_a"):
+    def __init__(self, cfg: ExecutorConfig, node: Node):
         from grasp_executor.grasps import box_grasps  # pybullet, late
         from grasp_executor.planning_scene import PlanningScene
 
-        self.cfg, self.node, self.object_id = cfg, node, object_id
-        self.model = load_object_model(object_id)
+        self.cfg, self.node, self.object_id = cfg, node, cfg.object_id
+        self.model = load_object_model(cfg.object_id)
         self.grasps = box_grasps(self.model, cfg)
         self.scene = PlanningScene(cfg)
         self.pub_traj = node.publisher("robot/joint_trajectory", JointTrajectory)
@@ -77,7 +72,7 @@ class _Executor:
         self.cmd: dict[tuple[str, int], list[CommandStatus]] = {}
         self.status = ExecutorStatus(0.0, "starting")
         self.stage_s: dict[str, float] = {}
-        self._stage: tuple[str, float, float] | None = None
+        self._stage: tuple[str, float] | None = None  # (state, sim time it began)
 
     # ------------------------------------------------------------ inputs
     def on_estimate(self, e: ObjectEstimate) -> None:
@@ -111,14 +106,14 @@ class _Executor:
 
     def _close_stage(self) -> None:
         if self._stage is not None:
-            name, t0, _ = self._stage
+            name, t0 = self._stage
             self.stage_s[name] = self.stage_s.get(name, 0.0) + (self.now() - t0)
             self._stage = None
 
     def set_state(self, state: str, **kw) -> None:
-        t, w = self.now(), time.monotonic()
+        t = self.now()
         self._close_stage()
-        self._stage = (state, t, w)
+        self._stage = (state, t)
         fields = {
             k: getattr(self.status, k)
             for k in ("attempt", "object_id", "grasp_id", "T_bg", "last_error", "detail")
@@ -136,7 +131,7 @@ class _Executor:
     def heartbeat(self) -> None:
         while not self.node.stop.wait(0.5):
             st = self.status
-            self.pub_status.put(ExecutorStatus(**{**st.__dict__, "stamp_s": self.now()}))
+            self.pub_status.put(dataclasses.replace(st, stamp_s=self.now()))
 
     def _wait(self, pred, timeout_sim_s: float, what: str):
         """Wait until pred() is truthy (returns it) or timeout in sim time."""
