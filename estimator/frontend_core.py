@@ -162,39 +162,33 @@ class FrontEnd:
         cands = self._initial_poses(cluster_c, T_bc, T_bo_ref)
         lap("init", len(cands))
         depth_np, K_np = np.asarray(depth_m), np.asarray(K, dtype=float)
+        supports: dict[int, tuple[int, int]] = {}  # view support of each refined result
+
+        def support_of(r: reg.Registration) -> tuple[int, int]:
+            if id(r) not in supports:
+                supports[id(r)] = reg.view_support(
+                    r.T_co,
+                    self.target,
+                    depth_np,
+                    K_np,
+                    cfg.gate.view_support_tol_m,
+                    cfg.gate.view_support_min_cos,
+                )
+            return supports[id(r)]
 
         def rank(r: reg.Registration) -> tuple:  # free-space consistent first, then the fit
-            good, bad = reg.view_support(
-                r.T_co,
-                self.target,
-                depth_np,
-                K_np,
-                cfg.gate.view_support_tol_m,
-                cfg.gate.view_support_min_cos,
-            )
+            good, bad = support_of(r)
             consistent = good / max(good + bad, 1) >= cfg.gate.min_view_support
             return (consistent, r.fitness, -r.inlier_rmse_m)
 
         result = reg.register_candidates(cluster_c, self.target, cands, cfg.init, cfg.icp, rank=rank)
         lap("icp", result.n_correspondences)
         fit = reg.censi_covariance(result, self.target, cfg.covariance)
-        support = reg.view_support(
-            result.T_co,
-            self.target,
-            np.asarray(depth_m),
-            np.asarray(K, dtype=float),
-            cfg.gate.view_support_tol_m,
-            cfg.gate.view_support_min_cos,
-        )
-        reason = reg.gate_registration(result, fit, cfg.gate, support)
-        if not reason and plane is not None:
-            depth_below = reg.table_penetration_m(T_bc @ result.T_co, self.target, plane.coefficients)
-            if depth_below > cfg.gate.max_table_penetration_m:
-                reason = (
-                    f"{reg.REASON_TABLE_PENETRATION}: the registered model reaches "
-                    f"{1e3 * depth_below:.1f} mm below the table (max "
-                    f"{1e3 * cfg.gate.max_table_penetration_m:.0f} mm)"
-                )
+        support = support_of(result)
+        below = None
+        if plane is not None:
+            below = reg.table_penetration_m(T_bc @ result.T_co, self.target, plane.coefficients)
+        reason = reg.gate_registration(result, fit, cfg.gate, support, below)
         lap("covariance")
         return reason or (result, fit, support)
 

@@ -336,12 +336,14 @@ def gate_registration(
     fit: FitQuality,
     cfg: GateConfig,
     support: tuple[int, int] | None = None,
+    table_penetration: float | None = None,
 ) -> str:
     """Reason string (``"<code>: <detail>"``) if the registration fails a gate, else "".
 
     Checked in order: correspondences (with none, Open3D reports fitness 0 AND RMSE 0),
-    fitness, point-to-plane RMSE, degeneracy, and, if ``support`` (from
-    :func:`view_support`) is given, free-space consistency.
+    fitness, point-to-plane RMSE, degeneracy, and, if given, free-space consistency
+    (``support`` from :func:`view_support`) and the depth (m) the posed model reaches below
+    the table (``table_penetration`` from :func:`table_penetration_m`).
     """
     if reg.n_correspondences < cfg.min_correspondences:
         return (
@@ -365,6 +367,11 @@ def gate_registration(
                 f"{REASON_FREE_SPACE}: only {frac:.2f} of the model's visible surface is "
                 f"seen ({bad} samples see through it) < {cfg.min_view_support}"
             )
+    if table_penetration is not None and table_penetration > cfg.max_table_penetration_m:
+        return (
+            f"{REASON_TABLE_PENETRATION}: the registered model reaches {1e3 * table_penetration:.1f} mm "
+            f"below the table (max {1e3 * cfg.max_table_penetration_m:.0f} mm)"
+        )
     return ""
 
 
