@@ -159,7 +159,8 @@ def _run_case(
 
 def run_bench_sim(args) -> int:
     results = []
-    print(f"posegrasp bench sim — {machine_info()['cpus']} cpus, {machine_info()['cpu']}")
+    machine = machine_info()
+    print(f"posegrasp bench sim — {machine['cpus']} cpus, {machine['cpu']}")
     print(
         f"each case: {args.seconds:.0f} s after {args.warmup:.0f} s warm-up, cameras requested at "
         f"{args.rate_hz:.0f} Hz (sim time), real-time factor {args.rtf}"
@@ -179,7 +180,7 @@ def run_bench_sim(args) -> int:
                 f"{r['fps_sim'][cid]:10.2f} {r['rtf_achieved'] if i == 0 else '':>6}"
             )
         sys.stdout.flush()
-    out = {"bench": "sim", "machine": machine_info(), "seconds": args.seconds, "results": results}
+    out = {"bench": "sim", "machine": machine, "seconds": args.seconds, "results": results}
     if args.json:
         Path(args.json).write_text(json.dumps(out, indent=2) + "\n")
         print(f"wrote {args.json}")

@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from deploy.config import dumps_toml
+from deploy.config import dumps_toml, to_dict
 from deploy.node import Node, setup_logging
 from deploy.zenoh_io import ZenohSettings
 from messages.objects import load_object_model
@@ -50,14 +50,23 @@ def _die_with_parent() -> None:  # runs in the child before exec
         pass
 
 
+#: How far ``up --seed N`` moves the default objects (uniform, m and rad) when the config
+#: does not place them itself.
+SEED_RANDOMIZE_XY_M = 0.06
+SEED_RANDOMIZE_YAW_RAD = 0.8
+
+
 def effective_config(user_path: str | None, seed: int | None, rtf: float | None, out_dir: Path) -> Path:
     """The user's TOML with the launcher's overrides (seed, real-time factor) merged in."""
     data = tomllib.loads(Path(user_path).read_text()) if user_path else {}
     sim = dict(data.get("sim", {}))
     if seed is not None:
         sim["seed"] = seed
-        if "objects" not in sim:  # a seeded run randomises the default object's pose
-            sim["objects"] = [{"object_id": "box_a", "randomize_xy_m": 0.06, "randomize_yaw_rad": 0.8}]
+        if "objects" not in sim:  # a seeded run randomises the default objects' poses
+            from robot_sim.config import SimConfig
+
+            jitter = {"randomize_xy_m": SEED_RANDOMIZE_XY_M, "randomize_yaw_rad": SEED_RANDOMIZE_YAW_RAD}
+            sim["objects"] = [{**to_dict(o), **jitter} for o in SimConfig().objects]
     if rtf is not None:
         sim["real_time_factor"] = rtf
     if sim:

@@ -31,7 +31,7 @@ _TOPIC_RE = re.compile(r"[a-z][a-z0-9_]*(/[a-z0-9_{}]+)*")  # used with fullmatc
 
 @dataclass(frozen=True)
 class Topic:
-    name: str  # ROS topic without the leading '/'; "{camera}" is a placeholder
+    name: str  # ROS topic without the leading '/'; "{camera}" stands for a camera id
     msgtype: str  # e.g. "sensor_msgs/msg/Image"
     rate: str  # nominal rate (sim time)
     publisher: str
