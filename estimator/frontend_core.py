@@ -23,6 +23,7 @@ from estimator.frontend_config import FrontendConfig
 from estimator.self_filter import self_filter_mask
 from messages.objects import ObjectModel
 from messages.se3 import inv
+from messages.validate import check_transform
 
 __all__ = [
     "REASONS",
@@ -103,18 +104,6 @@ class FrameResult:
     @property
     def reason_code(self) -> str:
         return self.reason.split(":", 1)[0]
-
-
-def _check_pose(name: str, T: np.ndarray) -> np.ndarray:
-    T = np.asarray(T, dtype=float)
-    if T.shape != (4, 4) or not np.all(np.isfinite(T)):
-        raise ValueError(f"{name} must be a finite 4x4 transform, got shape {T.shape}")
-    R = T[:3, :3]
-    if np.abs(R.T @ R - np.eye(3)).max() > 1e-6 or np.linalg.det(R) < 0:
-        raise ValueError(f"{name} rotation is not orthonormal with det +1")
-    if np.abs(T[3] - [0.0, 0.0, 0.0, 1.0]).max() > 1e-9:
-        raise ValueError(f"{name} last row must be [0, 0, 0, 1], got {T[3]}")
-    return T
 
 
 class FrontEnd:
@@ -211,9 +200,9 @@ class FrontEnd:
         a FrameResult with ``observation=None`` and the reason.
         """
         cfg = self.cfg
-        T_bc = _check_pose("T_bc", T_bc)
+        T_bc = check_transform("T_bc", T_bc)
         if T_bo_ref is not None:
-            T_bo_ref = _check_pose("T_bo_ref", T_bo_ref)
+            T_bo_ref = check_transform("T_bo_ref", T_bo_ref)
         times: dict[str, float] = {}
         counts: dict[str, int] = {}
         clock = [time.perf_counter()]

@@ -23,6 +23,7 @@ from messages.validate import (
     check_finite,
     check_frame_id,
     check_spd,
+    check_transform,
     check_unit_quaternion,
 )
 
@@ -31,7 +32,6 @@ __all__ = ["encode", "decode", "msgtype_of", "MessageError", "MAX_IMAGE_PIXELS",
 MAX_IMAGE_PIXELS = 4096 * 4096
 MAX_TRAJ_POINTS = 100_000
 MAX_STRING = 4096
-RIGID_TOL = 1e-6  # max |R^T R - I| accepted for a pose on encode
 _INT32_MAX = 2**31 - 1
 _ID_CHARS = set("abcdefghijklmnopqrstuvwxyz0123456789_")
 
@@ -69,18 +69,8 @@ def _header(stamp_s: float, frame_id: str):
 
 
 def _pose(T: np.ndarray):
-    T = check_finite("pose", T)
-    if T.shape != (4, 4):
-        raise MessageError(f"pose must be 4x4, got shape {T.shape}")
+    T = check_transform("pose", T)
     R = T[:3, :3]
-    err = float(np.max(np.abs(R.T @ R - np.eye(3))))
-    det = float(np.linalg.det(R))
-    if err > RIGID_TOL or det < 0:
-        raise MessageError(
-            f"pose is not rigid: max |R^T R - I| = {err:.3g} (tol {RIGID_TOL:g}), det R = {det:.6g}"
-        )
-    if np.max(np.abs(T[3] - [0.0, 0.0, 0.0, 1.0])) > RIGID_TOL:
-        raise MessageError(f"pose is not rigid: last row {T[3].tolist()} is not [0, 0, 0, 1]")
     q = R_to_quat(R)
     P = _T("geometry_msgs/msg/Pose")
     return P(

@@ -9,7 +9,9 @@ import numpy as np
 __all__ = [
     "MessageError",
     "check_finite",
+    "check_transform",
     "check_unit_quaternion",
+    "RIGID_TOL",
     "check_spd",
     "check_frame_id",
     "FRAME_BASE",
@@ -43,6 +45,28 @@ def check_finite(name: str, x) -> np.ndarray:
     if not np.all(np.isfinite(a)):
         raise MessageError(f"{name}: non-finite value")
     return a
+
+
+#: max |R^T R - I| (and |last row - [0 0 0 1]|) accepted for a rigid transform
+RIGID_TOL = 1e-6
+
+
+def check_transform(name: str, T, tol: float = RIGID_TOL) -> np.ndarray:
+    """A finite 4x4 rigid transform (orthonormal rotation, det +1, last row [0 0 0 1]) as float64."""
+    T = np.asarray(T, dtype=float)
+    if T.shape != (4, 4):
+        raise MessageError(f"{name} must be 4x4, got shape {T.shape}")
+    check_finite(name, T)
+    R = T[:3, :3]
+    err = float(np.max(np.abs(R.T @ R - np.eye(3))))
+    det = float(np.linalg.det(R))
+    if err > tol or det < 0:
+        raise MessageError(
+            f"{name} is not rigid: max |R^T R - I| = {err:.3g} (tol {tol:g}), det R = {det:.6g}"
+        )
+    if np.max(np.abs(T[3] - [0.0, 0.0, 0.0, 1.0])) > tol:
+        raise MessageError(f"{name} is not rigid: last row {T[3].tolist()} is not [0, 0, 0, 1]")
+    return T
 
 
 def check_unit_quaternion(name: str, q_xyzw) -> np.ndarray:
