@@ -25,6 +25,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from messages.validate import require as _check
+
 __all__ = [
     "CollisionConfig",
     "ExecutorConfig",
@@ -43,11 +45,6 @@ PANDA_READY_Q_RAD = (0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785)
 # Franka Emika Panda datasheet joint limits (velocity rad/s, acceleration rad/s^2).
 PANDA_VMAX_RAD_S = (2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61)
 PANDA_AMAX_RAD_S2 = (15.0, 7.5, 10.0, 12.5, 15.0, 20.0, 20.0)
-
-
-def _check(cond: bool, msg: str) -> None:
-    if not cond:
-        raise ValueError(msg)
 
 
 @dataclass(frozen=True)

@@ -10,6 +10,7 @@ __all__ = [
     "MessageError",
     "check_finite",
     "check_transform",
+    "require",
     "check_unit_quaternion",
     "RIGID_TOL",
     "check_spd",
@@ -27,6 +28,12 @@ QUAT_NORM_TOL = 1e-3
 
 class MessageError(ValueError):
     """A message that fails validation; the text is the reason it was rejected."""
+
+
+def require(cond: bool, msg: str) -> None:
+    """Raise ValueError(msg) unless ``cond`` (config and argument checks)."""
+    if not cond:
+        raise ValueError(msg)
 
 
 def camera_frame_id(camera_id: str) -> str:

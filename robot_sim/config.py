@@ -9,16 +9,12 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+from messages.validate import require as _check
 from robot_sim.depth_noise import DepthNoiseConfig
 
 __all__ = ["CameraConfig", "ObjectSpawn", "SimConfig", "PANDA_READY_Q_RAD"]
 
 PANDA_READY_Q_RAD = (0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785)
-
-
-def _check(cond: bool, msg: str) -> None:
-    if not cond:
-        raise ValueError(msg)
 
 
 @dataclass(frozen=True)

@@ -32,6 +32,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from messages.validate import require as _check
+
 __all__ = [
     "QUANTISATION_MODES",
     "DepthNoiseConfig",
@@ -42,11 +44,6 @@ __all__ = [
 ]
 
 QUANTISATION_MODES = ("disparity", "step", "none")
-
-
-def _check(cond: bool, msg: str) -> None:
-    if not cond:
-        raise ValueError(msg)
 
 
 def _finite_ge0(x: float) -> bool:
