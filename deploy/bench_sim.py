@@ -99,7 +99,7 @@ def _run_case(
             text=True,
             start_new_session=True,
         )
-        node = Node("bench", ZenohSettings(connect=(f"tcp/127.0.0.1:{port}",), listen=("tcp/127.0.0.1:0",)))
+        node = Node("bench", ZenohSettings.loopback_peer(port))
         c = _Count()
         measuring = threading.Event()
         try:

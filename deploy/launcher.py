@@ -288,9 +288,7 @@ def up(args) -> int:
         signal.signal(signal.SIGTERM, on_signal)
         progress(f"starting {', '.join(la.names)} (zenoh peers on tcp/127.0.0.1:{port})")
         la.start()
-        node = Node(
-            "launcher", ZenohSettings(connect=(f"tcp/127.0.0.1:{port}",), listen=("tcp/127.0.0.1:0",)), stop
-        )
+        node = Node("launcher", ZenohSettings.loopback_peer(port), stop)
         result, reason = "error", ""
         try:
             la.observe(node)

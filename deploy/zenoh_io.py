@@ -31,6 +31,16 @@ class ZenohSettings:
     config_file: str = ""  # a zenoh JSON5 config; CLI endpoints still override it
     domain: int = 0
 
+    @classmethod
+    def loopback_listener(cls, port: int, domain: int = 0) -> ZenohSettings:
+        """Peer listening on tcp/127.0.0.1:<port>, connecting to nobody."""
+        return cls(connect=(), listen=(f"tcp/127.0.0.1:{port}",), domain=domain)
+
+    @classmethod
+    def loopback_peer(cls, port: int, domain: int = 0) -> ZenohSettings:
+        """Peer connecting to tcp/127.0.0.1:<port>, listening on an OS-chosen loopback port."""
+        return cls(connect=(f"tcp/127.0.0.1:{port}",), listen=("tcp/127.0.0.1:0",), domain=domain)
+
 
 def _config(s: ZenohSettings) -> zenoh.Config:
     if s.mode not in ("peer", "client", "router"):

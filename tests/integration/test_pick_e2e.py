@@ -104,9 +104,7 @@ def test_up_picks_the_box(tmp_path, scenario):
     node = None
     try:
         # our own observer: a peer connecting to the simulator's listener
-        node = Node(
-            "test_observer", ZenohSettings(connect=(f"tcp/127.0.0.1:{port}",), listen=("tcp/127.0.0.1:0",))
-        )
+        node = Node("test_observer", ZenohSettings.loopback_peer(port))
         node.subscribe("estimator/observations", PoseObservation, rec.add("obs"))
         node.subscribe("estimator/estimates", ObjectEstimate, rec.add("est"))
         node.subscribe("sim/truth", ObjectPoses, rec.add("truth"))

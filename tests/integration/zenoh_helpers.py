@@ -43,12 +43,12 @@ def free_port() -> int:
 
 def listener_settings(port: int, domain: int = 0) -> ZenohSettings:
     """Peer that listens on tcp/127.0.0.1:<port> and connects to nobody."""
-    return ZenohSettings(connect=(), listen=(f"{LOOPBACK}:{port}",), domain=domain)
+    return ZenohSettings.loopback_listener(port, domain)
 
 
 def connector_settings(port: int, domain: int = 0) -> ZenohSettings:
     """Peer that connects to tcp/127.0.0.1:<port> and listens on an OS-chosen loopback port."""
-    return ZenohSettings(connect=(f"{LOOPBACK}:{port}",), listen=(f"{LOOPBACK}:0",), domain=domain)
+    return ZenohSettings.loopback_peer(port, domain)
 
 
 @contextlib.contextmanager
