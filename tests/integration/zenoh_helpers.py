@@ -28,7 +28,6 @@ __all__ = [
     "Collector",
 ]
 
-LOOPBACK = "tcp/127.0.0.1"
 
 #: Upper bound (wall s) for declarations to propagate between two fresh sessions.
 PROPAGATION_TIMEOUT_S = 5.0
