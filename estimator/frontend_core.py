@@ -13,7 +13,7 @@ initial poses from PCA -> point-to-plane ICP -> gates -> Censi covariance -> sym
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -81,6 +81,8 @@ class Observation:
     plane_rmse_m: float = float("nan")
     info_eig_ratio: float = float("nan")
     view_support: float = float("nan")
+    # K x 6 unit directions of xi (GTSAM order, body frame) the frame barely constrains
+    weak_directions: np.ndarray = field(default_factory=lambda: np.zeros((0, 6)))
 
 
 @dataclass(frozen=True)

@@ -29,6 +29,7 @@ from messages.types import (
     JointState,
     ObjectEstimate,
     PoseObservation,
+    Symmetry,
 )
 
 __all__ = ["FrontendNodeConfig", "run"]
@@ -82,6 +83,7 @@ class _Frontend:
 
         self.cfg, self.node = cfg, node
         self.model = load_object_model(cfg.object_id)
+        self.symmetry = Symmetry.of_model(self.model)
         self.core = FrontEnd(cfg.core, self.model)
         self.pub = node.publisher("estimator/observations", PoseObservation)
         self.info: CameraInfo | None = None
@@ -167,6 +169,10 @@ class _Frontend:
                 inlier_rmse_m=o.inlier_rmse_m,
                 correspondences=o.correspondences,
                 points_used=o.points_used,
+                symmetry=self.symmetry,
+                weak_directions=o.weak_directions,
+                info_eig_ratio=min(max(o.info_eig_ratio, 0.0), 1.0),
+                view_support=o.view_support,
             )
         )
         self.n_ok += 1

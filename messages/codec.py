@@ -12,7 +12,7 @@ import struct
 import numpy as np
 
 from messages import types as m
-from messages.covariance import gtsam_to_ros_cov, ros_to_gtsam_cov
+from messages.covariance import gtsam_to_ros_cov, gtsam_to_ros_dirs, ros_to_gtsam_cov, ros_to_gtsam_dirs
 from messages.se3 import R_to_quat, make_T, quat_to_R
 from messages.typestore import typestore
 from messages.validate import (
@@ -113,6 +113,82 @@ def _check_str(name: str, s: str, ident: bool = False) -> str:
 def _camera_from_frame(frame_id: str) -> str:
     check_frame_id("header.frame_id", frame_id, "camera")
     return frame_id[len("camera_") : -len("_optical")]
+
+
+def _symmetry(sym: m.Symmetry):
+    if sym.kind not in m.SYMMETRY_KINDS:
+        raise MessageError(f"symmetry.kind must be one of {m.SYMMETRY_KINDS}, got {sym.kind!r}")
+    if len(sym.transforms) > m.MAX_SYMMETRY_TRANSFORMS:
+        raise MessageError(f"symmetry: {len(sym.transforms)} transforms > {m.MAX_SYMMETRY_TRANSFORMS}")
+    if sym.kind == "none" and sym.transforms:
+        raise MessageError("symmetry: kind none with transforms")
+    axis = np.zeros(3)
+    if sym.kind == "continuous":
+        if sym.axis is None:
+            raise MessageError("symmetry: kind continuous needs an axis")
+        axis = check_finite("symmetry.axis", sym.axis)
+        if axis.shape != (3,) or abs(float(np.linalg.norm(axis)) - 1.0) > 1e-6:
+            raise MessageError(f"symmetry.axis must be a unit 3-vector, got {axis.tolist()}")
+    return _T("posegrasp_msgs/msg/Symmetry")(
+        kind=m.SYMMETRY_KINDS.index(sym.kind),
+        axis=_T("geometry_msgs/msg/Vector3")(x=float(axis[0]), y=float(axis[1]), z=float(axis[2])),
+        transforms=[_pose(S) for S in sym.transforms],
+    )
+
+
+def _unsymmetry(r) -> m.Symmetry:
+    if r.kind >= len(m.SYMMETRY_KINDS):
+        raise MessageError(f"symmetry: unknown kind {r.kind}")
+    kind = m.SYMMETRY_KINDS[r.kind]
+    if len(r.transforms) > m.MAX_SYMMETRY_TRANSFORMS:
+        raise MessageError(f"symmetry: {len(r.transforms)} transforms > {m.MAX_SYMMETRY_TRANSFORMS}")
+    if kind == "none" and r.transforms:
+        raise MessageError("symmetry: kind NONE with transforms")
+    transforms = tuple(_unpose(f"symmetry.transforms[{i}]", p) for i, p in enumerate(r.transforms))
+    for i, S in enumerate(transforms):
+        if np.allclose(S, np.eye(4), atol=1e-9):
+            raise MessageError(f"symmetry.transforms[{i}] is the identity")
+    axis = check_finite("symmetry.axis", [r.axis.x, r.axis.y, r.axis.z])
+    if kind == "continuous":
+        if abs(float(np.linalg.norm(axis)) - 1.0) > 1e-6:
+            raise MessageError(f"symmetry.axis must be a unit vector for CONTINUOUS, got {axis.tolist()}")
+        return m.Symmetry(kind, transforms, axis / np.linalg.norm(axis))
+    if np.any(axis != 0.0):
+        raise MessageError(f"symmetry.axis must be zero unless CONTINUOUS, got {axis.tolist()}")
+    return m.Symmetry(kind, transforms, None)
+
+
+def _diag_fraction(name: str, x: float) -> float:
+    """A [0, 1] diagnostic that may be NaN (= not computed)."""
+    x = float(x)
+    if not (math.isnan(x) or 0.0 <= x <= 1.0):
+        raise MessageError(f"{name} must be in [0, 1] or NaN (not computed), got {x}")
+    return x
+
+
+MAX_WEAK_DIRECTIONS = 6
+
+
+def _weak_directions(T_co: np.ndarray, D: np.ndarray) -> np.ndarray:
+    D = np.asarray(D, dtype=float).reshape(-1, 6)
+    if len(D) > MAX_WEAK_DIRECTIONS:
+        raise MessageError(f"weak_directions: {len(D)} > {MAX_WEAK_DIRECTIONS}")
+    D = check_finite("weak_directions", D).reshape(-1, 6)
+    if len(D) and np.any(np.abs(np.linalg.norm(D, axis=1) - 1.0) > 1e-6):
+        raise MessageError("weak_directions must be unit vectors")
+    return np.ascontiguousarray(gtsam_to_ros_dirs(T_co, D).reshape(-1))
+
+
+def _unweak_directions(T_co: np.ndarray, flat) -> np.ndarray:
+    flat = np.asarray(flat, dtype=float)
+    if flat.size % 6 or flat.size > 6 * MAX_WEAK_DIRECTIONS:
+        raise MessageError(
+            f"weak_directions must hold K x 6 values (K <= {MAX_WEAK_DIRECTIONS}), got {flat.size}"
+        )
+    D = check_finite("weak_directions", flat).reshape(-1, 6)
+    if len(D) and np.any(np.abs(np.linalg.norm(D, axis=1) - 1.0) > 1e-6):
+        raise MessageError("weak_directions must be unit vectors")
+    return ros_to_gtsam_dirs(T_co, D)
 
 
 # ---------------------------------------------------------------- per type
@@ -404,6 +480,10 @@ def _enc_observation(o: m.PoseObservation):
         inlier_rmse_m=float(o.inlier_rmse_m),
         correspondences=_uint("correspondences", o.correspondences, 32),
         points_used=_uint("points_used", o.points_used, 32),
+        symmetry=_symmetry(o.symmetry),
+        weak_directions=_weak_directions(o.T_co, o.weak_directions),
+        info_eig_ratio=_diag_fraction("info_eig_ratio", o.info_eig_ratio),
+        view_support=_diag_fraction("view_support", o.view_support),
     )
 
 
@@ -431,6 +511,10 @@ def _dec_observation(r) -> m.PoseObservation:
         inlier_rmse_m=float(rmse),
         correspondences=int(r.correspondences),
         points_used=int(r.points_used),
+        symmetry=_unsymmetry(r.symmetry),
+        weak_directions=_unweak_directions(T_co, r.weak_directions),
+        info_eig_ratio=_diag_fraction("info_eig_ratio", r.info_eig_ratio),
+        view_support=_diag_fraction("view_support", r.view_support),
     )
 
 
@@ -444,6 +528,7 @@ def _enc_estimate(o: m.ObjectEstimate):
         epoch=_uint("epoch", o.epoch, 32),
         observations_fused=_uint("observations_fused", o.observations_fused, 32),
         observations_rejected=_uint("observations_rejected", o.observations_rejected, 32),
+        symmetry=_symmetry(o.symmetry),
     )
 
 
@@ -465,6 +550,7 @@ def _dec_estimate(r) -> m.ObjectEstimate:
         epoch=int(r.epoch),
         observations_fused=int(r.observations_fused),
         observations_rejected=int(r.observations_rejected),
+        symmetry=_unsymmetry(r.symmetry),
     )
 
 

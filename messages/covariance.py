@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["gtsam_to_ros_cov", "ros_to_gtsam_cov"]
+__all__ = ["gtsam_to_ros_cov", "gtsam_to_ros_dirs", "ros_to_gtsam_cov", "ros_to_gtsam_dirs"]
 
 _PERM = np.zeros((6, 6))
 _PERM[0:3, 3:6] = np.eye(3)  # ros[0:3] (position) <- gtsam translation part
@@ -44,3 +44,16 @@ def ros_to_gtsam_cov(T_hat: np.ndarray, cov_ros: np.ndarray) -> np.ndarray:
     M = _PERM @ _block_rot(T_hat)
     C = M.T @ cov_ros @ M
     return 0.5 * (C + C.T)
+
+
+def gtsam_to_ros_dirs(T_hat: np.ndarray, dirs_gtsam: np.ndarray) -> np.ndarray:
+    """Kx6 tangent directions, body [rot, trans] -> ROS parent-frame [x..rz] (same map as the
+    covariance; it is orthogonal, so unit vectors stay unit)."""
+    M = _PERM @ _block_rot(T_hat)
+    return np.asarray(dirs_gtsam, dtype=float).reshape(-1, 6) @ M.T
+
+
+def ros_to_gtsam_dirs(T_hat: np.ndarray, dirs_ros: np.ndarray) -> np.ndarray:
+    """Inverse of :func:`gtsam_to_ros_dirs`."""
+    M = _PERM @ _block_rot(T_hat)
+    return np.asarray(dirs_ros, dtype=float).reshape(-1, 6) @ M

@@ -25,12 +25,40 @@ __all__ = [
     "ObjectEstimate",
     "ExecutorStatus",
     "ObjectPoses",
+    "Symmetry",
+    "SYMMETRY_KINDS",
     "COV_OK",
     "COV_UNAVAILABLE",
 ]
 
 COV_OK = 0
 COV_UNAVAILABLE = 1
+#: Symmetry.kind values, in the order of the wire constants NONE = 0, DISCRETE = 1, CONTINUOUS = 2
+SYMMETRY_KINDS = ("none", "discrete", "continuous")
+MAX_SYMMETRY_TRANSFORMS = 64
+
+
+@dataclass(frozen=True)
+class Symmetry:
+    """An object's declared symmetry in its frame o (see ``messages/msg/Symmetry.msg``).
+
+    ``transforms``: discrete 4x4 S (identity excluded) with ``T_bo @ S`` indistinguishable from
+    ``T_bo``; ``axis``: unit 3-vector in o (through its origin) for ``kind == "continuous"``.
+    """
+
+    kind: str = "none"
+    transforms: tuple[np.ndarray, ...] = ()
+    axis: np.ndarray | None = None
+
+    @classmethod
+    def of_model(cls, model) -> Symmetry:
+        """The declaration of a :class:`messages.objects.ObjectModel`."""
+        axis = None if model.symmetry_axis is None else np.asarray(model.symmetry_axis, dtype=float)
+        return cls(model.symmetry, tuple(np.asarray(S, dtype=float) for S in model.symmetries), axis)
+
+    @property
+    def is_symmetric(self) -> bool:
+        return self.kind != "none"
 
 
 @dataclass(frozen=True)
@@ -124,6 +152,12 @@ class PoseObservation:
     inlier_rmse_m: float
     correspondences: int
     points_used: int
+    symmetry: Symmetry = field(default_factory=Symmetry)
+    # K x 6 unit directions of xi = [omega, v] (GTSAM order, object body frame, like cov_co)
+    # that the frame barely constrains; cov_co along them is the weak-axis prior.
+    weak_directions: np.ndarray = field(default_factory=lambda: np.zeros((0, 6)))
+    info_eig_ratio: float = float("nan")  # unit-free, see estimator.registration.censi_covariance
+    view_support: float = float("nan")  # fraction [0, 1], see estimator.registration.view_support
 
 
 @dataclass(frozen=True)
@@ -136,6 +170,7 @@ class ObjectEstimate:
     epoch: int = 0
     observations_fused: int = 0
     observations_rejected: int = 0
+    symmetry: Symmetry = field(default_factory=Symmetry)
 
     @property
     def covariance_status(self) -> int:

@@ -12,3 +12,5 @@ string status_reason
 uint32 epoch
 uint32 observations_fused
 uint32 observations_rejected
+# The object's declared symmetry: the estimate is defined modulo it.
+posegrasp_msgs/Symmetry symmetry

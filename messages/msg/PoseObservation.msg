@@ -16,3 +16,14 @@ float64 fitness
 float64 inlier_rmse_m
 uint32 correspondences
 uint32 points_used
+# The object model's declared symmetry: T_co and T_co @ S are the same observation.
+posegrasp_msgs/Symmetry symmetry
+# Weak directions: unit 6-vectors in the convention of pose.covariance ([x, y, z, rx, ry, rz],
+# camera frame), flattened K x 6 row-major, along which this frame's geometry barely constrains
+# the pose (information eigenvalue below the front end's threshold, e.g. the in-plane slide of a
+# single visible face). pose.covariance along them is the weak-axis prior, not a measurement.
+float64[] weak_directions
+# Unit-free min/max eigenvalue ratio of the registration information (rotation scaled by the
+# model's half-diagonal) and the fraction [0, 1] of the model's visible surface the depth confirms.
+float64 info_eig_ratio
+float64 view_support

@@ -198,6 +198,7 @@ def replace(obj, **kw):
 
 
 # ---------------------------------------------------------------- valid samples
+FLIP_Z = np.diag([-1.0, -1.0, 1.0, 1.0])  # half turn about z
 K_DEFAULT = np.array([[289.7, 0.0, 160.0], [0.0, 289.7, 120.0], [0.0, 0.0, 1.0]])
 
 
@@ -226,9 +227,25 @@ def sample_objects() -> dict[str, object]:
         "RobotStop": m.RobotStop(2.0),
         "CommandStatus": m.CommandStatus(1.0, "gripper", 3, "accepted", "ok"),
         "PoseObservation": m.PoseObservation(
-            1.0, "box_a", "front", T.copy(), C.copy(), T.copy(), C.copy(), 0.9, 0.001, 10, 20
+            1.0,
+            "box_a",
+            "front",
+            T.copy(),
+            C.copy(),
+            T.copy(),
+            C.copy(),
+            0.9,
+            0.001,
+            10,
+            20,
+            symmetry=m.Symmetry("discrete", (FLIP_Z.copy(),)),
+            weak_directions=np.array([[0.0, 0.0, 0.6, 0.8, 0.0, 0.0]]),
+            info_eig_ratio=0.01,
+            view_support=0.95,
         ),
-        "ObjectEstimate": m.ObjectEstimate(1.0, "box_a", T.copy(), C.copy(), "", 1, 2, 3),
+        "ObjectEstimate": m.ObjectEstimate(
+            1.0, "box_a", T.copy(), C.copy(), "", 1, 2, 3, m.Symmetry("continuous", (), np.array([0.0, 0, 1]))
+        ),
         "ExecutorStatus": m.ExecutorStatus(1.0, "planning", 1, "box_a", "g0", T.copy()),
         "ObjectPoses": m.ObjectPoses(1.0, ("box_a", "box_b"), (T.copy(), np.eye(4))),
     }

@@ -48,8 +48,14 @@ def roundtrip(obj, camera_id: str | None = None):
 
 # ---------------------------------------------------------------- registry
 def test_every_domain_type_has_a_codec_and_a_topic():
-    classes = [c for _, c in inspect.getmembers(m, inspect.isclass) if dataclasses.is_dataclass(c)]
-    assert {c.__name__ for c in classes} == set(m.__all__) - {"COV_OK", "COV_UNAVAILABLE"}
+    nested = {m.Symmetry}  # a field of other messages, never sent alone
+    classes = [
+        c
+        for _, c in inspect.getmembers(m, inspect.isclass)
+        if dataclasses.is_dataclass(c) and c not in nested
+    ]
+    constants = {"COV_OK", "COV_UNAVAILABLE", "SYMMETRY_KINDS"}
+    assert {c.__name__ for c in classes} == set(m.__all__) - constants - {c.__name__ for c in nested}
     topic_types = {t.msgtype for t in TOPICS}
     for c in classes:
         mt = codec.msgtype_of(c)
@@ -370,14 +376,23 @@ def test_every_sample_object_roundtrips_to_equal_fields(name):
     o = sample_objects()[name]
     cam = o.camera_id if isinstance(o, m.CameraExtrinsic) else None
     out = roundtrip(o, camera_id=cam)
+    assert_fields_equal(out, o)
+
+
+def assert_fields_equal(out, o) -> None:
+    """Field by field, recursing into nested dataclasses (e.g. Symmetry)."""
     assert type(out) is type(o)
     for f in dataclasses.fields(o):
         a, b = getattr(out, f.name), getattr(o, f.name)
-        if isinstance(b, tuple) and b and isinstance(b[0], np.ndarray):
+        if dataclasses.is_dataclass(b):
+            assert_fields_equal(a, b)
+        elif isinstance(b, tuple) and b and isinstance(b[0], np.ndarray):
             for x, y in zip(a, b, strict=True):
                 np.testing.assert_allclose(x, y, rtol=1e-12, atol=1e-12)
         elif isinstance(b, np.ndarray):
             np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-15)
+        elif isinstance(b, float) and np.isnan(b):
+            assert np.isnan(a), f.name
         elif isinstance(b, float):
             assert_stamp_close(a, b)
         else:
