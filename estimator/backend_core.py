@@ -21,6 +21,7 @@ from scipy.stats import chi2
 
 from estimator.backend_config import BackendConfig
 from messages.se3 import adjoint, inv, log_se3, rotation_angle_rad
+from messages.types import Symmetry
 
 __all__ = ["FusionCore", "Estimate", "AddResult", "ObservationInput"]
 
@@ -33,6 +34,9 @@ class ObservationInput:
     cov_bc: np.ndarray
     T_co: np.ndarray
     cov_co: np.ndarray
+    # The model's declared symmetry, as the observation carries it; "none" falls back to the
+    # symmetries the core was constructed with (if any).
+    symmetry: Symmetry = field(default_factory=Symmetry)
 
 
 @dataclass(frozen=True)
@@ -194,7 +198,8 @@ class FusionCore:
         if tr.pending_epoch:
             self._open_epoch(tr)
         T_ref = self._current_pose(tr) if tr.started else None
-        T_meas, cov = _measurement(obs, self.symmetries.get(obs.object_id, ()), T_ref)
+        syms = obs.symmetry.transforms if obs.symmetry.is_symmetric else self.symmetries.get(obs.object_id, ())
+        T_meas, cov = _measurement(obs, syms, T_ref)
         d2 = float("nan")
         new_epoch = False
         if tr.started and tr.fused >= self.cfg.gate_min_fused:
