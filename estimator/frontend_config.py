@@ -241,11 +241,11 @@ class GateConfig:
     Open3D's point-to-point RMSE also holds the model sample spacing, so it is not gated).
     Residuals are truncated at the last ICP distance d, so the bound must be below
     d / sqrt(3) (the RMSE of uniform residuals in +-d) or it could never fire.
-    ``min_info_eig_ratio`` bounds min/max eigenvalue of the point-to-plane information
-    (see ``registration.censi_covariance``) with the rotation columns scaled by the
-    model's half-diagonal (so both blocks are in metres): below it the pose is
-    unconstrained in some direction (degenerate). Measured on box_a: one visible face
-    ~1e-3, two faces (silhouette fixes their common edge) 6e-3..1.5e-2, three 3e-2..0.1.
+    ``max_weak_directions``: an observation with more weak directions than this (see
+    ``CovarianceConfig.weak_eig_ratio``) is rejected as degenerate; up to it they are flagged
+    in the observation and carry only the weak prior. Measured on box_a (information
+    eigenvalue ratio min/max): one visible face ~1e-3 (its in-plane slide and spin rest on the
+    silhouette alone: 3 weak directions), two faces 6e-3..1.5e-2, three 3e-2..0.1.
     ``min_view_support`` is the least fraction of the model's camera-facing samples whose
     pixel depth agrees within ``view_support_tol_m``, counting those the camera sees
     through (free space) against it: it rejects a wrong object or size that ICP fits
@@ -257,7 +257,7 @@ class GateConfig:
     min_correspondences: int = 150
     min_fitness: float = 0.7
     max_rmse_m: float = 0.002
-    min_info_eig_ratio: float = 2e-3
+    max_weak_directions: int = 3
     min_view_support: float = 0.85
     view_support_tol_m: float = 0.01
     view_support_min_cos: float = 0.3
@@ -271,7 +271,8 @@ class GateConfig:
             raise ValueError("gate.min_points and min_correspondences must be >= 7")
         _fraction("gate.min_fitness", self.min_fitness)
         _positive("gate.max_rmse_m", self.max_rmse_m)
-        _non_negative("gate.min_info_eig_ratio", self.min_info_eig_ratio)
+        if not 0 <= self.max_weak_directions <= 6:
+            raise ValueError(f"gate.max_weak_directions must be in 0..6, got {self.max_weak_directions}")
         _fraction("gate.min_view_support", self.min_view_support)
         _positive("gate.view_support_tol_m", self.view_support_tol_m)
         _fraction("gate.view_support_min_cos", self.view_support_min_cos)
@@ -279,21 +280,48 @@ class GateConfig:
 
 @dataclass(frozen=True)
 class CovarianceConfig:
-    """Observation covariance: ``inflation * s2 * inv(J^T J) + diag(floor^2)``.
+    """Observation covariance (see ``registration.censi_covariance``).
 
-    ``inflation`` (on the covariance, not the sigma) is UNCALIBRATED: it accounts for
-    noise correlated between neighbouring pixels and model error that the closed form
-    ignores. The floor keeps the covariance from collapsing at high point counts.
+    Correspondences fall in three noise classes, each with its own residual variance
+    (``s2_k = sum r^2 / dof``, never below the interior class's): INTERIOR surface pairs (model
+    normal facing the camera, pixel not within ``edge_radius_px`` of a depth discontinuity of
+    relative size ``edge_jump_rel``), EDGE surface pairs (near a discontinuity, where lateral
+    sensor noise moves whole runs of pixels across the silhouette) and BACK pairs (scene points
+    matched to model samples the camera cannot see: the contour). The information of the edge
+    and back classes is divided by ``edge_info_discount`` (>= 1): their errors are correlated
+    along the silhouette, so they carry fewer independent measurements than pixels. 2.0 is
+    measured: it brings the predicted std to the spread of repeated noise draws on the
+    ``posegrasp bench frontend`` calibration set (with 1.0 the duck is 1.2-1.4x overconfident).
+
+    Weak directions: eigen-directions of the information (rotation scaled by the model's
+    half-diagonal, so both blocks are in metres) whose eigenvalue is below ``weak_eig_ratio``
+    times the largest. They are reported, and their information is raised to at least that
+    of a prior with std ``weak_prior_sigma_m`` (metres; rad x half-diagonal for rotation) so
+    the covariance stays finite. ``inflation`` scales the whole covariance (1 = as computed);
+    ``floor_sigma_*`` add a diagonal floor (0 = none): an allowance for model error (bias),
+    which repeated noise draws do not show.
     """
 
-    inflation: float = 2.0
-    floor_sigma_rot_rad: float = 0.005
-    floor_sigma_t_m: float = 0.0005
+    inflation: float = 1.0
+    floor_sigma_rot_rad: float = 0.0
+    floor_sigma_t_m: float = 0.0
+    edge_jump_rel: float = 0.03
+    edge_radius_px: int = 2
+    edge_info_discount: float = 2.0
+    weak_eig_ratio: float = 2e-3
+    weak_prior_sigma_m: float = 0.1
 
     def __post_init__(self) -> None:
         _positive("covariance.inflation", self.inflation)
         _non_negative("covariance.floor_sigma_rot_rad", self.floor_sigma_rot_rad)
         _non_negative("covariance.floor_sigma_t_m", self.floor_sigma_t_m)
+        _positive("covariance.edge_jump_rel", self.edge_jump_rel)
+        if self.edge_radius_px < 0:
+            raise ValueError(f"covariance.edge_radius_px must be >= 0, got {self.edge_radius_px}")
+        if not self.edge_info_discount >= 1.0:
+            raise ValueError(f"covariance.edge_info_discount must be >= 1, got {self.edge_info_discount}")
+        _fraction("covariance.weak_eig_ratio", self.weak_eig_ratio)
+        _positive("covariance.weak_prior_sigma_m", self.weak_prior_sigma_m)
 
 
 @dataclass(frozen=True)

@@ -22,7 +22,7 @@ from estimator import segmentation as seg
 from estimator.frontend_config import FrontendConfig
 from estimator.self_filter import self_filter_mask
 from messages.objects import ObjectModel
-from messages.se3 import inv
+from messages.se3 import adjoint, inv
 from messages.validate import check_transform
 
 __all__ = [
@@ -108,6 +108,14 @@ class FrameResult:
         return self.reason.split(":", 1)[0]
 
 
+def _moved_directions(dirs: np.ndarray, S: np.ndarray) -> np.ndarray:
+    """Tangent directions of ``T_co`` expressed at the representative ``T_co @ S`` (Ad(S^-1))."""
+    if len(dirs) == 0:
+        return dirs
+    out = dirs @ adjoint(inv(S)).T
+    return out / np.linalg.norm(out, axis=1, keepdims=True)
+
+
 class FrontEnd:
     """Per-camera front end for one object model; model samples are built once."""
 
@@ -118,6 +126,7 @@ class FrontEnd:
         self._global_model = None  # FPFH features of the model, on first global registration
         self._n_global = 0
         self._failures = 0  # frames in a row without an observation
+        self._edges = None  # (depth image, its depth-edge mask), computed once per frame
 
     def _initial_poses(self, cluster_c, T_bc, T_bo_ref) -> list[np.ndarray]:
         """Initial T_co guesses: the prior estimate if any (else global registration), then PCA."""
@@ -174,7 +183,10 @@ class FrontEnd:
 
         result = reg.register_candidates(cluster_c, self.target, cands, cfg.init, cfg.icp, rank=rank)
         lap("icp", result.n_correspondences)
-        fit = reg.censi_covariance(result, self.target, cfg.covariance)
+        if self._edges is None or self._edges[0] is not depth_m:
+            c = cfg.covariance
+            self._edges = (depth_m, seg.depth_edge_mask(depth_np, c.edge_jump_rel, c.edge_radius_px))
+        fit = reg.censi_covariance(result, self.target, cfg.covariance, self._edges[1], K_np)
         support = support_of(result)
         below = None
         if plane is not None:
@@ -280,7 +292,9 @@ class FrontEnd:
             return fail(first_reason, plane)
         result, fit, support = best
         # 10. symmetry representative
-        T_co, cov, _ = reg.resolve_symmetry(result.T_co, fit.cov, T_bc, self.target.symmetries, T_bo_ref)
+        T_co, cov, S = reg.resolve_symmetry(
+            result.T_co, fit.cov, T_bc, self.target.symmetries, T_bo_ref, self.target.symmetry_axis
+        )
         lap("symmetry")
         obs = Observation(
             T_co=T_co,
@@ -293,6 +307,7 @@ class FrontEnd:
             plane_rmse_m=fit.plane_rmse_m,
             info_eig_ratio=fit.info_eig_ratio,
             view_support=support[0] / max(support[0] + support[1], 1),
+            weak_directions=_moved_directions(fit.weak_directions, S),
         )
         self._failures = 0
         return FrameResult(obs, "", times, counts, None if plane is None else plane.coefficients)

@@ -9,7 +9,7 @@ observation is ``T_co = inv(T_oc)``. Tangent vectors follow GTSAM's Pose3,
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -17,7 +17,7 @@ from estimator import o3d_engine
 from estimator.frontend_config import CovarianceConfig, GateConfig, IcpConfig, InitConfig
 from estimator.segmentation import PcaShape, mesh_surface_shape, pca_shape, transform_points
 from messages.objects import ObjectModel, sample_surface
-from messages.se3 import adjoint, exp_so3, inv, make_T, rotation_angle_rad
+from messages.se3 import adjoint, exp_so3, inv, make_T, rotation_angle_rad, spin_towards
 
 __all__ = [
     "REASON_DEGENERATE",
@@ -65,6 +65,7 @@ class ModelTarget:
     half_diag_m: float
     symmetries: tuple[np.ndarray, ...]
     cloud: o3d_engine.ModelCloud
+    symmetry_axis: np.ndarray | None = None  # unit, frame o: any spin about it is a symmetry
 
 
 def prepare_model_target(model: ObjectModel, cfg: IcpConfig) -> ModelTarget:
@@ -82,6 +83,11 @@ def prepare_model_target(model: ObjectModel, cfg: IcpConfig) -> ModelTarget:
         half_diag_m=0.5 * float(np.linalg.norm(np.asarray(model.extent_m, dtype=float))),
         symmetries=syms,
         cloud=o3d_engine.ModelCloud(pts, nrm),
+        symmetry_axis=(
+            np.asarray(model.symmetry_axis, dtype=float)
+            if model.symmetry == "continuous" and model.symmetry_axis is not None
+            else None
+        ),
     )
 
 
@@ -244,56 +250,98 @@ def point_to_plane_jacobian(x_o: np.ndarray, n_o: np.ndarray) -> np.ndarray:
 class FitQuality:
     """Covariance and fit figures at the ICP solution (see :func:`censi_covariance`).
 
-    ``cov`` 6x6 over ``xi = [omega, v]`` (rad, m; NaN if degenerate), ``info_eig_ratio``
-    unit-free (0 = unconstrained direction), ``plane_rmse_m`` the point-to-plane RMSE.
+    ``cov`` 6x6 over ``xi = [omega, v]`` (rad, m; NaN if fewer than 7 surface pairs),
+    ``info_eig_ratio`` unit-free min/max eigenvalue of the scaled information (0 = an
+    unconstrained direction), ``plane_rmse_m`` the point-to-plane RMSE of the surface pairs
+    (interior and edge), ``weak_directions`` Kx6 unit vectors of xi along which the information is weak
+    (their variance in ``cov`` is the weak prior's), ``class_counts`` pairs per noise class.
     """
 
     cov: np.ndarray
     info_eig_ratio: float
     plane_rmse_m: float
+    weak_directions: np.ndarray = field(default_factory=lambda: np.zeros((0, 6)))
+    class_counts: tuple[int, int, int] = (0, 0, 0)  # interior, edge, back
+
+    @property
+    def n_weak(self) -> int:
+        return len(self.weak_directions)
 
 
-def censi_covariance(reg: Registration, target: ModelTarget, cfg: CovarianceConfig) -> FitQuality:
+def _pixels_on(mask: np.ndarray, p_c: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """mask[v, u] at the pixels of camera-frame points (False outside the image)."""
+    z = np.maximum(p_c[:, 2], 1e-9)
+    u = np.rint(K[0, 0] * p_c[:, 0] / z + K[0, 1] * p_c[:, 1] / z + K[0, 2]).astype(np.int64)
+    v = np.rint(K[1, 1] * p_c[:, 1] / z + K[1, 2]).astype(np.int64)
+    h, w = mask.shape
+    inside = (u >= 0) & (u < w) & (v >= 0) & (v < h)
+    out = np.zeros(len(p_c), dtype=bool)
+    out[inside] = mask[v[inside], u[inside]]
+    return out
+
+
+def censi_covariance(
+    reg: Registration,
+    target: ModelTarget,
+    cfg: CovarianceConfig,
+    edge_mask: np.ndarray | None = None,
+    K: np.ndarray | None = None,
+) -> FitQuality:
     """Closed-form point-to-plane covariance (Censi) of ``T_co`` at the ICP solution.
 
-    The final correspondences fall in two noise classes. SURFACE pairs, whose model
-    normal faces the camera, have residuals set by the depth noise. EDGE pairs (a scene
-    point near the silhouette matched to a sample on a face the camera cannot see) carry
-    the contour's information along directions the visible faces leave free, with
-    residuals set by sample spacing and pixel size. Each class k gets its own
-    ``s2_k = sum r^2 / dof`` and the information is ``H = sum_k J_k^T J_k / s2_k``
-    (``s2_edge >= s2_surface``); the covariance is ``inflation * inv(H)`` (inflation:
-    an uncalibrated allowance for correlated noise) plus the floor
-    ``diag(floor_sigma_rot^2 x3, floor_sigma_t^2 x3)``. The eigenvalue ratio is min/max
-    of ``s2_surface * H`` with rotation columns divided by the model's half-diagonal
-    (both blocks in metres); ``plane_rmse_m`` is over the surface pairs.
+    The final correspondences fall in three noise classes (``CovarianceConfig``): INTERIOR
+    surface pairs (model normal facing the camera, pixel off the depth edges of ``edge_mask``,
+    HxW bool from :func:`estimator.segmentation.depth_edge_mask`, with intrinsics ``K``),
+    EDGE surface pairs (on them) and BACK pairs (matched to a face the camera cannot see:
+    the silhouette's information along directions the visible faces leave free). Class k gets
+    ``s2_k = sum r^2 / dof`` (at least the interior's) and the information is
+    ``H = sum_k J_k^T J_k / (s2_k c_k)`` with ``c = 1`` for the interior and
+    ``edge_info_discount`` for the others. In the scaled coordinates ``y = [omega * h, v]``
+    (h the model's half-diagonal) eigen-directions with eigenvalue below ``weak_eig_ratio``
+    times the largest are weak: reported, and their information raised to the weak prior
+    ``1 / weak_prior_sigma_m^2``; a continuous symmetry's spin (``target.symmetry_axis``) is
+    projected out first, so it is always weak. The covariance is ``inflation * inv(H)`` plus the diagonal
+    floor. ``info_eig_ratio`` is the smallest eigenvalue over the largest before the prior.
+    Without an edge mask every surface pair is interior.
     """
     src_idx, tgt_idx = reg.correspondences[:, 0], reg.correspondences[:, 1]
     q, n = target.points_o[tgt_idx], target.normals_o[tgt_idx]
     p_c = reg.source_points_c[src_idx]
     facing = np.einsum("ij,ij->i", n @ reg.T_co[:3, :3].T, p_c) < 0
+    on_edge = np.zeros(len(p_c), dtype=bool)
+    if edge_mask is not None and K is not None and len(p_c):
+        on_edge = _pixels_on(np.asarray(edge_mask, dtype=bool), p_c, np.asarray(K, dtype=float))
+    interior, edge, back = facing & ~on_edge, facing & on_edge, ~facing
+    counts = (int(interior.sum()), int(edge.sum()), int(back.sum()))
     x = transform_points(inv(reg.T_co), p_c)
     r = np.einsum("ij,ij->i", n, x - q)
     J = point_to_plane_jacobian(x, n)
-    M = int(facing.sum())
+    M = counts[0]
     if M <= 6:
-        return FitQuality(np.full((6, 6), np.nan), 0.0, float("nan"))
-    r_s, J_s = r[facing], J[facing]
-    s2 = max(float(r_s @ r_s) / (M - 6), 1e-12)
-    H = J_s.T @ J_s / s2
-    r_e, J_e = r[~facing], J[~facing]
-    if len(r_e) > 0:
-        s2_e = max(float(r_e @ r_e) / len(r_e), s2)
-        H = H + J_e.T @ J_e / s2_e
-    scale = np.r_[np.full(3, 1.0 / target.half_diag_m), np.ones(3)]
-    eig = np.linalg.eigvalsh(s2 * H * np.outer(scale, scale))
-    ratio = float(max(eig[0], 0.0) / eig[-1]) if eig[-1] > 0 else 0.0
-    rmse = float(np.sqrt(np.mean(r_s**2)))
-    if ratio < 1e-12:
-        return FitQuality(np.full((6, 6), np.nan), ratio, rmse)
-    cov = cfg.inflation * np.linalg.inv(H)
+        return FitQuality(np.full((6, 6), np.nan), 0.0, float("nan"), class_counts=counts)
+    s2 = max(float(r[interior] @ r[interior]) / (M - 6), 1e-12)
+    H = J[interior].T @ J[interior] / s2
+    for cls in (edge, back):
+        if cls.any():
+            s2_k = max(float(r[cls] @ r[cls]) / int(cls.sum()), s2)
+            H = H + J[cls].T @ J[cls] / (s2_k * cfg.edge_info_discount)
+    scale = np.r_[np.full(3, 1.0 / target.half_diag_m), np.ones(3)]  # xi = scale * y
+    H_y = H * np.outer(scale, scale)
+    if target.symmetry_axis is not None:  # the declared free spin carries no information
+        d = np.r_[target.symmetry_axis, np.zeros(3)]
+        P = np.eye(6) - np.outer(d, d)
+        H_y = P @ H_y @ P
+    lam, V = np.linalg.eigh(0.5 * (H_y + H_y.T))
+    ratio = float(max(lam[0], 0.0) / lam[-1]) if lam[-1] > 0 else 0.0
+    rmse = float(np.sqrt(np.mean(r[facing] ** 2)))
+    weak = lam < cfg.weak_eig_ratio * lam[-1]
+    lam = np.maximum(lam, np.where(weak, 1.0 / cfg.weak_prior_sigma_m**2, 0.0))
+    cov_y = (V / lam) @ V.T
+    cov = cfg.inflation * (cov_y * np.outer(scale, scale))
+    dirs = V[:, weak].T * scale  # directions in xi coordinates
+    dirs = dirs / np.linalg.norm(dirs, axis=1, keepdims=True) if len(dirs) else np.zeros((0, 6))
     floor = np.r_[np.full(3, cfg.floor_sigma_rot_rad**2), np.full(3, cfg.floor_sigma_t_m**2)]
-    return FitQuality(0.5 * (cov + cov.T) + np.diag(floor), ratio, rmse)
+    return FitQuality(0.5 * (cov + cov.T) + np.diag(floor), ratio, rmse, dirs, counts)
 
 
 def view_support(
@@ -341,9 +389,9 @@ def gate_registration(
     """Reason string (``"<code>: <detail>"``) if the registration fails a gate, else "".
 
     Checked in order: correspondences (with none, Open3D reports fitness 0 AND RMSE 0),
-    fitness, point-to-plane RMSE, degeneracy, and, if given, free-space consistency
-    (``support`` from :func:`view_support`) and the depth (m) the posed model reaches below
-    the table (``table_penetration`` from :func:`table_penetration_m`).
+    fitness, point-to-plane RMSE, degeneracy (more weak directions than allowed), and, if
+    given, free-space consistency (``support`` from :func:`view_support`) and the depth (m)
+    the posed model reaches below the table (``table_penetration`` from :func:`table_penetration_m`).
     """
     if reg.n_correspondences < cfg.min_correspondences:
         return (
@@ -354,10 +402,12 @@ def gate_registration(
         return f"{REASON_LOW_FITNESS}: ICP fitness {reg.fitness:.3f} < {cfg.min_fitness}"
     if not fit.plane_rmse_m <= cfg.max_rmse_m:
         return f"{REASON_HIGH_RMSE}: point-to-plane RMSE {fit.plane_rmse_m:.4f} m > {cfg.max_rmse_m}"
-    if not fit.info_eig_ratio >= cfg.min_info_eig_ratio or not np.all(np.isfinite(fit.cov)):
+    if not np.all(np.isfinite(fit.cov)):
+        return f"{REASON_DEGENERATE}: too few surface correspondences for a covariance"
+    if fit.n_weak > cfg.max_weak_directions:
         return (
-            f"{REASON_DEGENERATE}: information eigenvalue ratio {fit.info_eig_ratio:.2e} "
-            f"< {cfg.min_info_eig_ratio:.2e}"
+            f"{REASON_DEGENERATE}: {fit.n_weak} weak directions > {cfg.max_weak_directions} "
+            f"(information eigenvalue ratio {fit.info_eig_ratio:.2e})"
         )
     if support is not None:
         good, bad = support
@@ -391,18 +441,26 @@ def resolve_symmetry(
     T_bc: np.ndarray,
     symmetries: tuple[np.ndarray, ...],
     T_bo_ref: np.ndarray | None = None,
+    axis: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(T_co @ S, Ad(S^-1) cov Ad(S^-1)^T, S) for the chosen representative S.
 
-    With a reference the S in {I} + symmetries whose ``T_bc @ T_co @ S`` is nearest in
-    rotation to ``T_bo_ref`` wins; without one the representative whose object z axis
-    points most along base +z, then whose x axis points most along base +x (ties within
-    1e-6 go to the earlier S, identity first).
+    Candidates are {I} + ``symmetries``; with a continuous ``axis`` (unit, frame o) each is
+    followed by the spin about it that brings ``T_bc @ T_co @ S`` nearest in rotation to the
+    reference (or, without one, to the base frame's orientation), so the free spin of a
+    rotationally symmetric object never wanders. With a reference the candidate nearest it in
+    rotation wins; without one the candidate whose object z axis points most along base +z,
+    then whose x axis points most along base +x (ties within 1e-6 go to the earlier S,
+    identity first).
     """
-    cands = (np.eye(4), *symmetries)
+    cands = [np.eye(4), *symmetries]
     R_bo = (T_bc @ T_co)[:3, :3]
-    if T_bo_ref is not None:
-        R_ref = np.asarray(T_bo_ref, dtype=float)[:3, :3]
+    R_ref = None if T_bo_ref is None else np.asarray(T_bo_ref, dtype=float)[:3, :3]
+    if axis is not None:
+        goal = np.eye(3) if R_ref is None else R_ref
+        a = np.asarray(axis, dtype=float)
+        cands = [S @ make_T(exp_so3(spin_towards(R_bo @ S[:3, :3], a, goal) * a)) for S in cands]
+    if R_ref is not None:
         errs = [rotation_angle_rad(R_ref.T @ R_bo @ S[:3, :3]) for S in cands]
         best = int(np.argmin(errs))
     else:

@@ -20,6 +20,7 @@ __all__ = [
     "backproject",
     "cluster_points",
     "crop_mask",
+    "depth_edge_mask",
     "fit_table_plane",
     "mesh_surface_shape",
     "pca_shape",
@@ -59,6 +60,38 @@ def backproject(
     y = (v - cy) / fy
     x = (u - cx - s * y) / fx
     return np.column_stack([x * z, y * z, z])
+
+
+def depth_edge_mask(depth_m: np.ndarray, jump_rel: float, radius_px: int) -> np.ndarray:
+    """HxW bool: pixels within ``radius_px`` (4-connected dilation) of a depth discontinuity.
+
+    A discontinuity lies between 4-neighbours whose depths differ by more than ``jump_rel``
+    times the nearer one, or where one of them has no return (NaN/inf). Silhouette pixels are
+    where a sensor's lateral (edge) noise lives: their depth may belong to the other side.
+    """
+    z = np.asarray(depth_m, dtype=np.float64)
+    if z.ndim != 2:
+        raise ValueError(f"depth_m must be HxW, got shape {z.shape}")
+    if radius_px < 0 or not jump_rel > 0:
+        raise ValueError(f"radius_px must be >= 0 and jump_rel > 0, got {radius_px}, {jump_rel}")
+    z = np.where(np.isfinite(z), z, np.inf)
+    edge = np.zeros(z.shape, dtype=bool)
+    for a, b, ea, eb in (
+        (z[:-1, :], z[1:, :], edge[:-1, :], edge[1:, :]),
+        (z[:, :-1], z[:, 1:], edge[:, :-1], edge[:, 1:]),
+    ):
+        with np.errstate(invalid="ignore"):
+            jump = ~(np.abs(a - b) <= jump_rel * np.minimum(a, b))  # inf - inf = nan: a jump too
+        ea |= jump
+        eb |= jump
+    for _ in range(radius_px):
+        grown = edge.copy()
+        grown[1:, :] |= edge[:-1, :]
+        grown[:-1, :] |= edge[1:, :]
+        grown[:, 1:] |= edge[:, :-1]
+        grown[:, :-1] |= edge[:, 1:]
+        edge = grown
+    return edge
 
 
 def transform_points(T_ab: np.ndarray, points_b: np.ndarray) -> np.ndarray:

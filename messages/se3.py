@@ -16,6 +16,7 @@ from __future__ import annotations
 import numpy as np
 
 __all__ = [
+    "spin_towards",
     "adjoint",
     "exp_se3",
     "exp_so3",
@@ -215,3 +216,18 @@ def pose_error(
         if (e_r, e_t) < (best[1], best[0]):
             best = (e_t, e_r)
     return best
+
+
+def spin_towards(R: np.ndarray, axis: np.ndarray, R_ref: np.ndarray) -> float:
+    """Angle phi (rad) about the unit ``axis`` (in the frame R rotates from) such that
+    ``R @ exp_so3(phi * axis)`` is nearest ``R_ref`` in rotation angle (closed form).
+
+    With ``M = R_ref^T R``, ``tr(M exp(phi a)) = A cos(phi) + B sin(phi) + a^T M a`` where
+    ``A = tr(M) - a^T M a`` and ``B = tr(M hat(a))``: maximal at ``phi = atan2(B, A)``.
+    """
+    a = np.asarray(axis, dtype=float)
+    a = a / np.linalg.norm(a)
+    M = np.asarray(R_ref, dtype=float)[:3, :3].T @ np.asarray(R, dtype=float)[:3, :3]
+    A = float(np.trace(M) - a @ M @ a)
+    B = float(np.trace(M @ hat(a)))
+    return float(np.arctan2(B, A))

@@ -150,14 +150,21 @@ def test_noisy_cloud_is_gated_by_rmse(model, target):
             assert reason.startswith(REASON_HIGH_RMSE), reason
 
 
-def test_one_face_is_degenerate_two_faces_weak_along_their_edge(model, target):
+def test_one_face_is_weak_in_its_spin_two_faces_weak_along_their_edge(model, target):
     # This view sees only the +z and +y faces (the x faces are edge-on).
     T_co = make_T(rot_x(-2.2), (0.0, 0.0, 0.7))
     cloud = visible_cloud(model, T_co, seed=6, faces=[(0, 0, 1)])
     reg = refine_icp(cloud, target, T_co, IcpConfig())
     fit = censi_covariance(reg, target, CovarianceConfig())
-    reason = gate_registration(reg, fit, GateConfig())
-    assert reason.startswith(REASON_DEGENERATE), reason
+    # One face: the spin about its normal (object z) rests on a thin silhouette: flagged, not hidden.
+    assert fit.n_weak == 1 and fit.info_eig_ratio < CovarianceConfig().weak_eig_ratio
+    assert abs(fit.weak_directions[0] @ np.eye(6)[2]) > 0.99  # omega_z
+    assert np.all(np.isfinite(fit.cov))
+    sigma = np.sqrt(np.diag(fit.cov))
+    assert sigma[2] > 5.0 * max(sigma[0], sigma[1])  # by far the least certain direction
+    assert gate_registration(reg, fit, GateConfig()) == ""
+    reason = gate_registration(reg, fit, GateConfig(max_weak_directions=0))
+    assert reason.startswith(REASON_DEGENERATE) and "1 weak directions > 0" in reason, reason
     # Two faces: translation along their common edge (object x) is fixed only by the
     # silhouette (edge pairs), so it is accepted but by far the least certain direction.
     cloud = visible_cloud(model, T_co, seed=6, faces=[(0, 0, 1), (0, 1, 0)])
@@ -175,7 +182,7 @@ def test_one_face_is_degenerate_two_faces_weak_along_their_edge(model, target):
 def test_covariance_floor_and_inflation(model, target):
     cloud = visible_cloud(model, T_CO_TRUE, seed=7)
     reg = refine_icp(cloud, target, T_CO_TRUE, IcpConfig())
-    raw = censi_covariance(reg, target, CovarianceConfig(1.0, 0.0, 0.0)).cov
+    raw = censi_covariance(reg, target, CovarianceConfig()).cov
     cfg = CovarianceConfig(inflation=2.0, floor_sigma_rot_rad=0.005, floor_sigma_t_m=0.0005)
     cov = censi_covariance(reg, target, cfg).cov
     floor = np.diag([0.005**2] * 3 + [0.0005**2] * 3)
