@@ -23,25 +23,30 @@ import json
 import math
 import sys
 import time
-from dataclasses import dataclass, replace
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 from scipy.spatial import cKDTree
 
+from deploy.bench_frontend_calib import (
+    print_calibration,
+    print_targets,
+    raw_registration_s,
+    run_calibration,
+    targets,
+)
+from deploy.bench_frontend_common import Pose, nearest_symmetry, random_offset, render_pose
 from deploy.bench_sim import machine_info
 from estimator.frontend_config import FrontendConfig
 from estimator.frontend_core import FrontEnd
 from estimator.registration import point_to_plane_jacobian
 from messages.objects import load_object_model
 from messages.se3 import adjoint, exp_se3, inv, log_se3, pose_error
-from robot_sim.bullet_world import SimWorld
-from robot_sim.config import CameraConfig, ObjectSpawn, SimConfig
 from robot_sim.depth_noise import DepthNoiseConfig, apply_depth_noise, depth_sigma_total_m
 
 __all__ = ["NOISE_LEVELS", "OFFSETS", "STAGES", "crb_std", "run_bench_frontend"]
 
-CAMERA_ID = "fixed"
 _DEFAULT_NOISE = DepthNoiseConfig()
 #: label -> depth noise of the simulated camera
 NOISE_LEVELS: dict[str, DepthNoiseConfig] = {
@@ -70,39 +75,6 @@ STAGES: dict[str, tuple[str, ...]] = {
 SUCCESS_T_M = 0.005
 SUCCESS_R_RAD = math.radians(5.0)
 AXES = ("rx", "ry", "rz", "tx", "ty", "tz")
-
-
-@dataclass
-class _Pose:
-    """One rendered resting pose: noise-free depth, cosines, K, truth."""
-
-    depth_m: np.ndarray
-    cos_incidence: np.ndarray
-    K: np.ndarray
-    T_bc: np.ndarray  # published
-    T_bc_true: np.ndarray
-    T_bo_true: np.ndarray
-    arm_q: np.ndarray
-    gripper_width_m: float
-
-
-def _render_pose(object_id: str, seed: int, xy_m: float) -> _Pose:
-    """A fresh world with one object at a random resting pose (seeded), rendered noise-free."""
-    spawn = ObjectSpawn(object_id=object_id, random_yaw=True, random_face=True, randomize_xy_m=xy_m)
-    cam = CameraConfig(camera_id=CAMERA_ID, width_px=320, height_px=240, noise=DepthNoiseConfig.perfect())
-    with SimWorld(SimConfig(seed=seed, objects=(spawn,), cameras=(cam,))) as w:
-        snap = w.snapshot()
-        f = w.render_depth(CAMERA_ID, snap)
-        return _Pose(
-            depth_m=f.depth_m,
-            cos_incidence=f.cos_incidence,
-            K=f.K,
-            T_bc=f.T_bc,
-            T_bc_true=w.true_camera_poses(snap)[CAMERA_ID],
-            T_bo_true=w.object_poses()[object_id],
-            arm_q=np.asarray(w.joint_state().positions[:7], dtype=float),
-            gripper_width_m=float(w.gripper_state().width_m),
-        )
 
 
 def crb_std(
@@ -151,27 +123,11 @@ def crb_std(
     return np.sqrt(np.clip(np.diag(np.linalg.inv(H)), 0.0, None)), int(len(z))
 
 
-def _random_offset(t_m: float, r_rad: float, rng: np.random.Generator) -> np.ndarray:
-    """xi = [r_rad * random unit axis, t_m * random unit direction]."""
-    a, b = rng.normal(size=3), rng.normal(size=3)
-    return np.r_[r_rad * a / np.linalg.norm(a), t_m * b / np.linalg.norm(b)]
-
-
-def _nearest_symmetry(T_true: np.ndarray, T_est: np.ndarray, syms: tuple[np.ndarray, ...]) -> np.ndarray:
-    """The S in {I} + syms with ``T_est @ S`` closest to ``T_true`` (rotation first, as pose_error)."""
-    best, best_key = np.eye(4), None
-    for S in (np.eye(4), *syms):
-        e_t, e_r = pose_error(T_true, T_est @ S)
-        if best_key is None or (e_r, e_t) < best_key:
-            best, best_key = S, (e_r, e_t)
-    return best
-
-
 def _stage_times(timings: dict[str, float]) -> dict[str, float]:
     return {k: float(sum(timings.get(s, 0.0) for s in keys)) for k, keys in STAGES.items()}
 
 
-def _run_frame(fe: FrontEnd, pose: _Pose, depth: np.ndarray, T_bo_ref: np.ndarray | None) -> dict:
+def _run_frame(fe: FrontEnd, pose: Pose, depth: np.ndarray, T_bo_ref: np.ndarray | None) -> dict:
     """Process one frame; the error and predicted std when an observation came out."""
     t0 = time.perf_counter()
     r = fe.process(depth, pose.K, pose.T_bc, pose.arm_q, pose.gripper_width_m, T_bo_ref)
@@ -179,10 +135,16 @@ def _run_frame(fe: FrontEnd, pose: _Pose, depth: np.ndarray, T_bo_ref: np.ndarra
     rec = {"ok": r.ok, "reason": r.reason_code, "total_s": total, "stages_s": _stage_times(r.timings_s)}
     if not r.ok:
         return rec
+    T_init = None if T_bo_ref is None else inv(pose.T_bc) @ T_bo_ref
+    try:
+        raw = raw_registration_s(fe, r.cluster_points_c, T_init)
+    except ValueError:  # too few points for global features: no raw figure
+        raw = float("nan")
+    rec.update(raw_s=raw, frame_over_raw=total / raw if raw > 0 else None, used_roi=r.used_roi)
     o = r.observation
     T_co_true = inv(pose.T_bc_true) @ pose.T_bo_true
     syms = tuple(fe.model.symmetries)
-    S = _nearest_symmetry(T_co_true, o.T_co, syms)
+    S = nearest_symmetry(T_co_true, o.T_co, syms)
     A = adjoint(inv(S))
     cov = A @ o.cov_co @ A.T
     xi = log_se3(inv(T_co_true) @ o.T_co @ S)
@@ -239,6 +201,8 @@ def _aggregate(recs: list[dict]) -> dict:
             mc = np.nanmean(c, axis=0) if np.isfinite(c).any() else np.full(6, np.nan)
             eff = rms / np.where(mc > 0, mc, np.nan)
         out["rms_error_over_crb"] = [None if not np.isfinite(v) else float(v) for v in eff]
+    out["median_raw_s"] = _nanmed(r.get("raw_s") for r in recs if r["ok"])
+    out["median_frame_over_raw"] = _nanmed(r.get("frame_over_raw") for r in recs if r["ok"])
     out["median_stage_s"] = {k: float(np.median([r["stages_s"][k] for r in recs])) for k in STAGES}
     med_total = float(np.median([r["total_s"] for r in recs]))
     out["median_total_s"] = med_total
@@ -269,7 +233,7 @@ def _print_tables(conditions: list[dict]) -> None:
         )
     print()
     h2 = f"{'object':7s} {'noise':9s} {'prior':10s} " + " ".join(f"{s[:10]:>10s}" for s in STAGES)
-    h2 += f" {'total ms':>9s} {'frames/s':>8s}"
+    h2 += f" {'total ms':>9s} {'raw ms':>7s} {'frame/raw':>9s} {'frames/s':>8s}"
     print(h2 + "   (median ms per stage)")
     print("-" * len(h2))
     for c in conditions:
@@ -277,7 +241,8 @@ def _print_tables(conditions: list[dict]) -> None:
         st = " ".join(f"{1e3 * a['median_stage_s'][s]:10.1f}" for s in STAGES)
         print(
             f"{c['object']:7s} {c['noise']:9s} {c['offset']:10s} {st} "
-            f"{1e3 * a['median_total_s']:9.1f} {_fmt(a['fps'], 1.0, '8.2f')}"
+            f"{1e3 * a['median_total_s']:9.1f} {_fmt(a.get('median_raw_s'), 1e3, '7.1f')} "
+            f"{_fmt(a.get('median_frame_over_raw'), 1.0, '9.2f')} {_fmt(a['fps'], 1.0, '8.2f')}"
         )
 
 
@@ -321,7 +286,9 @@ def _write_png(path: str, trials: list[dict]) -> None:
 
 
 def run_bench_frontend(args) -> int:
-    trials_n = args.trials if args.trials is not None else (2 if args.quick else 30)
+    trials_n = args.trials if args.trials is not None else (2 if args.quick else 50)
+    calib_poses = args.calib_poses if args.calib_poses is not None else (1 if args.quick else 8)
+    calib_draws = args.calib_draws if args.calib_draws is not None else (4 if args.quick else 20)
     objects = list(args.objects or ["box_a", "duck"])
     seed = int(getattr(args, "seed", 0) or 0)
     fcfg = FrontendConfig()
@@ -341,7 +308,7 @@ def run_bench_frontend(args) -> int:
         tgt = fe.target
         for k in range(trials_n):
             pose_seed = seed * 100003 + 1000 * oi + k
-            pose = _render_pose(oid, pose_seed, xy_m=0.05)
+            pose = render_pose(oid, pose_seed, xy_m=0.05)
             rng = np.random.default_rng(pose_seed)
             T_co_true = inv(pose.T_bc_true) @ pose.T_bo_true
             if k == 0:  # warm-up (global features of the model are built on first use): not measured
@@ -362,7 +329,7 @@ def run_bench_frontend(args) -> int:
                 for off_name, t_m, r_rad in OFFSETS:
                     ref = None
                     if t_m is not None:
-                        ref = pose.T_bo_true @ exp_se3(_random_offset(t_m, r_rad, rng))
+                        ref = pose.T_bo_true @ exp_se3(random_offset(t_m, r_rad, rng))
                     rec = _run_frame(fe, pose, depth, ref)
                     frame_time += rec["total_s"]
                     rec.update(
@@ -386,8 +353,15 @@ def run_bench_frontend(args) -> int:
                 conditions.append(
                     {"object": oid, "noise": noise_name, "offset": off_name, "stats": _aggregate(recs)}
                 )
+    print(f"  calibration: {calib_poses} poses x {calib_draws} noise draws per object ...")
+    sys.stdout.flush()
+    calibration = run_calibration(objects, calib_poses, calib_draws, seed, fcfg)
+    symmetric = {o: load_object_model(o).symmetry != "none" for o in objects}
+    target_rows = targets(conditions, calibration, symmetric)
     print()
     _print_tables(conditions)
+    print_calibration(calibration)
+    print_targets(target_rows)
     sustained = len(trials) / frame_time if frame_time > 0 else 0.0
     print(
         f"\nsustained: {len(trials)} frames in {frame_time:.1f} s of front-end time "
@@ -410,10 +384,14 @@ def run_bench_frontend(args) -> int:
             "success_r_rad": SUCCESS_R_RAD,
             "axes": list(AXES),
             "stages": {k: list(v) for k, v in STAGES.items()},
+            "calibration_poses": calib_poses,
+            "calibration_draws": calib_draws,
         },
         "sustained_fps": sustained,
         "wall_s": time.perf_counter() - t_run,
         "conditions": conditions,
+        "calibration": calibration,
+        "targets": target_rows,
         "trials": trials,
     }
     if args.json:

@@ -167,11 +167,21 @@ class InitConfig:
     stage's distance; the ``refine_top_k`` best run the whole schedule on all points.
     """
 
-    # With a prior estimate (the back end's T_bo), ICP is also seeded from
-    # T_co = T_bc^-1 T_bo_prior; without one, global registration (FPFH + RANSAC) adds a
-    # candidate. The PCA candidates are always tried too; the best after ICP wins.
+    # With a prior estimate (the back end's T_bo), ICP is seeded from
+    # T_co = T_bc^-1 T_bo_prior; without one, from global registration (FPFH + RANSAC). The PCA
+    # candidates are tried too unless the seed alone passes (fast_path); the best after ICP wins.
     use_prior: bool = True
     global_when_no_prior: bool = True
+    # Fast path: ICP from the seed alone first (the prior, or without one the global
+    # registration); accepted if it passes every gate with fitness >= cluster.accept_fitness
+    # (else every initial pose is tried).
+    fast_path: bool = True
+    # Tracking window: with a prior, only the pixels and points within roi_radius_factor x the
+    # model's half-diagonal + roi_margin_m of its centre are processed first (the whole frame
+    # only if that window gives no observation).
+    roi_enabled: bool = True
+    roi_radius_factor: float = 1.5
+    roi_margin_m: float = 0.03
     # Tracking lost: after this many frames in a row without an observation the prior is
     # ignored for initialisation (global registration again) until an observation succeeds.
     reinit_after_failures: int = 3
@@ -191,6 +201,11 @@ class InitConfig:
         if not 0.0 <= self.extent_trim_fraction < 0.5:
             raise ValueError(
                 f"init.extent_trim_fraction must be in [0, 0.5), got {self.extent_trim_fraction}"
+            )
+        if not self.roi_radius_factor >= 1.0 or not self.roi_margin_m >= 0.0:
+            raise ValueError(
+                f"init.roi_radius_factor must be >= 1 and roi_margin_m >= 0, got "
+                f"{self.roi_radius_factor}, {self.roi_margin_m}"
             )
         if self.candidate_source_points < 10 or self.refine_top_k < 1:
             raise ValueError("init.candidate_source_points must be >= 10 and refine_top_k >= 1")
@@ -284,14 +299,17 @@ class CovarianceConfig:
 
     Correspondences fall in three noise classes, each with its own residual variance
     (``s2_k = sum r^2 / dof``, never below the interior class's): INTERIOR surface pairs (model
-    normal facing the camera, pixel not within ``edge_radius_px`` of a depth discontinuity of
+    normal facing the camera with an incidence cosine above ``facing_min_cos``, pixel not within
+    ``edge_radius_px`` of a depth discontinuity of
     relative size ``edge_jump_rel``), EDGE surface pairs (near a discontinuity, where lateral
     sensor noise moves whole runs of pixels across the silhouette) and BACK pairs (scene points
-    matched to model samples the camera cannot see: the contour). The information of the edge
-    and back classes is divided by ``edge_info_discount`` (>= 1): their errors are correlated
-    along the silhouette, so they carry fewer independent measurements than pixels. 2.0 is
-    measured: it brings the predicted std to the spread of repeated noise draws on the
-    ``posegrasp bench frontend`` calibration set (with 1.0 the duck is 1.2-1.4x overconfident).
+    matched to model samples the camera cannot see or sees edge-on: the contour). The
+    information of the edge and back classes is divided by ``edge_info_discount`` and
+    ``back_info_discount`` (>= 1): their errors are correlated along the silhouette, so they
+    carry fewer independent measurements than pixels. 2 and 4 are measured, not derived: they
+    bring the predicted std to the spread of repeated noise draws on the ``posegrasp bench
+    frontend`` calibration set (with 1 and 1 the duck is 1.2-1.4x overconfident in rotation and
+    a box seen on two faces up to 1.6x along their common edge, which only the contour fixes).
 
     Weak directions: eigen-directions of the information (rotation scaled by the model's
     half-diagonal, so both blocks are in metres) whose eigenvalue is below ``weak_eig_ratio``
@@ -308,6 +326,8 @@ class CovarianceConfig:
     edge_jump_rel: float = 0.03
     edge_radius_px: int = 2
     edge_info_discount: float = 2.0
+    back_info_discount: float = 4.0
+    facing_min_cos: float = 0.25
     weak_eig_ratio: float = 2e-3
     weak_prior_sigma_m: float = 0.1
 
@@ -318,9 +338,11 @@ class CovarianceConfig:
         _positive("covariance.edge_jump_rel", self.edge_jump_rel)
         if self.edge_radius_px < 0:
             raise ValueError(f"covariance.edge_radius_px must be >= 0, got {self.edge_radius_px}")
-        if not self.edge_info_discount >= 1.0:
-            raise ValueError(f"covariance.edge_info_discount must be >= 1, got {self.edge_info_discount}")
+        for name in ("edge_info_discount", "back_info_discount"):
+            if not getattr(self, name) >= 1.0:
+                raise ValueError(f"covariance.{name} must be >= 1, got {getattr(self, name)}")
         _fraction("covariance.weak_eig_ratio", self.weak_eig_ratio)
+        _fraction("covariance.facing_min_cos", self.facing_min_cos)
         _positive("covariance.weak_prior_sigma_m", self.weak_prior_sigma_m)
 
 

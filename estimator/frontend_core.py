@@ -89,8 +89,9 @@ class Observation:
 class FrameResult:
     """Outcome of one frame: an observation, or None and ``reason`` = ``"<code>: <detail>"``.
 
-    ``timings_s`` (s) and ``n_points`` are per stage (stages reached only);
-    ``table_plane`` is ``(a, b, c, d)`` of the table in frame b, or None if not found.
+    ``timings_s`` (s) and ``n_points`` are per stage (stages reached only; a failed window
+    around the prior and the whole-frame retry are summed); ``table_plane`` is
+    ``(a, b, c, d)`` of the table in frame b, or None if not found.
     """
 
     observation: Observation | None
@@ -98,6 +99,8 @@ class FrameResult:
     timings_s: dict[str, float]
     n_points: dict[str, int]
     table_plane: tuple[float, float, float, float] | None = None
+    used_roi: bool = False  # the observation came from the pixel window around the prior
+    cluster_points_c: np.ndarray | None = None  # the registered cluster (camera frame, m)
 
     @property
     def ok(self) -> bool:
@@ -127,40 +130,45 @@ class FrontEnd:
         self._n_global = 0
         self._failures = 0  # frames in a row without an observation
         self._edges = None  # (depth image, its depth-edge mask), computed once per frame
+        self._table_plane: seg.TablePlane | None = None  # last whole-frame fit (frame b)
 
-    def _initial_poses(self, cluster_c, T_bc, T_bo_ref) -> list[np.ndarray]:
-        """Initial T_co guesses: the prior estimate if any (else global registration), then PCA."""
+    def _global_seed(self, cluster_c) -> np.ndarray | None:
+        """T_co from FPFH + RANSAC global registration, or None (too few points for features)."""
+        from estimator import global_registration as glob  # FPFH features: built on first use
+
         cfg = self.cfg
-        cands = reg.initial_candidates(cluster_c, self.target, cfg.init)
-        if T_bo_ref is not None and cfg.init.use_prior:
-            T_co_prior = inv(T_bc) @ T_bo_ref
-            # only where the prior lies near this cluster (another cluster is another object)
-            near = np.linalg.norm(cluster_c.mean(axis=0) - T_co_prior[:3, 3]) < 2.0 * self.target.half_diag_m
-            if near:
-                cands.insert(0, T_co_prior)
-        elif cfg.init.global_when_no_prior:
-            from estimator import global_registration as glob  # FPFH features: built on first use
+        if self._global_model is None:
+            self._global_model = glob.prepare_global_model(self.target, cfg.global_registration)
+        self._n_global += 1
+        try:
+            return glob.global_register(
+                cluster_c, self.target, cfg.global_registration, self._n_global, model=self._global_model
+            ).T_co
+        except ValueError:
+            return None
 
-            if self._global_model is None:
-                self._global_model = glob.prepare_global_model(self.target, cfg.global_registration)
-            self._n_global += 1
-            try:
-                g = glob.global_register(
-                    cluster_c, self.target, cfg.global_registration, self._n_global, model=self._global_model
-                )
-                cands.insert(0, g.T_co)
-            except ValueError:  # too few points for features: the PCA candidates remain
-                pass
-        return cands
+    def _seed(self, cluster_c, T_bc, T_bo_ref) -> np.ndarray | None:
+        """The one initial T_co tried first: the prior near this cluster, or (no prior at all)
+        the global registration; None if neither applies."""
+        cfg = self.cfg
+        if T_bo_ref is not None and cfg.init.use_prior:
+            return self._prior_near(cluster_c, T_bc, T_bo_ref)
+        if cfg.init.global_when_no_prior:
+            return self._global_seed(cluster_c)
+        return None
 
     def _register_cluster(self, cluster_c, depth_m, K, T_bc, plane, lap, T_bo_ref=None):
-        """(registration, fit, view support) of one cluster, or the reason it fails a gate."""
+        """(registration, fit, view support) of one cluster, or the reason it fails a gate.
+
+        Fast path: ICP runs from the seed alone first (the prior near this cluster, or with no
+        prior the global registration); if that passes every gate with fitness >=
+        ``cluster.accept_fitness`` it is the answer. Otherwise every initial pose (the seed,
+        then the PCA candidates) is tried and the best after ICP kept.
+        """
         cfg = self.cfg
         if len(cluster_c) < cfg.gate.min_points:
             n = len(cluster_c)
             return f"{REASON_TOO_FEW_POINTS}: object cluster has {n} < {cfg.gate.min_points} points"
-        cands = self._initial_poses(cluster_c, T_bc, T_bo_ref)
-        lap("init", len(cands))
         depth_np, K_np = np.asarray(depth_m), np.asarray(K, dtype=float)
         supports: dict[int, tuple[int, int]] = {}  # view support of each refined result
 
@@ -181,19 +189,68 @@ class FrontEnd:
             consistent = good / max(good + bad, 1) >= cfg.gate.min_view_support
             return (consistent, r.fitness, -r.inlier_rmse_m)
 
+        def judged(result: reg.Registration):
+            fit = reg.censi_covariance(result, self.target, cfg.covariance, *self._edge_mask(depth_np, K_np))
+            support = support_of(result)
+            below = None
+            if plane is not None:
+                below = reg.table_penetration_m(T_bc @ result.T_co, self.target, plane.coefficients)
+            return reg.gate_registration(result, fit, cfg.gate, support, below), fit, support
+
+        seed = self._seed(cluster_c, T_bc, T_bo_ref)
+        lap("init", 1)
+        if seed is not None and cfg.init.fast_path:
+            result = reg.refine_icp(cluster_c, self.target, seed, cfg.icp)
+            lap("icp", result.n_correspondences)
+            reason, fit, support = judged(result)
+            lap("covariance")
+            if not reason and result.fitness >= cfg.cluster.accept_fitness:
+                return result, fit, support
+        cands = reg.initial_candidates(cluster_c, self.target, cfg.init)
+        if seed is not None:
+            cands.insert(0, seed)
+        lap("init", len(cands))
         result = reg.register_candidates(cluster_c, self.target, cands, cfg.init, cfg.icp, rank=rank)
         lap("icp", result.n_correspondences)
-        if self._edges is None or self._edges[0] is not depth_m:
-            c = cfg.covariance
-            self._edges = (depth_m, seg.depth_edge_mask(depth_np, c.edge_jump_rel, c.edge_radius_px))
-        fit = reg.censi_covariance(result, self.target, cfg.covariance, self._edges[1], K_np)
-        support = support_of(result)
-        below = None
-        if plane is not None:
-            below = reg.table_penetration_m(T_bc @ result.T_co, self.target, plane.coefficients)
-        reason = reg.gate_registration(result, fit, cfg.gate, support, below)
+        reason, fit, support = judged(result)
         lap("covariance")
         return reason or (result, fit, support)
+
+    def _prior_near(self, cluster_c, T_bc, T_bo_ref) -> np.ndarray | None:
+        """T_co seed from the prior, if there is one and it lies near this cluster (another
+        cluster is another object)."""
+        if T_bo_ref is None or not self.cfg.init.use_prior:
+            return None
+        T_co_prior = inv(T_bc) @ T_bo_ref
+        near = np.linalg.norm(cluster_c.mean(axis=0) - T_co_prior[:3, 3]) < 2.0 * self.target.half_diag_m
+        return T_co_prior if near else None
+
+    def _edge_mask(self, depth_np: np.ndarray, K_np: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(depth-edge mask, K) of this frame, computed once per frame."""
+        if self._edges is None or self._edges[0] is not depth_np:
+            c = self.cfg.covariance
+            self._edges = (depth_np, seg.depth_edge_mask(depth_np, c.edge_jump_rel, c.edge_radius_px))
+        return self._edges[1], K_np
+
+    def _roi_window(self, shape, K, T_bc, T_bo_ref) -> tuple[int, int, int, int, np.ndarray, float] | None:
+        """Pixel window (v0, v1, u0, u1) around the prior's bounding sphere, its centre in b and
+        radius (m); None if the sphere is not wholly in front of the camera."""
+        ic = self.cfg.init
+        radius = ic.roi_radius_factor * self.target.half_diag_m + ic.roi_margin_m
+        centre_b = T_bo_ref[:3, :3] @ self.target.shape.centroid + T_bo_ref[:3, 3]
+        c_c = inv(T_bc)[:3, :3] @ centre_b + inv(T_bc)[:3, 3]
+        corners = c_c + radius * np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)])
+        if corners[:, 2].min() <= self.cfg.min_depth_m:
+            return None
+        u = K[0, 0] * corners[:, 0] / corners[:, 2] + K[0, 1] * corners[:, 1] / corners[:, 2] + K[0, 2]
+        v = K[1, 1] * corners[:, 1] / corners[:, 2] + K[1, 2]
+        h, w = shape
+        st = self.cfg.pixel_stride
+        u0, v0 = int(max(0, np.floor(u.min()))) // st * st, int(max(0, np.floor(v.min()))) // st * st
+        u1, v1 = int(min(w, np.ceil(u.max()) + 1)), int(min(h, np.ceil(v.max()) + 1))
+        if u1 <= u0 or v1 <= v0:
+            return None
+        return v0, v1, u0, u1, centre_b, radius
 
     def process(
         self,
@@ -203,13 +260,17 @@ class FrontEnd:
         arm_q: np.ndarray | None = None,
         gripper_width_m: float | None = None,
         T_bo_ref: np.ndarray | None = None,
+        exclude_b: tuple[np.ndarray, ...] = (),
     ) -> FrameResult:
         """Estimate the object pose from one depth frame.
 
         ``depth_m`` HxW float32 z-depth (m, NaN = no return), ``K`` 3x3 intrinsics,
         ``T_bc`` base <- camera optical frame. ``arm_q`` (7 rad) and ``gripper_width_m``
         enable the robot self filter (width None = gap between fingers also removed).
-        ``T_bo_ref`` (a prior estimate) resolves the symmetry and breaks cluster ties.
+        ``T_bo_ref`` (a prior estimate) seeds ICP, resolves the symmetry and breaks cluster
+        ties; while tracking (``init.roi_enabled``) only the pixels around it are processed
+        first, and the whole frame only if that gives no observation. ``exclude_b``: object
+        centres (frame b) of other models' observations; clusters there are not considered.
         Raises ValueError on malformed inputs; a frame without a usable observation is
         a FrameResult with ``observation=None`` and the reason.
         """
@@ -217,6 +278,9 @@ class FrontEnd:
         T_bc = check_transform("T_bc", T_bc)
         if T_bo_ref is not None:
             T_bo_ref = check_transform("T_bo_ref", T_bo_ref)
+        depth_np, K_np = np.asarray(depth_m), np.asarray(K, dtype=float)
+        if depth_np.ndim != 2:
+            raise ValueError(f"depth_m must be a HxW array, got shape {depth_np.shape}")
         times: dict[str, float] = {}
         counts: dict[str, int] = {}
         clock = [time.perf_counter()]
@@ -228,34 +292,68 @@ class FrontEnd:
             if n is not None:
                 counts[stage] = int(n)
 
-        def fail(reason: str, plane: seg.TablePlane | None = None) -> FrameResult:
-            coeffs = plane.coefficients if plane is not None else None
-            self._failures += 1
-            return FrameResult(None, reason, times, counts, coeffs)
-
         # Tracking: seed from the prior; after reinit_after_failures frames in a row without an
         # observation the prior is not trusted for initialisation (global registration again).
         T_init_ref = T_bo_ref if self._failures < cfg.init.reinit_after_failures else None
+        result = None
+        if T_init_ref is not None and cfg.init.use_prior and cfg.init.roi_enabled and self._table_plane:
+            roi = self._roi_window(depth_np.shape, K_np, T_bc, T_init_ref)
+            if roi is not None:
+                result = self._process_view(
+                    depth_np, K_np, T_bc, arm_q, gripper_width_m, T_bo_ref, T_init_ref, lap, roi, exclude_b
+                )
+        if result is None or not result[0]:
+            result = self._process_view(
+                depth_np, K_np, T_bc, arm_q, gripper_width_m, T_bo_ref, T_init_ref, lap, None, exclude_b
+            )
+        obs, reason, plane, used_roi, cluster_c = result
+        coeffs = None if plane is None else plane.coefficients
+        self._failures = 0 if obs is not None else self._failures + 1
+        return FrameResult(obs, reason, times, counts, coeffs, used_roi, cluster_c)
+
+    def _process_view(self, depth_m, K, T_bc, arm_q, width, T_bo_ref, T_init_ref, lap, roi, exclude_b):
+        """(observation or None, reason, plane, used roi, cluster points c) of the whole frame
+        (``roi`` None) or of the pixel window ``roi`` from :meth:`_roi_window`."""
+        cfg = self.cfg
+
+        def fail(reason: str, plane: seg.TablePlane | None = None):
+            return None, reason, plane, roi is not None, None
 
         # 1. back-projection to the camera and base frames
-        pts_c = seg.backproject(depth_m, K, cfg.pixel_stride, cfg.min_depth_m, cfg.max_depth_m)
+        if roi is None:
+            pts_c = seg.backproject(depth_m, K, cfg.pixel_stride, cfg.min_depth_m, cfg.max_depth_m)
+        else:
+            v0, v1, u0, u1 = roi[:4]
+            K_w = K.copy()
+            K_w[0, 2] -= u0
+            K_w[1, 2] -= v0
+            pts_c = seg.backproject(
+                depth_m[v0:v1, u0:u1], K_w, cfg.pixel_stride, cfg.min_depth_m, cfg.max_depth_m
+            )
         pts_b = seg.transform_points(T_bc, pts_c)
         lap("back_projection", len(pts_c))
         if len(pts_c) == 0:
             return fail(f"{REASON_NO_POINTS}: no valid depth in the image")
-        # 2. workspace crop
+        # 2. workspace crop (and the prior's sphere)
         keep = seg.crop_mask(pts_b, cfg.workspace)
+        if roi is not None:
+            keep &= np.linalg.norm(pts_b - roi[4], axis=1) <= roi[5]
         pts_c, pts_b = pts_c[keep], pts_b[keep]
         lap("crop", len(pts_b))
         # 3. robot self filter
         if arm_q is not None:
-            keep = self_filter_mask(pts_b, arm_q, gripper_width_m, cfg.self_filter)
+            keep = self_filter_mask(pts_b, arm_q, width, cfg.self_filter)
             pts_c, pts_b = pts_c[keep], pts_b[keep]
         lap("self_filter", len(pts_b))
         if len(pts_b) == 0:
             return fail(f"{REASON_EMPTY_WORKSPACE}: no points left after crop and self filter")
-        # 4. table plane removal
-        plane = seg.fit_table_plane(pts_b, cfg.plane)
+        # 4. table plane removal (the table is static in b: a window reuses the last frame's)
+        if roi is None:
+            plane = seg.fit_table_plane(pts_b, cfg.plane)
+            if plane is not None:
+                self._table_plane = plane
+        else:
+            plane = self._table_plane
         if plane is not None:
             keep = seg.table_keep_mask(pts_b, plane, cfg.plane)
             pts_c, pts_b = pts_c[keep], pts_b[keep]
@@ -264,6 +362,11 @@ class FrontEnd:
             return fail(f"{REASON_NO_TABLE}: no near-horizontal table plane found")
         # 5. clustering and choice of the object's cluster
         labels = seg.cluster_points(pts_b, cfg.cluster)
+        for centre in exclude_b:  # clusters other models' observations explain
+            for k in np.unique(labels[labels >= 0]):
+                members = labels == k
+                if np.linalg.norm(pts_b[members].mean(axis=0) - centre) < self.target.half_diag_m:
+                    labels[members] = -1
         ref_pos = None if T_bo_ref is None else T_bo_ref[:3, 3]
         choice = seg.select_cluster(
             pts_b,
@@ -278,14 +381,14 @@ class FrontEnd:
         if choice.indices is None:
             return fail(f"{REASON_NO_CLUSTER}: {choice.reason}", plane)
         # 6-9. per candidate cluster: initial poses, ICP, covariance and gates; keep the best
-        best, first_reason = None, ""
+        best, best_idx, first_reason = None, None, ""
         for idx in (choice.ranked or (choice.indices,))[: cfg.cluster.max_candidates]:
             r = self._register_cluster(pts_c[idx], depth_m, K, T_bc, plane, lap, T_init_ref)
             if isinstance(r, str):
                 first_reason = first_reason or r
                 continue
             if best is None or r[0].fitness > best[0].fitness:
-                best = r
+                best, best_idx = r, idx
             if r[0].fitness >= cfg.cluster.accept_fitness:
                 break
         if best is None:
@@ -309,5 +412,4 @@ class FrontEnd:
             view_support=support[0] / max(support[0] + support[1], 1),
             weak_directions=_moved_directions(fit.weak_directions, S),
         )
-        self._failures = 0
-        return FrameResult(obs, "", times, counts, None if plane is None else plane.coefficients)
+        return obs, "", plane, roi is not None, pts_c[best_idx]

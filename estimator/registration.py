@@ -290,24 +290,29 @@ def censi_covariance(
     """Closed-form point-to-plane covariance (Censi) of ``T_co`` at the ICP solution.
 
     The final correspondences fall in three noise classes (``CovarianceConfig``): INTERIOR
-    surface pairs (model normal facing the camera, pixel off the depth edges of ``edge_mask``,
+    surface pairs (model normal facing the camera at an incidence cosine above
+    ``facing_min_cos``, pixel off the depth edges of ``edge_mask``,
     HxW bool from :func:`estimator.segmentation.depth_edge_mask`, with intrinsics ``K``),
     EDGE surface pairs (on them) and BACK pairs (matched to a face the camera cannot see:
     the silhouette's information along directions the visible faces leave free). Class k gets
     ``s2_k = sum r^2 / dof`` (at least the interior's) and the information is
-    ``H = sum_k J_k^T J_k / (s2_k c_k)`` with ``c = 1`` for the interior and
-    ``edge_info_discount`` for the others. In the scaled coordinates ``y = [omega * h, v]``
-    (h the model's half-diagonal) eigen-directions with eigenvalue below ``weak_eig_ratio``
-    times the largest are weak: reported, and their information raised to the weak prior
-    ``1 / weak_prior_sigma_m^2``; a continuous symmetry's spin (``target.symmetry_axis``) is
-    projected out first, so it is always weak. The covariance is ``inflation * inv(H)`` plus the diagonal
-    floor. ``info_eig_ratio`` is the smallest eigenvalue over the largest before the prior.
+    ``H = sum_k J_k^T J_k / (s2_k c_k)`` with ``c = 1`` for the interior,
+    ``edge_info_discount`` for edge and ``back_info_discount`` for back pairs. In the scaled
+    coordinates ``y = [omega * h, v]`` (h the model's half-diagonal) eigen-directions with
+    eigenvalue below ``weak_eig_ratio`` times the largest are weak: reported, and their
+    information raised to the weak prior ``1 / weak_prior_sigma_m^2``; a continuous
+    symmetry's spin (``target.symmetry_axis``) is projected out first, so it is always weak.
+    The covariance is ``inflation * inv(H)`` plus the diagonal floor. ``info_eig_ratio`` is
+    the smallest eigenvalue over the largest before the prior.
     Without an edge mask every surface pair is interior.
     """
     src_idx, tgt_idx = reg.correspondences[:, 0], reg.correspondences[:, 1]
     q, n = target.points_o[tgt_idx], target.normals_o[tgt_idx]
     p_c = reg.source_points_c[src_idx]
-    facing = np.einsum("ij,ij->i", n @ reg.T_co[:3, :3].T, p_c) < 0
+    cos_inc = -np.einsum("ij,ij->i", n @ reg.T_co[:3, :3].T, p_c) / np.maximum(
+        np.linalg.norm(p_c, axis=1), 1e-9
+    )
+    facing = cos_inc > cfg.facing_min_cos  # an edge-on face's pairs are silhouette pairs
     on_edge = np.zeros(len(p_c), dtype=bool)
     if edge_mask is not None and K is not None and len(p_c):
         on_edge = _pixels_on(np.asarray(edge_mask, dtype=bool), p_c, np.asarray(K, dtype=float))
@@ -321,10 +326,10 @@ def censi_covariance(
         return FitQuality(np.full((6, 6), np.nan), 0.0, float("nan"), class_counts=counts)
     s2 = max(float(r[interior] @ r[interior]) / (M - 6), 1e-12)
     H = J[interior].T @ J[interior] / s2
-    for cls in (edge, back):
+    for cls, discount in ((edge, cfg.edge_info_discount), (back, cfg.back_info_discount)):
         if cls.any():
             s2_k = max(float(r[cls] @ r[cls]) / int(cls.sum()), s2)
-            H = H + J[cls].T @ J[cls] / (s2_k * cfg.edge_info_discount)
+            H = H + J[cls].T @ J[cls] / (s2_k * discount)
     scale = np.r_[np.full(3, 1.0 / target.half_diag_m), np.ones(3)]  # xi = scale * y
     H_y = H * np.outer(scale, scale)
     if target.symmetry_axis is not None:  # the declared free spin carries no information

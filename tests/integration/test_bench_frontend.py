@@ -70,3 +70,17 @@ def test_bench_frontend_quick(tmp_path):
         assert all(c < p for c, p in zip(crb, noisy["mean_pred_std"], strict=True))
     # no prior: the global-registration stage does the work; with a prior it is nearly free
     assert by[("default", "none")]["median_stage_s"]["global"] > noisy["median_stage_s"]["global"]
+    # the raw registration on the same cloud is timed for every accepted frame
+    assert noisy["median_raw_s"] > 0 and noisy["median_frame_over_raw"] > 0
+    # calibration: repeated noise draws of one pose (quick: 1 pose x 4 draws)
+    cal = data["calibration"]["box_a"]
+    assert cal["frames"] == 4 and 0 < cal["accepted"] <= 4
+    if cal["accepted"] >= 3:
+        assert len(cal["spread_ratio"]) == 6 and all(v > 0 for v in cal["spread_ratio"])
+    # every target is listed with its limit and a verdict (None where there is no data)
+    names = [t["target"] for t in data["targets"]]
+    assert any(n.startswith("covariance spread ratio") for n in names)
+    assert any(n.startswith("frame / raw registration") for n in names)
+    assert any(n.startswith("global registration success") for n in names)
+    assert all(t["ok"] in (True, False, None) and t["limit"] for t in data["targets"])
+    assert "targets" in r.stdout and "covariance calibration" in r.stdout
