@@ -195,7 +195,16 @@ def build_parser() -> argparse.ArgumentParser:
     )
     bf.add_argument("--json", default=None, metavar="FILE", help="write the results as JSON here")
     bf.add_argument("--png", default=None, metavar="FILE", help="plot error against predicted std here")
-    bf.add_argument("--trials", type=int, default=None, help="random poses per object (default 30, quick 2)")
+    bf.add_argument(
+        "--calib-poses", type=int, default=None, help="calibration: poses per object (default 8, quick 1)"
+    )
+    bf.add_argument(
+        "--calib-draws",
+        type=int,
+        default=None,
+        help="calibration: noise draws per pose (default 20, quick 4)",
+    )
+    bf.add_argument("--trials", type=int, default=None, help="random poses per object (default 50, quick 2)")
     bf.add_argument("--objects", nargs="*", default=None, help="object models (default box_a duck)")
     bf.add_argument("--seed", type=int, default=0, help="seed of the poses, noise and prior offsets")
     bf.add_argument("--quick", action="store_true", help="smallest run (2 poses per object)")
