@@ -131,6 +131,8 @@ class FrontEnd:
         self._failures = 0  # frames in a row without an observation
         self._edges = None  # (depth image, its depth-edge mask), computed once per frame
         self._table_plane: seg.TablePlane | None = None  # last whole-frame fit (frame b)
+        # Set by MultiFrontEnd: one frame's whole-frame segmentation, shared between models.
+        self.shared_segmentation: dict | None = None
 
     def _global_seed(self, cluster_c) -> np.ndarray | None:
         """T_co from FPFH + RANSAC global registration, or None (too few points for features)."""
@@ -319,6 +321,33 @@ class FrontEnd:
         def fail(reason: str, plane: seg.TablePlane | None = None):
             return None, reason, plane, roi is not None, None
 
+        shared = self.shared_segmentation
+        key = (
+            "frame",
+            id(depth_m),
+            T_bc.tobytes(),
+            None if arm_q is None else np.asarray(arm_q).tobytes(),
+            width,
+        )
+        if roi is None and shared is not None and key in shared:  # another model segmented it
+            pts_c, pts_b, plane, labels = shared[key]
+            lap("shared_segmentation", len(pts_b))
+            if plane is not None:
+                self._table_plane = plane
+            return self._register_view(
+                depth_m,
+                K,
+                T_bc,
+                T_bo_ref,
+                T_init_ref,
+                lap,
+                roi,
+                exclude_b,
+                pts_c,
+                pts_b,
+                plane,
+                labels.copy(),
+            )
         # 1. back-projection to the camera and base frames
         if roi is None:
             pts_c = seg.backproject(depth_m, K, cfg.pixel_stride, cfg.min_depth_m, cfg.max_depth_m)
@@ -360,8 +389,23 @@ class FrontEnd:
         lap("plane", len(pts_b))
         if plane is None and cfg.plane.require_plane:
             return fail(f"{REASON_NO_TABLE}: no near-horizontal table plane found")
-        # 5. clustering and choice of the object's cluster
+        # 5. clustering (shared with the other models of this frame) and the object's cluster
         labels = seg.cluster_points(pts_b, cfg.cluster)
+        if roi is None and shared is not None:
+            shared[key] = (pts_c, pts_b, plane, labels.copy())
+        return self._register_view(
+            depth_m, K, T_bc, T_bo_ref, T_init_ref, lap, roi, exclude_b, pts_c, pts_b, plane, labels
+        )
+
+    def _register_view(
+        self, depth_m, K, T_bc, T_bo_ref, T_init_ref, lap, roi, exclude_b, pts_c, pts_b, plane, labels
+    ):
+        """Steps 5-10 of :meth:`_process_view` on segmented points (``labels`` may be modified)."""
+        cfg = self.cfg
+
+        def fail(reason: str, plane: seg.TablePlane | None = None):
+            return None, reason, plane, roi is not None, None
+
         for centre in exclude_b:  # clusters other models' observations explain
             for k in np.unique(labels[labels >= 0]):
                 members = labels == k

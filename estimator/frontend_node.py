@@ -39,8 +39,12 @@ log = logging.getLogger(__name__)
 
 @dataclass(frozen=True)
 class FrontendNodeConfig:
+    """``object_id`` and ``object_ids`` (more models) are all registered in every frame, each
+    cluster by one model at most (:class:`estimator.multi_frontend.MultiFrontEnd`)."""
+
     camera_id: str = "fixed"
     object_id: str = "box_a"
+    object_ids: tuple[str, ...] = ()
     # A joint state further than this from the depth stamp is not used for the self filter.
     joint_state_max_skew_s: float = 0.05
     joint_state_history: int = 300
@@ -79,18 +83,19 @@ class _JointHistory:
 
 class _Frontend:
     def __init__(self, cfg: FrontendNodeConfig, node: Node):
-        from estimator.frontend_core import FrontEnd  # open3d, late
+        from estimator.multi_frontend import MultiFrontEnd  # open3d, late
 
         self.cfg, self.node = cfg, node
-        self.model = load_object_model(cfg.object_id)
-        self.symmetry = Symmetry.of_model(self.model)
-        self.core = FrontEnd(cfg.core, self.model)
+        ids = list(dict.fromkeys((cfg.object_id, *cfg.object_ids)))
+        models = [load_object_model(i) for i in ids]
+        self.symmetry = {m.object_id: Symmetry.of_model(m) for m in models}
+        self.core = MultiFrontEnd(cfg.core, models)
         self.pub = node.publisher("estimator/observations", PoseObservation)
         self.info: CameraInfo | None = None
         self.extrinsics: deque[CameraExtrinsic] = deque(maxlen=50)
         self.joints = _JointHistory(cfg.joint_state_history)
-        self.estimate: ObjectEstimate | None = None
-        self.last_T_bo: np.ndarray | None = None
+        self.estimates: dict[str, ObjectEstimate] = {}
+        self.last_T_bo: dict[str, np.ndarray] = {}
         self._frame: DepthImage | None = None
         self._cv = threading.Condition()
         self.n_ok = 0
@@ -112,8 +117,8 @@ class _Frontend:
         self.extrinsics.append(e)
 
     def on_estimate(self, e: ObjectEstimate) -> None:
-        if e.object_id == self.cfg.object_id:
-            self.estimate = e
+        if e.object_id in self.symmetry:
+            self.estimates[e.object_id] = e
 
     # ------------------------------------------------------------ worker
     def _extrinsic_for(self, t: float) -> CameraExtrinsic | None:
@@ -144,22 +149,30 @@ class _Frontend:
         if js is None:
             self.node.count("frames_without_joint_state")
         arm_q, width = (None, None) if js is None else js
-        ref = self.estimate.T_bo if self.estimate is not None else self.last_T_bo
-        r = self.core.process(d.depth_m, info.K, ext.T_bc, arm_q=arm_q, gripper_width_m=width, T_bo_ref=ref)
+        priors, covs = dict(self.last_T_bo), {}
+        for oid, e in self.estimates.items():
+            priors[oid], covs[oid] = e.T_bo, e.cov_bo
+        results = self.core.process(
+            d.depth_m, info.K, ext.T_bc, arm_q=arm_q, gripper_width_m=width, priors=priors, prior_covs=covs
+        )
         self.n_frames += 1
-        for k, v in r.timings_s.items():
-            self.stage_sum_s[k] = self.stage_sum_s.get(k, 0.0) + v
+        for oid, r in results.items():
+            for k, v in r.timings_s.items():
+                self.stage_sum_s[k] = self.stage_sum_s.get(k, 0.0) + v
+            self._publish(d, ext, oid, r)
+
+    def _publish(self, d: DepthImage, ext: CameraExtrinsic, oid: str, r) -> None:
         if r.observation is None:
             n = self.node.count(f"frames_rejected/{r.reason_code}")
             if n <= 5 or n % 20 == 0:
-                log.info("frame %.2f s: no observation (#%d): %s", d.stamp_s, n, r.reason)
+                log.info("frame %.2f s, %s: no observation (#%d): %s", d.stamp_s, oid, n, r.reason)
             return
         o = r.observation
-        self.last_T_bo = o.T_bo
+        self.last_T_bo[oid] = o.T_bo
         self.pub.put(
             PoseObservation(
                 stamp_s=d.stamp_s,
-                object_id=self.cfg.object_id,
+                object_id=oid,
                 camera_id=self.cfg.camera_id,
                 T_co=o.T_co,
                 cov_co=o.cov_co,
@@ -169,7 +182,7 @@ class _Frontend:
                 inlier_rmse_m=o.inlier_rmse_m,
                 correspondences=o.correspondences,
                 points_used=o.points_used,
-                symmetry=self.symmetry,
+                symmetry=self.symmetry[oid],
                 weak_directions=o.weak_directions,
                 info_eig_ratio=min(max(o.info_eig_ratio, 0.0), 1.0),
                 view_support=o.view_support,
@@ -179,13 +192,15 @@ class _Frontend:
         if self.n_ok <= 3 or self.n_ok % 25 == 0:
             t = r.timings_s
             log.info(
-                "observation #%d at %.2f s: fitness %.2f, rmse %.2f mm, %d pts, "
+                "observation #%d of %s at %.2f s: fitness %.2f, rmse %.2f mm, %d pts, %d weak, "
                 "t_bo = [%.3f, %.3f, %.3f] m, %.0f ms (%s)",
                 self.n_ok,
+                oid,
                 d.stamp_s,
                 o.fitness,
                 1e3 * o.inlier_rmse_m,
                 o.points_used,
+                len(o.weak_directions),
                 *o.T_bo[:3, 3],
                 1e3 * sum(t.values()),
                 ", ".join(f"{k} {1e3 * v:.0f}" for k, v in t.items()),
