@@ -37,10 +37,26 @@ __all__ = [
     "PANDA_READY_Q_RAD",
     "PANDA_VMAX_RAD_S",
     "SceneConfig",
+    "OmplPlannerConfig",
+    "PLANNER_NAMES",
     "SelectionConfig",
     "TcpConfig",
 ]
 
+# OMPL geometric planners grasp_executor.ompl_planner maps these names to (see its table of
+# what each solved on the pick scene).
+PLANNER_NAMES = (
+    "rrtconnect",
+    "rrt",
+    "rrtstar",
+    "informedrrtstar",
+    "prm",
+    "prmstar",
+    "kpiece",
+    "bkpiece",
+    "lbkpiece",
+    "bitstar",
+)
 PANDA_READY_Q_RAD = (0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785)
 # Franka Emika Panda datasheet joint limits (velocity rad/s, acceleration rad/s^2).
 PANDA_VMAX_RAD_S = (2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61)
@@ -167,6 +183,46 @@ class SelectionConfig:
 
 
 @dataclass(frozen=True)
+class OmplPlannerConfig:
+    """OMPL joint-space planning settings (rad, s). Defaults run with no file."""
+
+    planner: str = "rrtconnect"  # one of PLANNER_NAMES (OMPL geometric planners)
+    time_limit_s: float = 2.0  # per attempt (anytime planners use all of it)
+    max_attempts: int = 3  # solve + simplify + dense check, repeated on failure
+    validity_resolution_rad: float = 0.02  # Euclidean joint distance between checked states
+    range_rad: float = 0.0  # planner extension step (RRT, KPIECE families); 0: per-planner default
+    try_straight_line: bool = True  # accept the straight segment if it passes the dense check
+    simplify: bool = True
+    simplify_time_s: float = 1.0  # bound on the simplification rounds of one attempt
+    simplify_max_rounds: int = 20
+    simplify_min_gain: float = 0.01  # stop when a round shortens the path by less (fraction)
+    smooth_bspline: bool = False  # many short segments: slow with a stop-at-waypoint profile
+    final_check_resolution_rad: float = 0.01  # max joint step of the dense re-check
+    seed: int = 1  # >= 1: OMPL RNG seed set before each plan; 0: leave OMPL unseeded
+
+    def __post_init__(self) -> None:
+        _check(self.planner in PLANNER_NAMES, f"planner {self.planner!r} not in {sorted(PLANNER_NAMES)}")
+        _check(math.isfinite(self.time_limit_s) and self.time_limit_s > 0, "time_limit_s must be > 0")
+        _check(self.max_attempts >= 1, "max_attempts must be >= 1")
+        _check(
+            math.isfinite(self.validity_resolution_rad) and 0 < self.validity_resolution_rad <= 0.5,
+            "validity_resolution_rad must be in (0, 0.5] rad",
+        )
+        _check(math.isfinite(self.range_rad) and self.range_rad >= 0, "range_rad must be >= 0")
+        _check(
+            math.isfinite(self.simplify_time_s) and self.simplify_time_s >= 0,
+            "simplify_time_s must be >= 0",
+        )
+        _check(self.simplify_max_rounds >= 1, "simplify_max_rounds must be >= 1")
+        _check(0 <= self.simplify_min_gain < 1, "simplify_min_gain must be in [0, 1)")
+        _check(
+            math.isfinite(self.final_check_resolution_rad) and 0 < self.final_check_resolution_rad <= 0.5,
+            "final_check_resolution_rad must be in (0, 0.5] rad",
+        )
+        _check(0 <= self.seed < 2**32, "seed must be in [0, 2**32) (0 = unseeded)")
+
+
+@dataclass(frozen=True)
 class ExecutorConfig:
     """Everything the grasp executor core needs. Frames/units in the field names."""
 
@@ -195,6 +251,7 @@ class ExecutorConfig:
     collision: CollisionConfig = field(default_factory=CollisionConfig)
     scene: SceneConfig = field(default_factory=SceneConfig)
     selection: SelectionConfig = field(default_factory=SelectionConfig)
+    planner: OmplPlannerConfig = field(default_factory=OmplPlannerConfig)
 
     def __post_init__(self) -> None:
         _check(len(self.home_q_rad) == 7, "home_q_rad needs 7 joint angles")

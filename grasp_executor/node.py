@@ -165,6 +165,8 @@ class _Executor:
 
         q0 = self.q_now()
         W = np.vstack([q0, np.asarray(waypoints, dtype=float)])
+        keep = np.r_[True, np.linalg.norm(np.diff(W, axis=0), axis=1) > 1e-9]  # planned paths start at q0
+        W = W[keep]
         P, t = time_parameterize(
             W, self.cfg.vmax_rad_s(vel_fraction), self.cfg.amax_rad_s2(), rate_hz=self.cfg.trajectory_rate_hz
         )
@@ -239,7 +241,8 @@ class _Executor:
             detail=f"grasp {c.grasp.grasp_id}, score {c.score:.3f}",
         )
         self.grip(cfg.gripper_open_width_m, cfg.grasp_force_n)
-        self.move(c.q_pregrasp[None, :], cfg.velocity_fraction)
+        transit = c.transit_path_q if c.transit_path_q is not None else c.q_pregrasp[None, :]
+        self.move(transit, cfg.velocity_fraction)
         self.set_state("approach")
         approach = c.approach_path_q if c.approach_path_q is not None else c.q_grasp[None, :]
         self.move(approach, cfg.cartesian_velocity_fraction)

@@ -45,6 +45,7 @@ import ompl.base as ob
 import ompl.geometric as og
 import ompl.util as ou
 
+from grasp_executor.config import PLANNER_NAMES, OmplPlannerConfig
 from grasp_executor.motion import joint_path_collision_free, time_parameterize
 from grasp_executor.planning_scene import PlanningScene
 from messages.validate import require as _check
@@ -79,6 +80,7 @@ PLANNERS: dict[str, Callable[[ob.SpaceInformation], ob.Planner]] = {
     "lbkpiece": og.LBKPIECE1,
     "bitstar": og.BITstar,
 }
+assert tuple(PLANNERS) == PLANNER_NAMES, "grasp_executor.config.PLANNER_NAMES is out of date"
 # Extension step when ``range_rad`` is 0 (else OMPL's default, 0.2 x the space's extent =
 # 2.7 rad for the Panda). Measured on the pick scene: the KPIECE planners time out on short
 # free-space queries with OMPL's default and solve them with 0.3 rad.
@@ -89,46 +91,6 @@ PLAN_STATUSES = ("ok", "start_invalid", "goal_invalid", "timeout", "no_solution"
 
 # OMPL logs to stdout at LOG_DEBUG by default; keep its warnings and errors only.
 ou.setLogLevel(ou.LOG_WARN)
-
-
-@dataclass(frozen=True)
-class OmplPlannerConfig:
-    """OMPL joint-space planning settings (rad, s). Defaults run with no file."""
-
-    planner: str = "rrtconnect"  # a key of PLANNERS
-    time_limit_s: float = 2.0  # per attempt (anytime planners use all of it)
-    max_attempts: int = 3  # solve + simplify + dense check, repeated on failure
-    validity_resolution_rad: float = 0.02  # Euclidean joint distance between checked states
-    range_rad: float = 0.0  # planner extension step (RRT, KPIECE families); 0: per-planner default
-    try_straight_line: bool = True  # accept the straight segment if it passes the dense check
-    simplify: bool = True
-    simplify_time_s: float = 1.0  # bound on the simplification rounds of one attempt
-    simplify_max_rounds: int = 20
-    simplify_min_gain: float = 0.01  # stop when a round shortens the path by less (fraction)
-    smooth_bspline: bool = False  # many short segments: slow with a stop-at-waypoint profile
-    final_check_resolution_rad: float = 0.01  # max joint step of the dense re-check
-    seed: int = 1  # >= 1: OMPL RNG seed set before each plan; 0: leave OMPL unseeded
-
-    def __post_init__(self) -> None:
-        _check(self.planner in PLANNERS, f"planner {self.planner!r} not in {sorted(PLANNERS)}")
-        _check(math.isfinite(self.time_limit_s) and self.time_limit_s > 0, "time_limit_s must be > 0")
-        _check(self.max_attempts >= 1, "max_attempts must be >= 1")
-        _check(
-            math.isfinite(self.validity_resolution_rad) and 0 < self.validity_resolution_rad <= 0.5,
-            "validity_resolution_rad must be in (0, 0.5] rad",
-        )
-        _check(math.isfinite(self.range_rad) and self.range_rad >= 0, "range_rad must be >= 0")
-        _check(
-            math.isfinite(self.simplify_time_s) and self.simplify_time_s >= 0,
-            "simplify_time_s must be >= 0",
-        )
-        _check(self.simplify_max_rounds >= 1, "simplify_max_rounds must be >= 1")
-        _check(0 <= self.simplify_min_gain < 1, "simplify_min_gain must be in [0, 1)")
-        _check(
-            math.isfinite(self.final_check_resolution_rad) and 0 < self.final_check_resolution_rad <= 0.5,
-            "final_check_resolution_rad must be in (0, 0.5] rad",
-        )
-        _check(0 <= self.seed < 2**32, "seed must be in [0, 2**32) (0 = unseeded)")
 
 
 @dataclass(frozen=True, eq=False)

@@ -19,7 +19,9 @@ Survivors are scored
 
 Then, best first, the expensive checks run until one candidate passes: the straight-line
 approach (pre-grasp -> grasp) and lift Cartesian paths and the collision-free joint-space
-transit ``q_current -> q_pregrasp``. Every discarded grasp gets a :class:`Rejection`.
+transit ``q_current -> q_pregrasp`` (the straight segment if it is free, else planned with
+OMPL: :func:`grasp_executor.ompl_planner.plan_joint_path`, ``cfg.planner``). Every
+discarded grasp gets a :class:`Rejection`.
 """
 
 from __future__ import annotations
@@ -32,7 +34,7 @@ import numpy as np
 
 from grasp_executor.config import ExecutorConfig
 from grasp_executor.grasps import Grasp
-from grasp_executor.motion import cartesian_path, joint_path_collision_free
+from grasp_executor.motion import cartesian_path
 from grasp_executor.planning_scene import PlanningScene
 from messages.se3 import make_T
 
@@ -58,7 +60,7 @@ REJECTION_REASONS = (
     "zero_score",
     "approach_path_infeasible",
     "lift_path_infeasible",
-    "transit_in_collision",
+    "transit_no_plan",
 )
 
 PSuccessFn = Callable[[Grasp, np.ndarray], float]
@@ -79,6 +81,7 @@ class Candidate:
     factors: tuple[tuple[str, float], ...]  # the score's factors, multiplied
     approach_path_q: np.ndarray | None = None  # (N,7) pre-grasp -> grasp, once validated
     lift_path_q: np.ndarray | None = None  # (N,7) grasp -> lift, once validated
+    transit_path_q: np.ndarray | None = None  # (N,7) current -> pre-grasp (OMPL), once planned
 
 
 @dataclass(frozen=True)
@@ -219,9 +222,11 @@ def _path_stage(
         )
         if lift is None:
             return Rejection(gid, "lift_path_infeasible", "straight-line lift failed")
-    res = cfg.collision.joint_path_resolution_rad
-    if not joint_path_collision_free(scene, q_current, cand.q_pregrasp, res):
-        return Rejection(gid, "transit_in_collision", "joint-space line to pre-grasp collides")
+    from grasp_executor.ompl_planner import plan_joint_path  # OMPL: imported when first planning
+
+    plan = plan_joint_path(scene, q_current, cand.q_pregrasp, cfg.gripper_open_width_m, cfg.planner)
+    if not plan.ok:
+        return Rejection(gid, "transit_no_plan", f"{plan.status}: {plan.reason}")
     return Candidate(
         cand.grasp,
         cand.T_bg,
@@ -234,6 +239,7 @@ def _path_stage(
         cand.factors,
         approach,
         lift,
+        plan.waypoints_q,
     )
 
 

@@ -57,7 +57,10 @@ def _assert_valid_selection(scene, sel, T_bo):
     assert c.T_bg[2, 2] <= CFG.selection.max_approach_up_cos  # never from below
     assert not scene.in_collision(c.q_pregrasp, CFG.gripper_open_width_m)
     assert not scene.in_collision(c.q_grasp, CFG.gripper_open_width_m, ignore_object="box_a")
-    assert joint_path_collision_free(scene, q0, c.q_pregrasp, CFG.collision.joint_path_resolution_rad)
+    P = c.transit_path_q  # planned transit: from the current configuration to the pre-grasp
+    assert P is not None and np.array_equal(P[0], q0) and np.array_equal(P[-1], c.q_pregrasp)
+    res = CFG.collision.joint_path_resolution_rad
+    assert all(joint_path_collision_free(scene, a, b, res) for a, b in zip(P[:-1], P[1:], strict=True))
     assert c.approach_path_q is not None and np.array_equal(c.approach_path_q[-1], c.q_grasp)
     assert np.array_equal(c.approach_path_q[0], c.q_pregrasp)
     assert c.lift_path_q is not None and np.array_equal(c.lift_path_q[0], c.q_grasp)
@@ -154,3 +157,27 @@ def test_obstacle_above_forces_side_grasp_or_nothing(scene, model, grasps):
         assert not scene.in_collision(sel.chosen.q_grasp, CFG.gripper_open_width_m, "box_a")
     finally:
         scene.remove_object("plate")
+
+
+def test_blocked_transit_is_planned_around_the_obstacle(scene, model, grasps):
+    """A tall box between the ready pose and the target: the straight joint-space line to the
+    pre-grasp collides, so the transit is planned (OMPL) and every segment is free."""
+    from messages.objects import ObjectModel
+
+    T_bo = _place(scene, model, make_T(rot_z(0.3), (0.5, -0.3, 0.055)))
+    wall = ObjectModel(
+        "wall", model.mesh_path, (0.05, 0.05, 0.30), 1.0, 0.5, "none", (), mesh_scale=(1.0, 5 / 7, 30 / 11)
+    )
+    scene.set_object("wall", wall, make_T(t=(0.5, -0.15, 0.15)))
+    try:
+        q0 = np.asarray(CFG.home_q_rad)
+        sel = select_grasp(grasps, T_bo, scene, q0, CFG, object_id="box_a")
+        assert sel is not None
+        c = sel.chosen
+        res = CFG.collision.joint_path_resolution_rad
+        P = c.transit_path_q
+        assert all(joint_path_collision_free(scene, a, b, res) for a, b in zip(P[:-1], P[1:], strict=True))
+        assert not joint_path_collision_free(scene, q0, c.q_pregrasp, res)  # the straight line collides
+        assert len(P) > 2  # so the transit is a planned detour
+    finally:
+        scene.remove_object("wall")
