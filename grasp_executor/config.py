@@ -242,6 +242,13 @@ class ExecutorConfig:
     success_width_band_m: float = 0.008  # |measured - expected width| tolerated at closure
     min_rise_fraction: float = 0.5  # object must rise >= this x lift_height
     max_attempts: int = 3
+    # Safety: halt and hold (robot/stop) when the newest joint state is older than this (sim s)
+    # while moving, or when the estimate an approach relies on is older than estimate_deadline_s;
+    # abort an execution still running at overrun_factor x its planned time + overrun_slack_s.
+    joint_state_deadline_s: float = 0.25
+    estimate_deadline_s: float = 3.0
+    overrun_factor: float = 1.1
+    overrun_slack_s: float = 0.5
     place_xyz_m: tuple[float, float, float] = (0.45, -0.30, 0.055)  # object centre, frame b
     place_yaw_rad: float = 0.0
     tcp: TcpConfig = field(default_factory=TcpConfig)
@@ -273,6 +280,10 @@ class ExecutorConfig:
         _check(self.success_width_band_m > 0, "success_width_band_m must be > 0")
         _check(0.0 < self.min_rise_fraction <= 1.0, "min_rise_fraction must be in (0, 1]")
         _check(self.max_attempts >= 1, "max_attempts must be >= 1")
+        _check(self.joint_state_deadline_s > 0, "joint_state_deadline_s must be > 0")
+        _check(self.estimate_deadline_s > 0, "estimate_deadline_s must be > 0")
+        _check(self.overrun_factor >= 1.0, "overrun_factor must be >= 1")
+        _check(self.overrun_slack_s >= 0.0, "overrun_slack_s must be >= 0")
         _check(len(self.place_xyz_m) == 3, "place_xyz_m needs 3 values")
 
     def vmax_rad_s(self, fraction: float | None = None) -> np.ndarray:

@@ -40,6 +40,7 @@ log = logging.getLogger(__name__)
 STARTUP_TIMEOUT_WALL_S = 60.0  # for the first clock / joint state
 ESTIMATE_TIMEOUT_S = 30.0  # sim s to wait for a confident estimate
 CHECK_TIMEOUT_S = 4.0  # sim s to wait for a re-perceived estimate after the lift
+JOINT_STATE_WALL_DEADLINE_S = 1.0  # wall s without any joint state while moving: halt
 COMMAND_SLACK_S = 3.0  # sim s beyond a command's planned duration before it counts as lost
 
 
@@ -68,6 +69,7 @@ class _Executor:
         self.estimate: ObjectEstimate | None = None
         self.n_estimates = 0
         self.joints: JointState | None = None
+        self._joints_wall = -float("inf")  # time.monotonic() of the newest joint state
         self.gripper: GripperState | None = None
         self.cmd: dict[tuple[str, int], list[CommandStatus]] = {}
         self.status = ExecutorStatus(0.0, "starting")
@@ -85,6 +87,7 @@ class _Executor:
 
     def on_joints(self, js: JointState) -> None:
         self.joints = js
+        self._joints_wall = time.monotonic()
 
     def on_gripper(self, g: GripperState) -> None:
         self.gripper = g
@@ -147,18 +150,70 @@ class _Executor:
         raise ExecutionError("stopped", "node stopping")
 
     def _command(self, kind: str, seq: int, duration_s: float) -> CommandStatus:
+        """Wait for the robot to finish command ``seq``; a trajectory is watched: stale joint
+        states halt it, and one still running at overrun_factor x its planned time +
+        overrun_slack_s is aborted (both published with the reason)."""
         key = (kind, seq)
+        cfg = self.cfg
+        t_start = self.now()
 
         def done():
             for s in self.cmd.get(key, []):
                 if s.state in ("rejected", "succeeded", "aborted"):
                     return s
+            if kind == "trajectory":
+                self._check_joint_state_fresh(f"trajectory #{seq}")
             return None
 
-        s = self._wait(done, duration_s + COMMAND_SLACK_S, f"{kind} #{seq}")
+        if kind != "trajectory":
+            s = self._wait(done, duration_s + COMMAND_SLACK_S, f"{kind} #{seq}")
+        else:
+            limit = cfg.overrun_factor * duration_s + cfg.overrun_slack_s
+            try:
+                s = self._wait(done, limit, f"trajectory #{seq}")
+            except ExecutionError as e:
+                if e.failure_class != "timeout":
+                    raise
+                self.halt(
+                    "overrun",
+                    f"trajectory #{seq} still running {self.now() - t_start:.2f} s after it started: "
+                    f"planned {duration_s:.2f} s, limit {limit:.2f} s",
+                )
         if s.state != "succeeded":
             raise ExecutionError(f"{kind}_{s.state}", s.reason)
         return s
+
+    def _check_joint_state_fresh(self, what: str) -> None:
+        """Halt if the newest joint state is older than the deadline in sim time, or if none
+        arrived for JOINT_STATE_WALL_DEADLINE_S of wall time (a stalled robot stops the clock
+        too, so sim time alone would never see it)."""
+        js, lim = self.joints, self.cfg.joint_state_deadline_s
+        age = self.now() - js.stamp_s if js is not None else float("inf")
+        wall_age = time.monotonic() - self._joints_wall
+        if age > lim or wall_age > max(lim, JOINT_STATE_WALL_DEADLINE_S):
+            self.halt(
+                "stale_joint_state",
+                f"{what}: newest joint state is {age:.3f} s (sim) / {wall_age:.2f} s (wall) old, "
+                f"deadline {lim} s",
+            )
+
+    def check_estimate_fresh(self, e: ObjectEstimate, what: str) -> None:
+        """Halt when the estimate a step relies on is older than ``estimate_deadline_s``."""
+        age = self.now() - e.stamp_s
+        if age > self.cfg.estimate_deadline_s:
+            self.halt(
+                "stale_estimate",
+                f"{what}: estimate of {e.object_id} is {age:.2f} s old > {self.cfg.estimate_deadline_s} s",
+            )
+
+    def halt(self, failure_class: str, reason: str) -> None:
+        """Stop and hold the robot, publish the abort (state "halted", last_error = the class,
+        detail = the reason) and raise ExecutionError: the attempt fails and may be retried."""
+        self.pub_stop.put(RobotStop(self.now()))
+        self.node.count(f"aborts/{failure_class}")
+        log.warning("abort (%s): %s", failure_class, reason)
+        self.set_state("halted", last_error=failure_class, detail=reason)
+        raise ExecutionError(failure_class, reason)
 
     def move(self, waypoints: np.ndarray, vel_fraction: float) -> None:
         from grasp_executor.motion import time_parameterize
@@ -209,6 +264,7 @@ class _Executor:
         self.set_state("waiting_for_estimate", attempt=k, object_id=self.object_id, last_error="", detail="")
         epoch0 = self.estimate.epoch if self.estimate is not None else 0
         est = self.wait_estimate(cfg.min_estimate_observations, min_epoch=epoch0)
+        self.check_estimate_fresh(est, "planning")
         sd_mm = 1e3 * float(np.sqrt(np.trace(est.cov_bo[3:, 3:])))
         self.set_state(
             "planning", detail=f"estimate: {est.observations_fused} fused, translation std {sd_mm:.2f} mm"
@@ -291,8 +347,17 @@ class _Executor:
         }
 
     def recover(self) -> None:
-        """After a failed attempt: open, back off upward, return home."""
+        """After a failed attempt: open, back off upward, return home (only with fresh joint
+        states: after a halt for stale ones, wait for them first)."""
         try:
+            self._wait(
+                lambda: (
+                    self.joints is not None
+                    and self.now() - self.joints.stamp_s <= self.cfg.joint_state_deadline_s
+                ),
+                ESTIMATE_TIMEOUT_S,
+                "fresh joint states before recovering",
+            )
             self.grip(self.cfg.gripper_open_width_m, self.cfg.grasp_force_n)
             self.move(np.asarray(self.cfg.home_q_rad)[None, :], self.cfg.velocity_fraction)
         except ExecutionError as e:

@@ -1,0 +1,136 @@
+"""Executor safety with the real simulator: every abort halts the robot (robot/stop) and is
+published with its reason (state "halted", last_error, detail).
+
+Constructed cases: an estimate deadline shorter than any estimate's age at planning through
+`posegrasp up` (each attempt aborts "stale_estimate", the budget runs out); with the sim node
+and an executor core on loopback, a trajectory still running past 1.1 x the time the executor
+planned + 0.5 s ("overrun") and joint states that stop arriving while the arm moves
+("stale_joint_state").
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from deploy.launcher import free_port
+from grasp_executor.node import ExecutionError
+from messages.robot import PANDA_ARM_JOINTS
+from messages.types import CommandStatus, ExecutorStatus, JointState, JointTrajectory, RobotStop
+from tests.integration.zenoh_helpers import Collector, open_nodes, wait_for
+
+ROOT = Path(__file__).resolve().parents[2]
+pytestmark = pytest.mark.integration
+
+
+def _run_up(tmp_path: Path, executor_toml: str) -> dict:
+    tmp_path.mkdir(parents=True, exist_ok=True)
+    cfg = tmp_path / "cfg.toml"
+    cfg.write_text((ROOT / "scenarios" / "default.toml").read_text() + "\n[executor]\n" + executor_toml)
+    port = free_port()
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "deploy.cli", "up", "--config", str(cfg), "--port", str(port), "--quiet"]
+        + ["--timeout-s", "150"],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        start_new_session=True,
+    )
+    try:
+        out, _ = proc.communicate(timeout=200)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait(10)
+    lines = [ln for ln in out.splitlines() if ln.strip()]
+    return json.loads(lines[-1]) | {"_log": "\n".join(lines[-30:])}
+
+
+def test_stale_estimate_at_planning_aborts_with_reason(tmp_path):
+    s = _run_up(tmp_path / "a", "max_attempts = 2\nestimate_deadline_s = 1e-6\n")
+    assert s["result"] == "failed", s["_log"]
+    assert s["states"].count("halted") == 2 and "pregrasp" not in s["states"], s["states"]
+    assert s["reason"] == "stale_estimate", s
+
+
+@pytest.fixture(scope="module")
+def sim_and_executor():
+    """The real sim node in a thread and an executor core on a second node (no pick loop)."""
+    from grasp_executor.config import ExecutorConfig
+    from grasp_executor.node import _Executor
+    from robot_sim import node as sim_node
+    from robot_sim.config import CameraConfig, SimConfig
+    from robot_sim.depth_noise import DepthNoiseConfig
+
+    cfg = SimConfig(cameras=(CameraConfig(rate_hz=1.0, noise=DepthNoiseConfig.perfect()),))
+    with open_nodes("sim", "executor") as (n_sim, n_ex):
+        t = threading.Thread(target=sim_node.run, args=(cfg, n_sim), daemon=True)
+        t.start()
+        ex = _Executor(ExecutorConfig(), n_ex)
+        n_ex.follow_clock()
+        feed = {"joints": True}  # a test can silence the joint-state input of the core
+        n_ex.subscribe("robot/joint_states", JointState, lambda js: feed["joints"] and ex.on_joints(js))
+        n_ex.subscribe("robot/command_status", CommandStatus, ex.on_command_status)
+        statuses = Collector()
+        n_sim.subscribe("executor/status", ExecutorStatus, statuses)
+        stops = Collector()
+        n_sim.subscribe("robot/stop", RobotStop, stops)
+        assert wait_for(lambda: ex.joints is not None and n_ex.clock.now() is not None, 60), "no sim"
+        yield ex, statuses, stops, feed
+        n_sim.stop.set()
+        t.join(30)
+
+
+def _slow_trajectory(ex, duration_s: float):
+    q0 = ex.q_now()
+    q1 = q0 + np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.3, 0.0])
+    t = np.linspace(0.0, duration_s, 50)
+    P = q0 + (t / duration_s)[:, None] * (q1 - q0)
+    return ex.pub_traj.put(JointTrajectory(ex.now(), PANDA_ARM_JOINTS, P, t))
+
+
+def test_trajectory_past_its_planned_time_is_halted(sim_and_executor):
+    """A 2 s trajectory the executor believes takes 0.5 s: aborted at 1.1 x 0.5 + 0.5 s."""
+    ex, statuses, stops, _ = sim_and_executor
+    n_stops = len(stops.snapshot())
+    seq = _slow_trajectory(ex, 2.0)
+    t0 = ex.now()
+    with pytest.raises(ExecutionError) as err:
+        ex._command("trajectory", seq, 0.5)
+    assert err.value.failure_class == "overrun" and "planned 0.50 s, limit 1.05 s" in err.value.reason
+    assert 1.05 <= ex.now() - t0 < 1.6
+    assert wait_for(lambda: len(stops.snapshot()) > n_stops, 10), "no robot/stop published"
+    assert wait_for(
+        lambda: any(s.state == "halted" and s.last_error == "overrun" for s in statuses.snapshot()), 10
+    )
+    # the sim cancelled the trajectory: the arm holds well short of its goal
+    assert wait_for(
+        lambda: ex.cmd.get(("trajectory", seq)) and ex.cmd[("trajectory", seq)][-1].state == "aborted", 10
+    )
+
+
+def test_stale_joint_states_halt_a_moving_robot(sim_and_executor):
+    ex, statuses, stops, feed = sim_and_executor
+    seq = _slow_trajectory(ex, 2.0)
+    feed["joints"] = False  # the robot keeps moving; its joint states no longer reach the core
+    try:
+        with pytest.raises(ExecutionError) as err:
+            ex._command("trajectory", seq, 2.0)
+    finally:
+        feed["joints"] = True
+    assert err.value.failure_class == "stale_joint_state" and "deadline 0.25 s" in err.value.reason
+    assert wait_for(
+        lambda: any(
+            s.state == "halted" and s.last_error == "stale_joint_state" for s in statuses.snapshot()
+        ),
+        10,
+    )
