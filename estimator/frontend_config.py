@@ -306,10 +306,11 @@ class CovarianceConfig:
     matched to model samples the camera cannot see or sees edge-on: the contour). The
     information of the edge and back classes is divided by ``edge_info_discount`` and
     ``back_info_discount`` (>= 1): their errors are correlated along the silhouette, so they
-    carry fewer independent measurements than pixels. 2 and 4 are measured, not derived: they
-    bring the predicted std to the spread of repeated noise draws on the ``posegrasp bench
-    frontend`` calibration set (with 1 and 1 the duck is 1.2-1.4x overconfident in rotation and
-    a box seen on two faces up to 1.6x along their common edge, which only the contour fixes).
+    carry fewer independent measurements than pixels. 1.5 and 3 are measured, not derived: they
+    bring the predicted std to the spread of repeated noise draws (8 poses x 12 draws per object,
+    a seed the benchmark does not use; with 1 and 1 the duck is 1.2-1.4x overconfident in
+    rotation and a box seen on two faces up to 1.6x along their common edge, which only the
+    contour fixes).
 
     Weak directions: eigen-directions of the information (rotation scaled by the model's
     half-diagonal, so both blocks are in metres) whose eigenvalue is below ``weak_eig_ratio``
@@ -325,8 +326,8 @@ class CovarianceConfig:
     floor_sigma_t_m: float = 0.0
     edge_jump_rel: float = 0.03
     edge_radius_px: int = 2
-    edge_info_discount: float = 2.0
-    back_info_discount: float = 4.0
+    edge_info_discount: float = 1.5
+    back_info_discount: float = 3.0
     facing_min_cos: float = 0.25
     weak_eig_ratio: float = 2e-3
     weak_prior_sigma_m: float = 0.1

@@ -197,14 +197,14 @@ class FrontEnd:
             below = None
             if plane is not None:
                 below = reg.table_penetration_m(T_bc @ result.T_co, self.target, plane.coefficients)
-            return reg.gate_registration(result, fit, cfg.gate, support, below), fit, support
+            return reg.gate_registration(result, fit, cfg.gate, support, below), fit, support, result
 
         seed = self._seed(cluster_c, T_bc, T_bo_ref)
         lap("init", 1)
         if seed is not None and cfg.init.fast_path:
             result = reg.refine_icp(cluster_c, self.target, seed, cfg.icp)
             lap("icp", result.n_correspondences)
-            reason, fit, support = judged(result)
+            reason, fit, support, result = judged(result)
             lap("covariance")
             if not reason and result.fitness >= cfg.cluster.accept_fitness:
                 return result, fit, support
@@ -214,7 +214,7 @@ class FrontEnd:
         lap("init", len(cands))
         result = reg.register_candidates(cluster_c, self.target, cands, cfg.init, cfg.icp, rank=rank)
         lap("icp", result.n_correspondences)
-        reason, fit, support = judged(result)
+        reason, fit, support, result = judged(result)
         lap("covariance")
         return reason or (result, fit, support)
 

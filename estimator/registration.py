@@ -280,6 +280,34 @@ def _pixels_on(mask: np.ndarray, p_c: np.ndarray, K: np.ndarray) -> np.ndarray:
     return out
 
 
+def _classified_pairs(reg: Registration, target: ModelTarget, cfg: CovarianceConfig, edge_mask, K):
+    """(J Mx6, residuals M, information weights M, facing mask, class counts) of the final
+    correspondences (see :func:`censi_covariance`); J is None with <= 6 interior pairs."""
+    src_idx, tgt_idx = reg.correspondences[:, 0], reg.correspondences[:, 1]
+    q, n = target.points_o[tgt_idx], target.normals_o[tgt_idx]
+    p_c = reg.source_points_c[src_idx]
+    dist = np.maximum(np.linalg.norm(p_c, axis=1), 1e-9)
+    cos_inc = -np.einsum("ij,ij->i", n @ reg.T_co[:3, :3].T, p_c) / dist
+    facing = cos_inc > cfg.facing_min_cos  # an edge-on face's pairs are silhouette pairs
+    on_edge = np.zeros(len(p_c), dtype=bool)
+    if edge_mask is not None and K is not None and len(p_c):
+        on_edge = _pixels_on(np.asarray(edge_mask, dtype=bool), p_c, np.asarray(K, dtype=float))
+    interior, edge, back = facing & ~on_edge, facing & on_edge, ~facing
+    counts = (int(interior.sum()), int(edge.sum()), int(back.sum()))
+    if counts[0] <= 6:
+        return None, None, None, facing, counts
+    x = transform_points(inv(reg.T_co), p_c)
+    r = np.einsum("ij,ij->i", n, x - q)
+    J = point_to_plane_jacobian(x, n)
+    s2 = max(float(r[interior] @ r[interior]) / (counts[0] - 6), 1e-12)
+    w = np.full(len(r), 1.0 / s2)
+    for cls, discount in ((edge, cfg.edge_info_discount), (back, cfg.back_info_discount)):
+        if cls.any():
+            s2_k = max(float(r[cls] @ r[cls]) / int(cls.sum()), s2)
+            w[cls] = 1.0 / (s2_k * discount)
+    return J, r, w, facing, counts
+
+
 def censi_covariance(
     reg: Registration,
     target: ModelTarget,
@@ -306,30 +334,10 @@ def censi_covariance(
     the smallest eigenvalue over the largest before the prior.
     Without an edge mask every surface pair is interior.
     """
-    src_idx, tgt_idx = reg.correspondences[:, 0], reg.correspondences[:, 1]
-    q, n = target.points_o[tgt_idx], target.normals_o[tgt_idx]
-    p_c = reg.source_points_c[src_idx]
-    cos_inc = -np.einsum("ij,ij->i", n @ reg.T_co[:3, :3].T, p_c) / np.maximum(
-        np.linalg.norm(p_c, axis=1), 1e-9
-    )
-    facing = cos_inc > cfg.facing_min_cos  # an edge-on face's pairs are silhouette pairs
-    on_edge = np.zeros(len(p_c), dtype=bool)
-    if edge_mask is not None and K is not None and len(p_c):
-        on_edge = _pixels_on(np.asarray(edge_mask, dtype=bool), p_c, np.asarray(K, dtype=float))
-    interior, edge, back = facing & ~on_edge, facing & on_edge, ~facing
-    counts = (int(interior.sum()), int(edge.sum()), int(back.sum()))
-    x = transform_points(inv(reg.T_co), p_c)
-    r = np.einsum("ij,ij->i", n, x - q)
-    J = point_to_plane_jacobian(x, n)
-    M = counts[0]
-    if M <= 6:
+    J, r, w, facing, counts = _classified_pairs(reg, target, cfg, edge_mask, K)
+    if J is None:
         return FitQuality(np.full((6, 6), np.nan), 0.0, float("nan"), class_counts=counts)
-    s2 = max(float(r[interior] @ r[interior]) / (M - 6), 1e-12)
-    H = J[interior].T @ J[interior] / s2
-    for cls, discount in ((edge, cfg.edge_info_discount), (back, cfg.back_info_discount)):
-        if cls.any():
-            s2_k = max(float(r[cls] @ r[cls]) / int(cls.sum()), s2)
-            H = H + J[cls].T @ J[cls] / (s2_k * discount)
+    H = (J * w[:, None]).T @ J
     scale = np.r_[np.full(3, 1.0 / target.half_diag_m), np.ones(3)]  # xi = scale * y
     H_y = H * np.outer(scale, scale)
     if target.symmetry_axis is not None:  # the declared free spin carries no information

@@ -173,10 +173,8 @@ def test_covariance_matches_empirical_spread(model):
             covs.append(res.observation.cov_co / cfg.covariance.inflation)
         raw = np.sqrt(np.diag(np.mean(covs, axis=0))) / np.std(xi, axis=0, ddof=1)
         ratios.append(raw)
-        # raw Censi sigma / empirical sigma per axis [rx ry rz tx ty tz]
-        assert np.all((raw > 0.5) & (raw < 2.0)), f"yaw {yaw_deg}: {np.round(raw, 2)}"
-        inflated = raw * np.sqrt(cfg.covariance.inflation)
-        assert np.all((inflated > 0.7) & (inflated < 2.9)), np.round(inflated, 2)
+        # predicted sigma / empirical sigma per axis [rx ry rz tx ty tz] (independent 1 mm noise)
+        assert np.all((raw > 0.6) & (raw < 1.6)), f"yaw {yaw_deg}: {np.round(raw, 2)}"
 
 
 # --- a robot in the view: box held in the gripper, lifted, Panda rendered ----------------
