@@ -26,6 +26,7 @@ from messages.types import (
     CameraExtrinsic,
     CameraInfo,
     DepthImage,
+    ExecutorStatus,
     JointState,
     ObjectEstimate,
     PoseObservation,
@@ -45,6 +46,10 @@ class FrontendNodeConfig:
     camera_id: str = "fixed"
     object_id: str = "box_a"
     object_ids: tuple[str, ...] = ()
+    # Executor states during which its object is carried: the back end's estimate of it is
+    # stale from then until an estimate of a later epoch arrives (the front end then tracks
+    # from its own latest observation, or registers globally).
+    moving_states: tuple[str, ...] = ("lifting", "placing")
     # A joint state further than this from the depth stamp is not used for the self filter.
     joint_state_max_skew_s: float = 0.05
     joint_state_history: int = 300
@@ -96,6 +101,8 @@ class _Frontend:
         self.joints = _JointHistory(cfg.joint_state_history)
         self.estimates: dict[str, ObjectEstimate] = {}
         self.last_T_bo: dict[str, np.ndarray] = {}
+        self._min_epoch: dict[str, int] = {}  # estimates of older epochs are stale (object moved)
+        self._moving: set[str] = set()
         self._frame: DepthImage | None = None
         self._cv = threading.Condition()
         self.n_ok = 0
@@ -117,8 +124,22 @@ class _Frontend:
         self.extrinsics.append(e)
 
     def on_estimate(self, e: ObjectEstimate) -> None:
-        if e.object_id in self.symmetry:
-            self.estimates[e.object_id] = e
+        oid = e.object_id
+        if oid in self.symmetry and oid not in self._moving and e.epoch >= self._min_epoch.get(oid, 0):
+            self.estimates[oid] = e
+
+    def on_status(self, st: ExecutorStatus) -> None:
+        """While the executor carries an object, forget the back end's estimate of it."""
+        oid = st.object_id
+        if oid not in self.symmetry:
+            return
+        if st.state in self.cfg.moving_states and oid not in self._moving:
+            self._moving.add(oid)
+            e = self.estimates.pop(oid, None)
+            self._min_epoch[oid] = max(self._min_epoch.get(oid, 0), (e.epoch + 1) if e else 0)
+            log.info("%s is being moved (executor %s): not tracking from the estimate", oid, st.state)
+        elif st.state not in self.cfg.moving_states and oid in self._moving:
+            self._moving.discard(oid)
 
     # ------------------------------------------------------------ worker
     def _extrinsic_for(self, t: float) -> CameraExtrinsic | None:
@@ -217,6 +238,7 @@ def run(cfg: FrontendNodeConfig, node: Node) -> int:
     node.subscribe(keys.camera_topic("extrinsic", cam)[0], CameraExtrinsic, fe.on_extrinsic, camera_id=cam)
     node.subscribe("robot/joint_states", JointState, fe.joints.add)
     node.subscribe("estimator/estimates", ObjectEstimate, fe.on_estimate)
+    node.subscribe("executor/status", ExecutorStatus, fe.on_status)
     while not node.stop.is_set():
         f = fe.next_frame()
         if f is None:

@@ -249,8 +249,13 @@ class ExecutorConfig:
     estimate_deadline_s: float = 3.0
     overrun_factor: float = 1.1
     overrun_slack_s: float = 0.5
+    # After a verified grasp: carry the object to this pose and set it down (place = False:
+    # the pick ends holding it up). The place counts when the re-perceived object lies within
+    # place_tolerance_m of place_xyz_m (its centre, frame b; the height is its rest height).
+    place: bool = True
     place_xyz_m: tuple[float, float, float] = (0.45, -0.30, 0.055)  # object centre, frame b
     place_yaw_rad: float = 0.0
+    place_tolerance_m: float = 0.02
     tcp: TcpConfig = field(default_factory=TcpConfig)
     gripper: GripperConfig = field(default_factory=GripperConfig)
     grasp_gen: GraspGenConfig = field(default_factory=GraspGenConfig)
@@ -285,6 +290,7 @@ class ExecutorConfig:
         _check(self.overrun_factor >= 1.0, "overrun_factor must be >= 1")
         _check(self.overrun_slack_s >= 0.0, "overrun_slack_s must be >= 0")
         _check(len(self.place_xyz_m) == 3, "place_xyz_m needs 3 values")
+        _check(self.place_tolerance_m > 0, "place_tolerance_m must be > 0")
 
     def vmax_rad_s(self, fraction: float | None = None) -> np.ndarray:
         """Joint velocity limits used for planning: ``fraction`` (default velocity_fraction)."""

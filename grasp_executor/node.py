@@ -75,6 +75,7 @@ class _Executor:
         self.status = ExecutorStatus(0.0, "starting")
         self.stage_s: dict[str, float] = {}
         self._stage: tuple[str, float] | None = None  # (state, sim time it began)
+        self.picked = False  # a grasp was verified (the object is held or being placed)
 
     # ------------------------------------------------------------ inputs
     def on_estimate(self, e: ObjectEstimate) -> None:
@@ -335,6 +336,8 @@ class _Executor:
         )
         if not out.success:
             raise ExecutionError(out.failure_class, out.reason)
+        self.picked = True  # from here on a failure is not retried: the object is in the hand
+        place = self.place(c, est, g2.width_m) if cfg.place else {}
         return {
             "grasp_id": c.grasp.grasp_id,
             "score": round(c.score, 4),
@@ -344,6 +347,38 @@ class _Executor:
             "observations_fused_before_grasp": est.observations_fused,
             "estimate_std_t_mm": round(sd_mm, 3),
             "outcome": out.reason,
+            **place,
+        }
+
+    def place(self, c, est: ObjectEstimate, held_width_m: float) -> dict:
+        """Carry the held object to the place pose, set it down, release, retreat and check the
+        re-perceived object lies within ``place_tolerance_m`` of the place position."""
+        from grasp_executor.place import plan_place
+
+        cfg = self.cfg
+        self.set_state("placing", detail=f"to {list(cfg.place_xyz_m)}")
+        self.scene.remove_object(self.object_id)  # it is in the hand now
+        plan = plan_place(self.scene, cfg, c.grasp.T_og, est.T_bo, self.q_now(), held_width_m)
+        if not plan.ok:
+            raise ExecutionError("no_place_plan", plan.reason)
+        self.move(plan.transit_q, cfg.velocity_fraction)
+        self.move(plan.descend_q, cfg.cartesian_velocity_fraction)
+        self.grip(cfg.gripper_open_width_m, cfg.grasp_force_n)
+        self.move(plan.retreat_q, cfg.cartesian_velocity_fraction)
+        t_released = self.now()
+        epoch = self.estimate.epoch if self.estimate is not None else 0
+        self.set_state("verifying_place")
+        self.move(np.asarray(cfg.home_q_rad)[None, :], cfg.velocity_fraction)
+        after = self.wait_estimate(1, min_epoch=epoch + 1, newer_than_s=t_released, timeout_s=CHECK_TIMEOUT_S)
+        err = float(np.linalg.norm(after.T_bo[:2, 3] - np.asarray(cfg.place_xyz_m[:2])))
+        if err > cfg.place_tolerance_m:
+            raise ExecutionError(
+                "misplaced",
+                f"object {1e3 * err:.1f} mm from the place position > {1e3 * cfg.place_tolerance_m:.0f} mm",
+            )
+        return {
+            "place_error_mm": round(1e3 * err, 1),
+            "placed_at": [round(float(v), 4) for v in after.T_bo[:3, 3]],
         }
 
     def recover(self) -> None:
@@ -386,6 +421,8 @@ class _Executor:
                 last = (e.failure_class, e.reason)
                 log.warning("attempt %d failed: %s", k, e)
                 self.set_state("attempt_failed", last_error=e.failure_class, detail=e.reason)
+                if self.picked:  # the place failed with the object in the hand: nothing to retry
+                    break
                 self.recover()
                 continue
             self._close_stage()
@@ -393,7 +430,7 @@ class _Executor:
             info["sim_time_to_success_s"] = round(self.now() - t0, 2)
             self.set_state("succeeded", last_error="", detail=json.dumps(info))
             return 0
-        self.set_state("failed", last_error=last[0], detail=f"{self.cfg.max_attempts} attempts: {last[1]}")
+        self.set_state("failed", last_error=last[0], detail=f"{k} attempt(s): {last[1]}")
         return 1
 
 

@@ -141,7 +141,7 @@ TOPICS: tuple[Topic, ...] = (
         "posegrasp_msgs/msg/ExecutorStatus",
         "per state change + 2 Hz",
         "executor",
-        "backend, launcher",
+        "frontend, backend, launcher",
         "State, attempt, chosen grasp, last error.",
     ),
     Topic(

@@ -3,7 +3,7 @@
 The test watches the run through its own Zenoh subscriber on loopback (it may read
 sim/truth: it is a test) and checks that observations and estimates arrive and
 decode, that the fused estimate before the grasp is within 1 cm / 5 deg of truth,
-that the box ends at least 5 cm above the table, and that no process is left behind.
+that the box was lifted and ends at the place position, and that no process is left behind.
 """
 
 from __future__ import annotations
@@ -24,6 +24,7 @@ import pytest
 from deploy.launcher import free_port
 from deploy.node import Node
 from deploy.zenoh_io import ZenohSettings
+from grasp_executor.config import ExecutorConfig
 from messages.objects import load_object_model
 from messages.se3 import pose_error
 from messages.types import ExecutorStatus, ObjectEstimate, ObjectPoses, PoseObservation
@@ -138,11 +139,16 @@ def test_up_picks_the_box(tmp_path, scenario):
     assert err_t < 0.01 and np.degrees(err_r) < 5.0, (err_t, np.degrees(err_r))
     assert e.cov_bo is not None
 
-    # (c) the box ends at least 5 cm above the table (its resting centre height + 5 cm)
+    # (c) the box was lifted (at least 5 cm above its resting height) and ends resting at the
+    # place position (within 2 cm, at its resting height)
     i = rec.truth[0].object_ids.index("box_a")
     z0 = rec.truth[0].T_bo[i][2, 3]
-    z_end = rec.truth[-1].T_bo[i][2, 3]
-    assert z_end - z0 >= 0.05, (z0, z_end)
+    z_max = max(t.T_bo[i][2, 3] for t in rec.truth)
+    assert z_max - z0 >= 0.05, (z0, z_max)
+    place = np.asarray(ExecutorConfig().place_xyz_m)
+    end = rec.truth[-1].T_bo[i][:3, 3]
+    assert np.linalg.norm(end[:2] - place[:2]) < 0.02 and abs(end[2] - z0) < 0.01, (end, place)
+    assert "placing" in summary["states"] and summary["executor_detail"]["place_error_mm"] < 20.0
 
     # no process left behind
     time.sleep(0.5)

@@ -191,7 +191,7 @@ def test_liveliness_keys():
 def test_project_types_are_registered_with_their_msg_fields():
     defs = project_msg_definitions()
     assert set(defs) == {f"{PROJECT_PACKAGE}/msg/{p.stem}" for p in MSG_DIR.glob("*.msg")}
-    assert len(defs) == 7
+    assert len(defs) == 8
     for name, text in defs.items():
         fields, consts = [], {}
         for line in text.splitlines():
@@ -206,6 +206,13 @@ def test_project_types_are_registered_with_their_msg_fields():
         assert [f for f in got if f not in consts] == fields, name
         for c, v in consts.items():
             assert getattr(cls, c) == v, (name, c)
+
+
+def test_symmetry_constants_match_types():
+    sym = typestore().types["posegrasp_msgs/msg/Symmetry"]
+    assert (sym.NONE, sym.DISCRETE, sym.CONTINUOUS) == tuple(
+        codec.m.SYMMETRY_KINDS.index(k) for k in ("none", "discrete", "continuous")
+    )
 
 
 def test_estimate_constants_match_types():
