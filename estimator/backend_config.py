@@ -30,7 +30,7 @@ class BackendConfig:
     epoch_walk_sigma_r_rad: float = 3.0
     # Executor states during which the executor's object is being moved: its observations
     # are not fused; the first other state afterwards opens a new pose epoch.
-    moving_states: tuple[str, ...] = ("lifting",)
+    moving_states: tuple[str, ...] = ("lifting", "placing")
     # How often (sim s) the estimate of every object is republished without new data (0 = never).
     republish_period_s: float = 1.0
 
