@@ -129,8 +129,6 @@ def test_stale_joint_states_halt_a_moving_robot(sim_and_executor):
         feed["joints"] = True
     assert err.value.failure_class == "stale_joint_state" and "deadline 0.25 s" in err.value.reason
     assert wait_for(
-        lambda: any(
-            s.state == "halted" and s.last_error == "stale_joint_state" for s in statuses.snapshot()
-        ),
+        lambda: any(s.state == "halted" and s.last_error == "stale_joint_state" for s in statuses.snapshot()),
         10,
     )
