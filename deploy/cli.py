@@ -128,9 +128,14 @@ def _run_node(name: str, args) -> int:
     stop = threading.Event()
     install_stop_handlers(stop)
     run = _load(run_spec)
+    extra = {}
+    if name == "backend":
+        from estimator.obs_log import ObsLogConfig
+
+        extra["obs_log"] = ObsLogConfig(dir=args.obs_log_dir)
     node = Node(node_name, zenoh_settings(args, listens_by_default=(name == "sim")), stop)
     try:
-        return int(run(cfg, node) or 0)
+        return int(run(cfg, node, **extra) or 0)
     finally:
         node.close()
 
@@ -152,6 +157,14 @@ def build_parser() -> argparse.ArgumentParser:
                 default=None,
                 metavar="ID",
                 help="camera this front end serves (overrides [frontend] camera_id)",
+            )
+        if name == "backend":
+            p.add_argument(
+                "--obs-log-dir",
+                default="",
+                metavar="DIR",
+                help="crash safety: log every input here (fsynced) and replay it on start; "
+                "one directory per run (default: no log)",
             )
     up = sub.add_parser(
         "up",
@@ -208,6 +221,43 @@ def build_parser() -> argparse.ArgumentParser:
     bf.add_argument("--objects", nargs="*", default=None, help="object models (default box_a duck)")
     bf.add_argument("--seed", type=int, default=0, help="seed of the poses, noise and prior offsets")
     bf.add_argument("--quick", action="store_true", help="smallest run (2 poses per object)")
+    bb = bsub.add_parser(
+        "backend",
+        help="back-end fusion error vs the Cramer-Rao bound, NEES, per-update time vs baselines",
+        description="Monte-Carlo observation streams (0/10/30%% gross outliers) through the back end, "
+        "filterpy Kalman filters, the SE(3) mean and batch GNC: error vs N against the Cramer-Rao "
+        "bound, NEES coverage and ANEES band, per-update time at 10 ... 10,000 observations.",
+    )
+    bb.add_argument("--json", default=None, metavar="FILE", help="write the results as JSON here")
+    bb.add_argument("--png", default=None, metavar="FILE", help="plot error against N per method here")
+    bb.add_argument(
+        "--runs", type=int, default=None, help="Monte-Carlo runs per level (default 100, quick 10)"
+    )
+    bb.add_argument("--n-max", type=int, default=None, help="observations per run (default 100, quick 20)")
+    bb.add_argument("--seed", type=int, default=0, help="seed of the streams")
+    bb.add_argument("--quick", action="store_true", help="smoke test: few runs, short streams (seconds)")
+    bp = bsub.add_parser(
+        "pick",
+        help="randomized picks through the real processes: closed loop vs an open-loop baseline",
+        description="N randomized trials (object, pose, depth noise, camera calibration error), each "
+        "run by `posegrasp up` in every mode (closed_loop, open_loop) with the same parameters: success "
+        "rate with a Wilson 95%% interval, attempts, time to grasp, failure classes.",
+    )
+    bp.add_argument("--json", default=None, metavar="FILE", help="write the results as JSON here")
+    bp.add_argument("--png", default=None, metavar="FILE", help="plot success rate and time to grasp here")
+    bp.add_argument("--trials", type=int, default=None, help="trials per mode (default 200, quick 2)")
+    bp.add_argument("--quick", action="store_true", help="smallest run (2 trials per mode)")
+    bp.add_argument("--seed", type=int, default=0, help="seed of the trial parameters")
+    bp.add_argument("--objects", nargs="*", default=None, help="object models drawn from (default box_a)")
+    bp.add_argument("--modes", nargs="*", default=None, help="modes to run (default closed_loop open_loop)")
+    bp.add_argument("--scenario", default=None, metavar="NAME", help="base scenario (default: built-in)")
+    bp.add_argument("--timeout-s", type=float, default=90.0, help="`up --timeout-s` of each run (wall s)")
+    bp.add_argument("--xy-jitter-m", type=float, default=0.08, help="x, y ~ (0.5, 0) + U(+-this) m")
+    bp.add_argument("--yaw-range-rad", type=float, default=3.141592653589793, help="yaw ~ U(+-this)")
+    bp.add_argument("--calib-sigma-mm", type=float, default=2.0, help="fixed-camera extrinsic error std")
+    bp.add_argument("--calib-sigma-deg", type=float, default=0.2, help="fixed-camera rotation error std")
+    bp.add_argument("--random-face", action="store_true", help="also draw the resting face")
+    bp.add_argument("--keep-configs", action="store_true", help="keep each run's TOML beside --json")
     topics = sub.add_parser("topics", help="print the topic table (key, type, rate, pub, subs)")
     topics.add_argument("--domain", type=int, default=0)
     return ap
@@ -227,6 +277,14 @@ def main(argv: list[str] | None = None) -> int:
                 from deploy.bench_frontend import run_bench_frontend
 
                 return run_bench_frontend(args)
+            if args.bench == "backend":
+                from deploy.bench_backend import run_bench_backend
+
+                return run_bench_backend(args)
+            if args.bench == "pick":
+                from deploy.bench_pick import run_bench_pick
+
+                return run_bench_pick(args)
             from deploy.bench_sim import run_bench_sim
 
             return {"sim": run_bench_sim}[args.bench](args)

@@ -1,29 +1,58 @@
 """Factor-graph fusion of pose observations (GTSAM iSAM2). The only module importing gtsam.
 
-Each object has one Pose3 variable per *epoch* (a period during which it is
-assumed static). An observation taken by camera c with extrinsic T_bc and
-registration T_co gives a unary factor on T_bo:
+Each object has one Pose3 variable per *epoch* (a period during which it is assumed
+static). An observation taken by camera c with extrinsic T_bc and registration T_co gives
+a unary factor on T_bo:
 
     measured T_bo = T_bc @ T_co,
     Sigma = Sigma_co + Ad(T_co^-1) Sigma_bc Ad(T_co^-1)^T        (body frame of o)
 
-because T_bc Exp(eta) T_co = T_bc T_co Exp(Ad(T_co^-1) eta). Covariances are in
-GTSAM's convention ([rotation, translation], right perturbation).
+because T_bc Exp(eta) T_co = T_bc T_co Exp(Ad(T_co^-1) eta). Covariances are in GTSAM's
+convention ([rotation, translation], right perturbation T = T_hat Exp(xi)).
+
+Per epoch (:class:`_EpochGraph`, its own iSAM2):
+
+1. *Prior*: the previous epoch marginalised (its estimate and marginal composed with the
+   random-walk noise: what eliminating the old variable from prior + between factor gives).
+2. *Bootstrap* (GNC, TLS loss): until ``gate_min_fused`` observations agree, GTSAM's GNC runs
+   over the epoch's observations (two that agree re-seed the linearisation point); at consensus
+   the ones it calls outliers are removed and counted.
+3. *Gate*: afterwards each observation's innovation d^2 = xi^T (P + Sigma)^-1 xi is tested
+   against chi2_6; rejected ones are counted and a run of mutually consistent rejections
+   opens a new epoch (the object moved) seeded with that run.
+4. *Fixed lag*: the last ``window_factors`` raw factors are kept with their robust kernel; the
+   older ones are condensed in batches into one Gaussian prior at the current estimate (their
+   information and gradient there, robust weights included), so memory and time per update
+   stay flat.
+
+Symmetric objects are fused modulo their declared symmetry (the representative nearest the
+current estimate; a continuous axis by the closed-form spin). The spin about a continuous axis
+is a gauge: the estimate keeps the canonical spin of its first observation, and its covariance
+along the axis is only what the front end stated. Marginal covariances GTSAM cannot compute
+(it raises a plain RuntimeError for indeterminant systems, in the update or the marginal) give
+an estimate with ``cov_bo=None`` and the reason; the iSAM2 is rebuilt from the kept factors on
+the next observation. Noise models are built from information matrices (``Gaussian.Covariance``
+silently loses the weak directions of a badly conditioned covariance).
 """
 
 from __future__ import annotations
 
+import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import gtsam
 import numpy as np
+from scipy.linalg import lapack
 from scipy.stats import chi2
 
 from estimator.backend_config import BackendConfig
-from messages.se3 import adjoint, inv, log_se3, rotation_angle_rad
+from messages.se3 import adjoint, exp_so3, hat, inv, make_T
 from messages.types import Symmetry
 
-__all__ = ["FusionCore", "Estimate", "AddResult", "ObservationInput"]
+__all__ = ["FusionCore", "Estimate", "AddResult", "ObservationInput", "gnc_fuse", "log_map"]
+
+_GTSAM_ERRORS = (RuntimeError, IndexError)  # indeterminant system; key missing after a failed update
 
 
 @dataclass(frozen=True)
@@ -49,109 +78,332 @@ class Estimate:
     epoch: int
     fused: int
     rejected: int
+    symmetry: Symmetry = field(default_factory=Symmetry)  # the last one seen for the object
 
 
 @dataclass(frozen=True)
 class AddResult:
     accepted: bool
     reason: str  # why it was rejected ("" if accepted)
-    mahalanobis2: float  # innovation d^2 (nan for the first of an epoch)
+    mahalanobis2: float  # innovation d^2 (nan when untested: first of an epoch, no marginal)
     new_epoch: bool
     estimate: Estimate | None  # None only when the object has no estimate yet
 
 
+# ---------------------------------------------------------------------- numerics
+_EYE6 = np.eye(6)
+
+
+def _information(cov: np.ndarray) -> np.ndarray:
+    """Inverse of a 6x6 SPD covariance (Cholesky solve; ValueError if not positive definite)."""
+    _, x, info = lapack.dposv(cov, _EYE6)
+    if info != 0:
+        raise ValueError("observation covariance is not positive definite")
+    return 0.5 * (x + x.T)
+
+
+def _check_input(obs: ObservationInput) -> None:
+    for name, shape in (("T_bc", (4, 4)), ("T_co", (4, 4)), ("cov_bc", (6, 6)), ("cov_co", (6, 6))):
+        a = getattr(obs, name)
+        if not isinstance(a, np.ndarray) or a.shape != shape or not math.isfinite(a.sum()):
+            raise ValueError(f"observation of {obs.object_id!r}: {name} must be a finite {shape} array")
+
+
+def _spin(M: np.ndarray, a: np.ndarray) -> float:
+    """theta maximising tr(M Rot(a, theta)) (closed form: tr = A cos + B sin + a^T M a)."""
+    return float(np.arctan2(np.trace(M @ hat(a)), np.trace(M) - a @ M @ a))
+
+
+def _representative(R_m: np.ndarray, sym: Symmetry, R_ref: np.ndarray | None) -> np.ndarray | None:
+    """Object-frame G (from the symmetry group) with R_m G nearest R_ref; None = identity.
+
+    Discrete: the nearest of {I, S...}. Continuous about unit axis a (object frame): for each S
+    the spin Rot(a, theta) of S closest to R_ref, then the nearest pair. With no reference
+    (first observation) a continuous symmetry is canonicalised: the spin that turns the object's
+    x axis (y if x is the axis) nearest base +x (+y if that is the axis) in the plane normal to it.
+    """
+    if not sym.is_symmetric:
+        return None
+    cands = (np.eye(4), *sym.transforms)
+    if sym.kind != "continuous" or sym.axis is None:
+        if R_ref is None:
+            return None
+        return max(cands, key=lambda S: float(np.sum(R_ref * (R_m @ S[:3, :3]))))
+    a = np.asarray(sym.axis, dtype=float)
+    a = a / np.linalg.norm(a)
+    if R_ref is None:
+        p = np.eye(3)[0 if abs(a[0]) < 0.9 else 1]
+        a_b = R_m @ a
+        q = np.eye(3)[0 if abs(a_b[0]) < 0.9 else 1]
+        v = R_m.T @ (q - (q @ a_b) * a_b)
+        return make_T(exp_so3(_spin(np.outer(p, v), a) * a))
+    best, best_G = -np.inf, None
+    for S in cands:
+        M = R_ref.T @ R_m @ S[:3, :3]
+        G = S @ make_T(exp_so3(_spin(M, a) * a))
+        score = float(np.sum(R_ref * (R_m @ G[:3, :3])))
+        if score > best:
+            best, best_G = score, G
+    return best_G
+
+
+def _measurement(obs: ObservationInput, sym: Symmetry, T_ref: np.ndarray | None):
+    """(T_bo measured as a Pose3, 6x6 covariance) with the symmetric representative nearest T_ref."""
+    T_co, cov_co = obs.T_co, obs.cov_co
+    if sym.is_symmetric:
+        G = _representative((obs.T_bc @ T_co)[:3, :3], sym, None if T_ref is None else T_ref[:3, :3])
+        if G is not None:
+            A = adjoint(inv(G))
+            T_co, cov_co = T_co @ G, A @ cov_co @ A.T
+    P_co = gtsam.Pose3(T_co)
+    A = P_co.inverse().AdjointMap()
+    cov = cov_co + A @ obs.cov_bc @ A.T
+    return gtsam.Pose3(obs.T_bc).compose(P_co), 0.5 * (cov + cov.T)
+
+
+def log_map(T_ab: np.ndarray) -> np.ndarray:
+    """xi = [omega, v] with T_ab = Exp(xi) (GTSAM Pose3 Logmap; ~30x faster than numpy)."""
+    return np.asarray(gtsam.Pose3.Logmap(gtsam.Pose3(T_ab)))
+
+
+def _gnc(factors: list[_Factor], T_init: gtsam.Pose3, probability: float) -> tuple[gtsam.Pose3, np.ndarray]:
+    """GTSAM GNC (TLS loss, inlier threshold chi2_6 at ``probability``): (pose, 0/1 weights)."""
+    key = gtsam.symbol("g", 0)
+    graph = gtsam.NonlinearFactorGraph()
+    for f in factors:
+        graph.add(gtsam.PriorFactorPose3(key, f.T, gtsam.noiseModel.Gaussian.Information(f.info)))
+    values = gtsam.Values()
+    values.insert(key, T_init)
+    params = gtsam.GncLMParams()
+    params.setLossType(gtsam.GncLossType.TLS)
+    try:
+        opt = gtsam.GncLMOptimizer(graph, values, params)
+        opt.setInlierCostThresholdsAtProbability(probability)
+        return opt.optimize().atPose3(key), np.asarray(opt.getWeights(), dtype=float)
+    except _GTSAM_ERRORS:
+        return T_init, np.zeros(len(factors))
+
+
+def gnc_fuse(
+    T_bo: list[np.ndarray], cov: list[np.ndarray], probability: float = 0.999
+) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
+    """Batch GNC over measurements T_bo (4x4) with covariances (6x6, GTSAM convention).
+
+    Returns (pose, covariance of the Gaussian fusion of the inliers or None, weights 0/1).
+    A batch reference for benchmarks; starts from the first measurement.
+    """
+    fs = [_Factor(gtsam.Pose3(T), C, _information(C)) for T, C in zip(T_bo, cov, strict=True)]
+    T, w = _gnc(fs, fs[0].T, probability)
+    info = sum((f.info for f, wi in zip(fs, w, strict=True) if wi > 0.5), np.zeros((6, 6)))
+    _, P, bad = lapack.dposv(info, _EYE6)
+    return T.matrix(), (None if bad else 0.5 * (P + P.T)), w
+
+
+def _d2(T_a: gtsam.Pose3, T_b: gtsam.Pose3, S: np.ndarray) -> float:
+    """Mahalanobis d^2 of Log(T_a^-1 T_b) under covariance S (inf if S is not SPD)."""
+    xi = gtsam.Pose3.Logmap(T_a.between(T_b))
+    _, x, info = lapack.dposv(S, xi)
+    return float(xi @ x) if info == 0 else float("inf")
+
+
+# ---------------------------------------------------------------------- one epoch
+@dataclass(eq=False)  # compared by identity
+class _Factor:
+    T: gtsam.Pose3  # measured T_bo
+    cov: np.ndarray  # 6x6, GTSAM tangent of T_bo (body frame)
+    info: np.ndarray  # its inverse
+    index: int = -1  # slot in the epoch's iSAM2 (-1: not in it)
+    robust: bool = True  # observation (robust kernel) or condensed/epoch prior (Gaussian)
+    cached: tuple | None = None  # (key, gtsam factor): built once per graph
+
+
+class _EpochGraph:
+    """The pose of one object in one epoch: iSAM2 over a Gaussian prior and the raw window."""
+
+    def __init__(self, cfg: BackendConfig, key: int, prior: _Factor | None, timer=None):
+        self.cfg, self.key, self.prior, self.timer = cfg, key, prior, timer
+        self.raw: list[_Factor] = []
+        self.T_hat: gtsam.Pose3 | None = None
+        self.P: np.ndarray | None = None
+        self.reason = ""
+        self.timing = {"update_s": 0.0, "marginal_s": 0.0}
+        self._isam: gtsam.ISAM2 | None = None  # None: (re)build from prior + raw on next solve
+        M, k = gtsam.noiseModel.mEstimator, cfg.kernel_threshold
+        kernels = {"huber": M.Huber, "cauchy": M.Cauchy, "tls": M.TruncatedLeastSquares}
+        self._kernel = kernels[cfg.robust_kernel].Create(k) if cfg.robust_kernel in kernels else None
+
+    def _graph(self, factors) -> gtsam.NonlinearFactorGraph:
+        """The GTSAM factors (built once per graph key and cached) of the non-None ``factors``."""
+        graph = gtsam.NonlinearFactorGraph()
+        for f in factors:
+            if f is None:
+                continue
+            if f.cached is None or f.cached[0] != self.key:
+                noise = gtsam.noiseModel.Gaussian.Information(f.info)
+                if f.robust and self._kernel is not None:
+                    noise = gtsam.noiseModel.Robust.Create(self._kernel, noise)
+                f.cached = (self.key, gtsam.PriorFactorPose3(self.key, f.T, noise))
+            graph.add(f.cached[1])
+        return graph
+
+    def _new_isam(self) -> gtsam.ISAM2:
+        p = gtsam.ISAM2Params()
+        p.setRelinearizeThreshold(self.cfg.relinearize_threshold)
+        p.relinearizeSkip = self.cfg.relinearize_skip
+        p.findUnusedFactorSlots = True  # removed factors' slots are reused: memory stays flat
+        return gtsam.ISAM2(p)
+
+    def add(self, f: _Factor, condense: bool = True) -> None:
+        """Add one observation factor; if ``condense`` and the window is full, the oldest batch is
+        condensed into the prior in the same iSAM2 update."""
+        c, remove, new = self.cfg, [], []
+        if condense and c.window_factors and len(self.raw) >= c.window_factors + c.condense_batch:
+            cond = self._condensed(c.condense_batch)
+            if cond is not None:
+                prior, remove = cond
+                self.prior, self.raw = prior, self.raw[c.condense_batch :]
+                new.append(prior)
+        self.raw.append(f)
+        if self._isam is None:
+            self._solve_rebuild(self.T_hat or f.T)
+        else:
+            self._solve(self._graph([*new, f]), gtsam.Values(), remove, [*new, f])
+
+    def reset(self, raw: list[_Factor], T_init: gtsam.Pose3) -> None:
+        """Replace the raw factors (bootstrap, new epoch) and rebuild the iSAM2 at T_init."""
+        self.raw = list(raw)
+        self._solve_rebuild(T_init)
+
+    def _solve_rebuild(self, T_init: gtsam.Pose3) -> None:
+        self._isam = self._new_isam()
+        values = gtsam.Values()
+        values.insert(self.key, T_init)
+        self.T_hat = T_init
+        kept = [f for f in (self.prior, *self.raw) if f is not None]
+        self._solve(self._graph(kept), values, [], kept)
+
+    def _solve(self, graph, values, remove: list[int], new: list[_Factor]) -> None:
+        """One iSAM2 update, then estimate and marginal; a GTSAM failure leaves cov None + reason."""
+        t0 = self.timer() if self.timer else 0.0
+        try:
+            res = self._isam.update(graph, values, remove)
+        except _GTSAM_ERRORS as e:
+            self._isam, self.P = None, None  # state unknown: rebuild from the kept factors next time
+            self.reason = f"covariance unavailable: {_one_line(e)}"
+            return
+        t1 = self.timer() if self.timer else 0.0
+        self.T_hat = self._isam.calculateEstimatePose3(self.key)
+        try:
+            P = self._isam.marginalCovariance(self.key)
+        except _GTSAM_ERRORS as e:
+            P, self.reason = None, f"covariance unavailable: {_one_line(e)}"
+        if self.timer:
+            self.timing = {"update_s": t1 - t0, "marginal_s": self.timer() - t1}
+        for f, i in zip(new, res.getNewFactorsIndices(), strict=True):
+            f.index = int(i)
+        self.P = None
+        if P is not None:
+            P = 0.5 * (P + P.T)
+            try:
+                np.linalg.cholesky(P)
+                self.P, self.reason = P, ""
+            except np.linalg.LinAlgError:
+                self.reason = "covariance unavailable: marginal covariance is not positive definite"
+
+    def _condensed(self, n: int) -> tuple[_Factor, list[int]] | None:
+        """One Gaussian prior replacing the prior and the oldest n raw factors, and their slots.
+
+        Linearised at the current estimate (robust weights included) those factors contribute
+        1/2 d^T L d - eta^T d: the prior has information L and mean T_hat Exp(L^-1 eta) (to first
+        order: its own Jacobian at T_hat is I + O(L^-1 eta)).
+        """
+        if self.T_hat is None:
+            return None
+        old = self.raw[:n]
+        values = gtsam.Values()
+        values.insert(self.key, self.T_hat)
+        L, eta = self._graph([self.prior, *old]).linearize(values).hessian()
+        L = 0.5 * (L + L.T)
+        _, x, info = lapack.dposv(L, np.column_stack([_EYE6, np.ravel(eta)]))  # [L^-1 | L^-1 eta]
+        if info != 0:
+            return None  # no information left (all weights zero): keep the raw factors
+        T_p = self.T_hat.retract(x[:, 6])
+        cov = 0.5 * (x[:, :6] + x[:, :6].T)
+        remove = [f.index for f in (self.prior, *old) if f is not None and f.index >= 0]
+        return _Factor(T_p, cov, L, robust=False), remove
+
+    def n_factors(self) -> int:
+        return len(self.raw) + (self.prior is not None)
+
+
+def _one_line(e: BaseException) -> str:
+    return " ".join(str(e).split())[:200]
+
+
+# ---------------------------------------------------------------------- objects
 @dataclass
 class _Track:
-    index: int  # object index (symbol character)
     epoch: int = 0
-    fused: int = 0  # in this epoch
+    fused: int = 0  # in this epoch (in the graph or condensed)
     rejected: int = 0  # total
     stamp_s: float = 0.0
-    started: bool = False  # the epoch variable exists in the graph
+    graph: _EpochGraph | None = None  # None until the first accepted observation
+    bootstrapped: bool = False  # the epoch has a consensus: the gate is open
     pending_epoch: bool = False  # next accepted observation opens a new epoch
     moving: bool = False  # the object is being moved (observations are not fused)
     min_stamp_s: float = -1.0  # observations stamped before this are stale for this epoch
     reject_run: list = field(default_factory=list)  # consecutive consistent gated measurements
+    symmetry: Symmetry = field(default_factory=Symmetry)
+    next_prior: _Factor | None = None  # prior of the epoch opened but not yet observed
 
-
-def _measurement(obs: ObservationInput, symmetries: tuple[np.ndarray, ...], T_ref: np.ndarray | None):
-    """(T_bo measured, 6x6 covariance) with the symmetric representative nearest T_ref."""
-    T_co, cov_co = obs.T_co, obs.cov_co
-    if T_ref is not None and symmetries:
-        best, best_S = np.inf, None
-        for S in (np.eye(4), *symmetries):
-            ang = rotation_angle_rad(T_ref[:3, :3].T @ (obs.T_bc @ T_co @ S)[:3, :3])
-            if ang < best:
-                best, best_S = ang, S
-        if best_S is not None:
-            A = adjoint(inv(best_S))
-            T_co, cov_co = T_co @ best_S, A @ cov_co @ A.T
-    A = adjoint(inv(T_co))
-    cov = cov_co + A @ obs.cov_bc @ A.T
-    return obs.T_bc @ T_co, 0.5 * (cov + cov.T)
+    @property
+    def started(self) -> bool:
+        return self.graph is not None and self.graph.T_hat is not None
 
 
 class FusionCore:
-    """iSAM2 over all objects; pure: numpy in, dataclasses out."""
+    """One iSAM2 per object epoch; pure: numpy in, dataclasses out, deterministic (the same calls
+    in the same order give bit-identical estimates). Not thread safe: the node serialises calls.
 
-    def __init__(self, cfg: BackendConfig, symmetries: dict[str, tuple[np.ndarray, ...]] | None = None):
+    ``symmetries``: object id -> a :class:`Symmetry` or a tuple of discrete 4x4 transforms, used
+    when an observation declares none. ``timer`` (e.g. ``time.perf_counter``), if given, times
+    every iSAM2 update and marginal into ``self.timing`` (benchmarks); it changes nothing else.
+    """
+
+    def __init__(
+        self,
+        cfg: BackendConfig,
+        symmetries: dict | None = None,
+        timer: Callable[[], float] | None = None,
+    ):
         self.cfg = cfg
         self.symmetries = symmetries or {}
-        p = gtsam.ISAM2Params()
-        p.setRelinearizeThreshold(cfg.relinearize_threshold)
-        p.relinearizeSkip = cfg.relinearize_skip
-        self._isam = gtsam.ISAM2(p)
+        self.timer = timer
+        self.timing: dict[str, float] = {}
         self._tracks: dict[str, _Track] = {}
         self._gate = float(chi2.ppf(cfg.gate_probability, 6))
-
-    # ------------------------------------------------------------------ keys
-    def _key(self, tr: _Track, epoch: int | None = None) -> int:
-        if tr.index >= 52:
-            raise ValueError("at most 52 objects are supported")
-        ch = chr(ord("a") + tr.index) if tr.index < 26 else chr(ord("A") + tr.index - 26)
-        return gtsam.symbol(ch, tr.epoch if epoch is None else epoch)
+        sig = np.array([cfg.epoch_walk_sigma_r_rad] * 3 + [cfg.epoch_walk_sigma_t_m] * 3)
+        self._walk_cov = np.diag(sig**2)
 
     def _track(self, object_id: str) -> _Track:
-        if object_id not in self._tracks:
-            self._tracks[object_id] = _Track(index=len(self._tracks))
-        return self._tracks[object_id]
+        tr = self._tracks.get(object_id)
+        return tr if tr is not None else self._tracks.setdefault(object_id, _Track())
 
     def objects(self) -> list[str]:
         return [k for k, t in self._tracks.items() if t.started]
 
-    # ------------------------------------------------------------------ factors
-    def _noise(self, cov: np.ndarray):
-        g = gtsam.noiseModel.Gaussian.Covariance(cov)
-        k = self.cfg.kernel_k
-        if self.cfg.robust_kernel == "huber":
-            return gtsam.noiseModel.Robust.Create(gtsam.noiseModel.mEstimator.Huber.Create(k), g)
-        if self.cfg.robust_kernel == "cauchy":
-            return gtsam.noiseModel.Robust.Create(gtsam.noiseModel.mEstimator.Cauchy.Create(k), g)
-        return g
+    def graph_size(self, object_id: str) -> int:
+        """Factors held for the object's current epoch (bounded by the fixed lag)."""
+        tr = self._tracks.get(object_id)
+        return tr.graph.n_factors() if tr is not None and tr.graph is not None else 0
 
-    def _add_observation_factor(self, tr: _Track, T_bo: np.ndarray, cov: np.ndarray) -> None:
-        graph = gtsam.NonlinearFactorGraph()
-        values = gtsam.Values()
-        key = self._key(tr)
-        graph.add(gtsam.PriorFactorPose3(key, gtsam.Pose3(T_bo), self._noise(cov)))
-        if not tr.started:
-            values.insert(key, gtsam.Pose3(T_bo))
-            if tr.epoch > 0:
-                self._add_motion_prior(graph, tr)
-            tr.started = True
-        self._isam.update(graph, values)
-
-    def _add_motion_prior(self, graph, tr: _Track) -> None:
-        c = self.cfg
-        sig = np.array([c.epoch_walk_sigma_r_rad] * 3 + [c.epoch_walk_sigma_t_m] * 3)
-        graph.add(
-            gtsam.BetweenFactorPose3(
-                self._key(tr, tr.epoch - 1),
-                self._key(tr),
-                gtsam.Pose3(),
-                gtsam.noiseModel.Diagonal.Sigmas(sig),
-            )
-        )
+    def _symmetry_of(self, obs: ObservationInput) -> Symmetry:
+        if obs.symmetry.is_symmetric:
+            return obs.symmetry
+        s = self.symmetries.get(obs.object_id)
+        if isinstance(s, Symmetry) or s is None:
+            return s or Symmetry()
+        return Symmetry("discrete", tuple(np.asarray(S, dtype=float) for S in s)) if len(s) else Symmetry()
 
     # ------------------------------------------------------------------ API
     def start_new_epoch(self, object_id: str, not_before_s: float = -1.0) -> None:
@@ -177,99 +429,129 @@ class FusionCore:
             tr.moving = False
             self.start_new_epoch(object_id, not_before_s=stamp_s)
 
-    def _open_epoch(self, tr: _Track) -> None:
-        tr.epoch += 1
-        tr.fused = 0
-        tr.started = False
-        tr.pending_epoch = False
-        tr.reject_run = []
-
-    def add_observation(self, obs: ObservationInput) -> AddResult:
-        tr = self._track(obs.object_id)
-        if tr.moving or obs.stamp_s < tr.min_stamp_s:
-            tr.rejected += 1
-            why = (
-                "object is being moved"
-                if tr.moving
-                else (f"stamped {obs.stamp_s:.3f} s, before the current epoch ({tr.min_stamp_s:.3f} s)")
-            )
-            est = self.estimate(obs.object_id) if tr.started else None
-            return AddResult(False, why, float("nan"), False, est)
-        if tr.pending_epoch:
-            self._open_epoch(tr)
-        T_ref = self._current_pose(tr) if tr.started else None
-        syms = obs.symmetry.transforms if obs.symmetry.is_symmetric else self.symmetries.get(obs.object_id, ())
-        T_meas, cov = _measurement(obs, syms, T_ref)
-        d2 = float("nan")
-        new_epoch = False
-        if tr.started and tr.fused >= self.cfg.gate_min_fused:
-            d2 = self._innovation_d2(tr, T_meas, cov)
-            if d2 > self._gate:
-                tr.rejected += 1
-                self._note_reject(tr, T_meas, cov)
-                if len(tr.reject_run) >= self.cfg.epoch_after_consistent_rejects:
-                    run = tr.reject_run
-                    self._open_epoch(tr)
-                    for T_r, c_r in run:
-                        self._add_observation_factor(tr, T_r, c_r)
-                        tr.fused += 1
-                    tr.rejected -= len(run)
-                    tr.stamp_s = obs.stamp_s
-                    return AddResult(True, "", d2, True, self.estimate(obs.object_id))
-                reason = f"innovation chi2 {d2:.1f} > gate {self._gate:.1f}"
-                return AddResult(False, reason, d2, False, self.estimate(obs.object_id))
-        elif tr.started and tr.fused > 0:
-            d2 = self._innovation_d2(tr, T_meas, cov)
-        if not tr.started:
-            new_epoch = tr.epoch > 0
-        tr.reject_run = []
-        self._add_observation_factor(tr, T_meas, cov)
-        tr.fused += 1
-        tr.stamp_s = obs.stamp_s
-        return AddResult(True, "", d2, new_epoch, self.estimate(obs.object_id))
-
-    def _note_reject(self, tr: _Track, T_meas: np.ndarray, cov: np.ndarray) -> None:
-        if tr.reject_run:
-            T0, c0 = tr.reject_run[0]
-            xi = log_se3(inv(T0) @ T_meas)
-            d2 = float(xi @ np.linalg.solve(c0 + cov, xi))
-            if d2 > self._gate:
-                tr.reject_run = []
-        tr.reject_run.append((T_meas, cov))
-
-    def _current_pose(self, tr: _Track) -> np.ndarray:
-        return self._isam.calculateEstimatePose3(self._key(tr)).matrix()
-
-    def _innovation_d2(self, tr: _Track, T_meas: np.ndarray, cov: np.ndarray) -> float:
-        T_hat = self._current_pose(tr)
-        try:
-            P = self._isam.marginalCovariance(self._key(tr))
-        except RuntimeError:
-            return 0.0  # no marginal: accept, the robust kernel still protects the fusion
-        xi = log_se3(inv(T_hat) @ T_meas)
-        return float(xi @ np.linalg.solve(P + cov, xi))
-
     def estimate(self, object_id: str) -> Estimate:
         tr = self._tracks.get(object_id)
         if tr is None or not tr.started:
             raise KeyError(f"no estimate for {object_id!r}")
-        key = self._key(tr)
-        T = self._current_pose(tr)
-        try:
-            cov = np.asarray(self._isam.marginalCovariance(key), dtype=float)
-            cov = 0.5 * (cov + cov.T)
-            if not np.all(np.isfinite(cov)) or np.linalg.eigvalsh(cov)[0] <= 0:
-                raise RuntimeError("marginal covariance is not positive definite")
-            reason = ""
-        except RuntimeError as e:  # GTSAM raises a plain RuntimeError for indeterminant systems
-            cov, reason = None, f"covariance unavailable: {e}"
+        g = tr.graph
         return Estimate(
             object_id=object_id,
             stamp_s=tr.stamp_s,
-            T_bo=T,
-            cov_bo=cov,
-            reason=reason,
+            T_bo=g.T_hat.matrix(),
+            cov_bo=g.P,
+            reason=g.reason,
             epoch=tr.epoch,
             fused=tr.fused,
             rejected=tr.rejected,
+            symmetry=tr.symmetry,
         )
+
+    def add_observation(self, obs: ObservationInput) -> AddResult:
+        """Gate, fuse and re-estimate one observation. Raises ValueError for malformed input
+        (shapes, non-finite numbers, a covariance that is not positive definite)."""
+        _check_input(obs)
+        self.timing = {}
+        tr = self._track(obs.object_id)
+        tr.symmetry = self._symmetry_of(obs)
+        if tr.moving:
+            return self._reject(tr, obs, "object is being moved", float("nan"))
+        if obs.stamp_s < tr.min_stamp_s:
+            why = f"stamped {obs.stamp_s:.3f} s, before the current epoch ({tr.min_stamp_s:.3f} s)"
+            return self._reject(tr, obs, why, float("nan"))
+        T_ref = tr.graph.T_hat.matrix() if tr.started else None  # also across a pending epoch
+        T_meas, cov = _measurement(obs, tr.symmetry, T_ref)
+        f = _Factor(T_meas, cov, _information(cov))
+        if tr.pending_epoch:
+            self._open_epoch(tr, [])
+        d2 = float("nan")
+        g = tr.graph
+        if tr.started and g.P is not None and tr.fused > 0:
+            d2 = _d2(g.T_hat, f.T, g.P + f.cov)
+            if self.cfg.gate_enabled and tr.bootstrapped and d2 > self._gate:
+                return self._gated(tr, obs, f, d2)
+        new_epoch = tr.graph is None and tr.epoch > 0
+        tr.reject_run = []
+        self._fuse(tr, [f])
+        tr.stamp_s = obs.stamp_s
+        kept = self._bootstrap(tr)
+        if not any(k is f for k in kept):
+            # GNC called the new observation itself the outlier (it was counted as rejected)
+            reason = "inconsistent with the epoch's other observations (GNC bootstrap)"
+            return AddResult(False, reason, d2, new_epoch, self.estimate(obs.object_id))
+        return AddResult(True, "", d2, new_epoch, self.estimate(obs.object_id))
+
+    # ------------------------------------------------------------------ steps
+    def _reject(self, tr: _Track, obs: ObservationInput, why: str, d2: float) -> AddResult:
+        tr.rejected += 1
+        est = self.estimate(obs.object_id) if tr.started else None
+        return AddResult(False, why, d2, False, est)
+
+    def _gated(self, tr: _Track, obs: ObservationInput, f: _Factor, d2: float) -> AddResult:
+        """A gated observation: counted; a run of consistent ones re-seeds a new epoch."""
+        if tr.reject_run and _d2(tr.reject_run[0].T, f.T, tr.reject_run[0].cov + f.cov) > self._gate:
+            tr.reject_run = []
+        tr.reject_run.append(f)
+        if len(tr.reject_run) < self.cfg.epoch_after_consistent_rejects:
+            return self._reject(tr, obs, f"innovation chi2 {d2:.1f} > gate {self._gate:.1f}", d2)
+        run, tr.reject_run = tr.reject_run, []
+        tr.rejected -= len(run) - 1  # the run becomes the new epoch's data
+        self._open_epoch(tr, run)
+        tr.stamp_s = obs.stamp_s
+        self._bootstrap(tr)
+        return AddResult(True, "", d2, True, self.estimate(obs.object_id))
+
+    def _open_epoch(self, tr: _Track, run: list[_Factor]) -> None:
+        """A new epoch whose prior is the previous one marginalised through the random walk."""
+        old = tr.graph
+        prior = None
+        if old is not None and old.T_hat is not None:
+            cov = (old.P if old.P is not None else 0.0) + self._walk_cov
+            prior = _Factor(old.T_hat, cov, _information(cov), robust=False)
+        tr.epoch += 1
+        tr.fused = 0
+        tr.pending_epoch = False
+        tr.bootstrapped = False
+        tr.reject_run = []
+        tr.graph, tr.next_prior = None, prior
+        if run:
+            self._fuse(tr, [])
+            tr.graph.reset(run, run[0].T)
+            tr.fused = len(run)
+
+    def _fuse(self, tr: _Track, factors: list[_Factor]) -> None:
+        if tr.graph is None:
+            tr.graph = _EpochGraph(self.cfg, gtsam.symbol("o", tr.epoch), tr.next_prior, self.timer)
+            tr.next_prior = None
+        for f in factors:
+            tr.graph.add(f, condense=tr.bootstrapped)  # GNC bootstraps over raw factors
+            tr.fused += 1
+        if self.timer:
+            self.timing = dict(tr.graph.timing)
+
+    def _bootstrap(self, tr: _Track) -> list[_Factor]:
+        """GNC over the epoch's raw factors until gate_min_fused agree; returns the kept factors."""
+        g, c = tr.graph, self.cfg
+        if tr.bootstrapped:
+            return g.raw
+        if not c.bootstrap_gnc:
+            tr.bootstrapped = tr.fused >= c.gate_min_fused
+            return g.raw
+        if len(g.raw) < max(c.gate_min_fused, 2):
+            return g.raw
+        t0 = self.timer() if self.timer else 0.0
+        T_gnc, w = _gnc(g.raw, g.T_hat, c.gate_probability)
+        if self.timer:
+            self.timing["gnc_s"] = self.timer() - t0
+        inliers = [f for f, wi in zip(g.raw, w, strict=False) if wi > 0.5]
+        if len(inliers) >= c.gate_min_fused:
+            tr.bootstrapped = True
+            if len(inliers) < len(g.raw):
+                n_out = len(g.raw) - len(inliers)
+                tr.fused -= n_out
+                tr.rejected += n_out
+                g.reset(inliers, T_gnc)
+        elif len(g.raw) >= c.bootstrap_max:
+            tr.bootstrapped = True  # no consensus: open the gate around the robust estimate
+        elif len(inliers) >= 2:
+            g.reset(g.raw, T_gnc)  # agreement, not yet a consensus: relinearise there, keep all
+        return g.raw

@@ -1,5 +1,6 @@
 """The back-end node in-process over loopback Zenoh: PoseObservation in, ObjectEstimate out,
-the estimate queryable for late joiners, executor states that stop/restart fusion, clean stop.
+the estimate queryable for late joiners, executor states that stop/restart fusion, the
+symmetry declared by the observations, clean stop.
 
 ``estimator.backend_node.run`` runs in a thread with its own Node (the listener); a second
 Node plays the front end / executor / sim clock. Scene as in tests/unit/test_backend_core.py.
@@ -8,28 +9,31 @@ Node plays the front end / executor / sim clock. Scene as in tests/unit/test_bac
 from __future__ import annotations
 
 import contextlib
+import logging
 import threading
 from collections.abc import Iterator
 
 import numpy as np
 import pytest
 from scipy.stats import chi2
-from zenoh_helpers import Collector, free_port, open_nodes, publish_until, wait_for
+from zenoh_helpers import Collector, connector_settings, free_port, open_nodes, publish_until, wait_for
 
 from deploy.node import Node
 from estimator.backend_config import BackendConfig
-from estimator.backend_core import FusionCore, ObservationInput
+from estimator.backend_core import FusionCore
 from estimator.backend_node import run
+from estimator.obs_log import observation_input
 from messages import codec, keys
 from messages.attachment import ATTACHMENT_SIZE, decode_attachment
 from messages.objects import load_object_model
 from messages.se3 import exp_se3, inv, log_se3, make_T, pose_error, rot_z
-from messages.types import Clock, ExecutorStatus, ObjectEstimate, PoseObservation
+from messages.types import Clock, ExecutorStatus, ObjectEstimate, PoseObservation, Symmetry
 
 pytestmark = pytest.mark.integration
 
 OBJ = "box_a"
-PROBE = "probe_obj"  # no model file: fused without symmetry; used to wait for routes
+PROBE = "probe_obj"  # declares no symmetry; used to wait for routes
+BOX_SYMMETRY = Symmetry.of_model(load_object_model(OBJ))
 SIGMA_CO = np.array([0.01, 0.01, 0.01, 0.002, 0.002, 0.002])  # rad x3, m x3
 COV_CO = np.diag(SIGMA_CO**2)
 COV_BC = np.diag(np.full(6, 1e-4**2))
@@ -50,8 +54,15 @@ T_BC = look_at((1.05, 0.0, 0.55), (0.5, 0.0, 0.05))
 
 
 def observation(
-    rng: np.random.Generator, stamp_s: float, T_bo: np.ndarray = T_BO, object_id: str = OBJ
+    rng: np.random.Generator,
+    stamp_s: float,
+    T_bo: np.ndarray = T_BO,
+    object_id: str = OBJ,
+    symmetry: Symmetry | None = None,
 ) -> PoseObservation:
+    """An observation as the front end sends it: with the model's symmetry (box: 3 discrete)."""
+    if symmetry is None:
+        symmetry = BOX_SYMMETRY if object_id == OBJ else Symmetry()
     xi = np.linalg.cholesky(COV_CO) @ rng.standard_normal(6)
     return PoseObservation(
         stamp_s=stamp_s,
@@ -65,6 +76,7 @@ def observation(
         inlier_rmse_m=0.002,
         correspondences=900,
         points_used=1000,
+        symmetry=symmetry,
     )
 
 
@@ -118,14 +130,31 @@ class Driver:
         assert ok, "back end did not answer within the propagation timeout"
 
     def query(self, object_id: str = "*") -> list[ObjectEstimate]:
-        replies = self.node.session.get(keys.estimate_query_key(object_id))
-        out = []
-        for key, payload, att in replies:
-            assert key.startswith(keys.estimate_query_key("*")[:-1])
-            assert att is not None and len(att) == ATTACHMENT_SIZE
-            decode_attachment(att)
-            out.append(codec.decode(ObjectEstimate, payload))
-        return out
+        return query(self.node, object_id)
+
+
+def query(node: Node, object_id: str = "*") -> list[ObjectEstimate]:
+    """The back end's answer to a query for one object or all ("*")."""
+    out = []
+    for key, payload, att in node.session.get(keys.estimate_query_key(object_id)):
+        assert key.startswith(keys.estimate_query_key("*")[:-1])
+        assert att is not None and len(att) == ATTACHMENT_SIZE
+        decode_attachment(att)
+        out.append(codec.decode(ObjectEstimate, payload))
+    return out
+
+
+@contextlib.contextmanager
+def late_joiner(be: Node) -> Iterator[Node]:
+    """A node (its own Zenoh session) that joins only now, connecting to the back end's listener."""
+    port = int(be.settings.listen[0].rsplit(":", 1)[1])
+    late = Node("late_joiner", connector_settings(port))
+    try:
+        # a fresh session learns the back end's queryable in a moment: ask until it answers
+        assert wait_for(lambda: len(query(late, "*")) > 0, poll_s=0.1), "the queryable never answered"
+        yield late
+    finally:
+        late.close()
 
 
 def nees(e: ObjectEstimate, T_true: np.ndarray) -> float:
@@ -160,23 +189,31 @@ def test_backend_fuses_observations_publishes_and_answers_queries():
         assert nees(last, T_BO) < chi2.ppf(0.999, 6)
         # Converging: the covariance shrinks from the 1st to the last estimate.
         assert np.trace(ests[0].cov_bo[3:, 3:]) > 5 * np.trace(last.cov_bo[3:, 3:])
-        # The node is thin: the same decoded observations through FusionCore give the same.
-        core = FusionCore(BackendConfig(), {OBJ: load_object_model(OBJ).symmetries})
+        # The symmetry comes from the observations' declaration, and goes out with the estimate.
+        assert all(e.symmetry.kind == "discrete" and len(e.symmetry.transforms) == 3 for e in ests)
+        for S, R in zip(last.symmetry.transforms, BOX_SYMMETRY.transforms, strict=True):
+            np.testing.assert_allclose(S, R, atol=1e-12)
+        # The node is thin: the same decoded observations through FusionCore (given no
+        # symmetries: they come with each observation) give the same.
+        core = FusionCore(BackendConfig())
         for o in sent:
-            o = codec.decode(PoseObservation, codec.encode(o))
-            r = core.add_observation(ObservationInput(OBJ, o.stamp_s, o.T_bc, o.cov_bc, o.T_co, o.cov_co))
+            r = core.add_observation(observation_input(codec.decode(PoseObservation, codec.encode(o))))
         np.testing.assert_allclose(last.T_bo, r.estimate.T_bo, atol=1e-9)
         np.testing.assert_allclose(last.cov_bo, r.estimate.cov_bo, rtol=1e-6, atol=1e-13)
-        # Late joiner: the queryable answers every object, or one by id.
-        everything = {e.object_id: e for e in d.query("*")}
-        assert set(everything) == {OBJ, PROBE}
-        q = everything[OBJ]
-        np.testing.assert_allclose(q.T_bo, last.T_bo, atol=1e-12)
-        np.testing.assert_allclose(q.cov_bo, last.cov_bo, rtol=1e-9, atol=1e-15)
-        assert q.observations_fused == last.observations_fused and q.stamp_s == last.stamp_s
-        one = d.query(OBJ)
-        assert [e.object_id for e in one] == [OBJ]
-        assert d.query("box_z") == []
+        # Late joiner: a session that did not exist while the estimates were published gets
+        # the current estimate through the queryable, of every object or of one by id.
+        with late_joiner(be) as late:
+            everything = {e.object_id: e for e in query(late, "*")}
+            assert set(everything) == {OBJ, PROBE}
+            q = everything[OBJ]
+            np.testing.assert_allclose(q.T_bo, last.T_bo, atol=1e-12)
+            np.testing.assert_allclose(q.cov_bo, last.cov_bo, rtol=1e-9, atol=1e-15)
+            assert q.observations_fused == last.observations_fused and q.stamp_s == last.stamp_s
+            assert q.epoch == last.epoch and q.symmetry.kind == "discrete"
+            one = query(late, OBJ)
+            assert [e.object_id for e in one] == [OBJ]
+            np.testing.assert_allclose(one[0].T_bo, last.T_bo, atol=1e-12)
+            assert query(late, "box_z") == []
         assert be.counters["observations_fused"] + be.counters["observations_rejected"] >= n_obs
         assert be.counters["rejected/estimator/observations"] == 0
         assert be.counters["callback_errors/estimator/observations"] == 0
@@ -245,3 +282,23 @@ def test_backend_republishes_on_sim_time_and_stops_while_waiting_for_the_clock()
         assert all(e.observations_fused == 1 for e in d.of(OBJ))
         assert len(d.of(OBJ)) - n <= 5
     assert result.get("rc") == 0 and not result["alive_after_stop"]
+
+
+def test_newest_symmetry_declaration_is_used_and_a_change_is_logged_once(caplog):
+    rng = np.random.default_rng(8)
+    obj = "cyl_x"
+    turned = Symmetry("discrete", (make_T(rot_z(np.pi), (0.0, 0.0, 0.0)),))
+    with caplog.at_level(logging.WARNING, logger="estimator.backend_node"):
+        with running_backend(BackendConfig(republish_period_s=0)) as (be, drv, result):
+            d = Driver(drv)
+            d.wait_routes(rng)
+            for k, sym in enumerate([Symmetry()] * 3 + [turned] * 3 + [Symmetry()] * 2 + [turned]):
+                d.obs.put(observation(rng, 0.1 * (k + 1), object_id=obj, symmetry=sym))
+            assert wait_for(lambda: len(d.of(obj)) >= 9)
+            kinds = [e.symmetry.kind for e in d.of(obj)]
+            assert kinds == ["none"] * 3 + ["discrete"] * 3 + ["none"] * 2 + ["discrete"]
+            np.testing.assert_allclose(d.of(obj)[-1].symmetry.transforms[0], turned.transforms[0], atol=1e-12)
+            assert be.counters["symmetry_changes"] == 3
+            assert "error" not in result
+    warned = [r for r in caplog.records if "symmetry declaration changed" in r.getMessage()]
+    assert len(warned) == 1 and obj in warned[0].getMessage()

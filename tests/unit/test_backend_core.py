@@ -12,6 +12,8 @@ All randomness comes from seeded numpy Generators; GTSAM is real.
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 from scipy.stats import chi2
@@ -26,9 +28,11 @@ from messages.se3 import (
     log_se3,
     make_T,
     pose_error,
+    rot_x,
     rot_z,
     rotation_angle_rad,
 )
+from messages.types import Symmetry
 
 OBJ = "box_a"
 SIGMA_CO = np.array([0.01, 0.01, 0.01, 0.002, 0.002, 0.002])  # rad, rad, rad, m, m, m
@@ -130,13 +134,15 @@ def test_outlier_free_stream_converges_like_one_over_sqrt_n():
     assert 0.8 * crb_64 < np.mean(tr_t[64]) < 2.5 * crb_64
 
 
-@pytest.mark.parametrize(("kernel", "band"), [("cauchy", (3.0, 9.0)), ("none", (4.5, 7.5))])
+@pytest.mark.parametrize(
+    ("kernel", "band"), [("cauchy", (3.0, 9.0)), ("none", (4.5, 7.5)), ("tls", (4.5, 7.5))]
+)
 def test_nees_over_seeded_runs(kernel, band):
     """Mean NEES of the final estimate over 40 runs of 20 observations is near 6 (6 dof).
 
     A Cauchy kernel reweights inliers too, so its marginals are conservative (mean ~4 here);
-    the Gaussian model ("none") must be consistent within sampling error (std of the mean
-    of 40 chi2_6 draws is 0.55).
+    the Gaussian model ("none") and TLS (inliers at full weight) must be consistent within
+    sampling error (std of the mean of 40 chi2_6 draws is 0.55).
     """
     cfg = BackendConfig(robust_kernel=kernel)
     values = []
@@ -200,22 +206,77 @@ def test_gross_outliers_are_gated_counted_and_do_not_enter_the_graph():
         np.testing.assert_allclose(e.cov_bo, ref.cov_bo, rtol=1e-6, atol=1e-14)
 
 
-def test_outlier_before_the_gate_opens_is_downweighted_by_the_robust_kernel():
-    """An outlier as the 2nd observation (gate not active yet) enters the graph; with Cauchy and
-    forced relinearization it barely moves the estimate after 10 observations."""
+def _early_outlier_runs(cfg: BackendConfig):
+    """(with the outlier as 2nd observation, without it) for 4 seeded 12-observation streams."""
     for seed in range(4):
         T_cos = [noisy_T_co(np.random.default_rng([seed, k]), T_BO_A) for k in range(12)]
         bad = inv(T_BC) @ T_BO_A @ exp_se3(np.array([0.3, 0.0, 0.0, 0.05, 0.03, 0.0]))
-        with_outlier, without = FusionCore(BackendConfig()), FusionCore(BackendConfig())
+        with_outlier, without = FusionCore(cfg), FusionCore(cfg)
+        first = None
         for k, T_co in enumerate(T_cos):
             with_outlier.add_observation(obs(T_co, k))
             without.add_observation(obs(T_co, k))
             if k == 0:
-                assert with_outlier.add_observation(obs(bad, k)).accepted
-        a, b = with_outlier.estimate(OBJ), without.estimate(OBJ)
-        assert a.fused == 13 and b.fused == 12
+                first = with_outlier.add_observation(obs(bad, k))
+        yield first, with_outlier.estimate(OBJ), without.estimate(OBJ)
+
+
+def test_outlier_before_the_gate_opens_is_removed_by_the_gnc_bootstrap():
+    """An outlier as the 2nd observation (no consensus yet, gate closed) enters the graph; when 3
+    observations agree GNC calls it an outlier: it is removed and counted as rejected."""
+    for first, a, b in _early_outlier_runs(BackendConfig()):
+        assert first.accepted
+        assert a.fused == 12 and a.rejected == 1 and b.fused == 12 and b.rejected == 0
         e_t, e_r = pose_error(a.T_bo, b.T_bo)
-        assert e_t < 2e-4 and e_r < 2e-3, (seed, e_t, e_r)
+        assert e_t < 1e-6 and e_r < 1e-5, (e_t, e_r)
+
+
+def test_first_observation_an_outlier_is_recovered_by_the_bootstrap():
+    """Outlier first: two agreeing observations re-seed the estimate at them (GNC), a third makes
+    the consensus, the outlier is removed and counted, and the gate opens."""
+    rng = np.random.default_rng(81)
+    core = FusionCore(BackendConfig())
+    r = core.add_observation(obs(gross_outlier(rng, noisy_T_co(rng, T_BO_A)), 0))
+    assert r.accepted and pose_error(r.estimate.T_bo, T_BO_A)[0] > 0.02
+    core.add_observation(obs(noisy_T_co(rng, T_BO_A), 1))
+    e = core.add_observation(obs(noisy_T_co(rng, T_BO_A), 2)).estimate
+    assert e.fused == 3 and e.rejected == 0 and pose_error(e.T_bo, T_BO_A)[0] < 5e-3
+    e = core.add_observation(obs(noisy_T_co(rng, T_BO_A), 3)).estimate
+    assert e.fused == 3 and e.rejected == 1 and e.epoch == 0 and pose_error(e.T_bo, T_BO_A)[0] < 5e-3
+    later = fuse(core, rng, T_BO_A, 10, k0=4)
+    assert all(r.accepted for r in later) and later[-1].estimate.fused == 13
+
+
+def test_outlier_before_the_gate_opens_is_downweighted_by_the_robust_kernel():
+    """Without the GNC bootstrap the outlier stays in the graph; with Cauchy and forced
+    relinearization it barely moves the estimate after 10 observations."""
+    cfg = BackendConfig(robust_kernel="cauchy", bootstrap_gnc=False)
+    for first, a, b in _early_outlier_runs(cfg):
+        assert first.accepted and a.fused == 13 and b.fused == 12
+        e_t, e_r = pose_error(a.T_bo, b.T_bo)
+        assert e_t < 2e-4 and e_r < 2e-3, (e_t, e_r)
+
+
+@pytest.mark.parametrize("kernel", ["cauchy", "huber", "tls"])
+def test_robust_kernels_beat_the_gaussian_one_without_gate(kernel):
+    """Gate and GNC off, 20% gross outliers after the first observation: every robust kernel
+    ends far closer to the truth than the Gaussian model on the same seeded streams."""
+    errs = {}
+    for name in ("none", kernel):
+        cfg = BackendConfig(robust_kernel=name, gate_enabled=False, bootstrap_gnc=False)
+        e = []
+        for seed in range(6):
+            rng = np.random.default_rng([seed, 61])
+            core = FusionCore(cfg)
+            for k in range(40):
+                T_co = noisy_T_co(rng, T_BO_A)
+                if k > 0 and rng.random() < 0.2:
+                    T_co = gross_outlier(rng, T_co)
+                r = core.add_observation(obs(T_co, k))
+                assert r.accepted  # no gate: everything is fused
+            e.append(pose_error(core.estimate(OBJ).T_bo, T_BO_A)[0])
+        errs[name] = np.sqrt(np.mean(np.square(e)))
+    assert errs[kernel] < 1.5e-3 and errs[kernel] < errs["none"] / 4, errs
 
 
 # ---------------------------------------------------------------- epochs
@@ -344,12 +405,53 @@ def test_symmetric_observations_fuse_modulo_symmetry_without_flipping():
         assert rotation_angle_rad((T_BO_A @ S0)[:3, :3].T @ r.estimate.T_bo[:3, :3]) < 0.08, k
     e, p = sym_core.estimate(OBJ), plain_core.estimate(OBJ)
     assert e.fused == 30 and e.rejected == 0 and p.fused == 30
+    assert e.symmetry.kind == "discrete" and len(e.symmetry.transforms) == 3
+    assert p.symmetry.kind == "none"
     np.testing.assert_allclose(e.T_bo, p.T_bo @ S0, atol=1e-8)
     A0 = adjoint(inv(S0))
     np.testing.assert_allclose(e.cov_bo, A0 @ p.cov_bo @ A0.T, rtol=1e-6, atol=1e-12)
     e_t, e_r = pose_error(e.T_bo, T_BO_A, list(BOX_SYMMETRIES))
     assert e_t < 1.5e-3 and e_r < 1e-2
     assert no_table.estimate(OBJ).rejected >= 5  # without the table the flips are "outliers"
+
+
+CYL = load_object_model("cyl_a")  # continuous about z, plus the end-over-end flip about x
+
+
+@pytest.mark.parametrize(
+    "T_bo", [make_T(rot_z(0.7), (0.5, 0.05, 0.05)), make_T(rot_x(np.pi / 2), (0.45, 0.0, 0.03))]
+)
+def test_continuous_symmetry_fuses_random_spins_without_flips(T_bo):
+    """A cylinder seen with a random spin about its axis (and random end-over-end flips) in every
+    observation: the core picks the representative nearest its estimate, so everything is fused,
+    the estimate never jumps, and its first spin is the canonical one (object x nearest base +x
+    in the plane normal to the axis)."""
+    sym = Symmetry.of_model(CYL)
+    assert sym.kind == "continuous"
+    cov_co = np.diag(np.array([0.01, 0.01, 0.3, 0.002, 0.002, 0.003]) ** 2)  # spin barely seen
+    rng = np.random.default_rng(71)
+    core = FusionCore(BackendConfig())
+    first = None
+    for k in range(25):
+        G = make_T(rot_z(rng.uniform(0, 2 * np.pi)))
+        if rng.random() < 0.5:
+            G = G @ make_T(rot_x(np.pi))
+        A = adjoint(inv(G))
+        T_co = noisy_T_co(rng, T_bo, cov_co=cov_co) @ G
+        o = dataclasses.replace(obs(T_co, k, cov_co=A @ cov_co @ A.T), symmetry=sym)
+        r = core.add_observation(o)
+        assert r.accepted, (k, r.reason)
+        e = r.estimate
+        first = e.T_bo if first is None else first
+        assert rotation_angle_rad(first[:3, :3].T @ e.T_bo[:3, :3]) < 0.05, k  # no spin jump, no flip
+    assert e.symmetry.kind == "continuous" and e.fused == 25 and e.rejected == 0
+    np.testing.assert_allclose(e.symmetry.axis, [0.0, 0.0, 1.0])
+    axis_err = np.arccos(min(1.0, abs(float(e.T_bo[:3, 2] @ T_bo[:3, 2]))))
+    assert axis_err < 0.01 and np.linalg.norm(e.T_bo[:3, 3] - T_bo[:3, 3]) < 1.5e-3
+    # canonical spin: the object x axis is the unit vector nearest base +x normal to the axis
+    a_b = e.T_bo[:3, 2]
+    x_target = np.array([1.0, 0.0, 0.0]) - a_b[0] * a_b
+    assert np.degrees(np.arccos(e.T_bo[:3, 0] @ x_target / np.linalg.norm(x_target))) < 3.0
 
 
 # ---------------------------------------------------------------- bookkeeping
