@@ -1,0 +1,392 @@
+"""Probability that a grasp succeeds under the object's pose uncertainty (numpy + scipy).
+
+**Error model.** The back end reports ``T_bo = T_hat_bo @ Exp(xi)``, ``xi ~ N(0, Sigma_o)``
+(GTSAM Pose3 tangent ``[rot, trans]``, right/body perturbation in o). The robot commands
+``T_hat_bg = T_hat_bo @ T_og``, so relative to the *true* object the gripper sits at
+``Exp(-xi) @ T_og`` instead of ``T_og``. Its error in the ideal grasp frame g is
+
+    E = T_og^-1 @ Exp(-xi) @ T_og = Exp(-xi_g),   xi_g = Ad(T_og^-1) @ xi        (exact)
+
+hence ``Sigma_g = Ad(T_og^-1) Sigma_o Ad(T_og^-1)^T`` (``messages.se3.adjoint`` is in the same
+[rot, trans] order: ``T Exp(xi) T^-1 = Exp(Ad(T) xi)``). The physical error is
+``e = [rotation vector of E (rad), TCP displacement E[:3, 3] (m)]``, equal to ``-xi_g`` to first
+order; the closed form uses that linearisation, the Monte-Carlo estimate the exact ``E``.
+
+**Tolerance region** (first order in ``e``: a gripper point p moves by ``t + omega x p``).
+Axes of g: x along the pad width, y closing, z approach. ``W`` open width, ``w`` grasp width,
+pads ``Wp`` (x) by ``L`` (z) centred at ``z = pc``. The geometry comes from
+:class:`GraspMargins`, measured on the object mesh by grasp_db.py:
+
+* y (finger clearance while the open fingers pass the object): ``|t_y + w_z x - w_x z| <= s``,
+  ``s = (W - w)/2 - finger_clearance`` over the finger/object overlap (``|x| <= Wp/2``,
+  ``|z| <= finger_lever``, the object's outermost layer along the fingers);
+* x (pad support across the face): each pad keeps a fraction ``m`` of its width (or of its
+  contact patch, if narrower) on the patch it touches, ``m = sqrt(min_contact_fraction)`` so
+  the product over x and z keeps ``min_contact_fraction``; ``t_x in [x_shift_lo, x_shift_hi]``
+  (levers: ``|pc| + L/2`` for w_y, ``w/2`` for w_z);
+* z (depth): the same along the pad length, ``[z_shift_lo, z_shift_hi]``, and deeper at most
+  ``deep_clearance`` (palm / fingertips reach the object; levers ``W/2`` for w_x,
+  ``palm_half_x`` for w_y);
+* friction: tilting the closing line by ``sqrt(w_x^2 + w_z^2)`` uses up the friction cone left
+  by the grasp's own contact angle theta0: ``sqrt(w_x^2 + w_z^2) <= atan(mu) - theta0``, whose
+  inscribed square gives ``|w_x|, |w_z| <= (atan(mu) - theta0) / sqrt(2)``; rotation about the
+  closing axis y only moves the pads in the face plane (bounded by the x/z levers);
+* every ``|w_j| <= max_rotation_rad`` (the first-order model's range).
+
+The region is the **inscribed box** of that polytope: rotations may use ``rotation_share`` of
+each translation constraint's room ``h_i`` (distance from 0 to its nearer bound), split
+equally among the rotations with a lever on it; the translation bounds shrink by what the
+rotation bounds can use (``sum_j lever_ij |w_j|max``). Inside the box every constraint holds to
+first order, so its probability is a conservative estimate of the polytope's.
+
+**Probability.** Closed form: scipy's ``multivariate_normal.cdf`` of the correlated 6-D
+Gaussian over the box (Genz integration, ~8 ms), skipped when the bounds from the per-axis
+marginals (``1 - sum(1 - P_j) <= P <= min P_j``) already agree to 1e-6. Monte Carlo: seeded
+samples of ``xi``, exact ``E``, box membership. Both agree for small covariances (tested).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.stats import multivariate_normal, norm
+
+from grasp_executor.config import ExecutorConfig
+from messages.se3 import adjoint, inv
+
+__all__ = [
+    "AXES",
+    "GraspMargins",
+    "HandBodyConfig",
+    "REFUSAL_REASON",
+    "ToleranceRegion",
+    "UncertaintyConfig",
+    "axis_probabilities",
+    "check_covariance",
+    "check_p_success",
+    "exp_se3_batch",
+    "grasp_frame_covariance",
+    "grasp_frame_errors",
+    "log_se3_batch",
+    "p_success",
+    "p_success_closed_form",
+    "p_success_monte_carlo",
+    "tolerance_region",
+]
+
+AXES = ("rx", "ry", "rz", "tx", "ty", "tz")  # error coordinates in g: [rotation rad, translation m]
+REFUSAL_REASON = "estimate_too_uncertain"
+
+
+@dataclass(frozen=True)
+class HandBodyConfig:
+    """Panda hand collision boxes in the grasp frame g (m), measured on pybullet_data's
+    ``franka_panda/meshes/collision/{hand,finger}.obj`` (finger joint at 0.0584 m, TCP at
+    0.105 m along the hand's z). Candidate for ``GripperConfig`` (grasp_executor/config.py)."""
+
+    finger_width_m: float = 0.021  # along x_g
+    finger_thickness_m: float = 0.0264  # along y_g, outwards from the pad face
+    finger_base_z_m: float = -0.0465  # finger body spans z_g in [base, tcp_to_fingertip]
+    palm_half_x_m: float = 0.0316
+    palm_half_y_m: float = 0.104
+    palm_depth_m: float = 0.092  # along -z_g behind the palm face (z_g = -tcp_to_palm)
+
+    def __post_init__(self) -> None:
+        for name in ("finger_width_m", "finger_thickness_m", "palm_half_x_m", "palm_half_y_m"):
+            if not getattr(self, name) > 0.0:
+                raise ValueError(f"hand.{name} must be > 0")
+        if not self.palm_depth_m > 0.0 or not self.finger_base_z_m < 0.0:
+            raise ValueError("hand.palm_depth_m must be > 0 and hand.finger_base_z_m < 0")
+
+
+@dataclass(frozen=True)
+class UncertaintyConfig:
+    """P(success) settings (see module docstring). Candidate for ``ExecutorConfig``."""
+
+    min_p_success: float = 0.9  # candidates below are refused with REFUSAL_REASON
+    rotation_share: float = 0.5  # of each translation constraint's room the rotations may use
+    finger_clearance_m: float = 0.0  # kept free between open finger and object (per side)
+    max_rotation_rad: float = 0.3  # validity range of the first-order region
+    method: str = "closed_form"  # or "monte_carlo"
+    mc_samples: int = 20000
+    seed: int = 0  # Monte-Carlo samples and the scipy box-CDF integration
+    hand: HandBodyConfig = field(default_factory=HandBodyConfig)
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.min_p_success <= 1.0:
+            raise ValueError(f"min_p_success must be in [0, 1], got {self.min_p_success}")
+        if not 0.0 < self.rotation_share < 1.0:
+            raise ValueError(f"rotation_share must be in (0, 1), got {self.rotation_share}")
+        if self.finger_clearance_m < 0.0 or not self.max_rotation_rad > 0.0:
+            raise ValueError("finger_clearance_m must be >= 0 and max_rotation_rad > 0")
+        if self.method not in ("closed_form", "monte_carlo"):
+            raise ValueError(f"method must be 'closed_form' or 'monte_carlo', got {self.method!r}")
+        if self.mc_samples < 100:
+            raise ValueError("mc_samples must be >= 100")
+
+
+@dataclass(frozen=True)
+class GraspMargins:
+    """Geometry of one grasp measured on the object mesh, in its grasp frame g (m, rad).
+
+    ``x_shift_*`` / ``z_shift_*``: how far the gripper may shift along x_g / z_g while each pad
+    keeps its share of the contact patch (module docstring); ``deep_clearance_m``: free travel
+    along +z_g before the palm or a fingertip touches the object; ``finger_lever_m``: largest
+    ``|z_g|`` of the object's outermost layer along the fingers; ``friction_angle_rad``:
+    largest angle between the closing line and a contact's inward normal; ``mu`` friction.
+    """
+
+    x_shift_lo_m: float
+    x_shift_hi_m: float
+    z_shift_lo_m: float
+    z_shift_hi_m: float
+    deep_clearance_m: float
+    finger_lever_m: float
+    friction_angle_rad: float
+    mu: float
+
+    def as_array(self) -> np.ndarray:
+        return np.array([getattr(self, f.name) for f in dataclasses.fields(self)], dtype=float)
+
+    @classmethod
+    def from_array(cls, a: np.ndarray) -> GraspMargins:
+        return cls(*(float(v) for v in np.asarray(a, dtype=float).reshape(len(dataclasses.fields(cls)))))
+
+
+@dataclass(frozen=True, eq=False)
+class ToleranceRegion:
+    """Box ``lower <= e <= upper`` on the grasp-frame error ``e`` (order AXES; rad, m).
+
+    ``reason`` is non-empty when the grasp has no tolerance at all (then P(success) = 0).
+    """
+
+    lower: np.ndarray
+    upper: np.ndarray
+    reason: str = ""
+
+    @property
+    def empty(self) -> bool:
+        return bool(self.reason)
+
+
+def check_covariance(cov: np.ndarray, name: str = "covariance") -> np.ndarray:
+    """``cov`` as a 6x6 float array; ValueError unless finite, symmetric and positive definite."""
+    c = np.asarray(cov, dtype=float)
+    if c.shape != (6, 6):
+        raise ValueError(f"{name} must be 6x6 ([rot, trans]), got shape {c.shape}")
+    if not np.all(np.isfinite(c)):
+        raise ValueError(f"{name} has non-finite entries")
+    scale = max(float(np.max(np.abs(c))), 1e-300)
+    if np.max(np.abs(c - c.T)) > 1e-9 * scale:
+        raise ValueError(f"{name} is not symmetric (max |C - C^T| = {np.max(np.abs(c - c.T)):.3g})")
+    c = 0.5 * (c + c.T)
+    try:
+        np.linalg.cholesky(c)
+    except np.linalg.LinAlgError:
+        ev = float(np.min(np.linalg.eigvalsh(c)))
+        raise ValueError(f"{name} is not positive definite (smallest eigenvalue {ev:.3g})") from None
+    return c
+
+
+def _check_T(T: np.ndarray, name: str = "T_og") -> np.ndarray:
+    T = np.asarray(T, dtype=float)
+    if T.shape != (4, 4) or not np.all(np.isfinite(T)):
+        raise ValueError(f"{name} must be a finite 4x4 transform, got shape {T.shape}")
+    R = T[:3, :3]
+    if np.max(np.abs(R.T @ R - np.eye(3))) > 1e-6 or np.linalg.det(R) < 0.0:
+        raise ValueError(f"{name} rotation is not orthonormal with det +1")
+    if np.max(np.abs(T[3] - [0.0, 0.0, 0.0, 1.0])) > 1e-12:
+        raise ValueError(f"{name} last row must be [0, 0, 0, 1]")
+    return T
+
+
+def grasp_frame_covariance(T_og: np.ndarray, cov_o: np.ndarray) -> np.ndarray:
+    """``Sigma_g = Ad(T_og^-1) Sigma_o Ad(T_og^-1)^T`` (6x6, [rot rad, trans m], frame g)."""
+    A = adjoint(inv(_check_T(T_og)))
+    S = A @ check_covariance(cov_o, "cov_o") @ A.T
+    return 0.5 * (S + S.T)
+
+
+# --- batched SE(3) maps (same conventions as messages/se3.py, vectorised over N) -----------
+
+
+def _hat_batch(w: np.ndarray) -> np.ndarray:
+    W = np.zeros(w.shape[:-1] + (3, 3))
+    W[..., 0, 1], W[..., 0, 2], W[..., 1, 2] = -w[..., 2], w[..., 1], -w[..., 0]
+    W[..., 1, 0], W[..., 2, 0], W[..., 2, 1] = w[..., 2], -w[..., 1], w[..., 0]
+    return W
+
+
+def _coeffs(th: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """sin(th)/th, (1 - cos th)/th^2, (th - sin th)/th^3 with series below 1e-4 rad."""
+    small = th < 1e-4
+    t = np.where(small, 1.0, th)
+    t2 = th * th
+    a = np.where(small, 1.0 - t2 / 6.0, np.sin(t) / t)
+    b = np.where(small, 0.5 - t2 / 24.0, 2.0 * np.sin(0.5 * t) ** 2 / t**2)
+    c = np.where(small, 1.0 / 6.0 - t2 / 120.0, (t - np.sin(t)) / t**3)
+    return a, b, c
+
+
+def exp_se3_batch(xi: np.ndarray) -> np.ndarray:
+    """(N,4,4) ``Exp`` of (N,6) ``xi = [omega, v]`` (GTSAM order)."""
+    xi = np.asarray(xi, dtype=float).reshape(-1, 6)
+    w, v = xi[:, :3], xi[:, 3:]
+    a, b, c = _coeffs(np.linalg.norm(w, axis=1))
+    W = _hat_batch(w)
+    W2 = W @ W
+    eye = np.eye(3)
+    T = np.tile(np.eye(4), (len(xi), 1, 1))
+    T[:, :3, :3] = eye + a[:, None, None] * W + b[:, None, None] * W2
+    J = eye + b[:, None, None] * W + c[:, None, None] * W2
+    T[:, :3, 3] = np.einsum("nij,nj->ni", J, v)
+    return T
+
+
+def _log_so3_batch(R: np.ndarray) -> np.ndarray:
+    """Rotation vectors of (N,3,3) rotations (angles well below pi; near pi the axis degrades)."""
+    v = np.stack([R[:, 2, 1] - R[:, 1, 2], R[:, 0, 2] - R[:, 2, 0], R[:, 1, 0] - R[:, 0, 1]], axis=1)
+    c = (np.trace(R, axis1=1, axis2=2) - 1.0) / 2.0
+    th = np.arctan2(0.5 * np.linalg.norm(v, axis=1), c)
+    a, _, _ = _coeffs(th)
+    return v / (2.0 * np.maximum(a, 1e-12))[:, None]
+
+
+def log_se3_batch(T: np.ndarray) -> np.ndarray:
+    """(N,6) ``[omega, v]`` logarithm of (N,4,4) transforms (inverse of :func:`exp_se3_batch`)."""
+    T = np.asarray(T, dtype=float).reshape(-1, 4, 4)
+    w = _log_so3_batch(T[:, :3, :3])
+    _, b, c = _coeffs(np.linalg.norm(w, axis=1))
+    W = _hat_batch(w)
+    J = np.eye(3) + b[:, None, None] * W + c[:, None, None] * (W @ W)
+    return np.concatenate([w, np.linalg.solve(J, T[:, :3, 3:4])[:, :, 0]], axis=1)
+
+
+def grasp_frame_errors(T_og: np.ndarray, xi_o: np.ndarray) -> np.ndarray:
+    """Physical gripper errors ``e`` (N,6; rotvec rad, TCP displacement m) in the ideal grasp
+    frame, for true object poses ``T_hat @ Exp(xi_o)``: ``E = T_og^-1 Exp(-xi_o) T_og``."""
+    T = _check_T(T_og)
+    E = inv(T)[None] @ exp_se3_batch(-np.asarray(xi_o, dtype=float)) @ T[None]
+    return np.concatenate([_log_so3_batch(E[:, :3, :3]), E[:, :3, 3]], axis=1)
+
+
+# --- tolerance region ------------------------------------------------------------------------
+
+
+def tolerance_region(
+    grasp,
+    margins: GraspMargins,
+    cfg: ExecutorConfig | None = None,
+    ucfg: UncertaintyConfig | None = None,
+) -> ToleranceRegion:
+    """The inscribed-box tolerance region of ``grasp`` (needs ``.width_m``; module docstring)."""
+    cfg, ucfg = cfg or ExecutorConfig(), ucfg or UncertaintyConfig()
+    gc, hand, mg = cfg.gripper, ucfg.hand, margins
+    w, W = float(grasp.width_m), float(cfg.gripper_open_width_m)
+    L, Wp, pc = gc.pad_length_m, gc.pad_width_m, gc.pad_center_z_m
+    s = (W - w) / 2.0 - ucfg.finger_clearance_m
+    pad_z = max(abs(pc - L / 2.0), abs(pc + L / 2.0))
+    # translation constraints: [lo, hi] at zero rotation, levers of |w_x|, |w_y|, |w_z| (m/rad)
+    rows = {
+        "tx": (mg.x_shift_lo_m, mg.x_shift_hi_m, (0.0, pad_z, w / 2)),
+        "ty": (-s, s, (mg.finger_lever_m, 0.0, Wp / 2)),
+        "tz": (
+            mg.z_shift_lo_m,
+            min(mg.z_shift_hi_m, mg.deep_clearance_m),
+            (W / 2, max(Wp / 2, hand.palm_half_x_m), 0.0),
+        ),
+    }
+    nan6 = np.full(6, np.nan)
+    fric = math.atan(mg.mu) - mg.friction_angle_rad
+    if fric <= 0.0:
+        return ToleranceRegion(nan6, nan6, f"no friction margin (theta0 {mg.friction_angle_rad:.3f} rad)")
+    w_max = np.array([fric / math.sqrt(2.0), np.inf, fric / math.sqrt(2.0)])
+    w_max = np.minimum(w_max, ucfg.max_rotation_rad)
+    for name, (lo, hi, lev) in rows.items():
+        room = float(np.min([-lo, hi]))  # NaN propagates
+        if not room > 0.0:  # also NaN: no patch measured
+            return ToleranceRegion(nan6, nan6, f"{name} has no room ([{lo * 1e3:.1f}, {hi * 1e3:.1f}] mm)")
+        n_lev = sum(1 for x in lev if x > 0.0)
+        for j, x in enumerate(lev):
+            if x > 0.0:
+                w_max[j] = min(w_max[j], ucfg.rotation_share * room / (n_lev * x))
+    lower, upper = np.empty(6), np.empty(6)
+    lower[:3], upper[:3] = -w_max, w_max
+    for k, (lo, hi, lev) in enumerate(rows.values()):
+        used = float(np.dot(lev, w_max))
+        lower[3 + k], upper[3 + k] = lo + used, hi - used
+    return ToleranceRegion(lower, upper)
+
+
+# --- probabilities ---------------------------------------------------------------------------
+
+
+def p_success_closed_form(cov_g: np.ndarray, region: ToleranceRegion, seed: int = 0) -> float:
+    """P(lower <= e <= upper), e ~ N(0, cov_g): scipy's box CDF of the correlated Gaussian."""
+    if region.empty:
+        return 0.0
+    c = check_covariance(cov_g, "cov_g")
+    pa = axis_probabilities(c, region)
+    hi, lo = float(np.min(pa)), float(1.0 - np.sum(1.0 - pa))  # Frechet / Bonferroni bounds
+    if hi - lo <= 1e-6 or hi <= 1e-7:  # decided without the ~8 ms integration
+        return float(np.clip(0.5 * (hi + max(lo, 0.0)), 0.0, 1.0))
+    p = multivariate_normal.cdf(
+        region.upper, mean=np.zeros(6), cov=c, lower_limit=region.lower, rng=np.random.default_rng(seed)
+    )
+    return float(np.clip(p, 0.0, 1.0))
+
+
+def p_success_monte_carlo(
+    T_og: np.ndarray, cov_o: np.ndarray, region: ToleranceRegion, n_samples: int = 20000, seed: int = 0
+) -> float:
+    """Fraction of ``xi ~ N(0, cov_o)`` whose exact grasp-frame error lies in the region."""
+    if region.empty:
+        return 0.0
+    c = check_covariance(cov_o, "cov_o")
+    xi = np.random.default_rng(seed).standard_normal((int(n_samples), 6)) @ np.linalg.cholesky(c).T
+    e = grasp_frame_errors(T_og, xi)
+    inside = np.all((e >= region.lower) & (e <= region.upper), axis=1)
+    return float(np.mean(inside))
+
+
+def p_success(
+    T_og: np.ndarray, cov_o: np.ndarray, region: ToleranceRegion, ucfg: UncertaintyConfig | None = None
+) -> float:
+    """P(success) of the grasp ``T_og`` for the object covariance ``cov_o`` (``ucfg.method``)."""
+    ucfg = ucfg or UncertaintyConfig()
+    if ucfg.method == "monte_carlo":
+        return p_success_monte_carlo(T_og, cov_o, region, ucfg.mc_samples, ucfg.seed)
+    return p_success_closed_form(grasp_frame_covariance(T_og, cov_o), region, ucfg.seed)
+
+
+def axis_probabilities(cov_g: np.ndarray, region: ToleranceRegion) -> np.ndarray:
+    """Per-axis marginal P(lower_j <= e_j <= upper_j) (order AXES): which axes are critical."""
+    if region.empty:
+        return np.zeros(6)
+    sd = np.sqrt(np.diag(check_covariance(cov_g, "cov_g")))
+    return norm.cdf(region.upper / sd) - norm.cdf(region.lower / sd)
+
+
+def check_p_success(
+    T_og: np.ndarray, cov_o: np.ndarray, region: ToleranceRegion, ucfg: UncertaintyConfig | None = None
+) -> tuple[float, str | None]:
+    """``(p, None)`` if ``p >= ucfg.min_p_success``, else ``(p, reason)`` naming the weakest axis."""
+    ucfg = ucfg or UncertaintyConfig()
+    if region.empty:
+        return 0.0, f"{REFUSAL_REASON}: grasp has no pose tolerance ({region.reason})"
+    p = p_success(T_og, cov_o, region, ucfg)
+    if p >= ucfg.min_p_success:
+        return p, None
+    cov_g = grasp_frame_covariance(T_og, cov_o)
+    pa = axis_probabilities(cov_g, region)
+    j = int(np.argmin(pa))
+    k, unit = (1e3, "mm") if j >= 3 else (180.0 / math.pi, "deg")
+    sd = math.sqrt(cov_g[j, j]) * k
+    return p, (
+        f"{REFUSAL_REASON}: p_success {p:.3f} < {ucfg.min_p_success:.3f}; weakest axis {AXES[j]} "
+        f"(P {pa[j]:.3f}, std {sd:.2f} {unit}, tolerance [{region.lower[j] * k:.2f}, "
+        f"{region.upper[j] * k:.2f}] {unit})"
+    )
