@@ -258,12 +258,21 @@ def build_parser() -> argparse.ArgumentParser:
     bp.add_argument("--calib-sigma-deg", type=float, default=0.2, help="fixed-camera rotation error std")
     bp.add_argument("--random-face", action="store_true", help="also draw the resting face")
     bp.add_argument("--keep-configs", action="store_true", help="keep each run's TOML beside --json")
+    grasps = sub.add_parser("grasps", help="the offline grasp databases (assets/grasps/)")
+    gsub = grasps.add_subparsers(dest="grasps", required=True)
+    # grasp_executor.grasp_db.main parses the options (--objects, --check, ...): see main()
+    gsub.add_parser("generate", help="(re)generate and store the grasp database of each object mesh")
     topics = sub.add_parser("topics", help="print the topic table (key, type, rate, pub, subs)")
     topics.add_argument("--domain", type=int, default=0)
     return ap
 
 
 def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:2] == ["grasps", "generate"]:
+        from grasp_executor.grasp_db import main as grasps_main
+
+        return grasps_main(argv[2:])
     args = build_parser().parse_args(argv)
     try:
         if args.command in NODES:

@@ -37,7 +37,10 @@ __all__ = [
     "PANDA_READY_Q_RAD",
     "PANDA_VMAX_RAD_S",
     "SceneConfig",
+    "GraspDBConfig",
+    "HandBodyConfig",
     "OmplPlannerConfig",
+    "UncertaintyConfig",
     "PLANNER_NAMES",
     "SelectionConfig",
     "TcpConfig",
@@ -173,6 +176,9 @@ class SelectionConfig:
     cartesian_step_m: float = 0.01
     max_joint_step_rad: float = 0.2  # per Cartesian step; larger = IK branch flip
     follow_up_ik_seeds: int = 3  # grasp / lift IK: seeds tried near the previous solution
+    # IK is tried for at most this many grasps (the best by quality that do not approach from
+    # below); a database holds ~500 per object and each IK check costs ~8 ms.
+    max_ik_candidates: int = 120
 
     def __post_init__(self) -> None:
         _check(-1.0 <= self.max_approach_up_cos <= 1.0, "max_approach_up_cos in [-1, 1]")
@@ -180,6 +186,7 @@ class SelectionConfig:
         _check(self.cartesian_step_m > 0, "cartesian_step_m must be > 0")
         _check(self.max_joint_step_rad > 0, "max_joint_step_rad must be > 0")
         _check(self.follow_up_ik_seeds >= 1, "follow_up_ik_seeds must be >= 1")
+        _check(self.max_ik_candidates >= 1, "max_ik_candidates must be >= 1")
 
 
 @dataclass(frozen=True)
@@ -220,6 +227,110 @@ class OmplPlannerConfig:
             "final_check_resolution_rad must be in (0, 0.5] rad",
         )
         _check(0 <= self.seed < 2**32, "seed must be in [0, 2**32) (0 = unseeded)")
+
+
+@dataclass(frozen=True)
+class HandBodyConfig:
+    """Panda hand collision boxes in the grasp frame g (m), measured on pybullet_data's
+    ``franka_panda/meshes/collision/{hand,finger}.obj`` (finger joint at 0.0584 m, TCP at
+    0.105 m along the hand's z)."""
+
+    finger_width_m: float = 0.021  # along x_g
+    finger_thickness_m: float = 0.0264  # along y_g, outwards from the pad face
+    finger_base_z_m: float = -0.0465  # finger body spans z_g in [base, tcp_to_fingertip]
+    palm_half_x_m: float = 0.0316
+    palm_half_y_m: float = 0.104
+    palm_depth_m: float = 0.092  # along -z_g behind the palm face (z_g = -tcp_to_palm)
+
+    def __post_init__(self) -> None:
+        for name in ("finger_width_m", "finger_thickness_m", "palm_half_x_m", "palm_half_y_m"):
+            if not getattr(self, name) > 0.0:
+                raise ValueError(f"hand.{name} must be > 0")
+        if not self.palm_depth_m > 0.0 or not self.finger_base_z_m < 0.0:
+            raise ValueError("hand.palm_depth_m must be > 0 and hand.finger_base_z_m < 0")
+
+
+@dataclass(frozen=True)
+class UncertaintyConfig:
+    """P(success) under the pose covariance (grasp_executor/uncertainty.py)."""
+
+    min_p_success: float = 0.9  # candidates below are refused with REFUSAL_REASON
+    rotation_share: float = 0.5  # of each translation constraint's room the rotations may use
+    finger_clearance_m: float = 0.0  # kept free between open finger and object (per side)
+    max_rotation_rad: float = 0.3  # validity range of the first-order region
+    method: str = "closed_form"  # or "monte_carlo"
+    mc_samples: int = 20000
+    seed: int = 0  # Monte-Carlo samples and the scipy box-CDF integration
+    hand: HandBodyConfig = field(default_factory=HandBodyConfig)
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.min_p_success <= 1.0:
+            raise ValueError(f"min_p_success must be in [0, 1], got {self.min_p_success}")
+        if not 0.0 < self.rotation_share < 1.0:
+            raise ValueError(f"rotation_share must be in (0, 1), got {self.rotation_share}")
+        if self.finger_clearance_m < 0.0 or not self.max_rotation_rad > 0.0:
+            raise ValueError("finger_clearance_m must be >= 0 and max_rotation_rad > 0")
+        if self.method not in ("closed_form", "monte_carlo"):
+            raise ValueError(f"method must be 'closed_form' or 'monte_carlo', got {self.method!r}")
+        if self.mc_samples < 100:
+            raise ValueError("mc_samples must be >= 100")
+
+
+@dataclass(frozen=True)
+class GraspDBConfig:
+    """Grasp-database generation (grasp_executor/grasp_db.py)."""
+
+    mesh_source: str = "collision"  # "collision": what the pads touch in physics; or "visual"
+    friction_mu: float = 0.0  # 0: the model's friction coefficient
+    n_seeds: int = 1500
+    n_approach: int = 12
+    min_width_m: float = 0.005
+    pad_samples: tuple[int, int] = (5, 4)  # along z_g, x_g
+    contact_tol_m: float = 0.0015
+    finger_clearance_m: float = 0.002
+    pregrasp_offset_m: float = 0.0  # 0: ExecutorConfig.pregrasp_offset_m
+    n_body_points: int = 8000
+    dedupe_dist_m: float = 0.006
+    dedupe_angle_rad: float = math.radians(20.0)
+    max_grasps: int = 500
+    min_quality: float = 0.05
+    min_shift_room_m: float = 0.001  # a kept grasp tolerates this shift along x_g and z_g
+    quality_resolution: float = 0.02  # qualities closer than this rank as equal
+    evals_per_turn: int = 40  # evaluations a bin may spend per round-robin turn
+    n_axis_steps: int = 12
+    seed: int = 0
+    hand: HandBodyConfig = field(default_factory=HandBodyConfig)
+
+    def __post_init__(self) -> None:
+        if self.mesh_source not in ("collision", "visual"):
+            raise ValueError(
+                f"grasp_db.mesh_source must be 'collision' or 'visual', got {self.mesh_source!r}"
+            )
+        if not self.friction_mu >= 0.0 or not self.pregrasp_offset_m >= 0.0:
+            raise ValueError("grasp_db.friction_mu and pregrasp_offset_m must be >= 0 (0: the default)")
+        for name in (
+            "n_seeds",
+            "n_approach",
+            "n_body_points",
+            "max_grasps",
+            "n_axis_steps",
+            "evals_per_turn",
+        ):
+            if getattr(self, name) < 1:
+                raise ValueError(f"grasp_db.{name} must be >= 1")
+        if len(self.pad_samples) != 2 or min(self.pad_samples) < 1:
+            raise ValueError("grasp_db.pad_samples needs two counts >= 1")
+        for name in (
+            "min_width_m",
+            "contact_tol_m",
+            "dedupe_dist_m",
+            "dedupe_angle_rad",
+            "quality_resolution",
+        ):
+            if not getattr(self, name) > 0.0:
+                raise ValueError(f"grasp_db.{name} must be > 0")
+        if not 0.0 < self.min_quality <= 1.0:
+            raise ValueError("grasp_db.min_quality must be in (0, 1]")
 
 
 @dataclass(frozen=True)
@@ -264,6 +375,8 @@ class ExecutorConfig:
     scene: SceneConfig = field(default_factory=SceneConfig)
     selection: SelectionConfig = field(default_factory=SelectionConfig)
     planner: OmplPlannerConfig = field(default_factory=OmplPlannerConfig)
+    uncertainty: UncertaintyConfig = field(default_factory=UncertaintyConfig)
+    grasp_db: GraspDBConfig = field(default_factory=GraspDBConfig)
 
     def __post_init__(self) -> None:
         _check(len(self.home_q_rad) == 7, "home_q_rad needs 7 joint angles")

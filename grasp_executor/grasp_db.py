@@ -52,14 +52,14 @@ import math
 import sys
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from grasp_executor.config import ExecutorConfig
+from grasp_executor.config import ExecutorConfig, GraspDBConfig
 from grasp_executor.grasps import Grasp, grasp_quality_factors, symmetry_group
-from grasp_executor.uncertainty import GraspMargins, HandBodyConfig
+from grasp_executor.uncertainty import GraspMargins
 from messages.objects import ASSETS_DIR, ObjectModel, list_object_models, load_object_model, sample_surface
 from messages.se3 import exp_so3, make_T, rot_z
 
@@ -83,52 +83,6 @@ _FLIP = make_T(rot_z(math.pi))
 _BINS = np.array([d for d in itertools.product((-1, 0, 1), repeat=3) if any(d)], float)
 _BINS /= np.linalg.norm(_BINS, axis=1, keepdims=True)
 Progress = Callable[[float, str], None]
-_POSITIVE_INTS = ("n_seeds", "n_approach", "n_body_points", "max_grasps", "n_axis_steps", "evals_per_turn")
-_POSITIVE_FLOATS = ("min_width_m", "contact_tol_m", "dedupe_dist_m", "dedupe_angle_rad", "quality_resolution")
-
-
-@dataclass(frozen=True)
-class GraspDBConfig:
-    """Grasp-database generation (module docstring). Candidate for ``ExecutorConfig.grasp_db``."""
-
-    mesh_source: str = "collision"  # "collision": what the pads touch in physics; or "visual"
-    friction_mu: float | None = None  # None: the model's friction coefficient
-    n_seeds: int = 1500
-    n_approach: int = 12
-    min_width_m: float = 0.005
-    pad_samples: tuple[int, int] = (5, 4)  # along z_g, x_g
-    contact_tol_m: float = 0.0015
-    finger_clearance_m: float = 0.002
-    pregrasp_offset_m: float | None = None  # None: ExecutorConfig.pregrasp_offset_m
-    n_body_points: int = 8000
-    dedupe_dist_m: float = 0.006
-    dedupe_angle_rad: float = math.radians(20.0)
-    max_grasps: int = 500
-    min_quality: float = 0.05
-    min_shift_room_m: float = 0.001  # a kept grasp tolerates this shift along x_g and z_g
-    quality_resolution: float = 0.02  # qualities closer than this rank as equal
-    evals_per_turn: int = 40  # evaluations a bin may spend per round-robin turn
-    n_axis_steps: int = 12
-    seed: int = 0
-    hand: HandBodyConfig = field(default_factory=HandBodyConfig)
-
-    def __post_init__(self) -> None:
-        if self.mesh_source not in ("collision", "visual"):
-            raise ValueError(
-                f"grasp_db.mesh_source must be 'collision' or 'visual', got {self.mesh_source!r}"
-            )
-        if self.friction_mu is not None and not self.friction_mu > 0.0:
-            raise ValueError("grasp_db.friction_mu must be > 0")
-        for name in _POSITIVE_INTS:
-            if getattr(self, name) < 1:
-                raise ValueError(f"grasp_db.{name} must be >= 1")
-        if len(self.pad_samples) != 2 or min(self.pad_samples) < 1:
-            raise ValueError("grasp_db.pad_samples needs two counts >= 1")
-        for name in _POSITIVE_FLOATS:
-            if not getattr(self, name) > 0.0:
-                raise ValueError(f"grasp_db.{name} must be > 0")
-        if not 0.0 < self.min_quality <= 1.0:
-            raise ValueError("grasp_db.min_quality must be in (0, 1]")
 
 
 class StaleDatabaseError(ValueError):
@@ -434,8 +388,8 @@ def _db_cfg(cfg: ExecutorConfig, db: GraspDBConfig | None) -> GraspDBConfig:
 
 def _context(model: ObjectModel, cfg: ExecutorConfig, db: GraspDBConfig) -> _Ctx:
     V, F = model.collision_mesh() if db.mesh_source == "collision" else model.mesh()
-    mu = float(db.friction_mu if db.friction_mu is not None else model.friction)
-    pre = float(db.pregrasp_offset_m if db.pregrasp_offset_m is not None else cfg.pregrasp_offset_m)
+    mu = float(db.friction_mu or model.friction)
+    pre = float(db.pregrasp_offset_m or cfg.pregrasp_offset_m)
     return _Ctx(dataclasses.replace(model, friction=mu), cfg, db, np.asarray(V, float), np.asarray(F), pre)
 
 

@@ -42,6 +42,7 @@ ESTIMATE_TIMEOUT_S = 30.0  # sim s to wait for a confident estimate
 CHECK_TIMEOUT_S = 4.0  # sim s to wait for a re-perceived estimate after the lift
 JOINT_STATE_WALL_DEADLINE_S = 1.0  # wall s without any joint state while moving: halt
 COMMAND_SLACK_S = 3.0  # sim s beyond a command's planned duration before it counts as lost
+TOO_UNCERTAIN_MORE_OBSERVATIONS = 5  # a refused estimate: re-select after this many more fused
 
 
 class ExecutionError(RuntimeError):
@@ -52,14 +53,30 @@ class ExecutionError(RuntimeError):
         self.failure_class, self.reason = failure_class, reason
 
 
+def _failure_class(rejections: dict[str, int]) -> str:
+    """Why no grasp was left: "too_uncertain" if some grasp was refused only for its P(success),
+    "no_plan" if the paths failed, else "unreachable" (kinematics / collisions)."""
+    if rejections.get("estimate_too_uncertain"):
+        return "too_uncertain"
+    if any(k.endswith("_path_infeasible") or k == "transit_no_plan" for k in rejections):
+        return "no_plan"
+    return "unreachable"
+
+
 class _Executor:
     def __init__(self, cfg: ExecutorConfig, node: Node):
-        from grasp_executor.grasps import box_grasps  # pybullet, late
-        from grasp_executor.planning_scene import PlanningScene
+        from grasp_executor.grasp_db import StaleDatabaseError, load_database
+        from grasp_executor.planning_scene import PlanningScene  # pybullet, late
 
         self.cfg, self.node, self.object_id = cfg, node, cfg.object_id
         self.model = load_object_model(cfg.object_id)
-        self.grasps = box_grasps(self.model, cfg)
+        try:
+            self.db = load_database(cfg.object_id, cfg)
+        except StaleDatabaseError as e:  # e.g. another gripper config: generate it here (seconds)
+            log.warning("%s; generating the grasp database in memory", e)
+            self.db = load_database(cfg.object_id, cfg, on_stale="regenerate")
+        self.grasps = list(self.db.grasps)
+        self._margins = {g.grasp_id: self.db.margins_of(i) for i, g in enumerate(self.grasps)}
         self.scene = PlanningScene(cfg)
         self.pub_traj = node.publisher("robot/joint_trajectory", JointTrajectory)
         self.pub_grip = node.publisher("robot/gripper/command", GripperCommand)
@@ -76,6 +93,7 @@ class _Executor:
         self.stage_s: dict[str, float] = {}
         self._stage: tuple[str, float] | None = None  # (state, sim time it began)
         self.picked = False  # a grasp was verified (the object is held or being placed)
+        self.need_fused = 0  # after "too_uncertain": wait for a better estimate (more observations)
 
     # ------------------------------------------------------------ inputs
     def on_estimate(self, e: ObjectEstimate) -> None:
@@ -256,6 +274,18 @@ class _Executor:
 
         return self._wait(ok, timeout_s, f"estimate of {self.object_id} (>= {min_fused} fused)")
 
+    def _p_success_fn(self, cov_o: np.ndarray):
+        """P(success) of a grasp under the estimate's covariance, with the refusal reason."""
+        from grasp_executor.uncertainty import check_p_success, tolerance_region
+
+        ucfg = self.cfg.uncertainty
+
+        def fn(grasp, T_bg):
+            region = tolerance_region(grasp, self._margins[grasp.grasp_id], self.cfg, ucfg)
+            return check_p_success(grasp.T_og, cov_o, region, ucfg)
+
+        return fn
+
     # ------------------------------------------------------------ one attempt
     def attempt(self, k: int) -> dict:
         from grasp_executor.selection import rank_grasps, select_grasp
@@ -264,7 +294,7 @@ class _Executor:
         cfg = self.cfg
         self.set_state("waiting_for_estimate", attempt=k, object_id=self.object_id, last_error="", detail="")
         epoch0 = self.estimate.epoch if self.estimate is not None else 0
-        est = self.wait_estimate(cfg.min_estimate_observations, min_epoch=epoch0)
+        est = self.wait_estimate(max(cfg.min_estimate_observations, self.need_fused), min_epoch=epoch0)
         self.check_estimate_fresh(est, "planning")
         sd_mm = 1e3 * float(np.sqrt(np.trace(est.cov_bo[3:, 3:])))
         self.set_state(
@@ -273,14 +303,26 @@ class _Executor:
         w0 = time.monotonic()
         self.scene.set_object(self.object_id, self.model, est.T_bo)
         q0 = self.q_now()
-        sel = select_grasp(self.grasps, est.T_bo, self.scene, q0, cfg, object_id=self.object_id)
+        p_success = self._p_success_fn(est.cov_bo)
+        sel = select_grasp(
+            self.grasps, est.T_bo, self.scene, q0, cfg, object_id=self.object_id, p_success=p_success
+        )
         plan_wall_s = time.monotonic() - w0
         if sel is None:
             _, rej = rank_grasps(
-                self.grasps, est.T_bo, self.scene, q0, cfg, object_id=self.object_id, validate_all=True
+                self.grasps,
+                est.T_bo,
+                self.scene,
+                q0,
+                cfg,
+                object_id=self.object_id,
+                p_success=p_success,
+                validate_all=True,
             )
-            reasons = sorted({r.reason for r in rej})
-            raise ExecutionError("unreachable", f"no feasible grasp of {len(self.grasps)}: {reasons}")
+            counts = {}
+            for r in rej:
+                counts[r.reason] = counts.get(r.reason, 0) + 1
+            raise ExecutionError(_failure_class(counts), f"no feasible grasp of {len(self.grasps)}: {counts}")
         c = sel.chosen
         log.info(
             "chose grasp %s (score %.3f, %s) in %.2f s wall; %d alternatives, %d rejected",
@@ -423,6 +465,8 @@ class _Executor:
                 self.set_state("attempt_failed", last_error=e.failure_class, detail=e.reason)
                 if self.picked:  # the place failed with the object in the hand: nothing to retry
                     break
+                if e.failure_class == "too_uncertain" and self.estimate is not None:
+                    self.need_fused = self.estimate.observations_fused + TOO_UNCERTAIN_MORE_OBSERVATIONS
                 self.recover()
                 continue
             self._close_stage()

@@ -14,8 +14,10 @@ Survivors are scored
   to a joint limit, ``min_j min(q_j - lo_j, hi_j - q_j) / ((hi_j - lo_j) / 2)`` in [0, 1],
   over the pre-grasp and grasp configurations (room for corrections near the object);
 * ``travel_factor = exp(-sum_j |q_pre_j - q_current_j| / travel_ref_rad)``;
-* ``p_success`` from the optional ``p_success(grasp, T_bg)`` callable (1 when absent) -- the
-  slot for the uncertainty-aware factor.
+* ``p_success`` from the optional ``p_success(grasp, T_bg)`` callable (1 when absent): the
+  probability the grasp-frame pose error stays inside the gripper's tolerance
+  (:mod:`grasp_executor.uncertainty`); a callable that also returns a reason refuses the grasp
+  ("estimate_too_uncertain", below ``uncertainty.min_p_success``).
 
 Then, best first, the expensive checks run until one candidate passes: the straight-line
 approach (pre-grasp -> grasp) and lift Cartesian paths and the collision-free joint-space
@@ -49,6 +51,7 @@ __all__ = [
 
 REJECTION_REASONS = (
     "approach_from_below",
+    "below_ik_budget",
     "pregrasp_below_table",
     "out_of_reach",
     "ik_pregrasp_failed",
@@ -58,12 +61,14 @@ REJECTION_REASONS = (
     "ik_lift_failed",
     "lift_in_collision",
     "zero_score",
+    "estimate_too_uncertain",
     "approach_path_infeasible",
     "lift_path_infeasible",
     "transit_no_plan",
 )
 
-PSuccessFn = Callable[[Grasp, np.ndarray], float]
+# p_success(grasp, T_bg) -> P, or (P, refusal reason or None): a reason refuses the grasp
+PSuccessFn = Callable[[Grasp, np.ndarray], "float | tuple[float, str | None]"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -163,7 +168,11 @@ def _cheap_stage(
         ("travel", math.exp(-float(np.sum(np.abs(q_pre - q_current))) / sc.travel_ref_rad)),
     ]
     if p_success is not None:
-        factors.append(("p_success", float(np.clip(p_success(grasp, T_bg), 0.0, 1.0))))
+        p = p_success(grasp, T_bg)
+        p, refusal = p if isinstance(p, tuple) else (p, None)
+        if refusal:
+            return Rejection(gid, "estimate_too_uncertain", refusal)
+        factors.append(("p_success", float(np.clip(p, 0.0, 1.0))))
     score = float(np.prod([f for _, f in factors]))
     if score <= 0.0:
         return Rejection(gid, "zero_score", ", ".join(f"{k}={v:.3f}" for k, v in factors))
@@ -243,6 +252,24 @@ def _path_stage(
     )
 
 
+def _best_by_quality(
+    grasps: Sequence[Grasp], T_bo_hat: np.ndarray, cfg: ExecutorConfig, rejections: list[Rejection]
+) -> list[Grasp]:
+    """The ``selection.max_ik_candidates`` best grasps by quality among those whose approach
+    is not from below at this object pose (IK is the expensive part); the others get a
+    "below_ik_budget" rejection."""
+    sc = cfg.selection
+    up = [g for g in grasps if float((T_bo_hat @ g.T_og)[2, 2]) <= sc.max_approach_up_cos]
+    if len(up) <= sc.max_ik_candidates:
+        return list(grasps)
+    keep = sorted(up, key=lambda g: (-g.quality, g.grasp_id))[: sc.max_ik_candidates]
+    kept = {id(g) for g in keep}
+    for g in grasps:
+        if id(g) not in kept and float((T_bo_hat @ g.T_og)[2, 2]) <= sc.max_approach_up_cos:
+            rejections.append(Rejection(g.grasp_id, "below_ik_budget", f"quality {g.quality:.3f}"))
+    return [g for g in grasps if id(g) in kept or float((T_bo_hat @ g.T_og)[2, 2]) > sc.max_approach_up_cos]
+
+
 def rank_grasps(
     grasps: Sequence[Grasp],
     T_bo_hat: np.ndarray,
@@ -267,7 +294,7 @@ def rank_grasps(
         raise ValueError("T_bo_hat must be a finite 4x4 array")
     cands: list[Candidate] = []
     rejections: list[Rejection] = []
-    for g in grasps:
+    for g in _best_by_quality(grasps, T_bo_hat, cfg, rejections):
         r = _cheap_stage(g, T_bo_hat, scene, q_current, cfg, object_id, p_success)
         (cands if isinstance(r, Candidate) else rejections).append(r)  # type: ignore[arg-type]
     cands.sort(key=lambda c: (-c.score, c.grasp.grasp_id))

@@ -49,12 +49,12 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 from scipy.stats import multivariate_normal, norm
 
-from grasp_executor.config import ExecutorConfig
+from grasp_executor.config import ExecutorConfig, HandBodyConfig, UncertaintyConfig
 from messages.se3 import adjoint, inv
 
 __all__ = [
@@ -79,53 +79,6 @@ __all__ = [
 
 AXES = ("rx", "ry", "rz", "tx", "ty", "tz")  # error coordinates in g: [rotation rad, translation m]
 REFUSAL_REASON = "estimate_too_uncertain"
-
-
-@dataclass(frozen=True)
-class HandBodyConfig:
-    """Panda hand collision boxes in the grasp frame g (m), measured on pybullet_data's
-    ``franka_panda/meshes/collision/{hand,finger}.obj`` (finger joint at 0.0584 m, TCP at
-    0.105 m along the hand's z). Candidate for ``GripperConfig`` (grasp_executor/config.py)."""
-
-    finger_width_m: float = 0.021  # along x_g
-    finger_thickness_m: float = 0.0264  # along y_g, outwards from the pad face
-    finger_base_z_m: float = -0.0465  # finger body spans z_g in [base, tcp_to_fingertip]
-    palm_half_x_m: float = 0.0316
-    palm_half_y_m: float = 0.104
-    palm_depth_m: float = 0.092  # along -z_g behind the palm face (z_g = -tcp_to_palm)
-
-    def __post_init__(self) -> None:
-        for name in ("finger_width_m", "finger_thickness_m", "palm_half_x_m", "palm_half_y_m"):
-            if not getattr(self, name) > 0.0:
-                raise ValueError(f"hand.{name} must be > 0")
-        if not self.palm_depth_m > 0.0 or not self.finger_base_z_m < 0.0:
-            raise ValueError("hand.palm_depth_m must be > 0 and hand.finger_base_z_m < 0")
-
-
-@dataclass(frozen=True)
-class UncertaintyConfig:
-    """P(success) settings (see module docstring). Candidate for ``ExecutorConfig``."""
-
-    min_p_success: float = 0.9  # candidates below are refused with REFUSAL_REASON
-    rotation_share: float = 0.5  # of each translation constraint's room the rotations may use
-    finger_clearance_m: float = 0.0  # kept free between open finger and object (per side)
-    max_rotation_rad: float = 0.3  # validity range of the first-order region
-    method: str = "closed_form"  # or "monte_carlo"
-    mc_samples: int = 20000
-    seed: int = 0  # Monte-Carlo samples and the scipy box-CDF integration
-    hand: HandBodyConfig = field(default_factory=HandBodyConfig)
-
-    def __post_init__(self) -> None:
-        if not 0.0 <= self.min_p_success <= 1.0:
-            raise ValueError(f"min_p_success must be in [0, 1], got {self.min_p_success}")
-        if not 0.0 < self.rotation_share < 1.0:
-            raise ValueError(f"rotation_share must be in (0, 1), got {self.rotation_share}")
-        if self.finger_clearance_m < 0.0 or not self.max_rotation_rad > 0.0:
-            raise ValueError("finger_clearance_m must be >= 0 and max_rotation_rad > 0")
-        if self.method not in ("closed_form", "monte_carlo"):
-            raise ValueError(f"method must be 'closed_form' or 'monte_carlo', got {self.method!r}")
-        if self.mc_samples < 100:
-            raise ValueError("mc_samples must be >= 100")
 
 
 @dataclass(frozen=True)
