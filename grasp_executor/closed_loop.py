@@ -1,0 +1,498 @@
+"""Closed-loop approach: correct the commanded grasp pose at every new estimate (numpy + scipy).
+
+**Error and correction law.** The commanded grasp pose ``V = T_bg_cmd`` (4x4, frame b) is where
+the gripper would grasp if it went on along its approach axis z_g; the TCP is commanded at
+``V @ Tz(-s)``, ``s`` (m) the approach distance still to go (pre-grasp offset down to 0). At
+each new estimate ``T_bo_hat`` the target ``T_bg_target = T_bo_hat @ T_og`` is recomputed and
+
+    e_k = log_se3(inv(V_k) @ T_bg_target,k)         (6-vector [rot rad, trans m], frame g of V_k)
+    V_k+1 = V_k @ exp_se3(K @ e_k),   s_k+1 = max(0, s_k - step_m)
+
+so a fixed target gives ``e_k+1 = log(exp(-K e_k) exp(e_k)) = (I - K) e_k`` (exact to first
+order, and exact for a diagonal K acting on a pure rotation or a pure translation), and a
+target that changes by ``w_k`` in its own grasp frame gives ``e_k+1 = (I - K) e_k + w_k``. The
+error is measured at the *grasp* pose, not at the TCP's current point on the approach line:
+advancing along the line then adds no lever-arm shear, and the approach line converges to the
+current target's at the rate (I - K) (with K = I it *is* the current target's line).
+
+**Stability.** ``rho(I - K) < 1`` is necessary and sufficient for the linear error recursion
+to converge; :func:`check_gain` refuses any other gain.
+
+**Prediction.** With white target increments of covariance Sigma_w (a random-walk target)
+the stationary error covariance solves the discrete Lyapunov equation
+``Sigma_e = (I-K) Sigma_e (I-K)^T + Sigma_w`` (:func:`stationary_error_covariance`). For a
+*fixed* object the increments of the estimate are not white, so the controller propagates the
+exact first-order covariance of the augmented state (true error eps_k = log(inv(V_k) T_bg_true),
+estimate error m_k with ``T_bg_target = T_bg_true @ exp(m_k)``, ``e_k = eps_k + m_k``):
+
+* ``estimate_model = "independent"``: the m_k are independent with covariance
+  ``Sigma_g,k = Ad(T_og^-1) cov_o,k Ad(T_og^-1)^T`` (per-frame or short-window estimates). The
+  stationary covariances are ``Sigma_eps = dlyap(I-K, K Sigma_g K^T)`` and
+  ``Sigma_e = Sigma_eps + Sigma_g`` (:func:`independent_noise_covariances`); writing the same
+  process as ``e_k+1 = (I-K) e_k + (m_k+1 - m_k)`` and feeding ``2 Sigma_g`` to the plain
+  Lyapunov equation would over-predict Sigma_e by 1/k per axis (diagonal K = k I): the
+  increments are correlated.
+* ``estimate_model = "fused"``: the estimate is an efficient fusion of all observations so far
+  (the back end's): ``m_k = F_k m_k-1 + nu_k`` with ``F_k = Sigma_g,k Sigma_g,k-1^-1`` (a
+  static-state Kalman filter), so ``cov(m_j, m_k) = Sigma_g,max(j,k)``.
+
+Both run the recursion (A = I - K, C_k = cov(eps_k, m_k)):
+``cov(e_k) = P_k + Sigma_k + C_k + C_k^T``, ``P_k+1 = A P_k A^T + K Sigma_k K^T - A C_k K^T -
+K C_k^T A^T``, ``cov(eps_k+1, m_k) = A C_k - K Sigma_k``, started from the planning estimate
+(``eps_0 = -m_plan``). The per-axis ratio measured/predicted std of e over the steps after
+``settle_steps`` is reported by :class:`ApproachStats`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
+
+import numpy as np
+from scipy.linalg import solve_discrete_lyapunov
+
+from grasp_executor.uncertainty import grasp_frame_covariance
+from messages.objects import ObjectModel
+from messages.se3 import exp_se3, inv, log_se3, make_T, rotation_angle_rad
+
+if TYPE_CHECKING:  # PlanningScene imports pybullet: only the caller's instance is used
+    from grasp_executor.planning_scene import PlanningScene
+
+__all__ = [
+    "AXES",
+    "ESTIMATE_MODELS",
+    "ApproachConfig",
+    "ApproachController",
+    "ApproachStats",
+    "ErrorPredictor",
+    "StepResult",
+    "check_gain",
+    "gain_matrix",
+    "grasp_frame_covariance",
+    "independent_noise_covariances",
+    "stationary_error_covariance",
+]
+
+AXES = ("rx", "ry", "rz", "tx", "ty", "tz")  # e in frame g: [rotation rad, translation m]
+ESTIMATE_MODELS = ("independent", "fused")
+STATUSES = ("moving", "complete", "error_too_large", "unreachable", "collision", "joint_jump", "max_steps")
+
+
+# --------------------------------------------------------------------------- gain and Lyapunov
+def gain_matrix(K: np.ndarray | tuple[float, ...]) -> np.ndarray:
+    """The 6x6 gain from a 6-vector (diagonal) or a 6x6 matrix (GTSAM order); ValueError otherwise."""
+    k = np.asarray(K, dtype=float)
+    if k.shape == (6,):
+        k = np.diag(k)
+    elif k.shape == (36,):
+        k = k.reshape(6, 6)
+    if k.shape != (6, 6):
+        raise ValueError(f"approach gain K must be a 6-vector (diagonal) or 6x6, got shape {k.shape}")
+    if not np.all(np.isfinite(k)):
+        raise ValueError("approach gain K has non-finite entries")
+    return k
+
+
+def check_gain(K: np.ndarray | tuple[float, ...]) -> float:
+    """Spectral radius ``rho(I - K)``; ValueError unless it is < 1 (the error recursion converges)."""
+    k = gain_matrix(K)
+    rho = float(np.max(np.abs(np.linalg.eigvals(np.eye(6) - k))))
+    if not rho < 1.0:
+        raise ValueError(
+            f"unstable approach gain: spectral radius of I - K = {rho:.2f} >= 1 "
+            "(the pose error e_k+1 = (I - K) e_k would not converge; use 0 < k_i < 2 on a diagonal K)"
+        )
+    return rho
+
+
+def _check_psd(S: np.ndarray, name: str) -> np.ndarray:
+    """6x6 symmetric positive semi-definite, else ValueError (returns the symmetrised matrix)."""
+    S = np.asarray(S, dtype=float)
+    if S.shape != (6, 6) or not np.all(np.isfinite(S)):
+        raise ValueError(f"{name} must be a finite 6x6 matrix, got shape {S.shape}")
+    scale = max(float(np.max(np.abs(S))), 1e-300)
+    if np.max(np.abs(S - S.T)) > 1e-9 * scale:
+        raise ValueError(f"{name} is not symmetric")
+    S = 0.5 * (S + S.T)
+    if float(np.min(np.linalg.eigvalsh(S))) < -1e-9 * scale:
+        raise ValueError(f"{name} is not positive semi-definite")
+    return S
+
+
+def stationary_error_covariance(K: np.ndarray, Sigma_w: np.ndarray) -> np.ndarray:
+    """Stationary covariance of ``e_k+1 = (I-K) e_k + w_k``, ``w_k ~ N(0, Sigma_w)`` white.
+
+    Solves ``Sigma_e = (I-K) Sigma_e (I-K)^T + Sigma_w`` with scipy's discrete Lyapunov solver
+    (6x6, [rot rad^2, trans m^2], frame g). ValueError for an unstable K or a bad Sigma_w.
+    """
+    k = gain_matrix(K)
+    check_gain(k)
+    A = np.eye(6) - k
+    S = solve_discrete_lyapunov(A, _check_psd(Sigma_w, "Sigma_w"))
+    return 0.5 * (S + S.T)
+
+
+def independent_noise_covariances(K: np.ndarray, Sigma_n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(true, measured) stationary error covariances for independent estimate errors ``Sigma_n``.
+
+    True: ``eps = log(inv(V) T_bg_true)``, ``eps_k+1 = (I-K) eps_k - K m_k`` so
+    ``Sigma_eps = dlyap(I-K, K Sigma_n K^T)``. Measured: ``e_k = eps_k + m_k`` with m_k independent
+    of eps_k, ``Sigma_e = Sigma_eps + Sigma_n``. For K = k I: ``Sigma_eps = k / (2 - k) Sigma_n``.
+    """
+    k = gain_matrix(K)
+    Sn = _check_psd(Sigma_n, "Sigma_n")
+    S_eps = stationary_error_covariance(k, k @ Sn @ k.T)
+    return S_eps, S_eps + Sn
+
+
+class ErrorPredictor:
+    """First-order covariance of the approach error under an estimate model (module docstring).
+
+    ``Sigma_plan`` (6x6, frame g) is the covariance of the planning estimate the first command
+    came from. Call :meth:`observe` with each new estimate's grasp-frame covariance (returns the
+    predicted cov of the e_k about to be measured), then :meth:`advance` once the correction
+    with gain ``K`` has been applied.
+    """
+
+    def __init__(self, K: np.ndarray, Sigma_plan: np.ndarray, model: str = "independent") -> None:
+        if model not in ESTIMATE_MODELS:
+            raise ValueError(f"estimate_model must be one of {ESTIMATE_MODELS}, got {model!r}")
+        self.K = gain_matrix(K)
+        self.model = model
+        S = _check_psd(Sigma_plan, "Sigma_plan")
+        self.P = S.copy()  # cov(eps_k): the plan's error eps_0 = -m_plan
+        self._C_prev = -S  # cov(eps_k, m_k-1)
+        self._S_prev = S
+        self._C = np.zeros((6, 6))
+        self._S = S
+
+    def observe(self, Sigma_k: np.ndarray) -> np.ndarray:
+        """Predicted 6x6 covariance of the measured error e_k for an estimate of covariance Sigma_k."""
+        S = _check_psd(Sigma_k, "Sigma_k")
+        C = np.zeros((6, 6))
+        if self.model == "fused":
+            drop = self._S_prev - S  # an efficient fusion only shrinks its covariance
+            scale = max(float(np.max(np.abs(self._S_prev))), 1e-300)
+            if float(np.min(np.linalg.eigvalsh(0.5 * (drop + drop.T)))) >= -1e-6 * scale:
+                F = np.linalg.solve(self._S_prev.T, S.T).T  # S @ inv(S_prev)
+                C = self._C_prev @ F.T
+            # else: the covariance grew (a new pose epoch): the estimate starts afresh
+        self._C, self._S = C, S
+        cov = self.P + S + C + C.T
+        return 0.5 * (cov + cov.T)
+
+    def advance(self) -> None:
+        """Propagate through ``eps_k+1 = (I-K) eps_k - K m_k`` (after :meth:`observe`)."""
+        K, C, S = self.K, self._C, self._S
+        A = np.eye(6) - K
+        P = A @ self.P @ A.T + K @ S @ K.T - A @ C @ K.T - K @ C.T @ A.T
+        self.P = 0.5 * (P + P.T)
+        self._C_prev = A @ C - K @ S
+        self._S_prev = S
+
+    def true_error_covariance(self) -> np.ndarray:
+        """Predicted covariance of eps (command vs the true target) after the last advance."""
+        return self.P.copy()
+
+
+# ------------------------------------------------------------------------------ configuration
+@dataclass(frozen=True)
+class ApproachConfig:
+    """Closed-loop approach settings (m, rad). Candidate for ``ExecutorConfig``.
+
+    ``gain``: 6 values (diagonal K, order [rx, ry, rz, tx, ty, tz]) or 36 (row-major 6x6).
+    The default 0.5 gives rho(I - K) = 0.5: an initial error shrinks 2x per estimate (to 5%
+    in 4.3 steps, to 0.1% over the 10 steps of a 10 cm approach at 1 cm), while independent
+    estimate noise is averaged to a true-error variance of k/(2-k) = 1/3 of a single
+    estimate's (std 0.58x). A smaller k averages more (0.3: std 0.42x) but leaves 3% of the
+    initial error after 10 steps; k = 1 is open-loop re-targeting (no averaging), k >= 2
+    is unstable.
+
+    ``max_error_*``: a measured error above these is refused (the estimate disagrees with the
+    command too much to correct on the approach line: re-plan). ``hold_steps``: updates at
+    the grasp depth (s = 0) before the approach is complete (1 = the step reaching it).
+    ``estimate_model``: how the estimates' errors correlate ("independent" or "fused", see the
+    module docstring); it only affects the prediction, never the motion.
+    """
+
+    closed_loop: bool = True
+    gain: tuple[float, ...] = (0.5, 0.5, 0.5, 0.5, 0.5, 0.5)
+    step_m: float = 0.01
+    max_joint_step_rad: float = 0.2
+    settle_steps: int = 3
+    max_steps: int = 40
+    hold_steps: int = 1
+    max_error_translation_m: float = 0.03
+    max_error_rotation_rad: float = 0.3
+    estimate_model: str = "independent"
+    ik_seeds: int = 2  # seeds per step near the current q (stay on its IK branch)
+
+    def __post_init__(self) -> None:
+        if self.closed_loop:
+            check_gain(self.gain)
+        else:
+            gain_matrix(self.gain)
+        for name in ("step_m", "max_joint_step_rad", "max_error_translation_m", "max_error_rotation_rad"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"approach.{name} must be finite and > 0, got {v}")
+        if self.settle_steps < 0 or self.hold_steps < 1 or self.ik_seeds < 1:
+            raise ValueError("approach needs settle_steps >= 0, hold_steps >= 1 and ik_seeds >= 1")
+        if self.max_steps < self.hold_steps:
+            raise ValueError(f"approach.max_steps {self.max_steps} must be >= hold_steps")
+        if self.estimate_model not in ESTIMATE_MODELS:
+            raise ValueError(f"approach.estimate_model must be one of {ESTIMATE_MODELS}")
+
+    def K(self) -> np.ndarray:
+        """The 6x6 gain actually applied (zero when ``closed_loop`` is off)."""
+        return gain_matrix(self.gain) if self.closed_loop else np.zeros((6, 6))
+
+
+# ---------------------------------------------------------------------------------- results
+@dataclass(frozen=True)
+class StepResult:
+    """One update. ``q`` (7,) rad is the next configuration to command (None when refused);
+    ``e`` the measured error (6,) before the correction; ``T_bg_cmd`` the commanded grasp
+    pose and ``T_bg_tcp`` the TCP pose of ``q`` (4x4, frame b); ``remaining_m`` the approach
+    distance left. ``status`` in STATUSES; ``ok`` False means the step was refused and the
+    controller did not move (the node should hold and re-plan or abort with ``reason``)."""
+
+    step: int
+    status: str
+    ok: bool
+    complete: bool
+    q: np.ndarray | None
+    e: np.ndarray
+    T_bg_cmd: np.ndarray
+    T_bg_tcp: np.ndarray
+    remaining_m: float
+    predicted_cov_e: np.ndarray
+    reason: str = ""
+
+
+@dataclass
+class ApproachStats:
+    """Measured vs predicted error of the steps counted (after ``settle_steps``), per axis AXES."""
+
+    n: int = 0
+    sum_ee: np.ndarray = field(default_factory=lambda: np.zeros((6, 6)))
+    sum_pred: np.ndarray = field(default_factory=lambda: np.zeros((6, 6)))
+
+    def add(self, e: np.ndarray, cov_pred: np.ndarray) -> None:
+        self.n += 1
+        self.sum_ee += np.outer(e, e)
+        self.sum_pred += cov_pred
+
+    def merge(self, other: ApproachStats) -> ApproachStats:
+        """Pool two sets of steps (e.g. several approaches)."""
+        return ApproachStats(self.n + other.n, self.sum_ee + other.sum_ee, self.sum_pred + other.sum_pred)
+
+    @property
+    def measured_std(self) -> np.ndarray:
+        """RMS of each error component (rad, m): the model's errors have zero mean."""
+        return np.sqrt(np.diag(self.sum_ee) / max(self.n, 1))
+
+    @property
+    def predicted_std(self) -> np.ndarray:
+        return np.sqrt(np.diag(self.sum_pred) / max(self.n, 1))
+
+    @property
+    def ratio(self) -> np.ndarray:
+        """measured / predicted std per axis (NaN where nothing was predicted)."""
+        pred = self.predicted_std
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return np.where(pred > 0, self.measured_std / pred, np.nan)
+
+    def summary(self) -> dict:
+        """JSON-ready per-axis figures (mrad for rotation, mm for translation)."""
+        unit = np.r_[np.full(3, 1e3), np.full(3, 1e3)]
+        return {
+            "n": self.n,
+            "axes": list(AXES),
+            "measured_std_mrad_mm": np.round(unit * self.measured_std, 4).tolist(),
+            "predicted_std_mrad_mm": np.round(unit * self.predicted_std, 4).tolist(),
+            "ratio": np.round(self.ratio, 3).tolist(),
+        }
+
+
+def _Tz(s: float) -> np.ndarray:
+    return make_T(t=[0.0, 0.0, s])
+
+
+def _check_T(T: np.ndarray, name: str) -> np.ndarray:
+    T = np.asarray(T, dtype=float)
+    if T.shape != (4, 4) or not np.all(np.isfinite(T)):
+        raise ValueError(f"{name} must be a finite 4x4 transform")
+    R = T[:3, :3]
+    if np.max(np.abs(R.T @ R - np.eye(3))) > 1e-6 or np.linalg.det(R) < 0:
+        raise ValueError(f"{name} rotation is not orthonormal with det +1")
+    return T
+
+
+# ------------------------------------------------------------------------------- controller
+class ApproachController:
+    """Closed-loop approach of one grasp ``T_og`` (4x4, frame o) through a :class:`PlanningScene`.
+
+    ``start`` with the planning estimate and the pre-grasp configuration, then ``update`` at
+    each new estimate: it returns the next configuration (IK seeded from ``q_current``,
+    verified by FK, collision-free with the fingers open, finger contacts with ``object_id``
+    allowed, joint jump <= ``max_joint_step_rad``). With ``model`` given the object's box in
+    the scene is moved to every estimate. A gain with rho(I - K) >= 1 raises ValueError here.
+    """
+
+    def __init__(
+        self,
+        scene: PlanningScene,
+        cfg: ApproachConfig,
+        T_og: np.ndarray,
+        object_id: str | None = None,
+        model: ObjectModel | None = None,
+        pregrasp_offset_m: float | None = None,
+    ) -> None:
+        self.scene, self.cfg = scene, cfg
+        self.K = cfg.K()
+        self.rho = check_gain(self.K) if cfg.closed_loop else 1.0
+        self.T_og = _check_T(T_og, "T_og")
+        if model is not None and object_id is None:
+            raise ValueError("ApproachController: model given without object_id")
+        self.object_id, self.model = object_id, model
+        off = scene.cfg.pregrasp_offset_m if pregrasp_offset_m is None else float(pregrasp_offset_m)
+        if not (math.isfinite(off) and off >= 0):
+            raise ValueError(f"pregrasp_offset_m must be >= 0, got {off}")
+        self.pregrasp_offset_m = off
+        self.stats = ApproachStats()
+        self.history: list[StepResult] = []
+        self._V: np.ndarray | None = None
+        self._last_cov_o: np.ndarray | None = None
+
+    # -- lifecycle -----------------------------------------------------------------------------
+    def start(self, T_bo_plan: np.ndarray, cov_o_plan: np.ndarray, q_start: np.ndarray) -> None:
+        """Begin at the pre-grasp of the planning estimate; ``q_start`` must realise it
+        (1 mm / 1 deg, else ValueError)."""
+        V = _check_T(T_bo_plan, "T_bo_plan") @ self.T_og
+        Sg = grasp_frame_covariance(self.T_og, cov_o_plan)
+        T_tcp = V @ _Tz(-self.pregrasp_offset_m)
+        e_t, e_r = self.scene.pose_error(T_tcp, np.asarray(q_start, float))
+        if e_t > 1e-3 or e_r > math.radians(1.0):
+            raise ValueError(f"q_start is {e_t * 1e3:.2f} mm / {math.degrees(e_r):.2f} deg off the pre-grasp")
+        self._V, self._s = V, self.pregrasp_offset_m
+        self._k, self._at_grasp, self._done = 0, 0, False
+        self.predictor = ErrorPredictor(self.K, Sg, self.cfg.estimate_model)
+        self.stats = ApproachStats()
+        self.history = []
+
+    @property
+    def complete(self) -> bool:
+        return bool(self._V is not None and self._done)
+
+    @property
+    def T_bg_cmd(self) -> np.ndarray:
+        if self._V is None:
+            raise ValueError("approach not started")
+        return self._V.copy()
+
+    def stationary_prediction(self, cov_o: np.ndarray) -> dict[str, np.ndarray]:
+        """Stationary covariances (6x6, frame g) for estimates of covariance ``cov_o`` (frame o):
+        ``measured`` (of e) and ``true`` (command vs truth) under independent estimate errors;
+        for the "fused" model the measured error decays to 0 and the true one to the estimate's."""
+        Sg = grasp_frame_covariance(self.T_og, cov_o)
+        if not self.cfg.closed_loop:
+            return {"true": Sg, "measured": 2.0 * Sg}  # eps stays the plan's error
+        if self.cfg.estimate_model == "fused":
+            return {"true": Sg, "measured": np.zeros((6, 6))}
+        true, meas = independent_noise_covariances(self.K, Sg)
+        return {"true": true, "measured": meas}
+
+    # -- one step ------------------------------------------------------------------------------
+    def update(self, T_bo_hat: np.ndarray, cov_o: np.ndarray, q_current: np.ndarray) -> StepResult:
+        """Correct towards the new estimate and advance one step (see the class docstring)."""
+        if self._V is None:
+            raise ValueError("approach not started: call start() first")
+        if self._done:
+            raise ValueError("approach already complete")
+        T_bo_hat = _check_T(T_bo_hat, "T_bo_hat")
+        q_current = np.asarray(q_current, dtype=float).reshape(-1)
+        if q_current.shape != (7,) or not np.all(np.isfinite(q_current)):
+            raise ValueError(f"q_current must be 7 finite joint angles, got shape {q_current.shape}")
+        Sg = grasp_frame_covariance(self.T_og, cov_o)
+        e = log_se3(inv(self._V) @ T_bo_hat @ self.T_og)
+        e_r, e_t = float(np.linalg.norm(e[:3])), float(np.linalg.norm(e[3:]))
+        if e_t > self.cfg.max_error_translation_m or e_r > self.cfg.max_error_rotation_rad:
+            return self._refuse(
+                "error_too_large",
+                e,
+                f"estimate is {1e3 * e_t:.1f} mm / {math.degrees(e_r):.1f} deg from the command "
+                f"(limits {1e3 * self.cfg.max_error_translation_m:.0f} mm / "
+                f"{math.degrees(self.cfg.max_error_rotation_rad):.0f} deg): re-plan",
+            )
+        if self._k >= self.cfg.max_steps:
+            return self._refuse("max_steps", e, f"no completion within {self.cfg.max_steps} steps")
+        if self.model is not None:
+            self.scene.set_object(self.object_id, self.model, T_bo_hat)
+        V_new = self._V @ exp_se3(self.K @ e)
+        s_new = self._s - self.cfg.step_m
+        s_new = 0.0 if s_new < 1e-9 else s_new  # 0.1 - 10 x 0.01 is not exactly 0 in floats
+        T_tcp = V_new @ _Tz(-s_new)
+        q, status, reason = self._solve(T_tcp, q_current)
+        if q is None:
+            return self._refuse(status, e, reason)
+        cov_pred = self.predictor.observe(Sg)  # this step is accepted: the models advance
+        self._last_cov_o = np.asarray(cov_o, dtype=float)
+        self.predictor.advance()
+        if self._k >= self.cfg.settle_steps:
+            self.stats.add(e, cov_pred)
+        self._V, self._s, self._k = V_new, s_new, self._k + 1
+        self._at_grasp += int(s_new == 0.0)
+        self._done = self._at_grasp >= self.cfg.hold_steps
+        status = "complete" if self._done else "moving"
+        res = StepResult(
+            self._k, status, True, self._done, q, e, V_new.copy(), self.scene.fk(q), s_new, cov_pred
+        )
+        self.history.append(res)
+        return res
+
+    def _solve(self, T_tcp: np.ndarray, q_current: np.ndarray) -> tuple[np.ndarray | None, str, str]:
+        sc, w, oid = self.scene, self.scene.cfg.gripper_open_width_m, self.object_id
+
+        def free(q: np.ndarray) -> bool:
+            return not sc.in_collision(q, w, oid)
+
+        q = sc.ik(T_tcp, q_current, accept=free, max_seeds=self.cfg.ik_seeds)
+        if q is None:
+            q_any = sc.ik(T_tcp, q_current, max_seeds=self.cfg.ik_seeds)
+            if q_any is None:
+                return None, "unreachable", "no IK solution near the current configuration"
+            hits = ", ".join(f"{a}-{b}" for a, b, _ in sc.collisions(q_any, w, oid)[:3])
+            return None, "collision", f"the corrected pose collides: {hits}"
+        jump = float(np.max(np.abs(q - q_current)))
+        if jump > self.cfg.max_joint_step_rad:
+            return None, "joint_jump", f"joint step {jump:.3f} rad > {self.cfg.max_joint_step_rad:.3f} rad"
+        return q, "moving", ""
+
+    def _refuse(self, status: str, e: np.ndarray, reason: str) -> StepResult:
+        V, nan = self._V, np.full((6, 6), np.nan)
+        res = StepResult(
+            self._k, status, False, False, None, e, V.copy(), V @ _Tz(-self._s), self._s, nan, reason
+        )
+        self.history.append(res)
+        return res
+
+    def report(self) -> dict:
+        """JSON-ready log of predicted vs measured (std per axis AXES, mrad / mm): the steps'
+        statistics, the stationary prediction at the last estimate's covariance and the
+        predicted std of the true error (command vs the real object) now."""
+        out = {"rho": round(self.rho, 4), "steps": len(self.history), "stats": self.stats.summary()}
+        if self._last_cov_o is not None:
+            st = self.stationary_prediction(self._last_cov_o)
+            for key in ("measured", "true"):
+                out[f"stationary_{key}_std_mrad_mm"] = np.round(1e3 * np.sqrt(np.diag(st[key])), 4).tolist()
+            sd = np.sqrt(np.diag(self.predictor.true_error_covariance()))
+            out["predicted_true_std_mrad_mm"] = np.round(1e3 * sd, 4).tolist()
+        return out
+
+    def true_error(self, T_bo_true: np.ndarray) -> tuple[float, float]:
+        """(translation m, rotation rad) between the commanded grasp pose and a known true one
+        (tests and benchmarks only: the executor never sees the truth)."""
+        E = inv(self.T_bg_cmd) @ _check_T(T_bo_true, "T_bo_true") @ self.T_og
+        return float(np.linalg.norm(E[:3, 3])), rotation_angle_rad(E[:3, :3])

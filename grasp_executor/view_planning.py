@@ -1,0 +1,453 @@
+"""Next-best view for the wrist camera: where to look to shrink a grasp's critical uncertainty.
+
+Pure numpy + a :class:`PlanningScene` (FK/IK/collisions). Frames: ``b`` base, ``o`` object,
+``g`` grasp/TCP, ``c`` camera optical frame (ROS: x right, y down, z forward), ``h`` the hand
+link the camera is mounted on. Covariances: GTSAM Pose3 tangent [rot rad, trans m], right
+perturbation ``T_bo = T_bo_hat @ exp_se3(xi)`` (body frame of o).
+
+1. **Candidates**: camera centres on a sphere cap around the estimated object centre
+   (``distances_m`` x ``elevations_deg`` x ``n_azimuths``), optical axis through the centre,
+   roll about it nearest the camera's current orientation (+ ``roll_offsets_rad``). Views whose
+   nearest object point is inside the sensor's minimum range are refused.
+2. **Predicted information** of one depth frame, as the front end would compute it (Censi
+   point-to-plane, ``estimator.registration``): model surface samples (``sample_surface``, each
+   standing for ``area / N``) facing the camera (incidence cosine >= ``min_incidence_cos``),
+   inside the image and the depth range, not self-occluded (a per-cell z-buffer, only for
+   non-convex meshes); each stands for ``pixels_i = a |n.d| fx fy / (z^2 d_z)`` pixels
+   (d the unit ray, d_z its optical-axis component) and contributes
+   ``J_i^T J_i / s2`` with ``J_i = [(n_i x x_i)^T, -n_i^T]`` (object frame) and the residual
+   variance along the normal of the axial depth noise, ``sigma_z(z)^2 (n.d)^2 / d_z^2``
+   (pooled over the frame like the front end's single interior class, or per sample).
+3. **Posterior** ``inv(inv(Sigma_o) + H_view)``, moved to the grasp frame with the adjoint
+   (``grasp_frame_covariance``); **score** = weighted reduction of the grasp-frame variance
+   along the critical axes (default: translation along the closing axis y_g and the approach
+   axis z_g, rotation about z_g with a 5 cm lever), in m^2.
+4. **Reachability** in score order: a grasp-frame target ``T_bg = T_bc @ inv(T_gc)``, IK
+   verified by FK, collision-free with the fingers open (no contact with the object allowed).
+
+The camera model copies the simulator's convention and default numbers (robot_sim must not be
+imported here; ``tests/unit/test_view_planning.py`` checks they agree).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+from typing import TYPE_CHECKING
+
+import numpy as np
+from scipy.spatial import ConvexHull
+
+from grasp_executor.uncertainty import grasp_frame_covariance
+from messages.objects import ObjectModel, sample_surface
+from messages.se3 import exp_so3, inv, make_T, spin_towards
+
+if TYPE_CHECKING:  # PlanningScene imports pybullet: only the caller's instance is used
+    from grasp_executor.planning_scene import PlanningScene
+
+__all__ = [
+    "AXES",
+    "View",
+    "ViewPlan",
+    "ViewPlanner",
+    "ViewPlanningConfig",
+    "WristCameraModel",
+    "candidate_camera_poses",
+    "information_matrix",
+    "mesh_is_convex",
+    "point_to_plane_jacobian",
+    "visible_samples",
+]
+
+AXES = ("rx", "ry", "rz", "tx", "ty", "tz")
+
+
+@dataclass(frozen=True)
+class WristCameraModel:
+    """The simulator's wrist depth camera (``robot_sim.config.CameraConfig`` mounted on
+    ``panda_hand`` + ``robot_sim.depth_noise.DepthNoiseConfig``), same defaults.
+
+    Optical frame at ``mount_xyz_m`` / ``mount_rpy_rad`` (URDF fixed-axis rpy,
+    R = Rz Ry Rx) in link ``mount_link``: by default 5 cm beside the hand axis (hand +x), 4 cm
+    along it, optical z = the approach axis. Intrinsics ``(fx, fy, cx, cy)`` px, or empty for
+    square pixels from ``fov_y_deg`` with a centred axis (OpenCV pixel centres). Depth is
+    returned for ``max(near_m, min_range_m) <= z <= min(far_m, max_range_m)``. Axial noise std
+    ``s0 + k (z - z0)^2`` with the disparity quantisation ``z^2 / (f b) * subpixel`` added in
+    quadrature (step^2 / 12).
+    """
+
+    mount_link: str = "panda_hand"
+    mount_xyz_m: tuple[float, float, float] = (0.05, 0.0, 0.04)
+    mount_rpy_rad: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    width_px: int = 320
+    height_px: int = 240
+    fov_y_deg: float = 45.0
+    intrinsics_px: tuple[float, ...] = ()
+    near_m: float = 0.1
+    far_m: float = 3.0
+    min_range_m: float = 0.2
+    max_range_m: float = 4.0
+    axial_sigma0_m: float = 0.0012
+    axial_k_per_m2: float = 0.0019
+    axial_z0_m: float = 0.4
+    quantisation: bool = True
+    baseline_m: float = 0.075
+    disparity_subpixel_px: float = 0.125
+    grazing_start_deg: float = 70.0  # the sim starts dropping returns beyond this incidence
+
+    def __post_init__(self) -> None:
+        if self.width_px <= 0 or self.height_px <= 0 or not 0.0 < self.fov_y_deg < 180.0:
+            raise ValueError("camera: image size must be > 0 and fov_y_deg in (0, 180)")
+        if len(self.intrinsics_px) not in (0, 4):
+            raise ValueError(f"camera.intrinsics_px must be empty or (fx, fy, cx, cy): {self.intrinsics_px}")
+        if not 0.0 < self.min_depth_m < self.max_depth_m:
+            raise ValueError("camera: need 0 < max(near, min_range) < min(far, max_range)")
+        if min(self.axial_sigma0_m, self.axial_k_per_m2, self.baseline_m) < 0:
+            raise ValueError("camera noise parameters must be >= 0")
+
+    @property
+    def K(self) -> np.ndarray:
+        """3x3 pinhole matrix (px), as ``robot_sim.camera.intrinsics``."""
+        if self.intrinsics_px:
+            fx, fy, cx, cy = (float(v) for v in self.intrinsics_px)
+        else:
+            fx = fy = 0.5 * self.height_px / math.tan(0.5 * math.radians(self.fov_y_deg))
+            cx, cy = 0.5 * self.width_px - 0.5, 0.5 * self.height_px - 0.5
+        return np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
+
+    @property
+    def T_link_c(self) -> np.ndarray:
+        """Optical frame in the mount link frame (4x4)."""
+        r, p, y = self.mount_rpy_rad
+        R = exp_so3([0.0, 0.0, y]) @ exp_so3([0.0, p, 0.0]) @ exp_so3([r, 0.0, 0.0])
+        return make_T(R, self.mount_xyz_m)
+
+    @property
+    def min_depth_m(self) -> float:
+        return max(self.near_m, self.min_range_m)
+
+    @property
+    def max_depth_m(self) -> float:
+        return min(self.far_m, self.max_range_m)
+
+    def sigma_z_m(self, z: np.ndarray) -> np.ndarray:
+        """Std (m) of a depth measurement at z depth ``z`` (m)."""
+        z = np.asarray(z, dtype=float)
+        s = self.axial_sigma0_m + self.axial_k_per_m2 * (z - self.axial_z0_m) ** 2
+        if self.quantisation and self.baseline_m > 0:
+            step = z**2 / (self.K[0, 0] * self.baseline_m) * self.disparity_subpixel_px
+            s = np.sqrt(s**2 + step**2 / 12.0)
+        return s
+
+
+@dataclass(frozen=True)
+class ViewPlanningConfig:
+    """Next-best-view settings (m, rad unless the name says deg). Candidate for ExecutorConfig.
+
+    ``axis_weights`` (order AXES, grasp frame g): m^2/rad^2 for rotations (a lever squared),
+    1 for translations; the default weighs the closing axis y_g, the approach axis z_g and the
+    rotation about z_g with a 5 cm lever. Views scoring within ``near_best_fraction`` of the
+    best are ranked by joint travel from the current configuration. ``max_reachable`` > 0
+    stops the (costly) IK checks once that many reachable views are found, in score order.
+    """
+
+    camera: WristCameraModel = field(default_factory=WristCameraModel)
+    distances_m: tuple[float, ...] = (0.30, 0.40)
+    elevations_deg: tuple[float, ...] = (35.0, 50.0, 65.0, 80.0)
+    n_azimuths: int = 12
+    roll_offsets_rad: tuple[float, ...] = (0.0,)
+    n_surface_samples: int = 3000
+    seed: int = 0
+    min_incidence_cos: float = math.cos(math.radians(70.0))
+    min_visible_pixels: float = 200.0
+    pooled_residual: bool = True
+    info_scale: float = 1.0  # e.g. 1 / the front end's covariance inflation
+    axis_weights: tuple[float, ...] = (0.0, 0.0, 0.05**2, 0.0, 1.0, 1.0)
+    table_z_m: float = 0.0
+    min_camera_height_m: float = 0.05
+    max_reachable: int = 0
+    occlusion_depth_tol_m: float = 0.01
+    near_best_fraction: float = 0.05  # views within this of the best score: least joint travel first
+
+    def __post_init__(self) -> None:
+        if not self.distances_m or min(self.distances_m) <= 0:
+            raise ValueError("view.distances_m must be a non-empty tuple of positive distances")
+        if not self.elevations_deg or not all(-90.0 < e < 90.0 for e in self.elevations_deg):
+            raise ValueError("view.elevations_deg must be in (-90, 90) deg")
+        if self.n_azimuths < 1 or self.n_surface_samples < 10 or not self.roll_offsets_rad:
+            raise ValueError("view needs n_azimuths >= 1, n_surface_samples >= 10, a roll offset")
+        if len(self.axis_weights) != 6 or min(self.axis_weights) < 0 or max(self.axis_weights) <= 0:
+            raise ValueError("view.axis_weights needs 6 values >= 0, not all 0")
+        if not 0.0 <= self.near_best_fraction < 1.0:
+            raise ValueError("view.near_best_fraction must be in [0, 1)")
+        if not 0.0 <= self.min_incidence_cos < 1.0 or self.info_scale <= 0 or self.max_reachable < 0:
+            raise ValueError("view: min_incidence_cos in [0, 1), info_scale > 0, max_reachable >= 0")
+
+
+def point_to_plane_jacobian(x_o: np.ndarray, n_o: np.ndarray) -> np.ndarray:
+    """Mx6 ``J_i = [(n_i x x_i)^T, -n_i^T]`` w.r.t. the body perturbation of o (GTSAM order).
+
+    The formula of ``estimator.registration.point_to_plane_jacobian``, copied: that module
+    imports Open3D at import time, which the executor does not need.
+    """
+    return np.hstack([np.cross(n_o, x_o), -n_o])
+
+
+def information_matrix(x_o: np.ndarray, n_o: np.ndarray, weights: np.ndarray) -> np.ndarray:
+    """``sum_i w_i J_i^T J_i`` (6x6, PSD for w >= 0) of points/normals in the object frame."""
+    J = point_to_plane_jacobian(np.asarray(x_o, float), np.asarray(n_o, float))
+    w = np.asarray(weights, dtype=float)
+    if w.shape != (len(J),) or np.any(w < 0) or not np.all(np.isfinite(w)):
+        raise ValueError("information_matrix: weights must be finite, >= 0, one per point")
+    H = (J * w[:, None]).T @ J
+    return 0.5 * (H + H.T)
+
+
+def mesh_is_convex(V: np.ndarray, F: np.ndarray, rel_tol: float = 1e-3) -> bool:
+    """True if the closed mesh (V Nx3, F Mx3) encloses its convex hull's volume (to ``rel_tol``):
+    then back-face culling alone is exact visibility and no z-buffer is needed."""
+    a, b, c = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
+    vol = abs(float(np.einsum("ij,ij->i", a, np.cross(b, c)).sum())) / 6.0
+    hull = float(ConvexHull(V).volume)
+    return abs(hull - vol) <= rel_tol * hull
+
+
+def _rays(T_co: np.ndarray, x_o: np.ndarray, n_o: np.ndarray) -> tuple[np.ndarray, ...]:
+    """(points in c, unit rays, incidence cosines -n.d) of object-frame samples."""
+    x_c = x_o @ T_co[:3, :3].T + T_co[:3, 3]
+    d = x_c / np.maximum(np.linalg.norm(x_c, axis=1), 1e-12)[:, None]
+    return x_c, d, -np.einsum("ij,ij->i", n_o @ T_co[:3, :3].T, d)
+
+
+def visible_samples(
+    T_co: np.ndarray,
+    x_o: np.ndarray,
+    n_o: np.ndarray,
+    area_per_sample_m2: float,
+    cfg: ViewPlanningConfig,
+    T_bo: np.ndarray | None = None,
+    convex: bool = True,
+) -> tuple[np.ndarray, np.ndarray]:
+    """(mask of the samples the camera at ``T_co`` measures, pixels each one stands for).
+
+    Facing (incidence cosine >= ``cfg.min_incidence_cos``), inside the image and the depth
+    range, above the table (with ``T_bo``), and for a non-convex mesh not behind another
+    sample of the same cell of a coarse z-buffer (cell ~ 2 sample spacings).
+    """
+    cam = cfg.camera
+    K = cam.K
+    x_c, d, cos = _rays(T_co, x_o, n_o)
+    z = x_c[:, 2]
+    ok = (z >= cam.min_depth_m) & (z <= cam.max_depth_m) & (cos >= max(cfg.min_incidence_cos, 1e-6))
+    zs = np.where(ok, z, 1.0)
+    u = K[0, 0] * x_c[:, 0] / zs + K[0, 2]
+    v = K[1, 1] * x_c[:, 1] / zs + K[1, 2]
+    ok &= (u >= -0.5) & (u < cam.width_px - 0.5) & (v >= -0.5) & (v < cam.height_px - 0.5)
+    if T_bo is not None:
+        ok &= x_o @ T_bo[2, :3] + T_bo[2, 3] > cfg.table_z_m + 1e-3
+    if not convex and ok.any():
+        cell = max(1.0, 2.0 * K[0, 0] * math.sqrt(area_per_sample_m2) / float(np.median(z[ok])))
+        cu, cv = (u[ok] / cell).astype(np.int64), (v[ok] / cell).astype(np.int64)
+        key = cv * (int(cam.width_px / cell) + 2) + cu
+        zmin = np.full(int(key.max()) + 1, np.inf)
+        np.minimum.at(zmin, key, z[ok])
+        front = z[ok] <= zmin[key] + cfg.occlusion_depth_tol_m
+        idx = np.flatnonzero(ok)
+        ok[idx[~front]] = False
+    pixels = np.where(
+        ok, area_per_sample_m2 * cos * K[0, 0] * K[1, 1] / (zs**2 * np.maximum(d[:, 2], 1e-6)), 0.0
+    )
+    return ok, pixels
+
+
+def candidate_camera_poses(
+    center_b: np.ndarray, R_ref_bc: np.ndarray, cfg: ViewPlanningConfig
+) -> list[tuple[np.ndarray, dict]]:
+    """Camera poses T_bc on the sphere cap around ``center_b`` (m), looking at it, each with
+    its parameters (distance m, elevation/azimuth/roll rad); roll nearest ``R_ref_bc``."""
+    out = []
+    c0 = np.asarray(center_b, dtype=float)
+    for dist in cfg.distances_m:
+        for el in np.radians(cfg.elevations_deg):
+            for k in range(cfg.n_azimuths):
+                az = 2.0 * math.pi * k / cfg.n_azimuths
+                u = np.array([math.cos(el) * math.cos(az), math.cos(el) * math.sin(az), math.sin(el)])
+                z = -u
+                x = np.cross(z, [0.0, 0.0, 1.0])
+                x /= np.linalg.norm(x)  # elevation < 90 deg: never parallel to up
+                R0 = np.column_stack([x, np.cross(z, x), z])
+                phi = spin_towards(R0, np.array([0.0, 0.0, 1.0]), R_ref_bc)
+                for roll in cfg.roll_offsets_rad:
+                    R = R0 @ exp_so3([0.0, 0.0, phi + roll])
+                    params = {"distance_m": dist, "elevation_rad": float(el), "azimuth_rad": az}
+                    params["roll_rad"] = float(phi + roll)
+                    out.append((make_T(R, c0 + dist * u), params))
+    return out
+
+
+@dataclass(frozen=True)
+class View:
+    """One candidate view. ``H`` the predicted information (6x6, body frame of o);
+    ``cov_post`` (frame o) and ``std_*_g`` (6, order AXES, frame g) prior/posterior; ``score``
+    the weighted variance reduction (m^2); ``q`` (7,) the IK solution (None if not reachable)."""
+
+    T_bc: np.ndarray
+    T_bg: np.ndarray
+    params: dict
+    n_visible: int
+    n_pixels: float
+    H: np.ndarray
+    cov_post: np.ndarray
+    std_prior_g: np.ndarray
+    std_post_g: np.ndarray
+    score: float
+    q: np.ndarray | None = None
+    travel_rad: float = float("nan")  # max |q - q_current| over the joints
+    reason: str = ""  # why it was rejected ("" when reachable)
+
+
+@dataclass(frozen=True)
+class ViewPlan:
+    """Reachable views best first, and the rejected ones with their reasons."""
+
+    ranked: list[View]
+    rejected: list[View]
+
+    @property
+    def best(self) -> View | None:
+        return self.ranked[0] if self.ranked else None
+
+
+class ViewPlanner:
+    """Ranks wrist-camera views by the predicted reduction of a grasp's critical uncertainty."""
+
+    def __init__(self, scene: PlanningScene, cfg: ViewPlanningConfig | None = None) -> None:
+        self.scene, self.cfg = scene, cfg or ViewPlanningConfig()
+        q = np.asarray(scene.cfg.home_q_rad, dtype=float)
+        link = scene.link_poses(q, scene.cfg.gripper_open_width_m)
+        if self.cfg.camera.mount_link not in link:
+            raise ValueError(f"camera mount link {self.cfg.camera.mount_link!r} not in the robot model")
+        T_g_link = inv(scene.fk(q)) @ link[self.cfg.camera.mount_link]  # rigid: same at any q
+        self.T_gc = T_g_link @ self.cfg.camera.T_link_c
+        self._samples: dict[str, tuple[np.ndarray, np.ndarray, float, bool]] = {}
+
+    def camera_pose(self, q7: np.ndarray) -> np.ndarray:
+        """T_bc of the wrist camera at arm joints ``q7`` (rad)."""
+        return self.scene.fk(q7) @ self.T_gc
+
+    def samples(self, model: ObjectModel) -> tuple[np.ndarray, np.ndarray, float, bool]:
+        """(points Nx3, normals Nx3 in o, area per sample m^2, mesh convex) — seeded, cached."""
+        if model.object_id not in self._samples:
+            V, F = model.mesh()
+            rng = np.random.default_rng(self.cfg.seed)
+            x, n = sample_surface(V, F, self.cfg.n_surface_samples, rng)
+            a, b, c = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
+            area = 0.5 * float(np.linalg.norm(np.cross(b - a, c - a), axis=1).sum())
+            self._samples[model.object_id] = (x, n, area / len(x), mesh_is_convex(V, F))
+        return self._samples[model.object_id]
+
+    def view_information(
+        self, T_bc: np.ndarray, T_bo: np.ndarray, model: ObjectModel
+    ) -> tuple[np.ndarray, int, float]:
+        """(H 6x6 body frame of o, visible samples, predicted object pixels) of one frame."""
+        cam, cfg = self.cfg.camera, self.cfg
+        x, n, a, convex = self.samples(model)
+        T_co = inv(T_bc) @ T_bo
+        ok, pix = visible_samples(T_co, x, n, a, cfg, T_bo=T_bo, convex=convex)
+        if not ok.any():
+            return np.zeros((6, 6)), 0, 0.0
+        x_c, d, cos = _rays(T_co, x[ok], n[ok])
+        s2 = cam.sigma_z_m(x_c[:, 2]) ** 2 * cos**2 / d[:, 2] ** 2  # along the normal
+        p = pix[ok]
+        w = p / (float(p @ s2) / float(p.sum())) if cfg.pooled_residual else p / s2
+        H = cfg.info_scale * information_matrix(x[ok], n[ok], w)
+        return H, int(ok.sum()), float(p.sum())
+
+    def plan(
+        self,
+        T_bo_hat: np.ndarray,
+        cov_o: np.ndarray,
+        model: ObjectModel,
+        T_og: np.ndarray,
+        q_current: np.ndarray,
+    ) -> ViewPlan:
+        """Rank the candidate views for the estimate ``T_bo_hat`` (4x4) with covariance
+        ``cov_o`` (6x6, body frame of o) and the chosen grasp ``T_og``; IK seeded at ``q_current``."""
+        cfg = self.cfg
+        T_bo_hat = np.asarray(T_bo_hat, dtype=float)
+        if T_bo_hat.shape != (4, 4) or not np.all(np.isfinite(T_bo_hat)):
+            raise ValueError("plan: T_bo_hat must be a finite 4x4 transform")
+        Sg0 = grasp_frame_covariance(T_og, cov_o)  # validates cov_o and T_og
+        info0 = np.linalg.inv(cov_o)
+        w = np.asarray(cfg.axis_weights, dtype=float)
+        V, _ = model.mesh()
+        lo, hi = V.min(axis=0), V.max(axis=0)
+        center_b = T_bo_hat[:3, :3] @ (0.5 * (lo + hi)) + T_bo_hat[:3, 3]
+        radius = 0.5 * float(np.linalg.norm(hi - lo))
+        R_ref = self.camera_pose(q_current)[:3, :3]
+        views, rejected = [], []
+        for T_bc, prm in candidate_camera_poses(center_b, R_ref, cfg):
+            T_bg = T_bc @ inv(self.T_gc)
+            H, n_vis, n_pix = self.view_information(T_bc, T_bo_hat, model)
+            cov_post = np.linalg.inv(info0 + H)
+            cov_post = 0.5 * (cov_post + cov_post.T)
+            Sg = grasp_frame_covariance(T_og, cov_post)
+            score = float(w @ (np.diag(Sg0) - np.diag(Sg)))
+            v = View(
+                T_bc, T_bg, prm, n_vis, n_pix, H, cov_post, np.sqrt(np.diag(Sg0)), np.sqrt(np.diag(Sg)), score
+            )
+            reason = self._geometric_reason(v, radius)
+            if reason:
+                rejected.append(replace(v, reason=reason))
+            else:
+                views.append(v)
+        views.sort(key=lambda v: -v.score)  # stable: ties keep the candidate order
+        ranked = []
+        for v in views:
+            if cfg.max_reachable and len(ranked) >= cfg.max_reachable:
+                rejected.append(replace(v, reason=f"not checked: {cfg.max_reachable} better reachable views"))
+                continue
+            q, reason = self._reach(v.T_bg, q_current)
+            if q is None:
+                rejected.append(replace(v, reason=reason))
+            else:
+                ranked.append(replace(v, q=q, travel_rad=float(np.max(np.abs(q - q_current)))))
+        # Views scoring within near_best_fraction of the best are equally good: least travel first.
+        if ranked:  # in score order, so the near-best views are a prefix
+            n_near = sum(v.score >= (1.0 - cfg.near_best_fraction) * ranked[0].score for v in ranked)
+            ranked = sorted(ranked[:n_near], key=lambda v: v.travel_rad) + ranked[n_near:]
+        return ViewPlan(ranked, rejected)
+
+    def _geometric_reason(self, v: View, radius_m: float) -> str:
+        """Why a view is refused before any IK ("" if it is not): range, height, visibility, reach."""
+        cfg, cam, sc = self.cfg, self.cfg.camera, self.scene
+        near = v.params["distance_m"] - radius_m
+        if near < cam.min_depth_m:
+            return (
+                f"too close: the object reaches {near:.3f} m from the camera, "
+                f"inside its minimum range {cam.min_depth_m:.2f} m"
+            )
+        if v.T_bc[2, 3] < cfg.table_z_m + cfg.min_camera_height_m:
+            return f"camera {v.T_bc[2, 3]:.3f} m high: below the minimum height above the table"
+        if v.n_pixels < cfg.min_visible_pixels:
+            return f"sees too little of the object ({v.n_pixels:.0f} px < {cfg.min_visible_pixels:.0f})"
+        if not sc.reach_ok(v.T_bg[:3, 3]):
+            return (
+                f"out of reach: TCP {np.linalg.norm(v.T_bg[:3, 3] - sc.shoulder_b):.2f} m from the shoulder"
+            )
+        return ""
+
+    def _reach(self, T_bg: np.ndarray, q_seed: np.ndarray) -> tuple[np.ndarray | None, str]:
+        sc, w = self.scene, self.scene.cfg.gripper_open_width_m
+
+        def free(q: np.ndarray) -> bool:
+            return not sc.in_collision(q, w)
+
+        q = sc.ik(T_bg, q_seed, accept=free)
+        if q is not None:
+            return q, ""
+        q_any = sc.ik(T_bg, q_seed)
+        if q_any is None:
+            return None, "no IK solution within the joint limits (verified by FK)"
+        hits = ", ".join(f"{a}-{b}" for a, b, _ in sc.collisions(q_any, w)[:3])
+        return None, f"in collision at every IK solution found: {hits}"
