@@ -52,6 +52,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from scipy.linalg import solve_discrete_lyapunov
 
+from grasp_executor.config import ApproachConfig
 from grasp_executor.uncertainty import grasp_frame_covariance
 from messages.objects import ObjectModel
 from messages.se3 import exp_se3, inv, log_se3, make_T, rotation_angle_rad
@@ -197,58 +198,6 @@ class ErrorPredictor:
 
 
 # ------------------------------------------------------------------------------ configuration
-@dataclass(frozen=True)
-class ApproachConfig:
-    """Closed-loop approach settings (m, rad). Candidate for ``ExecutorConfig``.
-
-    ``gain``: 6 values (diagonal K, order [rx, ry, rz, tx, ty, tz]) or 36 (row-major 6x6).
-    The default 0.5 gives rho(I - K) = 0.5: an initial error shrinks 2x per estimate (to 5%
-    in 4.3 steps, to 0.1% over the 10 steps of a 10 cm approach at 1 cm), while independent
-    estimate noise is averaged to a true-error variance of k/(2-k) = 1/3 of a single
-    estimate's (std 0.58x). A smaller k averages more (0.3: std 0.42x) but leaves 3% of the
-    initial error after 10 steps; k = 1 is open-loop re-targeting (no averaging), k >= 2
-    is unstable.
-
-    ``max_error_*``: a measured error above these is refused (the estimate disagrees with the
-    command too much to correct on the approach line: re-plan). ``hold_steps``: updates at
-    the grasp depth (s = 0) before the approach is complete (1 = the step reaching it).
-    ``estimate_model``: how the estimates' errors correlate ("independent" or "fused", see the
-    module docstring); it only affects the prediction, never the motion.
-    """
-
-    closed_loop: bool = True
-    gain: tuple[float, ...] = (0.5, 0.5, 0.5, 0.5, 0.5, 0.5)
-    step_m: float = 0.01
-    max_joint_step_rad: float = 0.2
-    settle_steps: int = 3
-    max_steps: int = 40
-    hold_steps: int = 1
-    max_error_translation_m: float = 0.03
-    max_error_rotation_rad: float = 0.3
-    estimate_model: str = "independent"
-    ik_seeds: int = 2  # seeds per step near the current q (stay on its IK branch)
-
-    def __post_init__(self) -> None:
-        if self.closed_loop:
-            check_gain(self.gain)
-        else:
-            gain_matrix(self.gain)
-        for name in ("step_m", "max_joint_step_rad", "max_error_translation_m", "max_error_rotation_rad"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v > 0):
-                raise ValueError(f"approach.{name} must be finite and > 0, got {v}")
-        if self.settle_steps < 0 or self.hold_steps < 1 or self.ik_seeds < 1:
-            raise ValueError("approach needs settle_steps >= 0, hold_steps >= 1 and ik_seeds >= 1")
-        if self.max_steps < self.hold_steps:
-            raise ValueError(f"approach.max_steps {self.max_steps} must be >= hold_steps")
-        if self.estimate_model not in ESTIMATE_MODELS:
-            raise ValueError(f"approach.estimate_model must be one of {ESTIMATE_MODELS}")
-
-    def K(self) -> np.ndarray:
-        """The 6x6 gain actually applied (zero when ``closed_loop`` is off)."""
-        return gain_matrix(self.gain) if self.closed_loop else np.zeros((6, 6))
-
-
 # ---------------------------------------------------------------------------------- results
 @dataclass(frozen=True)
 class StepResult:

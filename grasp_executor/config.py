@@ -25,6 +25,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from messages.se3 import exp_so3, make_T
 from messages.validate import require as _check
 
 __all__ = [
@@ -37,10 +38,13 @@ __all__ = [
     "PANDA_READY_Q_RAD",
     "PANDA_VMAX_RAD_S",
     "SceneConfig",
+    "ApproachConfig",
     "GraspDBConfig",
     "HandBodyConfig",
     "OmplPlannerConfig",
     "UncertaintyConfig",
+    "ViewPlanningConfig",
+    "WristCameraModel",
     "PLANNER_NAMES",
     "SelectionConfig",
     "TcpConfig",
@@ -334,6 +338,184 @@ class GraspDBConfig:
 
 
 @dataclass(frozen=True)
+class ApproachConfig:
+    """Closed-loop approach settings (m, rad), see grasp_executor/closed_loop.py.
+
+    ``gain``: 6 values (diagonal K, order [rx, ry, rz, tx, ty, tz]) or 36 (row-major 6x6).
+    The default 0.5 gives rho(I - K) = 0.5: an initial error shrinks 2x per estimate (to 5%
+    in 4.3 steps, to 0.1% over the 10 steps of a 10 cm approach at 1 cm), while independent
+    estimate noise is averaged to a true-error variance of k/(2-k) = 1/3 of a single
+    estimate's (std 0.58x). A smaller k averages more (0.3: std 0.42x) but leaves 3% of the
+    initial error after 10 steps; k = 1 is open-loop re-targeting (no averaging), k >= 2
+    is unstable.
+
+    ``max_error_*``: a measured error above these is refused (the estimate disagrees with the
+    command too much to correct on the approach line: re-plan). ``hold_steps``: updates at
+    the grasp depth (s = 0) before the approach is complete (1 = the step reaching it).
+    ``estimate_model``: how the estimates' errors correlate ("independent" or "fused", see the
+    module docstring); it only affects the prediction, never the motion.
+    """
+
+    closed_loop: bool = True
+    gain: tuple[float, ...] = (0.5, 0.5, 0.5, 0.5, 0.5, 0.5)
+    step_m: float = 0.01
+    max_joint_step_rad: float = 0.2
+    settle_steps: int = 3
+    max_steps: int = 40
+    hold_steps: int = 1
+    max_error_translation_m: float = 0.03
+    max_error_rotation_rad: float = 0.3
+    estimate_model: str = "fused"  # the back end publishes fused estimates
+    ik_seeds: int = 2  # seeds per step near the current q (stay on its IK branch)
+
+    def __post_init__(self) -> None:
+        from grasp_executor.closed_loop import ESTIMATE_MODELS, check_gain, gain_matrix  # numpy only
+
+        if self.closed_loop:
+            check_gain(self.gain)
+        else:
+            gain_matrix(self.gain)
+        for name in ("step_m", "max_joint_step_rad", "max_error_translation_m", "max_error_rotation_rad"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"approach.{name} must be finite and > 0, got {v}")
+        if self.settle_steps < 0 or self.hold_steps < 1 or self.ik_seeds < 1:
+            raise ValueError("approach needs settle_steps >= 0, hold_steps >= 1 and ik_seeds >= 1")
+        if self.max_steps < self.hold_steps:
+            raise ValueError(f"approach.max_steps {self.max_steps} must be >= hold_steps")
+        if self.estimate_model not in ESTIMATE_MODELS:
+            raise ValueError(f"approach.estimate_model must be one of {ESTIMATE_MODELS}")
+
+    def K(self) -> np.ndarray:
+        """The 6x6 gain actually applied (zero when ``closed_loop`` is off)."""
+        from grasp_executor.closed_loop import gain_matrix
+
+        return gain_matrix(self.gain) if self.closed_loop else np.zeros((6, 6))
+
+
+@dataclass(frozen=True)
+class WristCameraModel:
+    """The simulator's wrist depth camera (``robot_sim.config.CameraConfig`` mounted on
+    ``panda_hand`` + ``robot_sim.depth_noise.DepthNoiseConfig``), same defaults.
+
+    Optical frame at ``mount_xyz_m`` / ``mount_rpy_rad`` (URDF fixed-axis rpy,
+    R = Rz Ry Rx) in link ``mount_link``: by default 5 cm beside the hand axis (hand +x), 4 cm
+    along it, optical z = the approach axis. Intrinsics ``(fx, fy, cx, cy)`` px, or empty for
+    square pixels from ``fov_y_deg`` with a centred axis (OpenCV pixel centres). Depth is
+    returned for ``max(near_m, min_range_m) <= z <= min(far_m, max_range_m)``. Axial noise std
+    ``s0 + k (z - z0)^2`` with the disparity quantisation ``z^2 / (f b) * subpixel`` added in
+    quadrature (step^2 / 12).
+    """
+
+    mount_link: str = "panda_hand"
+    mount_xyz_m: tuple[float, float, float] = (0.05, 0.0, 0.04)
+    mount_rpy_rad: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    width_px: int = 320
+    height_px: int = 240
+    fov_y_deg: float = 45.0
+    intrinsics_px: tuple[float, ...] = ()
+    near_m: float = 0.1
+    far_m: float = 3.0
+    min_range_m: float = 0.2
+    max_range_m: float = 4.0
+    axial_sigma0_m: float = 0.0012
+    axial_k_per_m2: float = 0.0019
+    axial_z0_m: float = 0.4
+    quantisation: bool = True
+    baseline_m: float = 0.075
+    disparity_subpixel_px: float = 0.125
+    grazing_start_deg: float = 70.0  # the sim starts dropping returns beyond this incidence
+
+    def __post_init__(self) -> None:
+        if self.width_px <= 0 or self.height_px <= 0 or not 0.0 < self.fov_y_deg < 180.0:
+            raise ValueError("camera: image size must be > 0 and fov_y_deg in (0, 180)")
+        if len(self.intrinsics_px) not in (0, 4):
+            raise ValueError(f"camera.intrinsics_px must be empty or (fx, fy, cx, cy): {self.intrinsics_px}")
+        if not 0.0 < self.min_depth_m < self.max_depth_m:
+            raise ValueError("camera: need 0 < max(near, min_range) < min(far, max_range)")
+        if min(self.axial_sigma0_m, self.axial_k_per_m2, self.baseline_m) < 0:
+            raise ValueError("camera noise parameters must be >= 0")
+
+    @property
+    def K(self) -> np.ndarray:
+        """3x3 pinhole matrix (px), as ``robot_sim.camera.intrinsics``."""
+        if self.intrinsics_px:
+            fx, fy, cx, cy = (float(v) for v in self.intrinsics_px)
+        else:
+            fx = fy = 0.5 * self.height_px / math.tan(0.5 * math.radians(self.fov_y_deg))
+            cx, cy = 0.5 * self.width_px - 0.5, 0.5 * self.height_px - 0.5
+        return np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
+
+    @property
+    def T_link_c(self) -> np.ndarray:
+        """Optical frame in the mount link frame (4x4)."""
+        r, p, y = self.mount_rpy_rad
+        R = exp_so3([0.0, 0.0, y]) @ exp_so3([0.0, p, 0.0]) @ exp_so3([r, 0.0, 0.0])
+        return make_T(R, self.mount_xyz_m)
+
+    @property
+    def min_depth_m(self) -> float:
+        return max(self.near_m, self.min_range_m)
+
+    @property
+    def max_depth_m(self) -> float:
+        return min(self.far_m, self.max_range_m)
+
+    def sigma_z_m(self, z: np.ndarray) -> np.ndarray:
+        """Std (m) of a depth measurement at z depth ``z`` (m)."""
+        z = np.asarray(z, dtype=float)
+        s = self.axial_sigma0_m + self.axial_k_per_m2 * (z - self.axial_z0_m) ** 2
+        if self.quantisation and self.baseline_m > 0:
+            step = z**2 / (self.K[0, 0] * self.baseline_m) * self.disparity_subpixel_px
+            s = np.sqrt(s**2 + step**2 / 12.0)
+        return s
+
+
+@dataclass(frozen=True)
+class ViewPlanningConfig:
+    """Next-best-view settings (m, rad unless the name says deg), see view_planning.py.
+
+    ``axis_weights`` (order AXES, grasp frame g): m^2/rad^2 for rotations (a lever squared),
+    1 for translations; the default weighs the closing axis y_g, the approach axis z_g and the
+    rotation about z_g with a 5 cm lever. Views scoring within ``near_best_fraction`` of the
+    best are ranked by joint travel from the current configuration. ``max_reachable`` > 0
+    stops the (costly) IK checks once that many reachable views are found, in score order.
+    """
+
+    camera: WristCameraModel = field(default_factory=WristCameraModel)
+    distances_m: tuple[float, ...] = (0.30, 0.40)
+    elevations_deg: tuple[float, ...] = (35.0, 50.0, 65.0, 80.0)
+    n_azimuths: int = 12
+    roll_offsets_rad: tuple[float, ...] = (0.0,)
+    n_surface_samples: int = 3000
+    seed: int = 0
+    min_incidence_cos: float = math.cos(math.radians(70.0))
+    min_visible_pixels: float = 200.0
+    pooled_residual: bool = True
+    info_scale: float = 1.0  # e.g. 1 / the front end's covariance inflation
+    axis_weights: tuple[float, ...] = (0.0, 0.0, 0.05**2, 0.0, 1.0, 1.0)
+    table_z_m: float = 0.0
+    min_camera_height_m: float = 0.05
+    max_reachable: int = 0
+    occlusion_depth_tol_m: float = 0.01
+    near_best_fraction: float = 0.05  # views within this of the best score: least joint travel first
+
+    def __post_init__(self) -> None:
+        if not self.distances_m or min(self.distances_m) <= 0:
+            raise ValueError("view.distances_m must be a non-empty tuple of positive distances")
+        if not self.elevations_deg or not all(-90.0 < e < 90.0 for e in self.elevations_deg):
+            raise ValueError("view.elevations_deg must be in (-90, 90) deg")
+        if self.n_azimuths < 1 or self.n_surface_samples < 10 or not self.roll_offsets_rad:
+            raise ValueError("view needs n_azimuths >= 1, n_surface_samples >= 10, a roll offset")
+        if len(self.axis_weights) != 6 or min(self.axis_weights) < 0 or max(self.axis_weights) <= 0:
+            raise ValueError("view.axis_weights needs 6 values >= 0, not all 0")
+        if not 0.0 <= self.near_best_fraction < 1.0:
+            raise ValueError("view.near_best_fraction must be in [0, 1)")
+        if not 0.0 <= self.min_incidence_cos < 1.0 or self.info_scale <= 0 or self.max_reachable < 0:
+            raise ValueError("view: min_incidence_cos in [0, 1), info_scale > 0, max_reachable >= 0")
+
+
+@dataclass(frozen=True)
 class ExecutorConfig:
     """Everything the grasp executor core needs. Frames/units in the field names."""
 
@@ -364,6 +546,9 @@ class ExecutorConfig:
     # the pick ends holding it up). The place counts when the re-perceived object lies within
     # place_tolerance_m of place_xyz_m (its centre, frame b; the height is its rest height).
     place: bool = True
+    # The wrist camera's id ("" = none): after a failed attempt the executor moves it to the view
+    # that most reduces the covariance along the chosen grasp's critical axes (view planning).
+    wrist_camera_id: str = ""
     place_xyz_m: tuple[float, float, float] = (0.45, -0.30, 0.055)  # object centre, frame b
     place_yaw_rad: float = 0.0
     place_tolerance_m: float = 0.02
@@ -377,6 +562,8 @@ class ExecutorConfig:
     planner: OmplPlannerConfig = field(default_factory=OmplPlannerConfig)
     uncertainty: UncertaintyConfig = field(default_factory=UncertaintyConfig)
     grasp_db: GraspDBConfig = field(default_factory=GraspDBConfig)
+    approach: ApproachConfig = field(default_factory=ApproachConfig)
+    view: ViewPlanningConfig = field(default_factory=ViewPlanningConfig)
 
     def __post_init__(self) -> None:
         _check(len(self.home_q_rad) == 7, "home_q_rad needs 7 joint angles")

@@ -19,7 +19,9 @@ import time
 import numpy as np
 
 from deploy.node import Node
+from grasp_executor import pick
 from grasp_executor.config import ExecutorConfig
+from grasp_executor.errors import ExecutionError
 from messages.objects import load_object_model
 from messages.robot import PANDA_ARM_JOINTS, arm_and_gripper
 from messages.types import (
@@ -33,34 +35,15 @@ from messages.types import (
     RobotStop,
 )
 
-__all__ = ["run", "ExecutionError"]
+__all__ = ["run", "ExecutionError"]  # ExecutionError: grasp_executor.errors
 
 log = logging.getLogger(__name__)
 
 STARTUP_TIMEOUT_WALL_S = 60.0  # for the first clock / joint state
 ESTIMATE_TIMEOUT_S = 30.0  # sim s to wait for a confident estimate
-CHECK_TIMEOUT_S = 4.0  # sim s to wait for a re-perceived estimate after the lift
 JOINT_STATE_WALL_DEADLINE_S = 1.0  # wall s without any joint state while moving: halt
 COMMAND_SLACK_S = 3.0  # sim s beyond a command's planned duration before it counts as lost
 TOO_UNCERTAIN_MORE_OBSERVATIONS = 5  # a refused estimate: re-select after this many more fused
-
-
-class ExecutionError(RuntimeError):
-    """An attempt failed; ``failure_class`` says how (missed, slipped, unreachable, ...)."""
-
-    def __init__(self, failure_class: str, reason: str):
-        super().__init__(f"{failure_class}: {reason}")
-        self.failure_class, self.reason = failure_class, reason
-
-
-def _failure_class(rejections: dict[str, int]) -> str:
-    """Why no grasp was left: "too_uncertain" if some grasp was refused only for its P(success),
-    "no_plan" if the paths failed, else "unreachable" (kinematics / collisions)."""
-    if rejections.get("estimate_too_uncertain"):
-        return "too_uncertain"
-    if any(k.endswith("_path_infeasible") or k == "transit_no_plan" for k in rejections):
-        return "no_plan"
-    return "unreachable"
 
 
 class _Executor:
@@ -76,7 +59,9 @@ class _Executor:
             log.warning("%s; generating the grasp database in memory", e)
             self.db = load_database(cfg.object_id, cfg, on_stale="regenerate")
         self.grasps = list(self.db.grasps)
-        self._margins = {g.grasp_id: self.db.margins_of(i) for i, g in enumerate(self.grasps)}
+        self.margins = {g.grasp_id: self.db.margins_of(i) for i, g in enumerate(self.grasps)}
+        self.last_grasp = None  # the grasp chosen by the last selection (for the next view)
+        self.last_rejections: list = []
         self.scene = PlanningScene(cfg)
         self.pub_traj = node.publisher("robot/joint_trajectory", JointTrajectory)
         self.pub_grip = node.publisher("robot/gripper/command", GripperCommand)
@@ -94,6 +79,7 @@ class _Executor:
         self._stage: tuple[str, float] | None = None  # (state, sim time it began)
         self.picked = False  # a grasp was verified (the object is held or being placed)
         self.need_fused = 0  # after "too_uncertain": wait for a better estimate (more observations)
+        self.views: list[dict] = []  # what each new view after a failure did
 
     # ------------------------------------------------------------ inputs
     def on_estimate(self, e: ObjectEstimate) -> None:
@@ -274,155 +260,6 @@ class _Executor:
 
         return self._wait(ok, timeout_s, f"estimate of {self.object_id} (>= {min_fused} fused)")
 
-    def _p_success_fn(self, cov_o: np.ndarray):
-        """P(success) of a grasp under the estimate's covariance, with the refusal reason."""
-        from grasp_executor.uncertainty import check_p_success, tolerance_region
-
-        ucfg = self.cfg.uncertainty
-
-        def fn(grasp, T_bg):
-            region = tolerance_region(grasp, self._margins[grasp.grasp_id], self.cfg, ucfg)
-            return check_p_success(grasp.T_og, cov_o, region, ucfg)
-
-        return fn
-
-    # ------------------------------------------------------------ one attempt
-    def attempt(self, k: int) -> dict:
-        from grasp_executor.selection import rank_grasps, select_grasp
-        from grasp_executor.success import assess_closure, assess_grasp
-
-        cfg = self.cfg
-        self.set_state("waiting_for_estimate", attempt=k, object_id=self.object_id, last_error="", detail="")
-        epoch0 = self.estimate.epoch if self.estimate is not None else 0
-        est = self.wait_estimate(max(cfg.min_estimate_observations, self.need_fused), min_epoch=epoch0)
-        self.check_estimate_fresh(est, "planning")
-        sd_mm = 1e3 * float(np.sqrt(np.trace(est.cov_bo[3:, 3:])))
-        self.set_state(
-            "planning", detail=f"estimate: {est.observations_fused} fused, translation std {sd_mm:.2f} mm"
-        )
-        w0 = time.monotonic()
-        self.scene.set_object(self.object_id, self.model, est.T_bo)
-        q0 = self.q_now()
-        p_success = self._p_success_fn(est.cov_bo)
-        sel = select_grasp(
-            self.grasps, est.T_bo, self.scene, q0, cfg, object_id=self.object_id, p_success=p_success
-        )
-        plan_wall_s = time.monotonic() - w0
-        if sel is None:
-            _, rej = rank_grasps(
-                self.grasps,
-                est.T_bo,
-                self.scene,
-                q0,
-                cfg,
-                object_id=self.object_id,
-                p_success=p_success,
-                validate_all=True,
-            )
-            counts = {}
-            for r in rej:
-                counts[r.reason] = counts.get(r.reason, 0) + 1
-            raise ExecutionError(_failure_class(counts), f"no feasible grasp of {len(self.grasps)}: {counts}")
-        c = sel.chosen
-        log.info(
-            "chose grasp %s (score %.3f, %s) in %.2f s wall; %d alternatives, %d rejected",
-            c.grasp.grasp_id,
-            c.score,
-            dict(c.factors),
-            plan_wall_s,
-            len(sel.alternatives),
-            len(sel.rejections),
-        )
-        self.set_state(
-            "pregrasp",
-            grasp_id=c.grasp.grasp_id,
-            T_bg=c.T_bg,
-            detail=f"grasp {c.grasp.grasp_id}, score {c.score:.3f}",
-        )
-        self.grip(cfg.gripper_open_width_m, cfg.grasp_force_n)
-        transit = c.transit_path_q if c.transit_path_q is not None else c.q_pregrasp[None, :]
-        self.move(transit, cfg.velocity_fraction)
-        self.set_state("approach")
-        approach = c.approach_path_q if c.approach_path_q is not None else c.q_grasp[None, :]
-        self.move(approach, cfg.cartesian_velocity_fraction)
-        self.set_state("closing")
-        self.grip(0.0, cfg.grasp_force_n)
-        g = self.gripper
-        closure = assess_closure(g.width_m, c.grasp.width_m, cfg.success_width_band_m)
-        if not closure.success:
-            raise ExecutionError(closure.failure_class, closure.reason)
-        z_before = float(est.T_bo[2, 3])
-        epoch_before = self.estimate.epoch if self.estimate is not None else est.epoch
-        self.set_state("lifting", detail=f"closed at {1e3 * g.width_m:.1f} mm")
-        lift = c.lift_path_q if c.lift_path_q is not None else c.q_lift[None, :]
-        self.move(lift, cfg.cartesian_velocity_fraction)
-        t_lifted = self.now()
-        self.set_state("checking")
-        try:
-            after = self.wait_estimate(
-                1, min_epoch=epoch_before + 1, newer_than_s=t_lifted, timeout_s=CHECK_TIMEOUT_S
-            )
-            z_after = float(after.T_bo[2, 3])
-        except ExecutionError:
-            after, z_after = None, None
-        g2 = self.gripper
-        out = assess_grasp(
-            g.width_m,
-            c.grasp.width_m,
-            cfg.success_width_band_m,
-            z_before,
-            z_after,
-            cfg.lift_height_m,
-            width_after_lift_m=g2.width_m,
-            min_rise_fraction=cfg.min_rise_fraction,
-        )
-        if not out.success:
-            raise ExecutionError(out.failure_class, out.reason)
-        self.picked = True  # from here on a failure is not retried: the object is in the hand
-        place = self.place(c, est, g2.width_m) if cfg.place else {}
-        return {
-            "grasp_id": c.grasp.grasp_id,
-            "score": round(c.score, 4),
-            "width_mm": round(1e3 * g2.width_m, 2),
-            "rise_mm": round(1e3 * (z_after - z_before), 1),
-            "plan_wall_s": round(plan_wall_s, 3),
-            "observations_fused_before_grasp": est.observations_fused,
-            "estimate_std_t_mm": round(sd_mm, 3),
-            "outcome": out.reason,
-            **place,
-        }
-
-    def place(self, c, est: ObjectEstimate, held_width_m: float) -> dict:
-        """Carry the held object to the place pose, set it down, release, retreat and check the
-        re-perceived object lies within ``place_tolerance_m`` of the place position."""
-        from grasp_executor.place import plan_place
-
-        cfg = self.cfg
-        self.set_state("placing", detail=f"to {list(cfg.place_xyz_m)}")
-        self.scene.remove_object(self.object_id)  # it is in the hand now
-        plan = plan_place(self.scene, cfg, c.grasp.T_og, est.T_bo, self.q_now(), held_width_m)
-        if not plan.ok:
-            raise ExecutionError("no_place_plan", plan.reason)
-        self.move(plan.transit_q, cfg.velocity_fraction)
-        self.move(plan.descend_q, cfg.cartesian_velocity_fraction)
-        self.grip(cfg.gripper_open_width_m, cfg.grasp_force_n)
-        self.move(plan.retreat_q, cfg.cartesian_velocity_fraction)
-        t_released = self.now()
-        epoch = self.estimate.epoch if self.estimate is not None else 0
-        self.set_state("verifying_place")
-        self.move(np.asarray(cfg.home_q_rad)[None, :], cfg.velocity_fraction)
-        after = self.wait_estimate(1, min_epoch=epoch + 1, newer_than_s=t_released, timeout_s=CHECK_TIMEOUT_S)
-        err = float(np.linalg.norm(after.T_bo[:2, 3] - np.asarray(cfg.place_xyz_m[:2])))
-        if err > cfg.place_tolerance_m:
-            raise ExecutionError(
-                "misplaced",
-                f"object {1e3 * err:.1f} mm from the place position > {1e3 * cfg.place_tolerance_m:.0f} mm",
-            )
-        return {
-            "place_error_mm": round(1e3 * err, 1),
-            "placed_at": [round(float(v), 4) for v in after.T_bo[:3, 3]],
-        }
-
     def recover(self) -> None:
         """After a failed attempt: open, back off upward, return home (only with fresh joint
         states: after a halt for stale ones, wait for them first)."""
@@ -456,7 +293,7 @@ class _Executor:
         last = ("", "")
         for k in range(1, self.cfg.max_attempts + 1):
             try:
-                info = self.attempt(k)
+                info = pick.attempt(self, k)
             except ExecutionError as e:
                 if e.failure_class == "stopped":
                     return 1
@@ -467,6 +304,11 @@ class _Executor:
                     break
                 if e.failure_class == "too_uncertain" and self.estimate is not None:
                     self.need_fused = self.estimate.observations_fused + TOO_UNCERTAIN_MORE_OBSERVATIONS
+                if k < self.cfg.max_attempts:
+                    try:
+                        self.views.append(pick.look_again(self))
+                    except ExecutionError as ve:
+                        log.warning("new view failed: %s", ve)
                 self.recover()
                 continue
             self._close_stage()

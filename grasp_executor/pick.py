@@ -1,0 +1,294 @@
+"""One pick attempt, on top of the executor node's I/O (:class:`grasp_executor.node._Executor`).
+
+estimate -> select (grasp database x reachability x clearance x P(success)) -> open -> OMPL
+transit to the pre-grasp -> closed-loop approach (a correction per new estimate, see
+:mod:`grasp_executor.closed_loop`) -> close -> closure check (width band and finger contact) ->
+lift -> re-perception (the object rose with the hand) -> place. Every failure raises
+:class:`ExecutionError` with its class:
+
+* ``missed``: closed on nothing (width below the band, or no finger contact);
+* ``blocked``: stopped on something wider; ``slipped`` / ``dropped``: did not rise with the hand
+  or fell out of it; ``unverified``: not re-perceived after the lift;
+* ``unreachable`` / ``no_plan``: no grasp with verified IK and free paths;
+* ``too_uncertain``: the grasps left were refused for their P(success);
+* ``approach_refused``: the approach controller refused a step (error too large, no IK, ...).
+
+Before the next attempt (and when the estimate is too uncertain) :func:`look_again` moves the
+wrist camera, if there is one, to the view that most reduces the covariance along the chosen
+grasp's critical axes, and waits for the estimate to absorb it.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from grasp_executor.errors import ExecutionError
+from messages.se3 import make_T
+from messages.types import ObjectEstimate
+
+if TYPE_CHECKING:
+    from grasp_executor.node import _Executor
+
+__all__ = ["attempt", "failure_class_of", "look_again"]
+
+log = logging.getLogger("grasp_executor.node")
+
+CHECK_TIMEOUT_S = 4.0  # sim s to wait for a re-perceived estimate after the lift / the place
+STEP_ESTIMATE_WAIT_S = 1.0  # sim s an approach step waits for a new estimate (else reuses the last)
+VIEW_SETTLE_OBSERVATIONS = 3  # fused observations to wait for at a new view
+
+
+def failure_class_of(rejections: dict[str, int]) -> str:
+    """Why no grasp was left: "too_uncertain" if some grasp was refused only for its P(success),
+    "no_plan" if the paths failed, else "unreachable" (kinematics / collisions)."""
+    if rejections.get("estimate_too_uncertain"):
+        return "too_uncertain"
+    if any(k.endswith("_path_infeasible") or k == "transit_no_plan" for k in rejections):
+        return "no_plan"
+    return "unreachable"
+
+
+def _p_success_fn(ex: _Executor, cov_o: np.ndarray):
+    """P(success) of a grasp under the estimate's covariance, with the refusal reason."""
+    from grasp_executor.uncertainty import check_p_success, tolerance_region
+
+    ucfg = ex.cfg.uncertainty
+
+    def fn(grasp, T_bg):
+        region = tolerance_region(grasp, ex.margins[grasp.grasp_id], ex.cfg, ucfg)
+        return check_p_success(grasp.T_og, cov_o, region, ucfg)
+
+    return fn
+
+
+def _select(ex: _Executor, est: ObjectEstimate):
+    from grasp_executor.selection import rank_grasps, select_grasp
+
+    cfg = ex.cfg
+    ex.scene.set_object(ex.object_id, ex.model, est.T_bo)
+    q0 = ex.q_now()
+    p_success = _p_success_fn(ex, est.cov_bo)
+    sel = select_grasp(ex.grasps, est.T_bo, ex.scene, q0, cfg, object_id=ex.object_id, p_success=p_success)
+    if sel is not None:
+        return sel
+    _, rej = rank_grasps(
+        ex.grasps, est.T_bo, ex.scene, q0, cfg, object_id=ex.object_id, p_success=p_success, validate_all=True
+    )
+    counts: dict[str, int] = {}
+    for r in rej:
+        counts[r.reason] = counts.get(r.reason, 0) + 1
+    ex.last_rejections = rej
+    raise ExecutionError(failure_class_of(counts), f"no feasible grasp of {len(ex.grasps)}: {counts}")
+
+
+def _approach(ex: _Executor, c, est: ObjectEstimate) -> dict:
+    """Pre-grasp -> grasp: with ``approach.closed_loop`` one controller step per new estimate
+    (each a short trajectory), else the straight path planned at selection."""
+    from grasp_executor.closed_loop import ApproachController
+
+    cfg, ac = ex.cfg, ex.cfg.approach
+    if not ac.closed_loop:
+        path = c.approach_path_q if c.approach_path_q is not None else c.q_grasp[None, :]
+        ex.move(path, cfg.cartesian_velocity_fraction)
+        return {"closed_loop": False}
+    ctl = ApproachController(ex.scene, ac, c.grasp.T_og, ex.object_id, ex.model)
+    ctl.start(est.T_bo, est.cov_bo, ex.q_now())
+    last, steps = est, 0
+    while not ctl.complete:
+        try:
+            e = ex.wait_estimate(
+                1, min_epoch=last.epoch, newer_than_s=last.stamp_s, timeout_s=STEP_ESTIMATE_WAIT_S
+            )
+        except ExecutionError as err:
+            if err.failure_class != "timeout":
+                raise
+            e = last  # no new estimate in time: go on with the newest (it is still checked for age)
+        ex.check_estimate_fresh(e, "approach")
+        step = ctl.update(e.T_bo, e.cov_bo, ex.q_now())
+        if not step.ok:
+            raise ExecutionError("approach_refused", f"step {steps}: {step.status}: {step.reason}")
+        ex.move(step.q[None, :], cfg.cartesian_velocity_fraction)
+        last, steps = e, steps + 1
+    return {"closed_loop": True, "approach_steps": steps, **ctl.report()}
+
+
+def _lift_path(ex: _Executor, width_m: float) -> np.ndarray:
+    """Straight up by ``lift_height_m`` from where the hand is now (the closed loop moved it)."""
+    from grasp_executor.motion import cartesian_path
+
+    cfg, sc = ex.cfg, ex.cfg.selection
+    q = ex.q_now()
+    T_now = ex.scene.fk(q)
+    T_up = make_T(t=(0.0, 0.0, cfg.lift_height_m)) @ T_now
+    path = cartesian_path(
+        ex.scene,
+        T_now,
+        T_up,
+        q,
+        sc.cartesian_step_m,
+        max_joint_step_rad=sc.max_joint_step_rad,
+        finger_width_m=min(width_m, cfg.gripper_open_width_m),
+        ignore_object=ex.object_id,
+    )
+    if path is None:
+        raise ExecutionError("no_plan", "no straight lift from the grasp pose")
+    return path
+
+
+def attempt(ex: _Executor, k: int) -> dict:
+    """One attempt; returns its report (JSON-ready) or raises ExecutionError."""
+    from grasp_executor.success import assess_closure, assess_grasp
+
+    cfg = ex.cfg
+    ex.set_state("waiting_for_estimate", attempt=k, object_id=ex.object_id, last_error="", detail="")
+    epoch0 = ex.estimate.epoch if ex.estimate is not None else 0
+    est = ex.wait_estimate(max(cfg.min_estimate_observations, ex.need_fused), min_epoch=epoch0)
+    ex.check_estimate_fresh(est, "planning")
+    sd_mm = 1e3 * float(np.sqrt(np.trace(est.cov_bo[3:, 3:])))
+    ex.set_state(
+        "planning", detail=f"estimate: {est.observations_fused} fused, translation std {sd_mm:.2f} mm"
+    )
+    w0 = time.monotonic()
+    sel = _select(ex, est)
+    plan_wall_s = time.monotonic() - w0
+    c = sel.chosen
+    ex.last_grasp = c.grasp
+    log.info(
+        "chose grasp %s (score %.3f, %s) in %.2f s wall; %d alternatives, %d rejected",
+        c.grasp.grasp_id,
+        c.score,
+        dict(c.factors),
+        plan_wall_s,
+        len(sel.alternatives),
+        len(sel.rejections),
+    )
+    ex.set_state(
+        "pregrasp",
+        grasp_id=c.grasp.grasp_id,
+        T_bg=c.T_bg,
+        detail=f"grasp {c.grasp.grasp_id}, score {c.score:.3f}",
+    )
+    ex.grip(cfg.gripper_open_width_m, cfg.grasp_force_n)
+    ex.move(
+        c.transit_path_q if c.transit_path_q is not None else c.q_pregrasp[None, :], cfg.velocity_fraction
+    )
+    ex.set_state("approach")
+    approach = _approach(ex, c, est)
+    ex.set_state("closing")
+    ex.grip(0.0, cfg.grasp_force_n)
+    g = ex.gripper
+    closure = assess_closure(g.width_m, c.grasp.width_m, cfg.success_width_band_m)
+    if not closure.success:
+        raise ExecutionError(closure.failure_class, closure.reason)
+    if not g.contact:
+        raise ExecutionError("missed", f"no finger contact after closing ({g.force_n:.1f} N)")
+    z_before = float(est.T_bo[2, 3])
+    epoch_before = ex.estimate.epoch if ex.estimate is not None else est.epoch
+    ex.set_state("lifting", detail=f"closed at {1e3 * g.width_m:.1f} mm, {g.force_n:.1f} N")
+    ex.move(_lift_path(ex, g.width_m), cfg.cartesian_velocity_fraction)
+    t_lifted = ex.now()
+    ex.set_state("checking")
+    try:
+        after = ex.wait_estimate(
+            1, min_epoch=epoch_before + 1, newer_than_s=t_lifted, timeout_s=CHECK_TIMEOUT_S
+        )
+        z_after = float(after.T_bo[2, 3])
+    except ExecutionError:
+        z_after = None
+    g2 = ex.gripper
+    out = assess_grasp(
+        g.width_m,
+        c.grasp.width_m,
+        cfg.success_width_band_m,
+        z_before,
+        z_after,
+        cfg.lift_height_m,
+        width_after_lift_m=g2.width_m,
+        min_rise_fraction=cfg.min_rise_fraction,
+    )
+    if not out.success:
+        raise ExecutionError(out.failure_class, out.reason)
+    if not g2.contact:
+        raise ExecutionError("dropped", f"no finger contact after the lift ({g2.force_n:.1f} N)")
+    ex.picked = True  # from here on a failure is not retried: the object is in the hand
+    place = _place(ex, c, est, g2.width_m) if cfg.place else {}
+    return {
+        "grasp_id": c.grasp.grasp_id,
+        "score": round(c.score, 4),
+        "factors": {n: round(v, 4) for n, v in c.factors},
+        "width_mm": round(1e3 * g2.width_m, 2),
+        "force_n": round(g2.force_n, 1),
+        "rise_mm": round(1e3 * (z_after - z_before), 1),
+        "plan_wall_s": round(plan_wall_s, 3),
+        "observations_fused_before_grasp": est.observations_fused,
+        "estimate_std_t_mm": round(sd_mm, 3),
+        "outcome": out.reason,
+        "approach": approach,
+        **place,
+    }
+
+
+def _place(ex: _Executor, c, est: ObjectEstimate, held_width_m: float) -> dict:
+    """Carry the held object to the place pose, set it down, release, retreat and check the
+    re-perceived object lies within ``place_tolerance_m`` of the place position."""
+    from grasp_executor.place import plan_place
+
+    cfg = ex.cfg
+    ex.set_state("placing", detail=f"to {list(cfg.place_xyz_m)}")
+    ex.scene.remove_object(ex.object_id)  # it is in the hand now
+    plan = plan_place(ex.scene, cfg, c.grasp.T_og, est.T_bo, ex.q_now(), held_width_m)
+    if not plan.ok:
+        raise ExecutionError("no_place_plan", plan.reason)
+    ex.move(plan.transit_q, cfg.velocity_fraction)
+    ex.move(plan.descend_q, cfg.cartesian_velocity_fraction)
+    ex.grip(cfg.gripper_open_width_m, cfg.grasp_force_n)
+    ex.move(plan.retreat_q, cfg.cartesian_velocity_fraction)
+    t_released = ex.now()
+    epoch = ex.estimate.epoch if ex.estimate is not None else 0
+    ex.set_state("verifying_place")
+    ex.move(np.asarray(cfg.home_q_rad)[None, :], cfg.velocity_fraction)
+    after = ex.wait_estimate(1, min_epoch=epoch + 1, newer_than_s=t_released, timeout_s=CHECK_TIMEOUT_S)
+    err = float(np.linalg.norm(after.T_bo[:2, 3] - np.asarray(cfg.place_xyz_m[:2])))
+    if err > cfg.place_tolerance_m:
+        raise ExecutionError(
+            "misplaced",
+            f"object {1e3 * err:.1f} mm from the place position > {1e3 * cfg.place_tolerance_m:.0f} mm",
+        )
+    return {
+        "place_error_mm": round(1e3 * err, 1),
+        "placed_at": [round(float(v), 4) for v in after.T_bo[:3, 3]],
+    }
+
+
+def look_again(ex: _Executor) -> dict:
+    """Move the wrist camera to the next-best view for the last chosen grasp (or the best one by
+    quality) and wait for ``VIEW_SETTLE_OBSERVATIONS`` more fused observations; {} without a
+    wrist camera (``executor.wrist_camera_id`` empty) or estimate."""
+    from grasp_executor.ompl_planner import plan_joint_path
+    from grasp_executor.view_planning import ViewPlanner
+
+    cfg, est = ex.cfg, ex.estimate
+    if not cfg.wrist_camera_id or est is None or est.cov_bo is None:
+        return {}
+    grasp = ex.last_grasp or max(ex.grasps, key=lambda g: g.quality)
+    ex.set_state("new_view", detail=f"planning a wrist view for grasp {grasp.grasp_id}")
+    ex.scene.set_object(ex.object_id, ex.model, est.T_bo)
+    plan = ViewPlanner(ex.scene, cfg.view).plan(est.T_bo, est.cov_bo, ex.model, grasp.T_og, ex.q_now())
+    for view in plan.ranked:
+        path = plan_joint_path(ex.scene, ex.q_now(), view.q, cfg.gripper_open_width_m, cfg.planner)
+        if path.ok:
+            break
+    else:
+        log.info("no reachable wrist view with a plan (%d ranked)", len(plan.ranked))
+        return {"view": "none reachable"}
+    n0 = est.observations_fused
+    ex.move(path.waypoints_q, cfg.velocity_fraction)
+    try:
+        ex.wait_estimate(n0 + VIEW_SETTLE_OBSERVATIONS, min_epoch=est.epoch, timeout_s=CHECK_TIMEOUT_S)
+    except ExecutionError as e:
+        log.info("no new observations at the wrist view: %s", e.reason)
+    return {"view_predicted_std_g": [round(float(v), 6) for v in view.std_post_g]}
