@@ -38,12 +38,14 @@ __all__ = ["OPEN_LOOP_OVERRIDES", "MODES", "TrialSpace", "trial_params", "trial_
 
 ROOT = Path(__file__).resolve().parents[1]
 
-# The open-loop baseline: a single-shot estimate, no correction during the approach, no retry.
-# Nested tables are nested dicts ({"approach": {"closed_loop": False}} = [executor.approach]).
-# The lead adds `approach = {"closed_loop": False}` (and possibly a single-observation setting
-# such as `min_estimate_observations = 1`) here once grasp_executor/config.py has those fields;
-# the bench checks every key against ExecutorConfig before the first run.
-OPEN_LOOP_OVERRIDES: dict = {"max_attempts": 1}
+# The open-loop baseline: a single-shot estimate (the first one fused), no correction during
+# the approach, no retry. Nested tables are nested dicts ({"approach": {...}} =
+# [executor.approach]); the bench checks every key against ExecutorConfig before the first run.
+OPEN_LOOP_OVERRIDES: dict = {
+    "max_attempts": 1,
+    "min_estimate_observations": 1,
+    "approach": {"closed_loop": False},
+}
 
 #: mode name -> overrides of the [executor] table
 MODES: dict[str, dict] = {"closed_loop": {}, "open_loop": OPEN_LOOP_OVERRIDES}
