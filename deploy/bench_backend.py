@@ -35,7 +35,7 @@ from scipy.stats import chi2
 from deploy.bench_sim import machine_info
 from estimator.backend_config import BackendConfig
 from estimator.backend_core import FusionCore, ObservationInput, gnc_fuse, log_map
-from messages.se3 import adjoint, exp_se3, exp_so3, inv, make_T, rot_z
+from messages.se3 import adjoint, exp_se3, exp_so3, inv, look_at, make_T, rot_z
 
 __all__ = ["make_stream", "run_bench_backend", "METHODS"]
 
@@ -58,14 +58,6 @@ METHODS: dict[str, dict | None] = {
 
 
 # ---------------------------------------------------------------- streams
-def _look_at(eye, target) -> np.ndarray:
-    eye, target = np.asarray(eye, float), np.asarray(target, float)
-    z = (target - eye) / np.linalg.norm(target - eye)
-    x = np.cross(z, [0.0, 0.0, 1.0])
-    x /= np.linalg.norm(x)
-    return make_T(np.column_stack([x, np.cross(z, x), z]), eye)
-
-
 def _cameras(target) -> list[tuple[np.ndarray, np.ndarray]]:
     """(T_bc, cov_bc): two fixed cameras and a wrist camera (looser extrinsic: arm kinematics)."""
     out = []
@@ -74,7 +66,7 @@ def _cameras(target) -> list[tuple[np.ndarray, np.ndarray]]:
         ((0.5, 0.6, 0.5), 5e-4, 5e-4),
         ((0.55, 0.1, 0.45), 1e-3, 1e-3),
     ):
-        out.append((_look_at(eye, target), np.diag([s_r**2] * 3 + [s_t**2] * 3)))
+        out.append((look_at(eye, target), np.diag([s_r**2] * 3 + [s_t**2] * 3)))
     return out
 
 

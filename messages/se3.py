@@ -16,6 +16,7 @@ from __future__ import annotations
 import numpy as np
 
 __all__ = [
+    "look_at",
     "spin_towards",
     "adjoint",
     "exp_se3",
@@ -231,3 +232,14 @@ def spin_towards(R: np.ndarray, axis: np.ndarray, R_ref: np.ndarray) -> float:
     A = float(np.trace(M) - a @ M @ a)
     B = float(np.trace(M @ hat(a)))
     return float(np.arctan2(B, A))
+
+
+def look_at(eye, target, up=(0.0, 0.0, 1.0)) -> np.ndarray:
+    """T_bc (4x4) of a camera optical frame (x right, y down, z forward) at ``eye`` looking at
+    ``target``, image rows downwards with respect to ``up`` (both in frame b, m)."""
+    eye, target = np.asarray(eye, dtype=float), np.asarray(target, dtype=float)
+    z = target - eye
+    z = z / np.linalg.norm(z)
+    x = np.cross(z, np.asarray(up, dtype=float))
+    x = x / np.linalg.norm(x)
+    return make_T(np.column_stack([x, np.cross(z, x), z]), eye)

@@ -26,7 +26,7 @@ from estimator.obs_log import observation_input
 from messages import codec, keys
 from messages.attachment import ATTACHMENT_SIZE, decode_attachment
 from messages.objects import load_object_model
-from messages.se3 import exp_se3, inv, log_se3, make_T, pose_error, rot_z
+from messages.se3 import exp_se3, inv, log_se3, look_at, make_T, pose_error, rot_z
 from messages.types import Clock, ExecutorStatus, ObjectEstimate, PoseObservation, Symmetry
 
 pytestmark = pytest.mark.integration
@@ -39,15 +39,6 @@ COV_CO = np.diag(SIGMA_CO**2)
 COV_BC = np.diag(np.full(6, 1e-4**2))
 T_BO = make_T(rot_z(0.3), (0.5, 0.0, 0.055))
 T_BO_MOVED = make_T(rot_z(-0.4), (0.45, 0.12, 0.055))
-
-
-def look_at(eye, target) -> np.ndarray:
-    """T_bc of an optical camera (x right, y down, z forward)."""
-    eye, target = np.asarray(eye, float), np.asarray(target, float)
-    z = (target - eye) / np.linalg.norm(target - eye)
-    x = np.cross(z, [0.0, 0.0, 1.0])
-    x /= np.linalg.norm(x)
-    return make_T(np.column_stack([x, np.cross(z, x), z]), eye)
 
 
 T_BC = look_at((1.05, 0.0, 0.55), (0.5, 0.0, 0.05))

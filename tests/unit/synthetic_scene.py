@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import open3d as o3d
 
-from messages.se3 import make_T
+from messages.se3 import look_at, make_T
 
 W_PX, H_PX, FOV_Y_DEG = 320, 240, 45.0
 NOISE_M = 0.001
@@ -14,13 +14,7 @@ NOISE_M = 0.001
 
 def camera(eye=(1.05, 0.0, 0.55), target=(0.5, 0.0, 0.05)) -> tuple[np.ndarray, np.ndarray]:
     """(T_bc optical frame, K) of a pinhole camera looking at ``target`` with base +z up."""
-    eye = np.asarray(eye, float)
-    f = np.asarray(target, float) - eye
-    f /= np.linalg.norm(f)
-    r = np.cross(f, [0.0, 0.0, 1.0])
-    r /= np.linalg.norm(r)
-    T = np.eye(4)
-    T[:3, 0], T[:3, 1], T[:3, 2], T[:3, 3] = r, np.cross(f, r), f, eye
+    T = look_at(eye, target)
     fy = 0.5 * H_PX / np.tan(0.5 * np.deg2rad(FOV_Y_DEG))
     K = np.array([[fy, 0.0, 0.5 * W_PX - 0.5], [0.0, fy, 0.5 * H_PX - 0.5], [0.0, 0.0, 1.0]])
     return T, K

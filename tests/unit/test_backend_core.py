@@ -26,6 +26,7 @@ from messages.se3 import (
     exp_se3,
     inv,
     log_se3,
+    look_at,
     make_T,
     pose_error,
     rot_x,
@@ -43,16 +44,6 @@ T_BO_A = make_T(rot_z(0.3), (0.5, 0.0, 0.055))
 T_BO_B = make_T(rot_z(0.9), (0.56, 0.05, 0.055))
 BOX_SYMMETRIES = load_object_model(OBJ).symmetries
 GATE_D2 = float(chi2.ppf(BackendConfig().gate_probability, 6))
-
-
-def look_at(eye, target) -> np.ndarray:
-    """T_bc of an optical camera (x right, y down, z forward) at ``eye`` looking at ``target``."""
-    eye, target = np.asarray(eye, float), np.asarray(target, float)
-    z = target - eye
-    z /= np.linalg.norm(z)
-    x = np.cross(z, [0.0, 0.0, 1.0])
-    x /= np.linalg.norm(x)
-    return make_T(np.column_stack([x, np.cross(z, x), z]), eye)
 
 
 T_BC = look_at((1.05, 0.0, 0.55), (0.5, 0.0, 0.05))

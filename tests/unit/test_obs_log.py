@@ -40,7 +40,7 @@ from estimator.obs_log import (
 )
 from messages import codec
 from messages.objects import load_object_model
-from messages.se3 import exp_se3, inv, make_T, rot_z
+from messages.se3 import exp_se3, inv, look_at, make_T, rot_z
 from messages.types import PoseObservation, Symmetry
 
 OBJ, OTHER = "box_a", "duck"
@@ -51,15 +51,6 @@ T_BO = make_T(rot_z(0.3), (0.5, 0.0, 0.055))
 T_BO_MOVED = make_T(rot_z(0.9), (0.56, 0.05, 0.055))
 T_BO_OTHER = make_T(rot_z(-0.5), (0.4, -0.1, 0.03))
 BOX_SYMMETRY = Symmetry.of_model(load_object_model(OBJ))
-
-
-def look_at(eye, target) -> np.ndarray:
-    """T_bc of an optical camera (x right, y down, z forward)."""
-    eye, target = np.asarray(eye, float), np.asarray(target, float)
-    z = (target - eye) / np.linalg.norm(target - eye)
-    x = np.cross(z, [0.0, 0.0, 1.0])
-    x /= np.linalg.norm(x)
-    return make_T(np.column_stack([x, np.cross(z, x), z]), eye)
 
 
 T_BC = look_at((1.05, 0.0, 0.55), (0.5, 0.0, 0.05))
