@@ -382,6 +382,30 @@ def _write_png(path: str, mc: dict) -> None:
     plt.close(fig)
 
 
+RECOVERY_NS = (100, 1000, 10000)
+
+
+def recovery(ns, seed: int) -> list[dict]:
+    """Time to recover after a kill: a crash-safe log of n observations is replayed by a fresh
+    ``posegrasp backend`` process (spawn -> first estimate), and in-process (read + replay)."""
+    import tempfile
+
+    from estimator.backend_node import replay_seconds, time_to_recover, write_synthetic_log
+
+    out = []
+    print("\nrecovery after a kill (log of N observations; process: spawn -> first estimate)")
+    print(f"{'N':>6s} {'read s':>8s} {'replay s':>9s} {'process s':>10s}")
+    for n in ns:
+        with tempfile.TemporaryDirectory() as d:
+            write_synthetic_log(d, n, seed)
+            inproc = replay_seconds(d)
+            proc = time_to_recover(d)
+        row = {"observations": n, **{k: v for k, v in inproc.items() if k != "observations"}, **proc}
+        out.append(row)
+        print(f"{n:6d} {row['read_s']:8.3f} {row['replay_s']:9.2f} {row['restart_s']:10.2f}")
+    return out
+
+
 def run_bench_backend(args) -> int:
     quick = bool(getattr(args, "quick", False))
     runs = args.runs or (10 if quick else 100)
@@ -392,7 +416,12 @@ def run_bench_backend(args) -> int:
     tm = timing(TIMING_NS[:3] if quick else TIMING_NS, 1 if quick else 3, args.seed, 100 if quick else 1000)
     tg = targets(mc, tm)
     _print_tables(mc, tm, tg)
-    print(f"\nwall time: Monte Carlo {t_mc:.1f} s, timing {time.perf_counter() - t0 - t_mc:.1f} s")
+    t_rec = time.perf_counter()
+    rec = recovery(RECOVERY_NS[:1] if quick else RECOVERY_NS, args.seed)
+    print(
+        f"\nwall time: Monte Carlo {t_mc:.1f} s, timing {t_rec - t0 - t_mc:.1f} s, "
+        f"recovery {time.perf_counter() - t_rec:.1f} s"
+    )
     data = {
         "bench": "backend",
         "machine": machine_info(),
@@ -409,6 +438,7 @@ def run_bench_backend(args) -> int:
         "monte_carlo": mc,
         "timing": tm,
         "targets": tg,
+        "recovery": rec,
         "wall_s": time.perf_counter() - t0,
     }
     if args.json:

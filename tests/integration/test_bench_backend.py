@@ -75,3 +75,6 @@ def test_bench_backend_quick(tmp_path):
     }
     assert all(isinstance(t["met"], bool) for t in data["targets"].values())
     assert math.isfinite(data["wall_s"])
+    # recovery after a kill: a fresh back-end process replays a crash-safe log (quick: 100)
+    (rec,) = data["recovery"]
+    assert rec["observations"] == 100 and rec["restart_s"] > 0 and rec["replay_s"] > 0
