@@ -1,4 +1,6 @@
-"""Factor-graph fusion of pose observations (GTSAM iSAM2). The only module importing gtsam.
+"""Factor-graph fusion of pose observations (GTSAM iSAM2). One of the two modules importing gtsam,
+with :mod:`estimator.backend_graph` (one epoch's graph: its iSAM2, fixed-lag window and
+condensation, noise models).
 
 Each object has one Pose3 variable per *epoch* (a period during which it is assumed
 static). An observation taken by camera c with extrinsic T_bc and registration T_co gives
@@ -10,7 +12,7 @@ a unary factor on T_bo:
 because T_bc Exp(eta) T_co = T_bc T_co Exp(Ad(T_co^-1) eta). Covariances are in GTSAM's
 convention ([rotation, translation], right perturbation T = T_hat Exp(xi)).
 
-Per epoch (:class:`_EpochGraph`, its own iSAM2):
+Per epoch (:class:`~estimator.backend_graph._EpochGraph`, its own iSAM2):
 
 1. *Prior*: the previous epoch marginalised (its estimate and marginal composed with the
    random-walk noise: what eliminating the old variable from prior + between factor gives).
@@ -47,12 +49,12 @@ from scipy.linalg import lapack
 from scipy.stats import chi2
 
 from estimator.backend_config import BackendConfig
+from estimator.backend_graph import _EYE6, _GTSAM_ERRORS, _EpochGraph, _Factor, _information
+from estimator.backend_graph import _one_line as _one_line
 from messages.se3 import adjoint, exp_so3, hat, inv, make_T
 from messages.types import Symmetry
 
 __all__ = ["FusionCore", "Estimate", "AddResult", "ObservationInput", "gnc_fuse", "log_map"]
-
-_GTSAM_ERRORS = (RuntimeError, IndexError)  # indeterminant system; key missing after a failed update
 
 
 @dataclass(frozen=True)
@@ -91,15 +93,6 @@ class AddResult:
 
 
 # ---------------------------------------------------------------------- numerics
-_EYE6 = np.eye(6)
-
-
-def _information(cov: np.ndarray) -> np.ndarray:
-    """Inverse of a 6x6 SPD covariance (Cholesky solve; ValueError if not positive definite)."""
-    _, x, info = lapack.dposv(cov, _EYE6)
-    if info != 0:
-        raise ValueError("observation covariance is not positive definite")
-    return 0.5 * (x + x.T)
 
 
 def _check_input(obs: ObservationInput) -> None:
@@ -204,140 +197,6 @@ def _d2(T_a: gtsam.Pose3, T_b: gtsam.Pose3, S: np.ndarray) -> float:
     xi = gtsam.Pose3.Logmap(T_a.between(T_b))
     _, x, info = lapack.dposv(S, xi)
     return float(xi @ x) if info == 0 else float("inf")
-
-
-# ---------------------------------------------------------------------- one epoch
-@dataclass(eq=False)  # compared by identity
-class _Factor:
-    T: gtsam.Pose3  # measured T_bo
-    cov: np.ndarray  # 6x6, GTSAM tangent of T_bo (body frame)
-    info: np.ndarray  # its inverse
-    index: int = -1  # slot in the epoch's iSAM2 (-1: not in it)
-    robust: bool = True  # observation (robust kernel) or condensed/epoch prior (Gaussian)
-    cached: tuple | None = None  # (key, gtsam factor): built once per graph
-
-
-class _EpochGraph:
-    """The pose of one object in one epoch: iSAM2 over a Gaussian prior and the raw window."""
-
-    def __init__(self, cfg: BackendConfig, key: int, prior: _Factor | None, timer=None):
-        self.cfg, self.key, self.prior, self.timer = cfg, key, prior, timer
-        self.raw: list[_Factor] = []
-        self.T_hat: gtsam.Pose3 | None = None
-        self.P: np.ndarray | None = None
-        self.reason = ""
-        self.timing = {"update_s": 0.0, "marginal_s": 0.0}
-        self._isam: gtsam.ISAM2 | None = None  # None: (re)build from prior + raw on next solve
-        M, k = gtsam.noiseModel.mEstimator, cfg.kernel_threshold
-        kernels = {"huber": M.Huber, "cauchy": M.Cauchy, "tls": M.TruncatedLeastSquares}
-        self._kernel = kernels[cfg.robust_kernel].Create(k) if cfg.robust_kernel in kernels else None
-
-    def _graph(self, factors) -> gtsam.NonlinearFactorGraph:
-        """The GTSAM factors (built once per graph key and cached) of the non-None ``factors``."""
-        graph = gtsam.NonlinearFactorGraph()
-        for f in factors:
-            if f is None:
-                continue
-            if f.cached is None or f.cached[0] != self.key:
-                noise = gtsam.noiseModel.Gaussian.Information(f.info)
-                if f.robust and self._kernel is not None:
-                    noise = gtsam.noiseModel.Robust.Create(self._kernel, noise)
-                f.cached = (self.key, gtsam.PriorFactorPose3(self.key, f.T, noise))
-            graph.add(f.cached[1])
-        return graph
-
-    def _new_isam(self) -> gtsam.ISAM2:
-        p = gtsam.ISAM2Params()
-        p.setRelinearizeThreshold(self.cfg.relinearize_threshold)
-        p.relinearizeSkip = self.cfg.relinearize_skip
-        p.findUnusedFactorSlots = True  # removed factors' slots are reused: memory stays flat
-        return gtsam.ISAM2(p)
-
-    def add(self, f: _Factor, condense: bool = True) -> None:
-        """Add one observation factor; if ``condense`` and the window is full, the oldest batch is
-        condensed into the prior in the same iSAM2 update."""
-        c, remove, new = self.cfg, [], []
-        if condense and c.window_factors and len(self.raw) >= c.window_factors + c.condense_batch:
-            cond = self._condensed(c.condense_batch)
-            if cond is not None:
-                prior, remove = cond
-                self.prior, self.raw = prior, self.raw[c.condense_batch :]
-                new.append(prior)
-        self.raw.append(f)
-        if self._isam is None:
-            self._solve_rebuild(self.T_hat or f.T)
-        else:
-            self._solve(self._graph([*new, f]), gtsam.Values(), remove, [*new, f])
-
-    def reset(self, raw: list[_Factor], T_init: gtsam.Pose3) -> None:
-        """Replace the raw factors (bootstrap, new epoch) and rebuild the iSAM2 at T_init."""
-        self.raw = list(raw)
-        self._solve_rebuild(T_init)
-
-    def _solve_rebuild(self, T_init: gtsam.Pose3) -> None:
-        self._isam = self._new_isam()
-        values = gtsam.Values()
-        values.insert(self.key, T_init)
-        self.T_hat = T_init
-        kept = [f for f in (self.prior, *self.raw) if f is not None]
-        self._solve(self._graph(kept), values, [], kept)
-
-    def _solve(self, graph, values, remove: list[int], new: list[_Factor]) -> None:
-        """One iSAM2 update, then estimate and marginal; a GTSAM failure leaves cov None + reason."""
-        t0 = self.timer() if self.timer else 0.0
-        try:
-            res = self._isam.update(graph, values, remove)
-        except _GTSAM_ERRORS as e:
-            self._isam, self.P = None, None  # state unknown: rebuild from the kept factors next time
-            self.reason = f"covariance unavailable: {_one_line(e)}"
-            return
-        t1 = self.timer() if self.timer else 0.0
-        self.T_hat = self._isam.calculateEstimatePose3(self.key)
-        try:
-            P = self._isam.marginalCovariance(self.key)
-        except _GTSAM_ERRORS as e:
-            P, self.reason = None, f"covariance unavailable: {_one_line(e)}"
-        if self.timer:
-            self.timing = {"update_s": t1 - t0, "marginal_s": self.timer() - t1}
-        for f, i in zip(new, res.getNewFactorsIndices(), strict=True):
-            f.index = int(i)
-        self.P = None
-        if P is not None:
-            P = 0.5 * (P + P.T)
-            try:
-                np.linalg.cholesky(P)
-                self.P, self.reason = P, ""
-            except np.linalg.LinAlgError:
-                self.reason = "covariance unavailable: marginal covariance is not positive definite"
-
-    def _condensed(self, n: int) -> tuple[_Factor, list[int]] | None:
-        """One Gaussian prior replacing the prior and the oldest n raw factors, and their slots.
-
-        Linearised at the current estimate (robust weights included) those factors contribute
-        1/2 d^T L d - eta^T d: the prior has information L and mean T_hat Exp(L^-1 eta) (to first
-        order: its own Jacobian at T_hat is I + O(L^-1 eta)).
-        """
-        if self.T_hat is None:
-            return None
-        old = self.raw[:n]
-        values = gtsam.Values()
-        values.insert(self.key, self.T_hat)
-        L, eta = self._graph([self.prior, *old]).linearize(values).hessian()
-        L = 0.5 * (L + L.T)
-        _, x, info = lapack.dposv(L, np.column_stack([_EYE6, np.ravel(eta)]))  # [L^-1 | L^-1 eta]
-        if info != 0:
-            return None  # no information left (all weights zero): keep the raw factors
-        T_p = self.T_hat.retract(x[:, 6])
-        cov = 0.5 * (x[:, :6] + x[:, :6].T)
-        remove = [f.index for f in (self.prior, *old) if f is not None and f.index >= 0]
-        return _Factor(T_p, cov, L, robust=False), remove
-
-    def n_factors(self) -> int:
-        return len(self.raw) + (self.prior is not None)
-
-
-def _one_line(e: BaseException) -> str:
-    return " ".join(str(e).split())[:200]
 
 
 # ---------------------------------------------------------------------- objects

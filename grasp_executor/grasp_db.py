@@ -38,6 +38,9 @@ Per grasp the database also holds the contacts and outward normals, the quality 
 :class:`~grasp_executor.uncertainty.GraspMargins` (pad/face overlap, depth clearance) for the
 pose-uncertainty model. Files: ``assets/grasps/<id>.npz`` + ``<id>.json`` (generator version,
 config/mesh/model hashes, count); :func:`load_database` refuses (or regenerates) a stale one.
+
+The mesh geometry (the ray casting of steps 1 and 3, the pose evaluation of step 3, the margins)
+lives in :mod:`grasp_executor.mesh_grasps`; its public functions are re-exported here.
 """
 
 from __future__ import annotations
@@ -59,6 +62,22 @@ import numpy as np
 
 from grasp_executor.config import ExecutorConfig, GraspDBConfig
 from grasp_executor.grasps import Grasp, grasp_quality_factors, symmetry_group
+from grasp_executor.mesh_grasps import _body_collides as _body_collides
+from grasp_executor.mesh_grasps import (
+    _cast,
+    _context,
+    _cross,
+    _Ctx,
+    _db_cfg,
+    _Eval,
+    _evaluate,
+    _margins,
+    _oriented,
+    evaluate_grasp,
+    grasp_margins,
+)
+from grasp_executor.mesh_grasps import _near_rect as _near_rect
+from grasp_executor.mesh_grasps import _patch as _patch
 from grasp_executor.uncertainty import GraspMargins
 from messages.objects import ASSETS_DIR, ObjectModel, list_object_models, load_object_model, sample_surface
 from messages.se3 import exp_so3, make_T, rot_z
@@ -115,233 +134,6 @@ class GraspDatabase:
         return self.grasps[i].T_og @ make_T(t=[0.0, 0.0, -float(self.header["pregrasp_offset_m"])])
 
 
-@dataclass
-class _Eval:
-    T: np.ndarray
-    width: float
-    quality: float
-    factors: np.ndarray
-    contacts: np.ndarray
-    normals: np.ndarray
-    margins: GraspMargins | None = None
-
-
-@dataclass
-class _Ctx:
-    model: ObjectModel  # friction replaced by mu
-    cfg: ExecutorConfig
-    db: GraspDBConfig
-    V: np.ndarray
-    F: np.ndarray
-    pregrasp: float
-
-    def __post_init__(self) -> None:
-        V, F = self.V, self.F
-        self.a, self.e1, self.e2 = V[F[:, 0]], V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]]
-        cr = np.cross(self.e1, self.e2)
-        self.area2 = np.linalg.norm(cr, axis=1)
-        self.n = cr / np.maximum(self.area2, 1e-300)[:, None]
-        self.c = self.a + (self.e1 + self.e2) / 3.0
-        self.r = np.max(np.linalg.norm(np.stack([V[F[:, k]] - self.c for k in range(3)]), axis=2), axis=0)
-        ok = self.area2 > 1e-14
-        pts, _ = sample_surface(V, F[ok], self.db.n_body_points, np.random.default_rng(self.db.seed + 1))
-        self.body_pts = np.vstack([pts, V])
-
-
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Broadcasting cross product over the last axis (np.cross is slow on small batches)."""
-    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
-    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
-    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
-
-
-def _cast(ctx: _Ctx, o: np.ndarray, d: np.ndarray, idx: np.ndarray | None = None):
-    """Lines ``o + t d`` (all t; ``d`` one (3,) or per line (L,3)) against the mesh triangles
-    ``idx`` (default all), Moller-Trumbore per component: smallest/largest hit parameter and
-    the triangle there (inf / -inf and -1 where a line misses)."""
-    a, e1, e2, s2 = ctx.a, ctx.e1, ctx.e2, ctx.area2
-    if idx is not None:
-        a, e1, e2, s2 = a[idx], e1[idx], e2[idx], s2[idx]
-    n_l, shared = len(o), np.ndim(d) == 1
-    out = np.full(n_l, np.inf), np.full(n_l, -np.inf), np.full(n_l, -1), np.full(n_l, -1)
-    if len(a) == 0 or n_l == 0:
-        return out
-    A, E1, E2 = a.T, e1.T, e2.T  # (3, M) components
-    step = max(1, 200_000 // len(a))
-    for s in range(0, n_l, step):
-        sl = slice(s, s + step)
-        dd = np.asarray(d, float)[:, None, None] if shared else np.asarray(d, float)[sl].T[:, :, None]
-        p = (dd[1] * E2[2] - dd[2] * E2[1], dd[2] * E2[0] - dd[0] * E2[2], dd[0] * E2[1] - dd[1] * E2[0])
-        det = p[0] * E1[0] + p[1] * E1[1] + p[2] * E1[2]
-        ok = np.abs(det) > 1e-9 * s2
-        inv = 1.0 / np.where(ok, det, 1.0)
-        sv = o[sl].T[:, :, None] - A[:, None, :]
-        u = (sv[0] * p[0] + sv[1] * p[1] + sv[2] * p[2]) * inv
-        q = (sv[1] * E1[2] - sv[2] * E1[1], sv[2] * E1[0] - sv[0] * E1[2], sv[0] * E1[1] - sv[1] * E1[0])
-        v = (dd[0] * q[0] + dd[1] * q[1] + dd[2] * q[2]) * inv
-        t = (E2[0] * q[0] + E2[1] * q[1] + E2[2] * q[2]) * inv
-        hit = ok & (u >= -1e-9) & (v >= -1e-9) & (u + v <= 1.0 + 1e-9)
-        rows = np.arange(t.shape[0])
-        for k, (fill, arg) in enumerate(((np.inf, np.argmin), (-np.inf, np.argmax))):
-            tt = np.where(hit, t, fill)
-            j = arg(tt, axis=1)
-            out[k][sl] = tt[rows, j]
-            out[k + 2][sl] = np.where(np.isfinite(tt[rows, j]), j, -1)
-    if idx is not None:
-        for k in (2, 3):
-            out[k][out[k] >= 0] = idx[out[k][out[k] >= 0]]
-    return out
-
-
-def _near_rect(ctx: _Ctx, p: np.ndarray, x: np.ndarray, z: np.ndarray, xr: tuple, zr: tuple) -> np.ndarray:
-    """Triangles whose projection on the plane (x, z) through ``p`` overlaps the rectangle
-    ``xr`` x ``zr`` (lines along the plane's normal through the rectangle can only hit those)."""
-    vx, vz = ((ctx.V - p) @ x)[ctx.F], ((ctx.V - p) @ z)[ctx.F]
-    ok = np.ones(len(ctx.F), bool)
-    for v, (lo, hi) in ((vx, xr), (vz, zr)):
-        ok &= np.minimum(np.minimum(v[:, 0], v[:, 1]), v[:, 2]) <= hi
-        ok &= np.maximum(np.maximum(v[:, 0], v[:, 1]), v[:, 2]) >= lo
-    return np.flatnonzero(ok)
-
-
-def _oriented(ctx: _Ctx, tri: int, d: np.ndarray, sign: float) -> np.ndarray:
-    n = ctx.n[tri]
-    return n if sign * float(n @ d) >= 0.0 else -n
-
-
-def _body_collides(ctx: _Ctx, T: np.ndarray) -> bool:
-    """Any mesh sample inside the open fingers or palm, swept back along -z_g by the pre-grasp."""
-    gc, h, db = ctx.cfg.gripper, ctx.db.hand, ctx.db
-    q = (ctx.body_pts - T[:3, 3]) @ T[:3, :3]
-    x, y, z = np.abs(q[:, 0]), np.abs(q[:, 1]), q[:, 2]
-    c, cp = db.finger_clearance_m, ctx.cfg.grasp_gen.palm_clearance_m
-    half_w = ctx.cfg.gripper_open_width_m / 2
-    finger = (x <= h.finger_width_m / 2 + c) & (y >= half_w - c) & (y <= half_w + h.finger_thickness_m + c)
-    finger &= (z >= h.finger_base_z_m - ctx.pregrasp - c) & (z <= gc.tcp_to_fingertip_m + c)
-    palm = (x <= h.palm_half_x_m + cp) & (y <= h.palm_half_y_m + cp) & (z <= -gc.tcp_to_palm_m + cp)
-    palm &= z >= -gc.tcp_to_palm_m - h.palm_depth_m - ctx.pregrasp - cp
-    return bool(np.any(finger) or np.any(palm))
-
-
-def _evaluate(ctx: _Ctx, T: np.ndarray) -> _Eval | str:
-    """Evaluate the grasp pose ``T`` (TCP anywhere on its closing line): result or reason."""
-    gc, gg, db = ctx.cfg.gripper, ctx.cfg.grasp_gen, ctx.db
-    R, t = T[:3, :3], T[:3, 3]
-    x, y, z = R[:, 0], R[:, 1], R[:, 2]
-    t_lo, t_hi, i_lo, i_hi = (v[0] for v in _cast(ctx, t[None], y, _near_rect(ctx, t, x, z, (0, 0), (0, 0))))
-    if i_lo < 0:
-        return "closing line misses the object"
-    T0 = T.copy()
-    T0[:3, 3] = t + 0.5 * (t_lo + t_hi) * y
-    if _body_collides(ctx, T0):  # cheap and the most common rejection: test first
-        return "gripper body collides with the object"
-    nz, nx = db.pad_samples
-    gz = gc.pad_center_z_m + gc.pad_length_m * ((np.arange(nz) + 0.5) / nz - 0.5)
-    gx = gc.pad_width_m * ((np.arange(nx) + 0.5) / nx - 0.5)
-    zz, xx = (a.ravel() for a in np.meshgrid(gz, gx, indexing="ij"))
-    origins = t + np.outer(xx, x) + np.outer(zz, z)
-    s_lo, s_hi, j_lo, j_hi = _cast(
-        ctx, origins, y, _near_rect(ctx, t, x, z, (gx[0], gx[-1]), (gz[0], gz[-1]))
-    )
-    hit = np.isfinite(s_hi)
-    if not np.any(hit):
-        return "pads miss the object"
-    k_hi, k_lo = int(np.argmax(np.where(hit, s_hi, -np.inf))), int(np.argmin(np.where(hit, s_lo, np.inf)))
-    plus, minus = max(float(s_hi[k_hi]), t_hi), min(float(s_lo[k_lo]), t_lo)
-    width = plus - minus
-    if width <= db.min_width_m:
-        return f"too narrow ({width * 1e3:.1f} mm)"
-    if width >= min(gc.max_width_m - gg.width_margin_m, ctx.cfg.gripper_open_width_m):
-        return f"too wide ({width * 1e3:.1f} mm)"
-    tol = db.contact_tol_m
-    frac = min(float(np.mean(hit & (s_hi >= plus - tol))), float(np.mean(hit & (s_lo <= minus + tol))))
-    if frac < gg.min_contact_fraction:
-        return f"contact fraction {frac:.2f} < {gg.min_contact_fraction}"
-    # contacts: the closing line's ends where the pads touch there (flat faces), else the pad
-    # sample that stops the pad (curved faces); the antipodal test uses the line between them
-    c_lo, n_lo = (t + t_lo * y, i_lo) if t_lo <= minus + tol else (origins[k_lo] + s_lo[k_lo] * y, j_lo[k_lo])
-    c_hi, n_hi = (t + t_hi * y, i_hi) if t_hi >= plus - tol else (origins[k_hi] + s_hi[k_hi] * y, j_hi[k_hi])
-    contacts = np.array([c_lo, c_hi])
-    normals = np.array([_oriented(ctx, int(n_lo), y, -1.0), _oriented(ctx, int(n_hi), y, 1.0)])
-    fac = grasp_quality_factors(ctx.model, ctx.cfg, contacts, normals, y, frac, width)
-    if fac["friction"] <= 0.0:
-        return "outside the friction cone"
-    q = float(np.prod(list(fac.values())))
-    if q < db.min_quality:
-        return f"quality {q:.3f} < {db.min_quality}"
-    Tc = T.copy()
-    Tc[:3, 3] = t + 0.5 * (plus + minus) * y
-    if np.linalg.norm(Tc[:3, 3] - T0[:3, 3]) > 1e-9 and _body_collides(ctx, Tc):
-        return "gripper body collides with the object"
-    return _Eval(Tc, width, min(q, 1.0), np.array(list(fac.values())), contacts, normals)
-
-
-def _patch(ctx: _Ctx, T: np.ndarray, width: float, side: int, axis: int, contact_g: np.ndarray):
-    """Extent along ``axis`` of g (0 = x, 2 = z) of the patch where the pad on ``side`` (+1: +y_g)
-    touches the object, on the line through that side's contact (``contact_g``, frame g):
-    2 mm scan, edges refined to 0.25 mm; (nan, nan) if the pad does not touch there."""
-    R, t, tol, other = T[:3, :3], T[:3, 3], ctx.db.contact_tol_m, 2 - axis
-    base = t + contact_g[other] * R[:, other]
-    s = contact_g[axis] + 0.002 * np.arange(-25, 26)
-    span = {axis: (s[0], s[-1]), other: (contact_g[other], contact_g[other])}
-    idx = _near_rect(ctx, t, R[:, 0], R[:, 2], span[0], span[2])
-
-    def touch(s: np.ndarray) -> np.ndarray:
-        s_lo, s_hi, _, _ = _cast(ctx, base + np.outer(s, R[:, axis]), R[:, 1], idx)
-        return s_hi >= width / 2 - tol if side > 0 else s_lo <= -width / 2 + tol
-
-    flags = touch(s)
-    i0 = 25 if flags[25] else (24 if flags[24] else (26 if flags[26] else -1))
-    if i0 < 0:
-        return math.nan, math.nan
-    ends = []
-    for step in (-1, 1):
-        i = i0
-        while 0 <= i + step < len(s) and flags[i + step]:
-            i += step
-        if not 0 <= i + step < len(s):
-            ends.append(float(s[i]))
-            continue
-        fine = np.linspace(s[i], s[i + step], 9)[1:-1]
-        f = touch(fine)
-        n_in = len(f) if f.all() else int(np.argmin(f))  # touching samples before the first miss
-        inner = s[i] if n_in == 0 else fine[n_in - 1]
-        ends.append(float(0.5 * (inner + (fine[n_in] if n_in < len(f) else s[i + step]))))
-    return ends[0], ends[1]
-
-
-def _margins(ctx: _Ctx, ev: _Eval) -> GraspMargins:
-    """:class:`GraspMargins` of an evaluated grasp (see uncertainty.py for their use)."""
-    gc, h, T, w = ctx.cfg.gripper, ctx.db.hand, ev.T, ev.width
-    R, t = T[:3, :3], T[:3, 3]
-    m = math.sqrt(ctx.cfg.grasp_gen.min_contact_fraction)  # per axis: the product keeps the minimum
-    windows = {
-        0: (-gc.pad_width_m / 2, gc.pad_width_m / 2),
-        2: (gc.pad_center_z_m - gc.pad_length_m / 2, gc.pad_center_z_m + gc.pad_length_m / 2),
-    }
-    shifts = []
-    for axis, (lp, hp) in windows.items():
-        lo, hi = -math.inf, math.inf
-        for side, c in ((-1, ev.contacts[0]), (1, ev.contacts[1])):
-            a, b = _patch(ctx, T, w, side, axis, R.T @ (c - t))
-            r = m * min(hp - lp, b - a)  # keep m of the pad, or of the patch if it is smaller
-            lo, hi = max(lo, a - hp + r), min(hi, b - lp - r)
-        shifts += [lo, hi]
-    q = (ctx.body_pts - t) @ R
-    x, y, z = np.abs(q[:, 0]), np.abs(q[:, 1]), q[:, 2]
-    half_w = ctx.cfg.gripper_open_width_m / 2
-    palm = (x <= h.palm_half_x_m) & (y <= h.palm_half_y_m) & (z > -gc.tcp_to_palm_m)
-    tips = (x <= h.finger_width_m / 2) & (y >= half_w) & (y <= half_w + h.finger_thickness_m)
-    tips &= z > gc.tcp_to_fingertip_m
-    deep = min([0.05, *(z[palm] + gc.tcp_to_palm_m), *(z[tips] - gc.tcp_to_fingertip_m)])
-    # lever of a finger tilt: the object's outermost layer (across y_g) along the fingers
-    outer = (x <= h.finger_width_m / 2) & (y >= w / 2 - 0.003)
-    outer &= (z >= h.finger_base_z_m) & (z <= gc.tcp_to_fingertip_m)
-    lever = float(np.max(np.abs(z[outer]))) if np.any(outer) else gc.tcp_to_fingertip_m
-    theta0 = (1.0 - ev.factors[0]) * math.atan(ctx.model.friction)
-    return GraspMargins(*shifts, float(deep), lever, float(theta0), float(ctx.model.friction))
-
-
 class _Symmetry:
     """Object symmetries as used for closure: ``spins`` about a continuous axis x ``discrete``."""
 
@@ -380,44 +172,6 @@ class _Symmetry:
                     seen.add(key)
                     out.append((A @ Tc, A @ spin @ S, flipped))
         return out
-
-
-def _db_cfg(cfg: ExecutorConfig, db: GraspDBConfig | None) -> GraspDBConfig:
-    return db or getattr(cfg, "grasp_db", None) or GraspDBConfig()
-
-
-def _context(model: ObjectModel, cfg: ExecutorConfig, db: GraspDBConfig) -> _Ctx:
-    V, F = model.collision_mesh() if db.mesh_source == "collision" else model.mesh()
-    mu = float(db.friction_mu or model.friction)
-    pre = float(db.pregrasp_offset_m or cfg.pregrasp_offset_m)
-    return _Ctx(dataclasses.replace(model, friction=mu), cfg, db, np.asarray(V, float), np.asarray(F), pre)
-
-
-def evaluate_grasp(
-    model: ObjectModel, T_og: np.ndarray, cfg: ExecutorConfig | None = None, db: GraspDBConfig | None = None
-) -> dict | str:
-    """Evaluate any grasp pose on the model's mesh, as the generator does: a dict (``T_og``
-    re-centred, ``width_m``, ``quality``, ``factors``, ``contacts_o``, ``normals_o``) or the
-    reason it is rejected."""
-    cfg = cfg or ExecutorConfig()
-    ev = _evaluate(_context(model, cfg, _db_cfg(cfg, db)), np.asarray(T_og, float))
-    if isinstance(ev, str):
-        return ev
-    fac = dict(zip(("friction", "torque", "contact", "slack"), ev.factors, strict=True))
-    return dict(T_og=ev.T, width_m=ev.width, quality=ev.quality, factors=fac, contacts_o=ev.contacts,
-                normals_o=ev.normals)  # fmt: skip
-
-
-def grasp_margins(
-    model: ObjectModel, grasp: Grasp, cfg: ExecutorConfig | None = None, db: GraspDBConfig | None = None
-) -> GraspMargins:
-    """:class:`GraspMargins` of any grasp (e.g. from ``box_grasps``) measured on the mesh."""
-    cfg = cfg or ExecutorConfig()
-    ctx = _context(model, cfg, _db_cfg(cfg, db))
-    ev = _evaluate(ctx, np.asarray(grasp.T_og, float))
-    if isinstance(ev, str):
-        raise ValueError(f"grasp {grasp.grasp_id} is not valid on {model.object_id}: {ev}")
-    return _margins(ctx, ev)
 
 
 def _seed_candidates(ctx: _Ctx, report: Progress) -> tuple[np.ndarray, np.ndarray]:

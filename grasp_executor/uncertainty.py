@@ -15,7 +15,7 @@ order; the closed form uses that linearisation, the Monte-Carlo estimate the exa
 **Tolerance region** (first order in ``e``: a gripper point p moves by ``t + omega x p``).
 Axes of g: x along the pad width, y closing, z approach. ``W`` open width, ``w`` grasp width,
 pads ``Wp`` (x) by ``L`` (z) centred at ``z = pc``. The geometry comes from
-:class:`GraspMargins`, measured on the object mesh by grasp_db.py:
+:class:`GraspMargins`, measured on the object mesh by mesh_grasps.py:
 
 * y (finger clearance while the open fingers pass the object): ``|t_y + w_z x - w_x z| <= s``,
   ``s = (W - w)/2 - finger_clearance`` over the finger/object overlap (``|x| <= Wp/2``,
