@@ -340,7 +340,22 @@ def aggregate(trials: list[dict], modes: typing.Sequence[str]) -> dict:
             if isinstance(s.get("grasp_estimate"), dict) and s["grasp_estimate"].get("error_mm") is not None
         ]
         fails = Counter(c for c in (failure_class(s) for s in rs) if c is not None)
+        # closed-loop approach: the executor's measured vs predicted std of the pose error per
+        # axis, pooled over the trials (sqrt of the mean variances)
+        st = [
+            s["executor_detail"]["approach"]["stats"]
+            for s in rs
+            if isinstance(s.get("executor_detail"), dict)
+            and isinstance(s["executor_detail"].get("approach"), dict)
+            and s["executor_detail"]["approach"].get("stats", {}).get("n")
+        ]
+        ratio = None
+        if st:
+            meas = np.sqrt(np.mean([np.square(x["measured_std_mrad_mm"]) for x in st], axis=0))
+            pred = np.sqrt(np.mean([np.square(x["predicted_std_mrad_mm"]) for x in st], axis=0))
+            ratio = [round(float(v), 3) for v in meas / np.maximum(pred, 1e-12)]
         out[m] = {
+            "approach_measured_over_predicted_std": ratio,
             "trials": len(rs),
             "succeeded": ok,
             "success_rate": round(ok / len(rs), 4) if rs else None,
@@ -399,6 +414,10 @@ def print_table(agg: dict, modes: typing.Sequence[str]) -> None:
         print("paired: " + ", ".join(f"{k} {v}" for k, v in agg["paired"].items()))
     src = sorted({s for m in modes for s in agg[m]["time_to_grasp_source"]})
     print(f"time to grasp: successful trials, from {', '.join(src) or 'n/a'}; err = grasp-time estimate")
+    for m in modes:
+        r = agg[m].get("approach_measured_over_predicted_std")
+        if r:
+            print(f"{m}: approach error std measured / predicted [rx ry rz tx ty tz]: {r}")
 
 
 def write_png(path: str, agg: dict, modes: typing.Sequence[str]) -> None:
