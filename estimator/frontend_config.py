@@ -180,8 +180,13 @@ class InitConfig:
     # model's half-diagonal + roi_margin_m of its centre are processed first (the whole frame
     # only if that window gives no observation).
     roi_enabled: bool = True
-    roi_radius_factor: float = 1.5
+    roi_radius_factor: float = 1.0
     roi_margin_m: float = 0.03
+    # In that window first register, from the prior alone, the points within the model's
+    # half-diagonal + track_direct_margin_m of the prior's centre (no clustering); accepted
+    # only if it passes every gate with fitness >= cluster.accept_fitness.
+    track_direct: bool = True
+    track_direct_margin_m: float = 0.01
     # Tracking lost: after this many frames in a row without an observation the prior is
     # ignored for initialisation (global registration again) until an observation succeeds.
     reinit_after_failures: int = 3

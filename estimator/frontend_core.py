@@ -129,7 +129,8 @@ class FrontEnd:
         self._global_model = None  # FPFH features of the model, on first global registration
         self._n_global = 0
         self._failures = 0  # frames in a row without an observation
-        self._edges = None  # (depth image, its depth-edge mask), computed once per frame
+        self._edges = None  # ((frame, window), depth-edge mask, its K), computed once per frame
+        self._window: tuple[int, int, int, int] | None = None  # the tracking window being processed
         self._table_plane: seg.TablePlane | None = None  # last whole-frame fit (frame b)
         # Set by MultiFrontEnd: one frame's whole-frame segmentation, shared between models.
         self.shared_segmentation: dict | None = None
@@ -159,7 +160,7 @@ class FrontEnd:
             return self._global_seed(cluster_c)
         return None
 
-    def _register_cluster(self, cluster_c, depth_m, K, T_bc, plane, lap, T_bo_ref=None):
+    def _register_cluster(self, cluster_c, depth_m, K, T_bc, plane, lap, T_bo_ref=None, fast_only=False):
         """(registration, fit, view support) of one cluster, or the reason it fails a gate.
 
         Fast path: ICP runs from the seed alone first (the prior near this cluster, or with no
@@ -208,6 +209,10 @@ class FrontEnd:
             lap("covariance")
             if not reason and result.fitness >= cfg.cluster.accept_fitness:
                 return result, fit, support
+            if fast_only:
+                return reason or f"{reg.REASON_LOW_FITNESS}: fitness {result.fitness:.3f} from the seed alone"
+        elif fast_only:
+            return "no seed near these points"
         cands = reg.initial_candidates(cluster_c, self.target, cfg.init)
         if seed is not None:
             cands.insert(0, seed)
@@ -228,11 +233,23 @@ class FrontEnd:
         return T_co_prior if near else None
 
     def _edge_mask(self, depth_np: np.ndarray, K_np: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(depth-edge mask, K) of this frame, computed once per frame."""
-        if self._edges is None or self._edges[0] is not depth_np:
-            c = self.cfg.covariance
-            self._edges = (depth_np, seg.depth_edge_mask(depth_np, c.edge_jump_rel, c.edge_radius_px))
-        return self._edges[1], K_np
+        """(depth-edge mask, its K) of this frame -- of the tracking window only while one is
+        processed (K shifted to the window) -- computed once per frame and window."""
+        c = self.cfg.covariance
+        key = (id(depth_np), self._window)
+        if self._edges is None or self._edges[0] != key:
+            if self._window is None:
+                self._edges = (key, seg.depth_edge_mask(depth_np, c.edge_jump_rel, c.edge_radius_px), K_np)
+            else:
+                pad = c.edge_radius_px + 1
+                v0, v1, u0, u1 = self._window
+                v0, u0 = max(0, v0 - pad), max(0, u0 - pad)
+                sub = depth_np[v0 : v1 + pad, u0 : u1 + pad]
+                K_w = K_np.copy()
+                K_w[0, 2] -= u0
+                K_w[1, 2] -= v0
+                self._edges = (key, seg.depth_edge_mask(sub, c.edge_jump_rel, c.edge_radius_px), K_w)
+        return self._edges[1], self._edges[2]
 
     def _roi_window(self, shape, K, T_bc, T_bo_ref) -> tuple[int, int, int, int, np.ndarray, float] | None:
         """Pixel window (v0, v1, u0, u1) around the prior's bounding sphere, its centre in b and
@@ -301,9 +318,11 @@ class FrontEnd:
         if T_init_ref is not None and cfg.init.use_prior and cfg.init.roi_enabled and self._table_plane:
             roi = self._roi_window(depth_np.shape, K_np, T_bc, T_init_ref)
             if roi is not None:
+                self._window = tuple(roi[:4])
                 result = self._process_view(
                     depth_np, K_np, T_bc, arm_q, gripper_width_m, T_bo_ref, T_init_ref, lap, roi, exclude_b
                 )
+        self._window = None
         if result is None or not result[0]:
             result = self._process_view(
                 depth_np, K_np, T_bc, arm_q, gripper_width_m, T_bo_ref, T_init_ref, lap, None, exclude_b
@@ -369,26 +388,40 @@ class FrontEnd:
             keep &= np.linalg.norm(pts_b - roi[4], axis=1) <= roi[5]
         pts_c, pts_b = pts_c[keep], pts_b[keep]
         lap("crop", len(pts_b))
-        # 3. robot self filter
+        # 3-4. robot self filter, table plane removal (the table is static in b: a window reuses
+        # the last whole frame's plane, so it is removed first there and the filter sees fewer points)
+        plane = self._table_plane if roi is not None else None
+        if roi is not None and plane is not None:
+            keep = seg.table_keep_mask(pts_b, plane, cfg.plane)
+            pts_c, pts_b = pts_c[keep], pts_b[keep]
         if arm_q is not None:
             keep = self_filter_mask(pts_b, arm_q, width, cfg.self_filter)
             pts_c, pts_b = pts_c[keep], pts_b[keep]
         lap("self_filter", len(pts_b))
         if len(pts_b) == 0:
             return fail(f"{REASON_EMPTY_WORKSPACE}: no points left after crop and self filter")
-        # 4. table plane removal (the table is static in b: a window reuses the last frame's)
         if roi is None:
             plane = seg.fit_table_plane(pts_b, cfg.plane)
             if plane is not None:
                 self._table_plane = plane
-        else:
-            plane = self._table_plane
-        if plane is not None:
-            keep = seg.table_keep_mask(pts_b, plane, cfg.plane)
-            pts_c, pts_b = pts_c[keep], pts_b[keep]
+                keep = seg.table_keep_mask(pts_b, plane, cfg.plane)
+                pts_c, pts_b = pts_c[keep], pts_b[keep]
         lap("plane", len(pts_b))
         if plane is None and cfg.plane.require_plane:
             return fail(f"{REASON_NO_TABLE}: no near-horizontal table plane found")
+        if roi is not None and cfg.init.track_direct:
+            # tracking: the points near the prior registered from it directly; clustering only
+            # when that fails a gate or the fitness (foreign points lower it)
+            near = (
+                np.linalg.norm(pts_b - roi[4], axis=1)
+                <= self.target.half_diag_m + cfg.init.track_direct_margin_m
+            )
+            if np.count_nonzero(near) >= cfg.gate.min_points:
+                r = self._register_cluster(
+                    pts_c[near], depth_m, K, T_bc, plane, lap, T_init_ref, fast_only=True
+                )
+                if not isinstance(r, str):
+                    return self._observation(r, T_bc, T_bo_ref, lap), "", plane, True, pts_c[near]
         # 5. clustering (shared with the other models of this frame) and the object's cluster
         labels = seg.cluster_points(pts_b, cfg.cluster)
         if roi is None and shared is not None:
@@ -437,13 +470,16 @@ class FrontEnd:
                 break
         if best is None:
             return fail(first_reason, plane)
+        return self._observation(best, T_bc, T_bo_ref, lap), "", plane, roi is not None, pts_c[best_idx]
+
+    def _observation(self, best, T_bc, T_bo_ref, lap) -> Observation:
+        """Step 10: the accepted (registration, fit, support) at its symmetry representative."""
         result, fit, support = best
-        # 10. symmetry representative
         T_co, cov, S = reg.resolve_symmetry(
             result.T_co, fit.cov, T_bc, self.target.symmetries, T_bo_ref, self.target.symmetry_axis
         )
         lap("symmetry")
-        obs = Observation(
+        return Observation(
             T_co=T_co,
             cov_co=cov,
             fitness=result.fitness,
@@ -456,4 +492,3 @@ class FrontEnd:
             view_support=support[0] / max(support[0] + support[1], 1),
             weak_directions=_moved_directions(fit.weak_directions, S),
         )
-        return obs, "", plane, roi is not None, pts_c[best_idx]
