@@ -31,10 +31,15 @@ ROOT = Path(__file__).resolve().parents[2]
 pytestmark = pytest.mark.integration
 
 
-def _run_up(tmp_path: Path, executor_toml: str) -> dict:
+def _run_up(tmp_path: Path, toml: str, base: str | None = "default") -> dict:
+    """`posegrasp up` on ``toml`` (with ``base`` scenario first: then ``toml`` is the body of
+    its [executor] table); the launcher's JSON summary plus ``_log`` (its last lines)."""
     tmp_path.mkdir(parents=True, exist_ok=True)
     cfg = tmp_path / "cfg.toml"
-    cfg.write_text((ROOT / "scenarios" / "default.toml").read_text() + "\n[executor]\n" + executor_toml)
+    text = (
+        toml if base is None else (ROOT / "scenarios" / f"{base}.toml").read_text() + "\n[executor]\n" + toml
+    )
+    cfg.write_text(text)
     port = free_port()
     proc = subprocess.Popen(
         [sys.executable, "-m", "deploy.cli", "up", "--config", str(cfg), "--port", str(port), "--quiet"]

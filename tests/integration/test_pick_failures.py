@@ -1,0 +1,47 @@
+"""Each failure class of the executor, produced by a constructed case through `posegrasp up`
+(the real processes) and retried until the attempt budget (2) runs out:
+
+* ``blocked``: the width band the closure must fall in is 1 um, so the fingers stopping on
+  the real box (whose faces the pads squeeze by a millimetre or two) count as stopped on
+  something wider than planned;
+* ``too_uncertain``: the fixed camera publishes a 10 cm calibration std, so the fused estimate
+  is far too uncertain for any grasp's tolerance (and stays so after 5 more observations);
+* ``unreachable``: the executor's planning scene believes the table top is 25 cm higher, so
+  every grasp collides with it.
+"""
+
+from __future__ import annotations
+
+import pytest
+
+from tests.integration.test_executor_safety import _run_up
+
+pytestmark = pytest.mark.integration
+
+BOX = """
+[sim]
+[[sim.objects]]
+object_id = "box_a"
+xyz_m = [0.5, 0.0, 0.055]
+rpy_rad = [0.0, 0.0, 0.4]
+[[sim.cameras]]
+camera_id = "fixed"
+%s
+[executor]
+max_attempts = 2
+"""  # the executor table is open: a case may add keys, then sub-tables
+
+
+@pytest.mark.parametrize(
+    ("failure", "camera", "executor"),
+    [
+        ("blocked", "", "success_width_band_m = 0.000001\n"),
+        ("too_uncertain", "extrinsic_sigma_t_m = 0.1", ""),
+        ("unreachable", "", "[executor.scene]\ntable_max_xyz_m = [1.0, 0.7, 0.25]\n"),
+    ],
+)
+def test_failure_class_is_reported_and_retried(tmp_path, failure, camera, executor):
+    s = _run_up(tmp_path, (BOX % camera) + executor, base=None)
+    assert s["result"] == "failed", s["_log"]
+    assert s["reason"] == failure, (s["reason"], s["executor_detail"], s["_log"])
+    assert s["attempts"] == 2 and s["states"].count("attempt_failed") == 2, s["states"]
