@@ -26,49 +26,14 @@ from estimator.obs_log import observation_input
 from messages import codec, keys
 from messages.attachment import ATTACHMENT_SIZE, decode_attachment
 from messages.objects import load_object_model
-from messages.se3 import exp_se3, inv, log_se3, look_at, make_T, pose_error, rot_z
+from messages.se3 import inv, log_se3, make_T, pose_error, rot_z
 from messages.types import Clock, ExecutorStatus, ObjectEstimate, PoseObservation, Symmetry
+from tests.unit.observation_stream import BOX_SYMMETRY, OBJ, T_BO, observation
 
 pytestmark = pytest.mark.integration
 
-OBJ = "box_a"
 PROBE = "probe_obj"  # declares no symmetry; used to wait for routes
-BOX_SYMMETRY = Symmetry.of_model(load_object_model(OBJ))
-SIGMA_CO = np.array([0.01, 0.01, 0.01, 0.002, 0.002, 0.002])  # rad x3, m x3
-COV_CO = np.diag(SIGMA_CO**2)
-COV_BC = np.diag(np.full(6, 1e-4**2))
-T_BO = make_T(rot_z(0.3), (0.5, 0.0, 0.055))
 T_BO_MOVED = make_T(rot_z(-0.4), (0.45, 0.12, 0.055))
-
-
-T_BC = look_at((1.05, 0.0, 0.55), (0.5, 0.0, 0.05))
-
-
-def observation(
-    rng: np.random.Generator,
-    stamp_s: float,
-    T_bo: np.ndarray = T_BO,
-    object_id: str = OBJ,
-    symmetry: Symmetry | None = None,
-) -> PoseObservation:
-    """An observation as the front end sends it: with the model's symmetry (box: 3 discrete)."""
-    if symmetry is None:
-        symmetry = BOX_SYMMETRY if object_id == OBJ else Symmetry()
-    xi = np.linalg.cholesky(COV_CO) @ rng.standard_normal(6)
-    return PoseObservation(
-        stamp_s=stamp_s,
-        object_id=object_id,
-        camera_id="front",
-        T_co=inv(T_BC) @ T_bo @ exp_se3(xi),
-        cov_co=COV_CO,
-        T_bc=T_BC,
-        cov_bc=COV_BC,
-        fitness=0.9,
-        inlier_rmse_m=0.002,
-        correspondences=900,
-        points_used=1000,
-        symmetry=symmetry,
-    )
 
 
 def status(stamp_s: float, state: str, object_id: str = OBJ) -> ExecutorStatus:

@@ -39,39 +39,13 @@ from estimator.obs_log import (
     scan,
 )
 from messages import codec
-from messages.objects import load_object_model
-from messages.se3 import exp_se3, inv, look_at, make_T, rot_z
-from messages.types import PoseObservation, Symmetry
+from messages.se3 import make_T, rot_z
+from messages.types import PoseObservation
+from tests.unit.observation_stream import OBJ, observation
 
-OBJ, OTHER = "box_a", "duck"
-SIGMA_CO = np.array([0.01, 0.01, 0.01, 0.002, 0.002, 0.002])  # rad x3, m x3
-COV_CO = np.diag(SIGMA_CO**2)
-COV_BC = np.diag(np.full(6, 1e-4**2))
-T_BO = make_T(rot_z(0.3), (0.5, 0.0, 0.055))
+OTHER = "duck"
 T_BO_MOVED = make_T(rot_z(0.9), (0.56, 0.05, 0.055))
 T_BO_OTHER = make_T(rot_z(-0.5), (0.4, -0.1, 0.03))
-BOX_SYMMETRY = Symmetry.of_model(load_object_model(OBJ))
-
-
-T_BC = look_at((1.05, 0.0, 0.55), (0.5, 0.0, 0.05))
-
-
-def observation(rng, stamp_s: float, T_bo=T_BO, object_id: str = OBJ) -> PoseObservation:
-    xi = np.linalg.cholesky(COV_CO) @ rng.standard_normal(6)
-    return PoseObservation(
-        stamp_s=stamp_s,
-        object_id=object_id,
-        camera_id="front",
-        T_co=inv(T_BC) @ T_bo @ exp_se3(xi),
-        cov_co=COV_CO,
-        T_bc=T_BC,
-        cov_bc=COV_BC,
-        fitness=0.9,
-        inlier_rmse_m=0.002,
-        correspondences=900,
-        points_used=1000,
-        symmetry=BOX_SYMMETRY if object_id == OBJ else Symmetry(),
-    )
 
 
 def log_cfg(tmp_path, fsync: bool = True) -> ObsLogConfig:
