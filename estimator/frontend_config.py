@@ -186,7 +186,7 @@ class InitConfig:
     # half-diagonal + track_direct_margin_m of the prior's centre (no clustering); accepted
     # only if it passes every gate with fitness >= cluster.accept_fitness.
     track_direct: bool = True
-    track_direct_margin_m: float = 0.01
+    track_direct_margin_m: float = 0.03
     # Tracking lost: after this many frames in a row without an observation the prior is
     # ignored for initialisation (global registration again) until an observation succeeds.
     reinit_after_failures: int = 3
