@@ -390,7 +390,7 @@ def recovery(ns, seed: int) -> list[dict]:
     ``posegrasp backend`` process (spawn -> first estimate), and in-process (read + replay)."""
     import tempfile
 
-    from estimator.backend_node import replay_seconds, time_to_recover, write_synthetic_log
+    from deploy.bench_recovery import replay_seconds, time_to_recover, write_synthetic_log
 
     out = []
     print("\nrecovery after a kill (log of N observations; process: spawn -> first estimate)")

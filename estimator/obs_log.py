@@ -39,7 +39,7 @@ Growth: about 1 kB per observation (1012 B of CDR for a box with 3 symmetries + 
 replay to the same estimate). One log belongs to one run: give each run its own directory.
 Restart time is linear in the log: per observation one CDR decode with validation
 (0.3-1.2 ms here, the larger part) and one core update (0.3-0.7 ms); 10,000 observations
-replay in 15-23 s on this machine's 2 shared cores (see ``backend_node.time_to_recover``).
+replay in 15-23 s on this machine's 2 shared cores (see ``deploy.bench_recovery.time_to_recover``).
 """
 
 from __future__ import annotations

@@ -26,9 +26,9 @@ import pytest
 from test_backend_node import OBJ, PROBE, T_BO_MOVED, Driver, observation, query, status
 from zenoh_helpers import free_port, open_nodes, publish_until, wait_for
 
+from deploy.bench_recovery import replay_seconds, time_to_recover, write_synthetic_log
 from estimator.backend_config import BackendConfig
 from estimator.backend_core import FusionCore
-from estimator.backend_node import replay_seconds, time_to_recover, write_synthetic_log
 from estimator.obs_log import (
     LoggedCore,
     ObsLogConfig,
