@@ -33,11 +33,8 @@ __all__ = ["run", "to_message", "same_symmetry"]
 log = logging.getLogger(__name__)
 
 
-def to_message(e: Estimate, symmetry: Symmetry | None = None) -> ObjectEstimate:
-    """The wire form of ``e``; ``symmetry`` is used when the core's estimate carries none."""
-    sym = getattr(e, "symmetry", None)
-    if sym is None or not sym.is_symmetric:
-        sym = symmetry if symmetry is not None else Symmetry()
+def to_message(e: Estimate) -> ObjectEstimate:
+    """The wire form of ``e`` (with the symmetry its observations declared)."""
     return ObjectEstimate(
         stamp_s=e.stamp_s,
         object_id=e.object_id,
@@ -47,7 +44,7 @@ def to_message(e: Estimate, symmetry: Symmetry | None = None) -> ObjectEstimate:
         epoch=e.epoch,
         observations_fused=e.fused,
         observations_rejected=e.rejected,
-        symmetry=sym,
+        symmetry=e.symmetry,
     )
 
 
@@ -74,7 +71,7 @@ class _Backend:
         self._q_seq = 0
 
     def message(self, e: Estimate) -> ObjectEstimate:
-        return to_message(e, self.symmetry.get(e.object_id))
+        return to_message(e)
 
     def note_symmetry(self, obs: PoseObservation, _r: AddResult | None = None) -> None:
         old = self.symmetry.get(obs.object_id)
