@@ -61,7 +61,6 @@ class _Executor:
         self.grasps = list(self.db.grasps)
         self.margins = {g.grasp_id: self.db.margins_of(i) for i, g in enumerate(self.grasps)}
         self.last_grasp = None  # the grasp chosen by the last selection (for the next view)
-        self.last_rejections: list = []
         self.scene = PlanningScene(cfg)
         self.pub_traj = node.publisher("robot/joint_trajectory", JointTrajectory)
         self.pub_grip = node.publisher("robot/gripper/command", GripperCommand)

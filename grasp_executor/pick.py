@@ -81,7 +81,6 @@ def _select(ex: _Executor, est: ObjectEstimate):
     counts: dict[str, int] = {}
     for r in rej:
         counts[r.reason] = counts.get(r.reason, 0) + 1
-    ex.last_rejections = rej
     raise ExecutionError(failure_class_of(counts), f"no feasible grasp of {len(ex.grasps)}: {counts}")
 
 

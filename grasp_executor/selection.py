@@ -259,15 +259,16 @@ def _best_by_quality(
     is not from below at this object pose (IK is the expensive part); the others get a
     "below_ik_budget" rejection."""
     sc = cfg.selection
-    up = [g for g in grasps if float((T_bo_hat @ g.T_og)[2, 2]) <= sc.max_approach_up_cos]
+    from_below = {id(g) for g in grasps if float((T_bo_hat @ g.T_og)[2, 2]) > sc.max_approach_up_cos}
+    up = [g for g in grasps if id(g) not in from_below]
     if len(up) <= sc.max_ik_candidates:
         return list(grasps)
-    keep = sorted(up, key=lambda g: (-g.quality, g.grasp_id))[: sc.max_ik_candidates]
-    kept = {id(g) for g in keep}
-    for g in grasps:
-        if id(g) not in kept and float((T_bo_hat @ g.T_og)[2, 2]) <= sc.max_approach_up_cos:
+    kept = {id(g) for g in sorted(up, key=lambda g: (-g.quality, g.grasp_id))[: sc.max_ik_candidates]}
+    for g in up:
+        if id(g) not in kept:
             rejections.append(Rejection(g.grasp_id, "below_ik_budget", f"quality {g.quality:.3f}"))
-    return [g for g in grasps if id(g) in kept or float((T_bo_hat @ g.T_og)[2, 2]) > sc.max_approach_up_cos]
+    # those from below go on to be rejected with their own reason by the cheap stage
+    return [g for g in grasps if id(g) in kept or id(g) in from_below]
 
 
 def rank_grasps(
