@@ -7,6 +7,8 @@ from dataclasses import dataclass
 
 from scipy.stats import chi2
 
+from messages.types import CARRYING_STATES
+
 __all__ = ["BackendConfig", "ROBUST_KERNELS"]
 
 #: robust kernels on the observation factors (GTSAM mEstimators; "tls" = TruncatedLeastSquares)
@@ -55,7 +57,7 @@ class BackendConfig:
     epoch_walk_sigma_r_rad: float = 3.0
     # Executor states during which the executor's object is being moved: its observations
     # are not fused; the first other state afterwards opens a new pose epoch.
-    moving_states: tuple[str, ...] = ("lifting", "placing")
+    moving_states: tuple[str, ...] = CARRYING_STATES
     # How often (sim s) the estimate of every object is republished without new data (0 = never).
     republish_period_s: float = 1.0
 

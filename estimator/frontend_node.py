@@ -23,6 +23,7 @@ from messages import keys
 from messages.objects import load_object_model
 from messages.robot import arm_and_gripper
 from messages.types import (
+    CARRYING_STATES,
     CameraExtrinsic,
     CameraInfo,
     DepthImage,
@@ -49,7 +50,7 @@ class FrontendNodeConfig:
     # Executor states during which its object is carried: the back end's estimate of it is
     # stale from then until an estimate of a later epoch arrives (the front end then tracks
     # from its own latest observation, or registers globally).
-    moving_states: tuple[str, ...] = ("lifting", "placing")
+    moving_states: tuple[str, ...] = CARRYING_STATES
     # A joint state further than this from the depth stamp is not used for the self filter.
     joint_state_max_skew_s: float = 0.05
     joint_state_history: int = 300

@@ -28,7 +28,7 @@ import numpy as np
 
 from grasp_executor.errors import ExecutionError
 from messages.se3 import make_T
-from messages.types import ObjectEstimate
+from messages.types import CARRYING_STATES, ObjectEstimate
 
 if TYPE_CHECKING:
     from grasp_executor.node import _Executor
@@ -37,6 +37,7 @@ __all__ = ["attempt", "failure_class_of", "look_again"]
 
 log = logging.getLogger("grasp_executor.node")
 
+LIFTING, PLACING = CARRYING_STATES  # the states the back end and front end treat as carrying
 CHECK_TIMEOUT_S = 4.0  # sim s to wait for a re-perceived estimate after the lift / the place
 STEP_ESTIMATE_WAIT_S = 1.0  # sim s an approach step waits for a new estimate (else reuses the last)
 VIEW_SETTLE_OBSERVATIONS = 3  # fused observations to wait for at a new view
@@ -187,7 +188,7 @@ def attempt(ex: _Executor, k: int) -> dict:
         raise ExecutionError("missed", f"no finger contact after closing ({g.force_n:.1f} N)")
     z_before = float(est.T_bo[2, 3])
     epoch_before = ex.estimate.epoch if ex.estimate is not None else est.epoch
-    ex.set_state("lifting", detail=f"closed at {1e3 * g.width_m:.1f} mm, {g.force_n:.1f} N")
+    ex.set_state(LIFTING, detail=f"closed at {1e3 * g.width_m:.1f} mm, {g.force_n:.1f} N")
     ex.move(_lift_path(ex, g.width_m), cfg.cartesian_velocity_fraction)
     t_lifted = ex.now()
     ex.set_state("checking")
@@ -237,7 +238,7 @@ def _place(ex: _Executor, c, est: ObjectEstimate, held_width_m: float) -> dict:
     from grasp_executor.place import plan_place
 
     cfg = ex.cfg
-    ex.set_state("placing", detail=f"to {list(cfg.place_xyz_m)}")
+    ex.set_state(PLACING, detail=f"to {list(cfg.place_xyz_m)}")
     ex.scene.remove_object(ex.object_id)  # it is in the hand now
     plan = plan_place(ex.scene, cfg, c.grasp.T_og, est.T_bo, ex.q_now(), held_width_m)
     if not plan.ok:

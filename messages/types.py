@@ -27,12 +27,16 @@ __all__ = [
     "ObjectPoses",
     "Symmetry",
     "SYMMETRY_KINDS",
+    "CARRYING_STATES",
     "COV_OK",
     "COV_UNAVAILABLE",
 ]
 
 COV_OK = 0
 COV_UNAVAILABLE = 1
+#: ExecutorStatus states during which the executor carries its object (it is not static: the
+#: back end does not fuse it, the front end does not track it from the stale estimate)
+CARRYING_STATES = ("lifting", "placing")
 #: Symmetry.kind values, in the order of the wire constants NONE = 0, DISCRETE = 1, CONTINUOUS = 2
 SYMMETRY_KINDS = ("none", "discrete", "continuous")
 MAX_SYMMETRY_TRANSFORMS = 64

@@ -54,7 +54,7 @@ def test_every_domain_type_has_a_codec_and_a_topic():
         for _, c in inspect.getmembers(m, inspect.isclass)
         if dataclasses.is_dataclass(c) and c not in nested
     ]
-    constants = {"COV_OK", "COV_UNAVAILABLE", "SYMMETRY_KINDS"}
+    constants = {"COV_OK", "COV_UNAVAILABLE", "SYMMETRY_KINDS", "CARRYING_STATES"}
     assert {c.__name__ for c in classes} == set(m.__all__) - constants - {c.__name__ for c in nested}
     topic_types = {t.msgtype for t in TOPICS}
     for c in classes:
