@@ -17,7 +17,15 @@ from estimator import o3d_engine
 from estimator.frontend_config import CovarianceConfig, GateConfig, IcpConfig, InitConfig
 from estimator.segmentation import PcaShape, mesh_surface_shape, pca_shape, transform_points
 from messages.objects import ObjectModel, sample_surface
-from messages.se3 import adjoint, exp_so3, inv, make_T, rotation_angle_rad, spin_towards
+from messages.se3 import (
+    adjoint,
+    exp_so3,
+    inv,
+    make_T,
+    point_to_plane_jacobian,
+    rotation_angle_rad,
+    spin_towards,
+)
 
 __all__ = [
     "REASON_DEGENERATE",
@@ -234,16 +242,6 @@ def point_to_plane_residuals(
     """Residuals ``n_i . (T_oc p_i - q_i)`` (m) of matched pairs (rows aligned)."""
     x_o = transform_points(inv(T_co), points_c)
     return np.einsum("ij,ij->i", n_o, x_o - q_o)
-
-
-def point_to_plane_jacobian(x_o: np.ndarray, n_o: np.ndarray) -> np.ndarray:
-    """Mx6 Jacobian of the residuals w.r.t. ``xi`` in ``T_co = T_co_hat @ exp_se3(xi)``.
-
-    With ``x_i = T_oc_hat p_i`` (scene point in the object frame): ``T_oc`` becomes
-    ``exp(-xi) T_oc_hat`` so ``x_i -> x_i - omega x x_i - v`` and
-    ``J_i = [(n_i x x_i)^T, -n_i^T]`` ([rotation, translation], GTSAM order).
-    """
-    return np.hstack([np.cross(n_o, x_o), -n_o])
 
 
 @dataclass(frozen=True)

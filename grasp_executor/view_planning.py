@@ -41,7 +41,7 @@ from scipy.spatial import ConvexHull
 from grasp_executor.config import ViewPlanningConfig, WristCameraModel
 from grasp_executor.uncertainty import grasp_frame_covariance
 from messages.objects import ObjectModel, sample_surface
-from messages.se3 import exp_so3, inv, make_T, spin_towards
+from messages.se3 import exp_so3, inv, make_T, point_to_plane_jacobian, spin_towards
 
 if TYPE_CHECKING:  # PlanningScene imports pybullet: only the caller's instance is used
     from grasp_executor.planning_scene import PlanningScene
@@ -61,15 +61,6 @@ __all__ = [
 ]
 
 AXES = ("rx", "ry", "rz", "tx", "ty", "tz")
-
-
-def point_to_plane_jacobian(x_o: np.ndarray, n_o: np.ndarray) -> np.ndarray:
-    """Mx6 ``J_i = [(n_i x x_i)^T, -n_i^T]`` w.r.t. the body perturbation of o (GTSAM order).
-
-    The formula of ``estimator.registration.point_to_plane_jacobian``, copied: that module
-    imports Open3D at import time, which the executor does not need.
-    """
-    return np.hstack([np.cross(n_o, x_o), -n_o])
 
 
 def information_matrix(x_o: np.ndarray, n_o: np.ndarray, weights: np.ndarray) -> np.ndarray:

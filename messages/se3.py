@@ -17,6 +17,7 @@ import numpy as np
 
 __all__ = [
     "look_at",
+    "point_to_plane_jacobian",
     "spin_towards",
     "adjoint",
     "exp_se3",
@@ -243,3 +244,13 @@ def look_at(eye, target, up=(0.0, 0.0, 1.0)) -> np.ndarray:
     x = np.cross(z, np.asarray(up, dtype=float))
     x = x / np.linalg.norm(x)
     return make_T(np.column_stack([x, np.cross(z, x), z]), eye)
+
+
+def point_to_plane_jacobian(x_o: np.ndarray, n_o: np.ndarray) -> np.ndarray:
+    """Mx6 Jacobian of point-to-plane residuals ``n_i . (x_i - q_i)`` w.r.t. ``xi`` in
+    ``T_co = T_co_hat @ exp_se3(xi)`` (object body frame, GTSAM order [rotation, translation]).
+
+    With ``x_i = T_oc_hat p_i`` (a scene point in the object frame) ``T_oc`` becomes
+    ``exp(-xi) T_oc_hat``, so ``x_i -> x_i - omega x x_i - v`` and ``J_i = [(n_i x x_i)^T, -n_i^T]``.
+    """
+    return np.hstack([np.cross(n_o, x_o), -n_o])
