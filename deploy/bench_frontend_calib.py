@@ -22,7 +22,6 @@ import time
 import numpy as np
 
 from deploy.bench_frontend_common import nearest_symmetry, random_offset, render_pose
-from estimator import global_registration as glob
 from estimator import registration as reg
 from estimator.frontend_config import FrontendConfig
 from estimator.frontend_core import FrontEnd
@@ -42,11 +41,7 @@ def raw_registration_s(fe: FrontEnd, cluster_c: np.ndarray, T_co_init: np.ndarra
     """Wall time (s) of the bare registration of ``cluster_c`` (see the module docstring)."""
     t0 = time.perf_counter()
     if T_co_init is None:
-        if fe._global_model is None:
-            fe._global_model = glob.prepare_global_model(fe.target, fe.cfg.global_registration)
-        T_co_init = glob.global_register(
-            cluster_c, fe.target, fe.cfg.global_registration, 1, model=fe._global_model
-        ).T_co
+        T_co_init = fe.global_registration(cluster_c, seed_offset=1).T_co
     reg.refine_icp(cluster_c, fe.target, T_co_init, fe.cfg.icp)
     return time.perf_counter() - t0
 

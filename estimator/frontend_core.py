@@ -135,18 +135,22 @@ class FrontEnd:
         # Set by MultiFrontEnd: one frame's whole-frame segmentation, shared between models.
         self.shared_segmentation: dict | None = None
 
-    def _global_seed(self, cluster_c) -> np.ndarray | None:
-        """T_co from FPFH + RANSAC global registration, or None (too few points for features)."""
+    def global_registration(self, cluster_c: np.ndarray, seed_offset: int):
+        """FPFH + RANSAC + ICP of the model onto ``cluster_c`` (camera frame) with the RANSAC
+        seed offset ``seed_offset`` (:func:`estimator.global_registration.global_register`;
+        the model's features are built on first use). Raises ValueError with too few points."""
         from estimator import global_registration as glob  # FPFH features: built on first use
 
-        cfg = self.cfg
+        cfg = self.cfg.global_registration
         if self._global_model is None:
-            self._global_model = glob.prepare_global_model(self.target, cfg.global_registration)
+            self._global_model = glob.prepare_global_model(self.target, cfg)
+        return glob.global_register(cluster_c, self.target, cfg, seed_offset, model=self._global_model)
+
+    def _global_seed(self, cluster_c) -> np.ndarray | None:
+        """T_co from global registration (a new RANSAC seed each call), or None (too few points)."""
         self._n_global += 1
         try:
-            return glob.global_register(
-                cluster_c, self.target, cfg.global_registration, self._n_global, model=self._global_model
-            ).T_co
+            return self.global_registration(cluster_c, self._n_global).T_co
         except ValueError:
             return None
 
