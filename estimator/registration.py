@@ -118,7 +118,7 @@ def _distinct_flips(shape: PcaShape, syms: tuple[np.ndarray, ...]) -> tuple[np.n
 
 
 def initial_candidates(points_c: np.ndarray, target: ModelTarget, cfg: InitConfig) -> list[np.ndarray]:
-    """Coarse ``T_co`` guesses (4x4) from the cluster's PCA; never uses ground truth.
+    """Coarse ``T_co`` guesses (4x4) from the cluster's PCA alone.
 
     Principal axes are matched to the model's by extent order, for every proper sign flip
     and spin about the first axis; the centroid is pushed away from the camera along the

@@ -55,7 +55,7 @@ from scipy.linalg import solve_discrete_lyapunov
 from grasp_executor.config import ApproachConfig
 from grasp_executor.uncertainty import grasp_frame_covariance
 from messages.objects import ObjectModel
-from messages.se3 import exp_se3, inv, log_se3, make_T, rotation_angle_rad
+from messages.se3 import exp_se3, inv, log_se3, make_T
 
 if TYPE_CHECKING:  # PlanningScene imports pybullet: only the caller's instance is used
     from grasp_executor.planning_scene import PlanningScene
@@ -343,7 +343,7 @@ class ApproachController:
 
     def stationary_prediction(self, cov_o: np.ndarray) -> dict[str, np.ndarray]:
         """Stationary covariances (6x6, frame g) for estimates of covariance ``cov_o`` (frame o):
-        ``measured`` (of e) and ``true`` (command vs truth) under independent estimate errors;
+        ``measured`` (of e) and ``true`` (command vs the real object) under independent estimate errors;
         for the "fused" model the measured error decays to 0 and the true one to the estimate's."""
         Sg = grasp_frame_covariance(self.T_og, cov_o)
         if not self.cfg.closed_loop:
@@ -439,9 +439,3 @@ class ApproachController:
             sd = np.sqrt(np.diag(self.predictor.true_error_covariance()))
             out["predicted_true_std_mrad_mm"] = np.round(1e3 * sd, 4).tolist()
         return out
-
-    def true_error(self, T_bo_true: np.ndarray) -> tuple[float, float]:
-        """(translation m, rotation rad) between the commanded grasp pose and a known true one
-        (tests and benchmarks only: the executor never sees the truth)."""
-        E = inv(self.T_bg_cmd) @ _check_T(T_bo_true, "T_bo_true") @ self.T_og
-        return float(np.linalg.norm(E[:3, 3])), rotation_angle_rad(E[:3, :3])

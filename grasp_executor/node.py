@@ -5,7 +5,7 @@ estimate -> select a grasp in the executor's own planning scene -> open ->
 move to pre-grasp -> approach -> close -> lift -> check success from the gripper
 width and the object rising in the next estimate -> retry on failure. Every
 state change is published on ``executor/status`` (and re-sent at 2 Hz). Waits are
-on sim time from ``clock``; it never reads ground truth.
+on sim time from ``clock``; it never reads the simulator's object poses.
 """
 
 from __future__ import annotations
@@ -141,7 +141,7 @@ class _Executor:
             self.pub_status.put(dataclasses.replace(st, stamp_s=self.now()))
 
     def _wait(self, pred, timeout_sim_s: float, what: str):
-        """Wait until pred() is truthy (returns it) or timeout in sim time."""
+        """Wait until pred() returns a true value (returned) or timeout in sim time."""
         t_end = self.now() + timeout_sim_s
         with self._cv:
             while not self.node.stop.is_set():

@@ -3,7 +3,7 @@
 Like MoveIt's planning scene: a private PyBullet client in DIRECT mode holding pybullet_data's
 ``franka_panda/panda.urdf`` fixed at the origin of the base frame ``b``, the table as a box
 (top at z = 0) and each estimated object as a collision box of its ``ObjectModel.extent_m``
-at the *estimated* pose. It never sees the simulator's world or ground truth.
+at the *estimated* pose. It never sees the simulator's world.
 
 Every query (FK, IK, collision) sets joint states, computes, then restores the previous
 joint state, so queries never leak into one another. Units: m, rad.

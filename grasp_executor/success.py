@@ -2,7 +2,7 @@
 
 Inputs are what the executor measures itself: the finger opening (m) reported by the robot
 after closing (and optionally after lifting), and the *estimated* object centre height z (m,
-frame b) before and after the lift from re-perception. Never ground truth.
+frame b) before and after the lift from re-perception, never from the simulator.
 
 Classes (``failure_class``):
 

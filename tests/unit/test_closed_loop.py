@@ -20,12 +20,19 @@ from grasp_executor.closed_loop import (
 from grasp_executor.config import ExecutorConfig
 from grasp_executor.planning_scene import PlanningScene
 from messages.objects import load_object_model
-from messages.se3 import exp_se3, inv, log_se3, make_T, rot_z
+from messages.se3 import exp_se3, inv, log_se3, make_T, rot_z, rotation_angle_rad
 
 T_BO = make_T(rot_z(0.4), [0.5, 0.0, 0.055])  # box_a standing on the table
 # Top-down grasp of box_a: z_g = -z_o, closing y_g = x_o (0.05 m face pair), TCP 25 mm deep.
 T_OG = make_T(np.column_stack([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]]), [0.0, 0.0, 0.03])
 SIG_O = np.diag([0.01**2] * 3 + [0.002**2] * 3)  # estimate noise (rad, m), object frame
+
+
+def _true_error(ctl, T_bo_true):
+    """(translation m, rotation rad) between the controller's commanded grasp pose and the grasp
+    at the known object pose (the executor itself never has that pose)."""
+    E = inv(ctl.T_bg_cmd) @ T_bo_true @ ctl.T_og
+    return float(np.linalg.norm(E[:3, 3])), rotation_angle_rad(E[:3, :3])
 
 
 def _spd(rng: np.random.Generator, scale: np.ndarray) -> np.ndarray:
@@ -155,7 +162,7 @@ def test_controller_converges_and_predicts_its_error(scene: PlanningScene, model
             q = res.q
         assert ctl.history[-1].remaining_m == 0.0 and len(ctl.history) == 109
         stats = ctl.stats if stats is None else stats.merge(ctl.stats)
-        final.append(ctl.true_error(T_BO)[0])
+        final.append(_true_error(ctl, T_BO)[0])
     rep = ctl.report()
     print(model, stats.summary(), rep)
     assert rep["steps"] == 109 and len(rep["stationary_measured_std_mrad_mm"]) == 6
@@ -182,7 +189,7 @@ def test_an_estimate_jump_mid_approach_is_corrected(scene: PlanningScene) -> Non
     np.testing.assert_allclose(errs[4], log_se3(jump), atol=1e-12)
     for a, b in zip(errs[4:-1], errs[5:], strict=True):  # e_k+1 = (I - K) e_k, exact for K = k I
         np.testing.assert_allclose(b, 0.5 * a, atol=1e-12)
-    e_t, e_r = ctl.true_error(T_new)  # 6 corrections: 0.5^6 of the jump is left
+    e_t, e_r = _true_error(ctl, T_new)  # 6 corrections: 0.5^6 of the jump is left
     assert e_t == pytest.approx(0.5**6 * np.linalg.norm(log_se3(jump)[3:]), rel=0.02)
     assert e_r == pytest.approx(0.5**6 * np.radians(3.0), rel=1e-6)
 
@@ -219,7 +226,7 @@ def test_open_loop_keeps_the_planned_line(scene: PlanningScene) -> None:
         res = ctl.update(shifted, SIG_O, q)
         q = res.q
         np.testing.assert_array_equal(res.T_bg_cmd, V0)
-    assert ctl.true_error(T_BO)[0] < 1e-9
+    assert _true_error(ctl, T_BO)[0] < 1e-9
 
 
 def test_bad_input_is_refused_with_a_reason(scene: PlanningScene) -> None:
