@@ -4,35 +4,25 @@ from __future__ import annotations
 
 import json
 import math
-import subprocess
-import sys
-from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[2]
+from tests.integration.cli_helpers import run_posegrasp
+
 pytestmark = pytest.mark.integration
 
 
 def test_bench_backend_quick(tmp_path):
     out, png = tmp_path / "backend.json", tmp_path / "backend.png"
-    r = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "deploy.cli",
-            "bench",
-            "backend",
-            "--quick",
-            "--json",
-            str(out),
-            "--png",
-            str(png),
-        ],
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        timeout=180,
+    r = run_posegrasp(
+        "bench",
+        "backend",
+        "--quick",
+        "--json",
+        str(out),
+        "--png",
+        str(png),
+        timeout_s=180,
     )
     assert r.returncode == 0, r.stdout + r.stderr
     for text in ("ANEES/6", "upd+marg us", "fixed_lag", "full_graph", "targets:", "kf_gated", "gnc_batch"):

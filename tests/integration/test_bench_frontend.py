@@ -4,39 +4,29 @@ from __future__ import annotations
 
 import json
 import math
-import subprocess
-import sys
-from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[2]
+from tests.integration.cli_helpers import run_posegrasp
+
 pytestmark = pytest.mark.integration
 
 
 def test_bench_frontend_quick(tmp_path):
     out, png = tmp_path / "frontend.json", tmp_path / "frontend.png"
-    r = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "deploy.cli",
-            "bench",
-            "frontend",
-            "--quick",
-            "--trials",
-            "1",
-            "--objects",
-            "box_a",
-            "--json",
-            str(out),
-            "--png",
-            str(png),
-        ],
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        timeout=120,
+    r = run_posegrasp(
+        "bench",
+        "frontend",
+        "--quick",
+        "--trials",
+        "1",
+        "--objects",
+        "box_a",
+        "--json",
+        str(out),
+        "--png",
+        str(png),
+        timeout_s=120,
     )
     assert r.returncode == 0, r.stdout + r.stderr
     assert "succ%" in r.stdout and "frames/s" in r.stdout and "box_a" in r.stdout

@@ -3,46 +3,36 @@
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
-from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[2]
+from tests.integration.cli_helpers import run_posegrasp
+
 pytestmark = pytest.mark.integration
 
 
 def test_bench_pick_one_trial_per_mode(tmp_path):
     out, png = tmp_path / "pick.json", tmp_path / "pick.png"
-    r = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "deploy.cli",
-            "bench",
-            "pick",
-            "--quick",
-            "--trials",
-            "1",
-            "--seed",
-            "0",
-            # near the default spot of the default scenario (the executor's tested range)
-            "--xy-jitter-m",
-            "0.03",
-            "--yaw-range-rad",
-            "0.5",
-            "--timeout-s",
-            "90",
-            "--json",
-            str(out),
-            "--png",
-            str(png),
-        ],
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        timeout=240,
+    r = run_posegrasp(
+        "bench",
+        "pick",
+        "--quick",
+        "--trials",
+        "1",
+        "--seed",
+        "0",
+        # near the default spot of the default scenario (the executor's tested range)
+        "--xy-jitter-m",
+        "0.03",
+        "--yaw-range-rad",
+        "0.5",
+        "--timeout-s",
+        "90",
+        "--json",
+        str(out),
+        "--png",
+        str(png),
+        timeout_s=240,
     )
     assert r.returncode == 0, r.stdout + r.stderr[-3000:]
     assert "closed_loop" in r.stdout and "Wilson 95%" in r.stdout

@@ -3,40 +3,30 @@
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
-from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[2]
+from tests.integration.cli_helpers import run_posegrasp
+
 pytestmark = pytest.mark.integration
 
 
 def test_bench_sim_smoke(tmp_path):
     out = tmp_path / "sim.json"
-    r = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "deploy.cli",
-            "bench",
-            "sim",
-            "--seconds",
-            "2",
-            "--warmup",
-            "0.5",
-            "--rate-hz",
-            "10",
-            "--cases",
-            "320x240 fixed",
-            "--json",
-            str(out),
-        ],
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        timeout=180,
+    r = run_posegrasp(
+        "bench",
+        "sim",
+        "--seconds",
+        "2",
+        "--warmup",
+        "0.5",
+        "--rate-hz",
+        "10",
+        "--cases",
+        "320x240 fixed",
+        "--json",
+        str(out),
+        timeout_s=180,
     )
     assert r.returncode == 0, r.stdout + r.stderr
     assert "fps (wall)" in r.stdout and "320x240 fixed" in r.stdout
