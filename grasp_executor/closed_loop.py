@@ -56,6 +56,7 @@ from grasp_executor.config import ApproachConfig
 from grasp_executor.uncertainty import grasp_frame_covariance
 from messages.objects import ObjectModel
 from messages.se3 import exp_se3, inv, log_se3, make_T
+from messages.validate import check_transform
 
 if TYPE_CHECKING:  # PlanningScene imports pybullet: only the caller's instance is used
     from grasp_executor.planning_scene import PlanningScene
@@ -269,16 +270,6 @@ def _Tz(s: float) -> np.ndarray:
     return make_T(t=[0.0, 0.0, s])
 
 
-def _check_T(T: np.ndarray, name: str) -> np.ndarray:
-    T = np.asarray(T, dtype=float)
-    if T.shape != (4, 4) or not np.all(np.isfinite(T)):
-        raise ValueError(f"{name} must be a finite 4x4 transform")
-    R = T[:3, :3]
-    if np.max(np.abs(R.T @ R - np.eye(3))) > 1e-6 or np.linalg.det(R) < 0:
-        raise ValueError(f"{name} rotation is not orthonormal with det +1")
-    return T
-
-
 # ------------------------------------------------------------------------------- controller
 class ApproachController:
     """Closed-loop approach of one grasp ``T_og`` (4x4, frame o) through a :class:`PlanningScene`.
@@ -302,7 +293,7 @@ class ApproachController:
         self.scene, self.cfg = scene, cfg
         self.K = cfg.K()
         self.rho = check_gain(self.K) if cfg.closed_loop else 1.0
-        self.T_og = _check_T(T_og, "T_og")
+        self.T_og = check_transform("T_og", T_og)
         if model is not None and object_id is None:
             raise ValueError("ApproachController: model given without object_id")
         self.object_id, self.model = object_id, model
@@ -319,7 +310,7 @@ class ApproachController:
     def start(self, T_bo_plan: np.ndarray, cov_o_plan: np.ndarray, q_start: np.ndarray) -> None:
         """Begin at the pre-grasp of the planning estimate; ``q_start`` must realise it
         (1 mm / 1 deg, else ValueError)."""
-        V = _check_T(T_bo_plan, "T_bo_plan") @ self.T_og
+        V = check_transform("T_bo_plan", T_bo_plan) @ self.T_og
         Sg = grasp_frame_covariance(self.T_og, cov_o_plan)
         T_tcp = V @ _Tz(-self.pregrasp_offset_m)
         e_t, e_r = self.scene.pose_error(T_tcp, np.asarray(q_start, float))
@@ -360,7 +351,7 @@ class ApproachController:
             raise ValueError("approach not started: call start() first")
         if self._done:
             raise ValueError("approach already complete")
-        T_bo_hat = _check_T(T_bo_hat, "T_bo_hat")
+        T_bo_hat = check_transform("T_bo_hat", T_bo_hat)
         q_current = np.asarray(q_current, dtype=float).reshape(-1)
         if q_current.shape != (7,) or not np.all(np.isfinite(q_current)):
             raise ValueError(f"q_current must be 7 finite joint angles, got shape {q_current.shape}")

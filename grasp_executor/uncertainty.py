@@ -56,6 +56,7 @@ from scipy.stats import multivariate_normal, norm
 
 from grasp_executor.config import ExecutorConfig, HandBodyConfig, UncertaintyConfig
 from messages.se3 import adjoint, inv
+from messages.validate import check_transform
 
 __all__ = [
     "AXES",
@@ -144,21 +145,9 @@ def check_covariance(cov: np.ndarray, name: str = "covariance") -> np.ndarray:
     return c
 
 
-def _check_T(T: np.ndarray, name: str = "T_og") -> np.ndarray:
-    T = np.asarray(T, dtype=float)
-    if T.shape != (4, 4) or not np.all(np.isfinite(T)):
-        raise ValueError(f"{name} must be a finite 4x4 transform, got shape {T.shape}")
-    R = T[:3, :3]
-    if np.max(np.abs(R.T @ R - np.eye(3))) > 1e-6 or np.linalg.det(R) < 0.0:
-        raise ValueError(f"{name} rotation is not orthonormal with det +1")
-    if np.max(np.abs(T[3] - [0.0, 0.0, 0.0, 1.0])) > 1e-12:
-        raise ValueError(f"{name} last row must be [0, 0, 0, 1]")
-    return T
-
-
 def grasp_frame_covariance(T_og: np.ndarray, cov_o: np.ndarray) -> np.ndarray:
     """``Sigma_g = Ad(T_og^-1) Sigma_o Ad(T_og^-1)^T`` (6x6, [rot rad, trans m], frame g)."""
-    A = adjoint(inv(_check_T(T_og)))
+    A = adjoint(inv(check_transform("T_og", T_og)))
     S = A @ check_covariance(cov_o, "cov_o") @ A.T
     return 0.5 * (S + S.T)
 
@@ -221,7 +210,7 @@ def log_se3_batch(T: np.ndarray) -> np.ndarray:
 def grasp_frame_errors(T_og: np.ndarray, xi_o: np.ndarray) -> np.ndarray:
     """Physical gripper errors ``e`` (N,6; rotvec rad, TCP displacement m) in the ideal grasp
     frame, for true object poses ``T_hat @ Exp(xi_o)``: ``E = T_og^-1 Exp(-xi_o) T_og``."""
-    T = _check_T(T_og)
+    T = check_transform("T_og", T_og)
     E = inv(T)[None] @ exp_se3_batch(-np.asarray(xi_o, dtype=float)) @ T[None]
     return np.concatenate([_log_so3_batch(E[:, :3, :3]), E[:, :3, 3]], axis=1)
 

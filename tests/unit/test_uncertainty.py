@@ -196,7 +196,7 @@ def test_bad_covariance_raises(cov, match):
 def test_bad_transform_and_config_raise():
     for T, match in (
         (np.eye(3), "4x4"),
-        (np.diag([2.0, 1, 1, 1]), "orthonormal"),
+        (np.diag([2.0, 1, 1, 1]), "not rigid"),
         (np.full((4, 4), np.nan), "finite"),
     ):
         with pytest.raises(ValueError, match=match):
