@@ -56,7 +56,7 @@ from scipy.stats import multivariate_normal, norm
 
 from grasp_executor.config import ExecutorConfig, HandBodyConfig, UncertaintyConfig
 from messages.se3 import adjoint, inv
-from messages.validate import check_transform
+from messages.validate import check_spd, check_transform
 
 __all__ = [
     "AXES",
@@ -66,7 +66,6 @@ __all__ = [
     "ToleranceRegion",
     "UncertaintyConfig",
     "axis_probabilities",
-    "check_covariance",
     "check_p_success",
     "exp_se3_batch",
     "grasp_frame_covariance",
@@ -126,29 +125,10 @@ class ToleranceRegion:
         return bool(self.reason)
 
 
-def check_covariance(cov: np.ndarray, name: str = "covariance") -> np.ndarray:
-    """``cov`` as a 6x6 float array; ValueError unless finite, symmetric and positive definite."""
-    c = np.asarray(cov, dtype=float)
-    if c.shape != (6, 6):
-        raise ValueError(f"{name} must be 6x6 ([rot, trans]), got shape {c.shape}")
-    if not np.all(np.isfinite(c)):
-        raise ValueError(f"{name} has non-finite entries")
-    scale = max(float(np.max(np.abs(c))), 1e-300)
-    if np.max(np.abs(c - c.T)) > 1e-9 * scale:
-        raise ValueError(f"{name} is not symmetric (max |C - C^T| = {np.max(np.abs(c - c.T)):.3g})")
-    c = 0.5 * (c + c.T)
-    try:
-        np.linalg.cholesky(c)
-    except np.linalg.LinAlgError:
-        ev = float(np.min(np.linalg.eigvalsh(c)))
-        raise ValueError(f"{name} is not positive definite (smallest eigenvalue {ev:.3g})") from None
-    return c
-
-
 def grasp_frame_covariance(T_og: np.ndarray, cov_o: np.ndarray) -> np.ndarray:
     """``Sigma_g = Ad(T_og^-1) Sigma_o Ad(T_og^-1)^T`` (6x6, [rot rad, trans m], frame g)."""
     A = adjoint(inv(check_transform("T_og", T_og)))
-    S = A @ check_covariance(cov_o, "cov_o") @ A.T
+    S = A @ check_spd("cov_o", cov_o, rel_tol=0.0) @ A.T
     return 0.5 * (S + S.T)
 
 
@@ -270,7 +250,7 @@ def p_success_closed_form(cov_g: np.ndarray, region: ToleranceRegion, seed: int 
     """P(lower <= e <= upper), e ~ N(0, cov_g): scipy's box CDF of the correlated Gaussian."""
     if region.empty:
         return 0.0
-    c = check_covariance(cov_g, "cov_g")
+    c = check_spd("cov_g", cov_g, rel_tol=0.0)
     pa = axis_probabilities(c, region)
     hi, lo = float(np.min(pa)), float(1.0 - np.sum(1.0 - pa))  # Frechet / Bonferroni bounds
     if hi - lo <= 1e-6 or hi <= 1e-7:  # decided without the ~8 ms integration
@@ -287,7 +267,7 @@ def p_success_monte_carlo(
     """Fraction of ``xi ~ N(0, cov_o)`` whose exact grasp-frame error lies in the region."""
     if region.empty:
         return 0.0
-    c = check_covariance(cov_o, "cov_o")
+    c = check_spd("cov_o", cov_o, rel_tol=0.0)
     xi = np.random.default_rng(seed).standard_normal((int(n_samples), 6)) @ np.linalg.cholesky(c).T
     e = grasp_frame_errors(T_og, xi)
     inside = np.all((e >= region.lower) & (e <= region.upper), axis=1)
@@ -308,7 +288,7 @@ def axis_probabilities(cov_g: np.ndarray, region: ToleranceRegion) -> np.ndarray
     """Per-axis marginal P(lower_j <= e_j <= upper_j) (order AXES): which axes are critical."""
     if region.empty:
         return np.zeros(6)
-    sd = np.sqrt(np.diag(check_covariance(cov_g, "cov_g")))
+    sd = np.sqrt(np.diag(check_spd("cov_g", cov_g, rel_tol=0.0)))
     return norm.cdf(region.upper / sd) - norm.cdf(region.lower / sd)
 
 

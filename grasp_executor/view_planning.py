@@ -42,6 +42,7 @@ from grasp_executor.config import ViewPlanningConfig, WristCameraModel
 from grasp_executor.uncertainty import grasp_frame_covariance
 from messages.objects import ObjectModel, sample_surface
 from messages.se3 import exp_so3, inv, make_T, point_to_plane_jacobian, spin_towards
+from messages.validate import check_transform
 
 if TYPE_CHECKING:  # PlanningScene imports pybullet: only the caller's instance is used
     from grasp_executor.planning_scene import PlanningScene
@@ -244,9 +245,7 @@ class ViewPlanner:
         """Rank the candidate views for the estimate ``T_bo_hat`` (4x4) with covariance
         ``cov_o`` (6x6, body frame of o) and the chosen grasp ``T_og``; IK seeded at ``q_current``."""
         cfg = self.cfg
-        T_bo_hat = np.asarray(T_bo_hat, dtype=float)
-        if T_bo_hat.shape != (4, 4) or not np.all(np.isfinite(T_bo_hat)):
-            raise ValueError("plan: T_bo_hat must be a finite 4x4 transform")
+        T_bo_hat = check_transform("plan: T_bo_hat", T_bo_hat)
         Sg0 = grasp_frame_covariance(T_og, cov_o)  # validates cov_o and T_og
         info0 = np.linalg.inv(cov_o)
         w = np.asarray(cfg.axis_weights, dtype=float)
