@@ -51,7 +51,7 @@ from scipy.stats import chi2
 from estimator.backend_config import BackendConfig
 from estimator.backend_graph import _EYE6, _GTSAM_ERRORS, _EpochGraph, _Factor, _information
 from estimator.backend_graph import _one_line as _one_line
-from messages.se3 import adjoint, exp_so3, hat, inv, make_T
+from messages.se3 import adjoint, exp_so3, inv, make_T, spin_angle
 from messages.types import Symmetry
 
 __all__ = ["FusionCore", "Estimate", "AddResult", "ObservationInput", "gnc_fuse", "log_map"]
@@ -102,11 +102,6 @@ def _check_input(obs: ObservationInput) -> None:
             raise ValueError(f"observation of {obs.object_id!r}: {name} must be a finite {shape} array")
 
 
-def _spin(M: np.ndarray, a: np.ndarray) -> float:
-    """theta maximising tr(M Rot(a, theta)) (closed form: tr = A cos + B sin + a^T M a)."""
-    return float(np.arctan2(np.trace(M @ hat(a)), np.trace(M) - a @ M @ a))
-
-
 def _representative(R_m: np.ndarray, sym: Symmetry, R_ref: np.ndarray | None) -> np.ndarray | None:
     """Object-frame G (from the symmetry group) with R_m G nearest R_ref; None = identity.
 
@@ -129,11 +124,11 @@ def _representative(R_m: np.ndarray, sym: Symmetry, R_ref: np.ndarray | None) ->
         a_b = R_m @ a
         q = np.eye(3)[0 if abs(a_b[0]) < 0.9 else 1]
         v = R_m.T @ (q - (q @ a_b) * a_b)
-        return make_T(exp_so3(_spin(np.outer(p, v), a) * a))
+        return make_T(exp_so3(spin_angle(np.outer(p, v), a) * a))
     best, best_G = -np.inf, None
     for S in cands:
         M = R_ref.T @ R_m @ S[:3, :3]
-        G = S @ make_T(exp_so3(_spin(M, a) * a))
+        G = S @ make_T(exp_so3(spin_angle(M, a) * a))
         score = float(np.sum(R_ref * (R_m @ G[:3, :3])))
         if score > best:
             best, best_G = score, G

@@ -17,6 +17,7 @@ import numpy as np
 
 __all__ = [
     "look_at",
+    "spin_angle",
     "point_to_plane_jacobian",
     "spin_towards",
     "adjoint",
@@ -220,19 +221,24 @@ def pose_error(
     return best
 
 
-def spin_towards(R: np.ndarray, axis: np.ndarray, R_ref: np.ndarray) -> float:
-    """Angle phi (rad) about the unit ``axis`` (in the frame R rotates from) such that
-    ``R @ exp_so3(phi * axis)`` is nearest ``R_ref`` in rotation angle (closed form).
+def spin_angle(M: np.ndarray, axis: np.ndarray) -> float:
+    """Angle phi (rad) maximising ``tr(M exp_so3(phi * a))`` for a 3x3 ``M`` and unit ``a``.
 
-    With ``M = R_ref^T R``, ``tr(M exp(phi a)) = A cos(phi) + B sin(phi) + a^T M a`` where
-    ``A = tr(M) - a^T M a`` and ``B = tr(M hat(a))``: maximal at ``phi = atan2(B, A)``.
+    ``tr(M exp(phi a)) = A cos(phi) + B sin(phi) + a^T M a`` with ``A = tr(M) - a^T M a`` and
+    ``B = tr(M hat(a))``: maximal at ``phi = atan2(B, A)``.
     """
     a = np.asarray(axis, dtype=float)
-    a = a / np.linalg.norm(a)
+    M = np.asarray(M, dtype=float)
+    return float(np.arctan2(np.trace(M @ hat(a)), np.trace(M) - a @ M @ a))
+
+
+def spin_towards(R: np.ndarray, axis: np.ndarray, R_ref: np.ndarray) -> float:
+    """Angle phi (rad) about the unit ``axis`` (in the frame R rotates from) such that
+    ``R @ exp_so3(phi * axis)`` is nearest ``R_ref`` in rotation angle (closed form:
+    :func:`spin_angle` of ``R_ref^T R``)."""
+    a = np.asarray(axis, dtype=float)
     M = np.asarray(R_ref, dtype=float)[:3, :3].T @ np.asarray(R, dtype=float)[:3, :3]
-    A = float(np.trace(M) - a @ M @ a)
-    B = float(np.trace(M @ hat(a)))
-    return float(np.arctan2(B, A))
+    return spin_angle(M, a / np.linalg.norm(a))
 
 
 def look_at(eye, target, up=(0.0, 0.0, 1.0)) -> np.ndarray:
