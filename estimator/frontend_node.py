@@ -206,7 +206,7 @@ class _Frontend:
                 points_used=o.points_used,
                 symmetry=self.symmetry[oid],
                 weak_directions=o.weak_directions,
-                info_eig_ratio=min(max(o.info_eig_ratio, 0.0), 1.0),
+                info_eig_ratio=o.info_eig_ratio,
                 view_support=o.view_support,
             )
         )
