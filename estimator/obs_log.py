@@ -37,9 +37,10 @@ A wrong magic or version raises :class:`ObsLogError` (the node refuses to start)
 Growth: about 1 kB per observation (1012 B of CDR for a box with 3 symmetries + 9 B),
 ~10 MB per 10,000 observations; nothing is rotated or compacted (a compacted log would not
 replay to the same estimate). One log belongs to one run: give each run its own directory.
-Restart time is linear in the log: per observation one CDR decode with validation
-(0.3-1.2 ms here, the larger part) and one core update (0.3-0.7 ms); 10,000 observations
-replay in 15-23 s on this machine's 2 shared cores (see ``deploy.bench_recovery.time_to_recover``).
+Restart time is linear in the log: per observation one CDR decode with validation (the larger
+part) and one core update; ``posegrasp bench backend`` measured 5.3 s of replay and 6.9 s from
+spawn to the first estimate for 10,000 observations on this 2-core machine
+(``deploy.bench_recovery``).
 """
 
 from __future__ import annotations
