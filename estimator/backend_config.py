@@ -9,7 +9,10 @@ from scipy.stats import chi2
 
 from messages.types import CARRYING_STATES
 
-__all__ = ["BackendConfig", "ROBUST_KERNELS"]
+__all__ = ["BackendConfig", "CALIBRATION_MODELS", "ROBUST_KERNELS"]
+
+#: how camera-calibration covariance enters the fusion (BackendConfig.calibration_model)
+CALIBRATION_MODELS = ("common", "independent")
 
 #: robust kernels on the observation factors (GTSAM mEstimators; "tls" = TruncatedLeastSquares)
 ROBUST_KERNELS = ("none", "huber", "cauchy", "tls")
@@ -58,6 +61,14 @@ class BackendConfig:
     # Executor states during which the executor's object is being moved: its observations
     # are not fused; the first other state afterwards opens a new pose epoch.
     moving_states: tuple[str, ...] = CARRYING_STATES
+    # How each observation's camera-calibration covariance (PoseObservation.camera_pose) enters:
+    # "common": the calibration error of a camera is one fixed offset shared by all its
+    # observations (a Schmidt "consider" parameter per camera_id): factors carry only the
+    # registration noise, and the estimate's covariance adds the calibration term through each
+    # camera's sensitivity, so it does not shrink below the calibration as observations are
+    # fused (see estimator/backend_core.py). "independent": folded into every factor as if
+    # drawn anew per frame (shrinks as 1/N; right only for per-frame extrinsic noise).
+    calibration_model: str = "common"
     # How often (sim s) the estimate of every object is republished without new data (0 = never).
     republish_period_s: float = 1.0
 
@@ -81,6 +92,10 @@ class BackendConfig:
             )
         if self.bootstrap_max < self.gate_min_fused:
             raise ValueError(f"bootstrap_max ({self.bootstrap_max}) must be >= gate_min_fused")
+        if self.calibration_model not in CALIBRATION_MODELS:
+            raise ValueError(
+                f"calibration_model must be one of {CALIBRATION_MODELS}, got {self.calibration_model!r}"
+            )
         if self.epoch_walk_sigma_t_m <= 0 or self.epoch_walk_sigma_r_rad <= 0:
             raise ValueError("epoch_walk_sigma_t_m and epoch_walk_sigma_r_rad must be > 0")
 

@@ -6,11 +6,28 @@ Each object has one Pose3 variable per *epoch* (a period during which it is assu
 static). An observation taken by camera c with extrinsic T_bc and registration T_co gives
 a unary factor on T_bo:
 
-    measured T_bo = T_bc @ T_co,
-    Sigma = Sigma_co + Ad(T_co^-1) Sigma_bc Ad(T_co^-1)^T        (body frame of o)
+    measured T_bo = T_bc @ T_co,   J = Ad(T_co^-1),
+    Sigma = Sigma_co + J Sigma_bc J^T        (body frame of o)
 
-because T_bc Exp(eta) T_co = T_bc T_co Exp(Ad(T_co^-1) eta). Covariances are in GTSAM's
+because T_bc Exp(eta) T_co = T_bc T_co Exp(J eta). Covariances are in GTSAM's
 convention ([rotation, translation], right perturbation T = T_hat Exp(xi)).
+
+*Calibration* (``calibration_model = "common"``, the default, for observations that name their
+camera): a camera's calibration error eta_c is one offset shared by all its frames, not noise
+drawn anew per frame. The factors keep Sigma (so robust weights, the gate and GNC see each
+observation's full spread, and cameras with different offsets fuse), but the marginal P of that
+fusion would shrink the calibration as 1/N. The estimate's covariance is therefore the
+first-order error covariance of the same weighted fusion with eta_c a Schmidt "consider"
+parameter: the fused error is ``P sum_k L_k (n_k + J_k eta_c(k))`` (L_k = Sigma_k^-1), so
+
+    cov(T_bo) = P M P + sum_c S_c Sigma_bc,c S_c^T,   M = sum_k L_k Sigma_co,k L_k,
+    S_c = P B_c,   B_c = sum_{k in c} L_k J_k,
+
+which for N frames of one static camera is Sigma_co / N + J Sigma_bc J^T (the plain marginal:
+(Sigma_co + J Sigma_bc J^T) / N). ``Estimate.cov_calib`` is the second term. Unit weights are
+used in M and B_c (the kept factors are the gate's inliers; TLS weights are 0 or 1); the terms
+survive condensation and, through the epoch prior (its noise part in M, L_p S_c in B_c), a new
+epoch. Epochs whose observations name no camera (or "independent") publish P unchanged.
 
 Per epoch (:class:`~estimator.backend_graph._EpochGraph`, its own iSAM2):
 
@@ -68,6 +85,9 @@ class ObservationInput:
     # The model's declared symmetry, as the observation carries it; "none" falls back to the
     # symmetries the core was constructed with (if any).
     symmetry: Symmetry = field(default_factory=Symmetry)
+    # The camera (PoseObservation.camera_id): its calibration is one offset shared by all its
+    # observations (calibration_model "common"); "" = folded in as independent per frame.
+    camera_id: str = ""
 
 
 @dataclass(frozen=True)
@@ -81,6 +101,9 @@ class Estimate:
     fused: int
     rejected: int
     symmetry: Symmetry = field(default_factory=Symmetry)  # the last one seen for the object
+    # The calibration part of cov_bo (a camera's shared offset, calibration model "common");
+    # None when the epoch has no such term or cov_bo is None
+    cov_calib: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -135,8 +158,9 @@ def _representative(R_m: np.ndarray, sym: Symmetry, R_ref: np.ndarray | None) ->
     return best_G
 
 
-def _measurement(obs: ObservationInput, sym: Symmetry, T_ref: np.ndarray | None):
-    """(T_bo measured as a Pose3, 6x6 covariance) with the symmetric representative nearest T_ref."""
+def _measurement(obs: ObservationInput, sym: Symmetry, T_ref: np.ndarray | None, common: bool) -> _Factor:
+    """The factor of T_bo measured, with the symmetric representative nearest T_ref; with
+    ``common`` and a camera id, with its consider terms (the calibration is the camera's offset)."""
     T_co, cov_co = obs.T_co, obs.cov_co
     if sym.is_symmetric:
         G = _representative((obs.T_bc @ T_co)[:3, :3], sym, None if T_ref is None else T_ref[:3, :3])
@@ -144,9 +168,14 @@ def _measurement(obs: ObservationInput, sym: Symmetry, T_ref: np.ndarray | None)
             A = adjoint(inv(G))
             T_co, cov_co = T_co @ G, A @ cov_co @ A.T
     P_co = gtsam.Pose3(T_co)
-    A = P_co.inverse().AdjointMap()
-    cov = cov_co + A @ obs.cov_bc @ A.T
-    return gtsam.Pose3(obs.T_bc).compose(P_co), 0.5 * (cov + cov.T)
+    J = P_co.inverse().AdjointMap()
+    cov = cov_co + J @ obs.cov_bc @ J.T
+    cov = 0.5 * (cov + cov.T)
+    f = _Factor(gtsam.Pose3(obs.T_bc).compose(P_co), cov, _information(cov))
+    if common and obs.camera_id:
+        f.meat = f.info @ (0.5 * (cov_co + cov_co.T)) @ f.info
+        f.camera_id, f.info_J = obs.camera_id, f.info @ J
+    return f
 
 
 def log_map(T_ab: np.ndarray) -> np.ndarray:
@@ -209,6 +238,8 @@ class _Track:
     reject_run: list = field(default_factory=list)  # consecutive consistent gated measurements
     symmetry: Symmetry = field(default_factory=Symmetry)
     next_prior: _Factor | None = None  # prior of the epoch opened but not yet observed
+    next_prior_terms: tuple | None = None  # its consider terms (meat, {camera: info_J})
+    cal_cov: dict = field(default_factory=dict)  # camera id -> its latest Sigma_bc (6x6)
 
     @property
     def started(self) -> bool:
@@ -288,17 +319,36 @@ class FusionCore:
         if tr is None or not tr.started:
             raise KeyError(f"no estimate for {object_id!r}")
         g = tr.graph
+        cov, cal = self._covariance(tr)
         return Estimate(
             object_id=object_id,
             stamp_s=tr.stamp_s,
             T_bo=g.T_hat.matrix(),
-            cov_bo=g.P,
+            cov_bo=cov,
+            cov_calib=cal,
             reason=g.reason,
             epoch=tr.epoch,
             fused=tr.fused,
             rejected=tr.rejected,
             symmetry=tr.symmetry,
         )
+
+    @staticmethod
+    def _covariance(tr: _Track) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """(cov_bo, its calibration part) of the track's epoch (module docstring, *Calibration*)."""
+        g = tr.graph
+        terms = g.consider_terms() if g.P is not None else None
+        if terms is None:
+            return g.P, None
+        M, B = terms
+        P = g.P
+        noise = P @ M @ P
+        cal = np.zeros((6, 6))
+        for c, Bc in B.items():
+            S = P @ Bc
+            cal += S @ tr.cal_cov[c] @ S.T
+        noise, cal = 0.5 * (noise + noise.T), 0.5 * (cal + cal.T)
+        return noise + cal, cal
 
     def add_observation(self, obs: ObservationInput) -> AddResult:
         """Gate, fuse and re-estimate one observation. Raises ValueError for malformed input
@@ -313,8 +363,9 @@ class FusionCore:
             why = f"stamped {obs.stamp_s:.3f} s, before the current epoch ({tr.min_stamp_s:.3f} s)"
             return self._reject(tr, obs, why, float("nan"))
         T_ref = tr.graph.T_hat.matrix() if tr.started else None  # also across a pending epoch
-        T_meas, cov = _measurement(obs, tr.symmetry, T_ref)
-        f = _Factor(T_meas, cov, _information(cov))
+        f = _measurement(obs, tr.symmetry, T_ref, self.cfg.calibration_model == "common")
+        if f.camera_id:
+            tr.cal_cov[f.camera_id] = 0.5 * (obs.cov_bc + obs.cov_bc.T)
         if tr.pending_epoch:
             self._open_epoch(tr, [])
         d2 = float("nan")
@@ -357,16 +408,22 @@ class FusionCore:
     def _open_epoch(self, tr: _Track, run: list[_Factor]) -> None:
         """A new epoch whose prior is the previous one marginalised through the random walk."""
         old = tr.graph
-        prior = None
+        prior, terms = None, None
         if old is not None and old.T_hat is not None:
-            cov = (old.P if old.P is not None else 0.0) + self._walk_cov
+            total, cal = self._covariance(tr)
+            cov = (total if total is not None else 0.0) + self._walk_cov
             prior = _Factor(old.T_hat, cov, _information(cov), robust=False)
+            if cal is not None:  # the old estimate's calibration error enters through the prior
+                L = prior.info
+                noise = cov - cal
+                B = {c: L @ (old.P @ Bc) for c, Bc in old.consider_terms()[1].items()}
+                terms = (L @ (0.5 * (noise + noise.T)) @ L, B)
         tr.epoch += 1
         tr.fused = 0
         tr.pending_epoch = False
         tr.bootstrapped = False
         tr.reject_run = []
-        tr.graph, tr.next_prior = None, prior
+        tr.graph, tr.next_prior, tr.next_prior_terms = None, prior, terms
         if run:
             self._fuse(tr, [])
             tr.graph.reset(run, run[0].T)
@@ -374,8 +431,9 @@ class FusionCore:
 
     def _fuse(self, tr: _Track, factors: list[_Factor]) -> None:
         if tr.graph is None:
-            tr.graph = _EpochGraph(self.cfg, gtsam.symbol("o", tr.epoch), tr.next_prior, self.timer)
-            tr.next_prior = None
+            key = gtsam.symbol("o", tr.epoch)
+            tr.graph = _EpochGraph(self.cfg, key, tr.next_prior, self.timer, tr.next_prior_terms)
+            tr.next_prior, tr.next_prior_terms = None, None
         for f in factors:
             tr.graph.add(f, condense=tr.bootstrapped)  # GNC bootstraps over raw factors
             tr.fused += 1

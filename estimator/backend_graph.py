@@ -45,14 +45,34 @@ class _Factor:
     index: int = -1  # slot in the epoch's iSAM2 (-1: not in it)
     robust: bool = True  # observation (robust kernel) or condensed/epoch prior (Gaussian)
     cached: tuple | None = None  # (key, gtsam factor): built once per graph
+    # Consider terms (calibration_model "common", see backend_core): ``meat`` = info @ Sigma_n @
+    # info with Sigma_n the factor's own noise (info for a factor whose covariance is all its
+    # own noise); ``camera_id`` and ``info_J`` = info @ J, J the sensitivity of the measurement to
+    # the camera's calibration offset (None: no shared calibration).
+    meat: np.ndarray | None = None
+    camera_id: str = ""
+    info_J: np.ndarray | None = None
 
 
 class _EpochGraph:
     """The pose of one object in one epoch: iSAM2 over a Gaussian prior and the raw window."""
 
-    def __init__(self, cfg: BackendConfig, key: int, prior: _Factor | None, timer=None):
+    def __init__(
+        self,
+        cfg: BackendConfig,
+        key: int,
+        prior: _Factor | None,
+        timer=None,
+        prior_terms: tuple[np.ndarray, dict] | None = None,
+    ):
         self.cfg, self.key, self.prior, self.timer = cfg, key, prior, timer
         self.raw: list[_Factor] = []
+        # consider terms of every factor no longer raw (the epoch prior, condensed batches):
+        # sum of meat, and camera id -> sum of info_J; None while no factor had a camera
+        self.cond_meat: np.ndarray | None = None
+        self.cond_B: dict[str, np.ndarray] = {}
+        if prior_terms is not None:
+            self.cond_meat, self.cond_B = prior_terms[0].copy(), dict(prior_terms[1])
         self.T_hat: gtsam.Pose3 | None = None
         self.P: np.ndarray | None = None
         self.reason = ""
@@ -91,6 +111,17 @@ class _EpochGraph:
             cond = self._condensed(c.condense_batch)
             if cond is not None:
                 prior, remove = cond
+                if self.cond_meat is not None or any(
+                    o.info_J is not None for o in self.raw[: c.condense_batch]
+                ):
+                    if self.cond_meat is None:  # the terms so far: the prior's information
+                        self.cond_meat = (
+                            self.prior.info.copy() if self.prior is not None else np.zeros((6, 6))
+                        )
+                    for o in self.raw[: c.condense_batch]:
+                        self.cond_meat = self.cond_meat + (o.info if o.meat is None else o.meat)
+                        if o.info_J is not None:
+                            self.cond_B[o.camera_id] = self.cond_B.get(o.camera_id, 0.0) + o.info_J
                 self.prior, self.raw = prior, self.raw[c.condense_batch :]
                 new.append(prior)
         self.raw.append(f)
@@ -161,6 +192,22 @@ class _EpochGraph:
         cov = 0.5 * (x[:, :6] + x[:, :6].T)
         remove = [f.index for f in (self.prior, *old) if f is not None and f.index >= 0]
         return _Factor(T_p, cov, L, robust=False), remove
+
+    def consider_terms(self) -> tuple[np.ndarray, dict[str, np.ndarray]] | None:
+        """(M, {camera: B_c}) over the epoch's factors, M = sum of meat, B_c = sum of info_J; None
+        if no factor of the epoch shares a camera calibration (the marginal is then exact)."""
+        if self.cond_meat is None and all(f.info_J is None for f in self.raw):
+            return None
+        if self.cond_meat is not None:
+            M = self.cond_meat.copy()
+        else:
+            M = self.prior.info.copy() if self.prior is not None else np.zeros((6, 6))
+        B = dict(self.cond_B)
+        for f in self.raw:
+            M += f.info if f.meat is None else f.meat
+            if f.info_J is not None:
+                B[f.camera_id] = B.get(f.camera_id, 0.0) + f.info_J
+        return M, B
 
     def n_factors(self) -> int:
         return len(self.raw) + (self.prior is not None)

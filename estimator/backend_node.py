@@ -45,6 +45,7 @@ def to_message(e: Estimate) -> ObjectEstimate:
         observations_fused=e.fused,
         observations_rejected=e.rejected,
         symmetry=e.symmetry,
+        cov_calib=e.cov_calib,
     )
 
 

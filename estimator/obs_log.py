@@ -422,6 +422,7 @@ def observation_input(obs: PoseObservation) -> ObservationInput:
         T_co=obs.T_co,
         cov_co=obs.cov_co,
         symmetry=obs.symmetry,
+        camera_id=obs.camera_id,
     )
 
 

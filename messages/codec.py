@@ -529,7 +529,38 @@ def _enc_estimate(o: m.ObjectEstimate):
         observations_fused=_uint("observations_fused", o.observations_fused, 32),
         observations_rejected=_uint("observations_rejected", o.observations_rejected, 32),
         symmetry=_symmetry(o.symmetry),
+        calibration_covariance=_calibration_cov(o),
     )
+
+
+def _calibration_cov(o: m.ObjectEstimate) -> np.ndarray:
+    if o.cov_calib is None or o.cov_bo is None:
+        return np.zeros(0)
+    C = np.asarray(o.cov_calib, dtype=float)
+    if C.shape != (6, 6) or not np.all(np.isfinite(C)):
+        raise MessageError(f"estimate: cov_calib must be a finite 6x6 matrix, got shape {C.shape}")
+    return np.ascontiguousarray(gtsam_to_ros_cov(o.T_bo, C).reshape(36))
+
+
+def _uncalibration_cov(T: np.ndarray, C_total: np.ndarray | None, flat) -> np.ndarray | None:
+    """The calibration part: empty, or a symmetric PSD 6x6 no larger than the total covariance."""
+    C = np.asarray(flat, dtype=float)
+    if C.size == 0:
+        return None
+    if C.size != 36 or C_total is None:
+        raise MessageError(
+            f"estimate: calibration_covariance must be empty or 36 entries with a covariance, got {C.size}"
+        )
+    C = check_finite("calibration_covariance", C).reshape(6, 6)
+    scale = max(float(np.max(np.abs(C))), 1e-300)
+    if np.max(np.abs(C - C.T)) > 1e-9 * scale:
+        raise MessageError("estimate: calibration_covariance is not symmetric")
+    C = ros_to_gtsam_cov(T, 0.5 * (C + C.T))
+    rest = C_total - C
+    tol = 1e-9 * max(float(np.max(np.abs(C_total))), 1e-300)
+    if float(np.min(np.linalg.eigvalsh(C))) < -tol or float(np.min(np.linalg.eigvalsh(rest))) < -tol:
+        raise MessageError("estimate: calibration_covariance must be PSD and within pose.covariance")
+    return C
 
 
 def _dec_estimate(r) -> m.ObjectEstimate:
@@ -551,6 +582,7 @@ def _dec_estimate(r) -> m.ObjectEstimate:
         observations_fused=int(r.observations_fused),
         observations_rejected=int(r.observations_rejected),
         symmetry=_unsymmetry(r.symmetry),
+        cov_calib=_uncalibration_cov(T, C, r.calibration_covariance),
     )
 
 

@@ -175,6 +175,8 @@ class ObjectEstimate:
     observations_fused: int = 0
     observations_rejected: int = 0
     symmetry: Symmetry = field(default_factory=Symmetry)
+    # The calibration part of cov_bo (GTSAM convention, 6x6 PSD), None if not separated
+    cov_calib: np.ndarray | None = None
 
     @property
     def covariance_status(self) -> int:

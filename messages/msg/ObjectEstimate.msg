@@ -14,3 +14,8 @@ uint32 observations_fused
 uint32 observations_rejected
 # The object's declared symmetry: the estimate is defined modulo it.
 posegrasp_msgs/Symmetry symmetry
+# The part of pose.covariance due to the cameras' calibration (same convention, row-major 6x6;
+# empty when the back end does not separate it). Each camera's calibration error is one offset
+# shared by all its frames, so this part stays as observations are fused while the rest shrinks:
+# the estimate drifts only within (covariance - calibration_covariance) from one update to the next.
+float64[] calibration_covariance
