@@ -64,9 +64,10 @@ class TrialSpace:
     xy_jitter_m: float = 0.08  # x, y ~ centre + U(+-jitter)
     yaw_range_rad: float = math.pi  # yaw ~ U(+-range)
     noise_scale_range: tuple[float, float] = (0.5, 2.0)  # axial sigma factor ~ U(lo, hi)
-    calib_sigma_t_m: float = 0.002  # per axis, camera frame
-    calib_sigma_r_rad: float = math.radians(0.2)  # per roll/pitch/yaw
+    calib_sigma_t_m: float = 0.002  # per axis, camera frame (the sim's published extrinsic sigma)
+    calib_sigma_r_rad: float = 0.002  # per roll/pitch/yaw
     random_face: bool = False  # let the sim draw a stable resting face (seeded by sim_seed)
+    real_time_factor: float = 1.0  # [sim] real_time_factor of every run (sim s per wall s)
 
     def __post_init__(self) -> None:
         lo, hi = self.noise_scale_range
@@ -76,6 +77,7 @@ class TrialSpace:
             (0.0 <= self.yaw_range_rad <= math.pi, "yaw range must be in [0, pi]"),
             (0.0 < lo <= hi, "noise scale range needs 0 < lo <= hi"),
             (self.calib_sigma_t_m >= 0.0 and self.calib_sigma_r_rad >= 0.0, "calibration sigmas >= 0"),
+            (self.real_time_factor > 0.0, "real-time factor must be > 0"),
         ]:
             if not ok:
                 raise ConfigError(f"bench pick: {why}")
@@ -95,6 +97,7 @@ def trial_params(index: int, seed: int, space: TrialSpace, world_cameras: typing
         "xy_m": [round(float(cx + rng.uniform(-j, j)), 5), round(float(cy + rng.uniform(-j, j)), 5)],
         "yaw_rad": round(float(rng.uniform(-space.yaw_range_rad, space.yaw_range_rad)), 5),
         "random_face": space.random_face,
+        "real_time_factor": space.real_time_factor,
         "sim_seed": int(rng.integers(0, 2**31 - 1)),
         "noise_scale": round(float(rng.uniform(*space.noise_scale_range)), 4),
         "calib_error": {
@@ -146,6 +149,8 @@ def trial_config(params: dict, executor_overrides: dict, base: dict | None = Non
         cams.append(to_dict(dataclasses.replace(c, noise=noise)))
     others = [to_dict(o) for o in sim_base.objects[1:]]
     sim = {**base.get("sim", {}), "seed": params["sim_seed"], "objects": [to_dict(target), *others]}
+    if "real_time_factor" in params:
+        sim["real_time_factor"] = params["real_time_factor"]
     sim["cameras"] = cams
     out = {**base, "sim": sim}
     out["frontend"] = {**base.get("frontend", {}), "object_id": params["object_id"]}
@@ -316,6 +321,27 @@ def failure_class(summary: dict) -> str | None:
     return f"{result}: {short}" if short else str(result)
 
 
+def command_error_stats(summaries: list[dict]) -> dict | None:
+    """Across trials: the true error of the final grasp command (``up``'s "approach_error":
+    eps = Log(T_bg_cmd^-1 T_bo_true T_og), grasp frame, at closing) against the executor's
+    predicted covariance of it. Per axis [rx ry rz tx ty tz]: measured std = RMS of eps,
+    predicted std = sqrt(mean predicted variance) (mrad, mm) and their ratio; ANEES / 6."""
+    ae = [s["approach_error"] for s in summaries if isinstance(s.get("approach_error"), dict)]
+    if not ae:
+        return None
+    eps = np.array([a["eps_g"] for a in ae], dtype=float)
+    var = np.array([np.diag(np.reshape(a["predicted_cov_g"], (6, 6))) for a in ae], dtype=float)
+    meas, pred = np.sqrt(np.mean(eps**2, axis=0)), np.sqrt(np.mean(var, axis=0))
+    nees = [a["nees"] for a in ae if isinstance(a.get("nees"), (int, float))]
+    return {
+        "n": len(ae),
+        "measured_std_mrad_mm": np.round(1e3 * meas, 4).tolist(),
+        "predicted_std_mrad_mm": np.round(1e3 * pred, 4).tolist(),
+        "ratio": np.round(meas / np.maximum(pred, 1e-15), 3).tolist(),
+        "anees_over_6": round(float(np.mean(nees)) / 6.0, 3) if nees else None,
+    }
+
+
 def _q(xs: list[float], q: float) -> float | None:
     return round(float(np.quantile(xs, q)), 3) if xs else None
 
@@ -356,6 +382,7 @@ def aggregate(trials: list[dict], modes: typing.Sequence[str]) -> dict:
             ratio = [round(float(v), 3) for v in meas / np.maximum(pred, 1e-12)]
         out[m] = {
             "approach_measured_over_predicted_std": ratio,
+            "command_error_vs_truth": command_error_stats(rs),
             "trials": len(rs),
             "succeeded": ok,
             "success_rate": round(ok / len(rs), 4) if rs else None,
@@ -418,6 +445,13 @@ def print_table(agg: dict, modes: typing.Sequence[str]) -> None:
         r = agg[m].get("approach_measured_over_predicted_std")
         if r:
             print(f"{m}: approach error std measured / predicted [rx ry rz tx ty tz]: {r}")
+        ce = agg[m].get("command_error_vs_truth")
+        if ce:
+            print(
+                f"{m}: grasp command vs truth over {ce['n']} trials, std measured / predicted "
+                f"[rx ry rz tx ty tz]: {ce['ratio']} (measured {ce['measured_std_mrad_mm']} mrad/mm), "
+                f"ANEES/6 {ce['anees_over_6']}"
+            )
 
 
 def write_png(path: str, agg: dict, modes: typing.Sequence[str]) -> None:
@@ -467,8 +501,9 @@ def _base(args) -> tuple[dict, str]:
     return tomllib.loads(p.read_text()), str(p)
 
 
-def _space(args) -> TrialSpace:
+def _space(args, base: dict) -> TrialSpace:
     from messages.objects import load_object_model
+    from robot_sim.config import SimConfig
 
     objects = tuple(args.objects or ("box_a",))
     for o in objects:
@@ -476,13 +511,22 @@ def _space(args) -> TrialSpace:
             load_object_model(o)
         except ValueError as e:
             raise ConfigError(f"--objects: {e}") from None
+    world = [c for c in from_dict(SimConfig, base.get("sim", {}), "sim").cameras if c.mount == "world"]
+    published = {(c.extrinsic_sigma_t_m, c.extrinsic_sigma_r_rad) for c in world}
+    if len(published) > 1 and (args.calib_sigma_mm is None or args.calib_sigma_deg is None):
+        raise ConfigError(
+            "bench pick: the fixed cameras publish different extrinsic sigmas; give --calib-sigma-mm "
+            "and --calib-sigma-deg"
+        )
+    pub_t, pub_r = published.pop() if published else (0.0, 0.0)
     return TrialSpace(
         objects=objects,
         xy_jitter_m=args.xy_jitter_m,
         yaw_range_rad=args.yaw_range_rad,
-        calib_sigma_t_m=1e-3 * args.calib_sigma_mm,
-        calib_sigma_r_rad=math.radians(args.calib_sigma_deg),
+        calib_sigma_t_m=pub_t if args.calib_sigma_mm is None else 1e-3 * args.calib_sigma_mm,
+        calib_sigma_r_rad=pub_r if args.calib_sigma_deg is None else math.radians(args.calib_sigma_deg),
         random_face=args.random_face,
+        real_time_factor=getattr(args, "real_time_factor", 1.0),
     )
 
 
@@ -498,8 +542,8 @@ def _setup(args) -> dict:
         raise ConfigError("bench pick: --keep-configs keeps the TOMLs beside the --json file; give --json")
     for m in modes:
         check_overrides(MODES[m])
-    space = _space(args)
     base, base_name = _base(args)
+    space = _space(args, base)
     cams = from_dict(SimConfig, base.get("sim", {}), "sim").cameras
     world = [c.camera_id for c in cams if c.mount == "world"]
     return {
@@ -545,7 +589,8 @@ def run_bench_pick(args) -> int:
         f"{st['trials']} trials x {len(modes)} modes ({', '.join(modes)}), seed {args.seed}, base "
         f"{st['base']}; objects {list(space.objects)}, xy +-{space.xy_jitter_m} m, yaw "
         f"+-{space.yaw_range_rad:.2f} rad, axial noise x U{space.noise_scale_range}, calibration "
-        f"{args.calib_sigma_mm} mm / {args.calib_sigma_deg} deg std; `up --timeout-s {args.timeout_s:g}`"
+        f"{1e3 * space.calib_sigma_t_m:g} mm / {1e3 * space.calib_sigma_r_rad:g} mrad std, real-time "
+        f"factor {space.real_time_factor:g}; `up --timeout-s {args.timeout_s:g}`"
     )
     sys.stdout.flush()
     settings = {k: to_dict(v) for k, v in st.items() if k != "base_tables"}

@@ -254,8 +254,19 @@ def build_parser() -> argparse.ArgumentParser:
     bp.add_argument("--timeout-s", type=float, default=90.0, help="`up --timeout-s` of each run (wall s)")
     bp.add_argument("--xy-jitter-m", type=float, default=0.08, help="x, y ~ (0.5, 0) + U(+-this) m")
     bp.add_argument("--yaw-range-rad", type=float, default=3.141592653589793, help="yaw ~ U(+-this)")
-    bp.add_argument("--calib-sigma-mm", type=float, default=2.0, help="fixed-camera extrinsic error std")
-    bp.add_argument("--calib-sigma-deg", type=float, default=0.2, help="fixed-camera rotation error std")
+    bp.add_argument(
+        "--calib-sigma-mm",
+        type=float,
+        default=None,
+        help="fixed-camera extrinsic translation error std (default: the camera's published sigma)",
+    )
+    bp.add_argument(
+        "--calib-sigma-deg",
+        type=float,
+        default=None,
+        help="fixed-camera rotation error std per axis (default: the camera's published sigma)",
+    )
+    bp.add_argument("--real-time-factor", type=float, default=1.0, help="[sim] real_time_factor of every run")
     bp.add_argument("--random-face", action="store_true", help="also draw the resting face")
     bp.add_argument("--keep-configs", action="store_true", help="keep each run's TOML beside --json")
     grasps = sub.add_parser("grasps", help="the offline grasp databases (assets/grasps/)")

@@ -27,7 +27,7 @@ from deploy.config import dumps_toml, to_dict
 from deploy.node import Node, setup_logging
 from deploy.zenoh_io import ZenohSettings
 from messages.objects import load_object_model
-from messages.se3 import pose_error
+from messages.se3 import inv, log_se3, pose_error
 from messages.types import ExecutorStatus, ObjectEstimate, ObjectPoses
 
 __all__ = ["up", "free_port", "Launcher"]
@@ -88,6 +88,8 @@ class _Watch:
     first_truth: ObjectPoses | None = None
     # (estimate, truth) when the executor committed to a grasp (entered "pregrasp")
     at_grasp: tuple[ObjectEstimate | None, ObjectPoses | None] | None = None
+    # truth when the executor last started closing the gripper (the approach's end)
+    at_closing: ObjectPoses | None = None
     lock: threading.Lock = field(default_factory=threading.Lock)
     changed: threading.Event = field(default_factory=threading.Event)
 
@@ -203,6 +205,8 @@ class Launcher:
                     w.states.append((s.state, s.attempt))
                     if s.state == "pregrasp":
                         w.at_grasp = (w.estimate, w.truth)
+                    elif s.state == "closing":
+                        w.at_closing = w.truth
             if new:
                 extra = (
                     f" — {s.last_error}: {s.detail}"
@@ -255,6 +259,41 @@ def final_error(est: ObjectEstimate | None, truth: ObjectPoses | None) -> tuple[
         syms = []
     e_t, e_r = pose_error(T_true, est.T_bo, syms)
     return 1e3 * e_t, float(np.degrees(e_r))
+
+
+def approach_error(detail, truth: ObjectPoses | None, object_id: str) -> dict | None:
+    """The true error of the executor's final grasp command against the simulator's truth.
+
+    ``eps = Log(T_bg_cmd^-1 T_bo_true T_og)`` (6-vector [rot rad, trans m], grasp frame g) with
+    the command and T_og from ``detail["approach"]["final_command"]`` and T_bo_true from the truth
+    at closing (its symmetric representative nearest the command: a discrete symmetry's
+    transforms; a continuous axis is not resolved here); also the executor's predicted
+    covariance of it and the NEES. None if missing.
+    """
+    fc = detail.get("approach", {}).get("final_command") if isinstance(detail, dict) else None
+    if not isinstance(fc, dict) or truth is None or object_id not in truth.object_ids:
+        return None
+    try:
+        T_og = np.asarray(fc["T_og"], dtype=float).reshape(4, 4)
+        T_cmd = np.asarray(fc["T_bg_cmd"], dtype=float).reshape(4, 4)
+        P = np.asarray(fc["predicted_true_cov_g"], dtype=float).reshape(6, 6)
+    except (KeyError, TypeError, ValueError):
+        return None
+    T_true = truth.T_bo[truth.object_ids.index(object_id)]
+    try:  # the object is defined modulo its symmetry: the representative nearest the command
+        syms = [np.eye(4), *load_object_model(object_id).symmetries]
+    except ValueError:
+        syms = [np.eye(4)]
+    eps = min((log_se3(inv(T_cmd) @ T_true @ S @ T_og) for S in syms), key=lambda e: float(e @ e))
+    try:
+        nees = float(eps @ np.linalg.solve(P, eps))
+    except np.linalg.LinAlgError:
+        nees = None
+    return {
+        "eps_g": np.round(eps, 7).tolist(),
+        "predicted_cov_g": P.ravel().tolist(),
+        "nees": None if nees is None else round(nees, 4),
+    }
 
 
 def _maybe_json(text: str):
@@ -356,10 +395,12 @@ def up(args) -> int:
             with la.watch.lock:
                 est, truth, st = la.watch.estimate, la.watch.truth, la.watch.status
                 at_grasp, first_truth = la.watch.at_grasp, la.watch.first_truth
+                at_closing = la.watch.at_closing
                 states = list(la.watch.states)
             node.close()
             codes = la.stop_all()
         e_mm, e_deg = final_error(est, truth)
+        detail = _maybe_json(st.detail) if st else ""
         g_mm, g_deg = final_error(*at_grasp) if at_grasp else (None, None)
         g_est = at_grasp[0] if at_grasp else None
         start = None
@@ -380,7 +421,8 @@ def up(args) -> int:
             "observations_fused": est.observations_fused if est else 0,
             "observations_rejected": est.observations_rejected if est else 0,
             "estimate_epoch": est.epoch if est else None,
-            "executor_detail": _maybe_json(st.detail) if st else "",
+            "executor_detail": detail,
+            "approach_error": approach_error(detail, at_closing, st.object_id if st else ""),
             "states": [s for s, _ in states],
             "exit_codes": codes,
             "seed": args.seed,

@@ -39,7 +39,15 @@ estimate error m_k with ``T_bg_target = T_bg_true @ exp(m_k)``, ``e_k = eps_k + 
 Both run the recursion (A = I - K, C_k = cov(eps_k, m_k)):
 ``cov(e_k) = P_k + Sigma_k + C_k + C_k^T``, ``P_k+1 = A P_k A^T + K Sigma_k K^T - A C_k K^T -
 K C_k^T A^T``, ``cov(eps_k+1, m_k) = A C_k - K Sigma_k``, started from the planning estimate
-(``eps_0 = -m_plan``). The per-axis ratio measured/predicted std of e over the steps after
+(``eps_0 = -m_plan``).
+
+*Calibration.* The back end states which part ``Sigma_b`` of the estimate's covariance comes from
+the cameras' calibration (ObjectEstimate.cov_calib): an offset b that every estimate shares, so
+``m_k = a_k + b`` and only a_k follows the model above (with ``Sigma_k - Sigma_b``). The
+recursion then also carries ``D_k = cov(eps_k, b)`` (``D_0 = -Sigma_b``, ``D_k+1 = A D_k - K
+Sigma_b``; C_k + D_k replaces C_k in P_k+1, and ``cov(e_k)`` adds ``Sigma_b + D_k + D_k^T``): the
+measured error does not see b at all (it is in the command and in the target alike), the true
+error converges to it. The per-axis ratio measured/predicted std of e over the steps after
 ``settle_steps`` is reported by :class:`ApproachStats`.
 """
 
@@ -157,21 +165,32 @@ class ErrorPredictor:
     with gain ``K`` has been applied.
     """
 
-    def __init__(self, K: np.ndarray, Sigma_plan: np.ndarray, model: str = "independent") -> None:
+    def __init__(
+        self,
+        K: np.ndarray,
+        Sigma_plan: np.ndarray,
+        model: str = "independent",
+        Sigma_b: np.ndarray | None = None,
+    ) -> None:
         if model not in ESTIMATE_MODELS:
             raise ValueError(f"estimate_model must be one of {ESTIMATE_MODELS}, got {model!r}")
         self.K = gain_matrix(K)
         self.model = model
         S = _check_psd(Sigma_plan, "Sigma_plan")
-        self.P = S.copy()  # cov(eps_k): the plan's error eps_0 = -m_plan
-        self._C_prev = -S  # cov(eps_k, m_k-1)
-        self._S_prev = S
+        Sb = np.zeros((6, 6)) if Sigma_b is None else _check_psd(Sigma_b, "Sigma_b")
+        self.P = S.copy()  # cov(eps_k): the plan's error eps_0 = -m_plan = -(a_plan + b)
+        self._C_prev = Sb - S  # cov(eps_k, a_k-1)
+        self._S_prev = S - Sb
         self._C = np.zeros((6, 6))
-        self._S = S
+        self._S = S - Sb
+        self._Sb = Sb  # the calibration offset's covariance (one b for the whole approach)
+        self._D = -Sb  # cov(eps_k, b)
 
-    def observe(self, Sigma_k: np.ndarray) -> np.ndarray:
-        """Predicted 6x6 covariance of the measured error e_k for an estimate of covariance Sigma_k."""
-        S = _check_psd(Sigma_k, "Sigma_k")
+    def observe(self, Sigma_k: np.ndarray, Sigma_b: np.ndarray | None = None) -> np.ndarray:
+        """Predicted 6x6 covariance of the measured error e_k for an estimate of covariance
+        Sigma_k, of which ``Sigma_b`` (default none) is the shared calibration offset's part."""
+        Sb = self._Sb if Sigma_b is None else _check_psd(Sigma_b, "Sigma_b")
+        S = _check_psd(Sigma_k, "Sigma_k") - Sb
         C = np.zeros((6, 6))
         if self.model == "fused":
             drop = self._S_prev - S  # an efficient fusion only shrinks its covariance
@@ -181,16 +200,19 @@ class ErrorPredictor:
                 C = self._C_prev @ F.T
             # else: the covariance grew (a new pose epoch): the estimate starts afresh
         self._C, self._S = C, S
-        cov = self.P + S + C + C.T
+        D = self._D
+        cov = self.P + S + self._Sb + C + C.T + D + D.T
         return 0.5 * (cov + cov.T)
 
     def advance(self) -> None:
         """Propagate through ``eps_k+1 = (I-K) eps_k - K m_k`` (after :meth:`observe`)."""
-        K, C, S = self.K, self._C, self._S
+        K, C, S, D, Sb = self.K, self._C, self._S, self._D, self._Sb  # Sb: the plan's
         A = np.eye(6) - K
-        P = A @ self.P @ A.T + K @ S @ K.T - A @ C @ K.T - K @ C.T @ A.T
+        CD = C + D
+        P = A @ self.P @ A.T + K @ (S + Sb) @ K.T - A @ CD @ K.T - K @ CD.T @ A.T
         self.P = 0.5 * (P + P.T)
         self._C_prev = A @ C - K @ S
+        self._D = A @ D - K @ Sb
         self._S_prev = S
 
     def true_error_covariance(self) -> np.ndarray:
@@ -307,18 +329,27 @@ class ApproachController:
         self._last_cov_o: np.ndarray | None = None
 
     # -- lifecycle -----------------------------------------------------------------------------
-    def start(self, T_bo_plan: np.ndarray, cov_o_plan: np.ndarray, q_start: np.ndarray) -> None:
+    def start(
+        self,
+        T_bo_plan: np.ndarray,
+        cov_o_plan: np.ndarray,
+        q_start: np.ndarray,
+        cov_calib_plan: np.ndarray | None = None,
+    ) -> None:
         """Begin at the pre-grasp of the planning estimate; ``q_start`` must realise it
-        (1 mm / 1 deg, else ValueError)."""
+        (1 mm / 1 deg, else ValueError). ``cov_calib_plan``: the calibration part of
+        ``cov_o_plan`` (frame o; ObjectEstimate.cov_calib), shared by every later estimate."""
         V = check_transform("T_bo_plan", T_bo_plan) @ self.T_og
         Sg = grasp_frame_covariance(self.T_og, cov_o_plan)
+        Sb = None if cov_calib_plan is None else grasp_frame_covariance(self.T_og, cov_calib_plan, psd=True)
         T_tcp = V @ _Tz(-self.pregrasp_offset_m)
         e_t, e_r = self.scene.pose_error(T_tcp, np.asarray(q_start, float))
         if e_t > 1e-3 or e_r > math.radians(1.0):
             raise ValueError(f"q_start is {e_t * 1e3:.2f} mm / {math.degrees(e_r):.2f} deg off the pre-grasp")
         self._V, self._s = V, self.pregrasp_offset_m
         self._k, self._at_grasp, self._done = 0, 0, False
-        self.predictor = ErrorPredictor(self.K, Sg, self.cfg.estimate_model)
+        self.predictor = ErrorPredictor(self.K, Sg, self.cfg.estimate_model, Sb)
+        self._plan = (V.copy(), Sg)
         self.stats = ApproachStats()
         self.history = []
 
@@ -345,8 +376,15 @@ class ApproachController:
         return {"true": true, "measured": meas}
 
     # -- one step ------------------------------------------------------------------------------
-    def update(self, T_bo_hat: np.ndarray, cov_o: np.ndarray, q_current: np.ndarray) -> StepResult:
-        """Correct towards the new estimate and advance one step (see the class docstring)."""
+    def update(
+        self,
+        T_bo_hat: np.ndarray,
+        cov_o: np.ndarray,
+        q_current: np.ndarray,
+        cov_calib: np.ndarray | None = None,
+    ) -> StepResult:
+        """Correct towards the new estimate and advance one step (see the class docstring);
+        ``cov_calib`` the calibration part of ``cov_o`` (None: the plan's)."""
         if self._V is None:
             raise ValueError("approach not started: call start() first")
         if self._done:
@@ -377,7 +415,8 @@ class ApproachController:
         q, status, reason = self._solve(T_tcp, q_current)
         if q is None:
             return self._refuse(status, e, reason)
-        cov_pred = self.predictor.observe(Sg)  # this step is accepted: the models advance
+        Sb = None if cov_calib is None else grasp_frame_covariance(self.T_og, cov_calib, psd=True)
+        cov_pred = self.predictor.observe(Sg, Sb)  # this step is accepted: the models advance
         self._last_cov_o = np.asarray(cov_o, dtype=float)
         self.predictor.advance()
         if self._k >= self.cfg.settle_steps:
@@ -423,6 +462,12 @@ class ApproachController:
         statistics, the stationary prediction at the last estimate's covariance and the
         predicted std of the true error (command vs the real object) now."""
         out = {"rho": round(self.rho, 4), "steps": len(self.history), "stats": self.stats.summary()}
+        if self._V is not None:  # for a check against ground truth across runs (bench pick)
+            out["final_command"] = {
+                "T_og": np.round(self.T_og, 9).ravel().tolist(),
+                "T_bg_cmd": np.round(self._V, 9).ravel().tolist(),
+                "predicted_true_cov_g": self.predictor.true_error_covariance().ravel().tolist(),
+            }
         if self._last_cov_o is not None:
             st = self.stationary_prediction(self._last_cov_o)
             for key in ("measured", "true"):

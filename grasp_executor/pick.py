@@ -27,6 +27,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from grasp_executor.errors import ExecutionError
+from grasp_executor.uncertainty import grasp_frame_covariance
 from messages.se3 import make_T
 from messages.types import CARRYING_STATES, ObjectEstimate
 
@@ -94,9 +95,15 @@ def _approach(ex: _Executor, c, est: ObjectEstimate) -> dict:
     if not ac.closed_loop:
         path = c.approach_path_q if c.approach_path_q is not None else c.q_grasp[None, :]
         ex.move(path, cfg.cartesian_velocity_fraction)
-        return {"closed_loop": False}
+        # the command is the plan's: its true error is the planning estimate's (grasp frame)
+        final = {
+            "T_og": np.round(c.grasp.T_og, 9).ravel().tolist(),
+            "T_bg_cmd": np.round(c.T_bg, 9).ravel().tolist(),
+            "predicted_true_cov_g": grasp_frame_covariance(c.grasp.T_og, est.cov_bo).ravel().tolist(),
+        }
+        return {"closed_loop": False, "final_command": final}
     ctl = ApproachController(ex.scene, ac, c.grasp.T_og, ex.object_id, ex.model)
-    ctl.start(est.T_bo, est.cov_bo, ex.q_now())
+    ctl.start(est.T_bo, est.cov_bo, ex.q_now(), est.cov_calib)
     last, steps = est, 0
     while not ctl.complete:
         try:
@@ -108,7 +115,7 @@ def _approach(ex: _Executor, c, est: ObjectEstimate) -> dict:
                 raise
             e = last  # no new estimate in time: go on with the newest (it is still checked for age)
         ex.check_estimate_fresh(e, "approach")
-        step = ctl.update(e.T_bo, e.cov_bo, ex.q_now())
+        step = ctl.update(e.T_bo, e.cov_bo, ex.q_now(), e.cov_calib)
         if not step.ok:
             raise ExecutionError("approach_refused", f"step {steps}: {step.status}: {step.reason}")
         ex.move(step.q[None, :], cfg.cartesian_velocity_fraction)

@@ -48,7 +48,7 @@ def test_trial_params_are_seeded_and_within_bounds():
     t = np.array([p["calib_error"]["fixed"]["xyz_m"] for p in a])
     r = np.array([p["calib_error"]["fixed"]["rpy_rad"] for p in a])
     assert 0.0015 < t.std() < 0.0025 and abs(t.mean()) < 0.0005
-    assert math.radians(0.15) < r.std() < math.radians(0.25)
+    assert 0.0015 < r.std() < 0.0025  # the default: the sim's published 2 mm / 2 mrad
     assert len({p["sim_seed"] for p in a}) == 200
     assert json.loads(json.dumps(a)) == a  # recorded as plain JSON
 
@@ -202,3 +202,61 @@ def test_stop_run_kills_the_group_and_descendants_in_their_own_sessions(tmp_path
     assert not _alive(child)
     with pytest.raises(ProcessLookupError):
         os.kill(proc.pid, 0)
+
+
+def _final_command(T_cmd, T_og, P) -> dict:
+    return {
+        "approach": {
+            "final_command": {
+                "T_og": T_og.ravel().tolist(),
+                "T_bg_cmd": T_cmd.ravel().tolist(),
+                "predicted_true_cov_g": P.ravel().tolist(),
+            }
+        }
+    }
+
+
+def test_approach_error_is_the_command_against_truth_modulo_symmetry():
+    from deploy.launcher import approach_error
+    from messages.objects import load_object_model
+    from messages.se3 import exp_se3, make_T, rot_z
+    from messages.types import ObjectPoses
+
+    T_true = make_T(rot_z(0.4), (0.5, 0.02, 0.05))
+    T_og = make_T(rot_z(0.1), (0.0, 0.0, 0.03))
+    eps0 = np.array([0.002, -0.001, 0.003, 0.001, -0.002, 0.0005])
+    T_cmd = T_true @ T_og @ exp_se3(-eps0)  # so that T_cmd^-1 T_true T_og = Exp(eps0)
+    P = np.diag([1e-5] * 3 + [1e-6] * 3)
+    S = load_object_model("box_a").symmetries[0]
+    for T in (T_true, T_true @ S):  # the sim's truth may be any symmetric representative
+        truth = ObjectPoses(stamp_s=1.0, object_ids=("box_a",), T_bo=(T,))
+        a = approach_error(_final_command(T_cmd, T_og, P), truth, "box_a")
+        assert np.allclose(a["eps_g"], eps0, atol=1e-6)
+        assert a["nees"] == pytest.approx(float(eps0 @ np.linalg.solve(P, eps0)), rel=1e-3)
+    assert approach_error({"approach": {}}, truth, "box_a") is None
+    assert approach_error(_final_command(T_cmd, T_og, P), None, "box_a") is None
+
+
+def test_command_error_stats_pool_trials_against_the_prediction():
+    from deploy.bench_pick import command_error_stats
+
+    rng = np.random.default_rng(3)
+    P = np.diag(np.array([2e-3, 2e-3, 4e-3, 1e-3, 2e-3, 1e-3]) ** 2)
+    rs = []
+    for _ in range(400):
+        eps = rng.multivariate_normal(np.zeros(6), P)
+        rs.append(
+            {
+                "approach_error": {
+                    "eps_g": eps.tolist(),
+                    "predicted_cov_g": P.ravel().tolist(),
+                    "nees": float(eps @ np.linalg.solve(P, eps)),
+                }
+            }
+        )
+    rs.append({"approach_error": None})
+    st = command_error_stats(rs)
+    assert st["n"] == 400
+    assert np.allclose(st["ratio"], 1.0, atol=0.1)
+    assert st["anees_over_6"] == pytest.approx(1.0, abs=0.1)
+    assert command_error_stats([{"result": "failed"}]) is None
