@@ -540,6 +540,10 @@ class ExecutorConfig:
     # abort an execution still running at overrun_factor x its planned time + overrun_slack_s.
     joint_state_deadline_s: float = 0.25
     estimate_deadline_s: float = 3.0
+    # Before planning (robot at rest) a stale estimate is not yet a failure: wait up to this long
+    # (sim s) for one within estimate_deadline_s (e.g. the first estimate came from a slow global
+    # registration and tracking is about to refresh it), then halt "stale_estimate".
+    estimate_fresh_wait_s: float = 5.0
     overrun_factor: float = 1.1
     overrun_slack_s: float = 0.5
     # After a verified grasp: carry the object to this pose and set it down (place = False:
@@ -587,6 +591,7 @@ class ExecutorConfig:
         _check(self.max_attempts >= 1, "max_attempts must be >= 1")
         _check(self.joint_state_deadline_s > 0, "joint_state_deadline_s must be > 0")
         _check(self.estimate_deadline_s > 0, "estimate_deadline_s must be > 0")
+        _check(self.estimate_fresh_wait_s >= 0, "estimate_fresh_wait_s must be >= 0")
         _check(self.overrun_factor >= 1.0, "overrun_factor must be >= 1")
         _check(self.overrun_slack_s >= 0.0, "overrun_slack_s must be >= 0")
         _check(len(self.place_xyz_m) == 3, "place_xyz_m needs 3 values")

@@ -210,6 +210,35 @@ class _Executor:
                 f"{what}: estimate of {e.object_id} is {age:.2f} s old > {self.cfg.estimate_deadline_s} s",
             )
 
+    def wait_fresh_estimate(self, e: ObjectEstimate, what: str) -> ObjectEstimate:
+        """``e`` if it is within ``estimate_deadline_s``, else the first newer estimate of the same
+        epoch and at least as many fused observations that is, within ``estimate_fresh_wait_s``;
+        halts "stale_estimate" (check_estimate_fresh) when none arrives. For a robot at rest."""
+        cfg = self.cfg
+        if self.now() - e.stamp_s <= cfg.estimate_deadline_s:
+            return e
+
+        def fresh():
+            n = self.estimate
+            if (
+                n is not None
+                and n.cov_bo is not None
+                and n.epoch >= e.epoch
+                and n.observations_fused >= e.observations_fused
+                and self.now() - n.stamp_s <= cfg.estimate_deadline_s
+            ):
+                return n
+            return None
+
+        try:
+            return self._wait(fresh, cfg.estimate_fresh_wait_s, f"a fresh estimate of {e.object_id}")
+        except ExecutionError as err:
+            if err.failure_class != "timeout":
+                raise
+        latest = self.estimate if self.estimate is not None else e
+        self.check_estimate_fresh(latest, what)  # halts
+        return latest
+
     def halt(self, failure_class: str, reason: str) -> None:
         """Stop and hold the robot, publish the abort (state "halted", last_error = the class,
         detail = the reason) and raise ExecutionError: the attempt fails and may be retried."""

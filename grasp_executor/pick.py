@@ -154,7 +154,7 @@ def attempt(ex: _Executor, k: int) -> dict:
     ex.set_state("waiting_for_estimate", attempt=k, object_id=ex.object_id, last_error="", detail="")
     epoch0 = ex.estimate.epoch if ex.estimate is not None else 0
     est = ex.wait_estimate(max(cfg.min_estimate_observations, ex.need_fused), min_epoch=epoch0)
-    ex.check_estimate_fresh(est, "planning")
+    est = ex.wait_fresh_estimate(est, "planning")
     sd_mm = 1e3 * float(np.sqrt(np.trace(est.cov_bo[3:, 3:])))
     ex.set_state(
         "planning", detail=f"estimate: {est.observations_fused} fused, translation std {sd_mm:.2f} mm"

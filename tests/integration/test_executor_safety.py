@@ -61,7 +61,7 @@ def _run_up(tmp_path: Path, toml: str, base: str | None = "default") -> dict:
 
 
 def test_stale_estimate_at_planning_aborts_with_reason(tmp_path):
-    s = _run_up(tmp_path / "a", "max_attempts = 2\nestimate_deadline_s = 1e-6\n")
+    s = _run_up(tmp_path / "a", "max_attempts = 2\nestimate_deadline_s = 1e-6\nestimate_fresh_wait_s = 0.5\n")
     assert s["result"] == "failed", s["_log"]
     assert s["states"].count("halted") == 2 and "pregrasp" not in s["states"], s["states"]
     assert s["reason"] == "stale_estimate", s
@@ -137,3 +137,48 @@ def test_stale_joint_states_halt_a_moving_robot(sim_and_executor):
         lambda: any(s.state == "halted" and s.last_error == "stale_joint_state" for s in statuses.snapshot()),
         10,
     )
+
+
+def _estimate(ex, age_s: float, fused: int = 1):
+    from messages.types import ObjectEstimate
+
+    return ObjectEstimate(
+        stamp_s=ex.now() - age_s,
+        object_id=ex.object_id,
+        T_bo=np.eye(4),
+        cov_bo=np.eye(6) * 1e-6,
+        observations_fused=fused,
+    )
+
+
+def test_stale_estimate_at_rest_waits_for_a_fresh_one_then_halts(sim_and_executor):
+    """Before planning a stale estimate (e.g. a slow first global registration) is held on:
+    the first fresh one is used; when none comes within estimate_fresh_wait_s it halts."""
+    import dataclasses
+
+    ex, statuses, _, _ = sim_and_executor
+    cfg0 = ex.cfg
+    ex.cfg = dataclasses.replace(cfg0, estimate_fresh_wait_s=1.5)
+    try:
+        stale = _estimate(ex, 2.0 * cfg0.estimate_deadline_s)
+        ex.on_estimate(stale)
+        timer = threading.Timer(0.4, lambda: ex.on_estimate(_estimate(ex, 0.1, fused=2)))
+        timer.start()
+        got = ex.wait_fresh_estimate(stale, "planning")
+        timer.join()
+        assert got.observations_fused == 2 and ex.now() - got.stamp_s < cfg0.estimate_deadline_s
+        stale = _estimate(ex, 2.0 * cfg0.estimate_deadline_s)
+        ex.on_estimate(stale)
+        t0 = ex.now()
+        with pytest.raises(ExecutionError) as err:
+            ex.wait_fresh_estimate(stale, "planning")
+        assert err.value.failure_class == "stale_estimate" and "planning: estimate of" in err.value.reason
+        assert ex.now() - t0 >= 1.5
+        assert wait_for(
+            lambda: any(
+                s.state == "halted" and s.last_error == "stale_estimate" for s in statuses.snapshot()
+            ),
+            10,
+        )
+    finally:
+        ex.cfg = cfg0
