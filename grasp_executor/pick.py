@@ -28,7 +28,7 @@ import numpy as np
 
 from grasp_executor.errors import ExecutionError
 from grasp_executor.uncertainty import grasp_frame_covariance
-from messages.se3 import make_T
+from messages.se3 import inv, make_T
 from messages.types import CARRYING_STATES, ObjectEstimate
 
 if TYPE_CHECKING:
@@ -246,13 +246,18 @@ def _place(ex: _Executor, c, est: ObjectEstimate, held_width_m: float) -> dict:
 
     cfg = ex.cfg
     ex.set_state(PLACING, detail=f"to {list(cfg.place_xyz_m)}")
-    ex.scene.remove_object(ex.object_id)  # it is in the hand now
-    plan = plan_place(ex.scene, cfg, c.grasp.T_og, est.T_bo, ex.q_now(), held_width_m)
-    if not plan.ok:
-        raise ExecutionError("no_place_plan", plan.reason)
-    ex.move(plan.transit_q, cfg.velocity_fraction)
-    ex.move(plan.descend_q, cfg.cartesian_velocity_fraction)
-    ex.grip(cfg.gripper_open_width_m, cfg.grasp_force_n)
+    ex.scene.attach(ex.object_id, ex.model, inv(c.grasp.T_og))  # it is in the hand now
+    try:
+        plan = plan_place(ex.scene, cfg, c.grasp.T_og, est.T_bo, ex.q_now(), held_width_m)
+        if not plan.ok:
+            raise ExecutionError("no_place_plan", plan.reason)
+        ex.move(plan.transit_q, cfg.velocity_fraction)
+        ex.move(plan.descend_q, cfg.cartesian_velocity_fraction)
+        ex.grip(cfg.gripper_open_width_m, cfg.grasp_force_n)
+        ex.scene.detach(ex.object_id, plan.T_bo_place)  # released where it was set down
+    finally:
+        if ex.object_id in ex.scene.attached:  # failed while holding it: where it is is unknown
+            ex.scene.remove_object(ex.object_id)
     ex.move(plan.retreat_q, cfg.cartesian_velocity_fraction)
     t_released = ex.now()
     epoch = ex.estimate.epoch if ex.estimate is not None else 0

@@ -5,12 +5,15 @@ z to ``place_yaw_rad`` and moved to ``place_xyz_m`` (the object centre, frame b;
 is the one it rested at before, so it lands on the same face). With the grasp ``T_og`` held,
 the hand must reach ``T_bg_place = T_bo_place @ T_og``; the pre-place is ``lift_height_m``
 above it. The plan: OMPL transit from the lifted configuration to the pre-place, a straight
-Cartesian descent, (open), and a straight retreat back up. The carried object is not in the
-planning scene (the hand holds it; its own collisions while carried are not checked).
+Cartesian descent, (open), and a straight retreat back up. The carried object is the scene's
+attached object (:meth:`PlanningScene.attach`): the transit and the descent are checked with
+it (the descent may let it touch the table); the retreat, after the release, with the arm and
+the open fingers only.
 """
 
 from __future__ import annotations
 
+import contextlib
 import math
 from dataclasses import dataclass
 
@@ -72,6 +75,7 @@ def plan_place(
 
     if not (scene.reach_ok(T_pre[:3, 3]) and scene.reach_ok(T_bg[:3, 3])):
         return fail("place pose out of reach")
+    held = scene.attached
     free = lambda q: not scene.in_collision(q, width)  # noqa: E731
     q_pre = scene.ik(T_pre, q_lift, accept=free)
     if q_pre is None:
@@ -79,9 +83,18 @@ def plan_place(
     plan = plan_joint_path(scene, q_lift, q_pre, width, cfg.planner)
     if not plan.ok:
         return fail(f"no transit to the pre-place: {plan.status}: {plan.reason}")
-    descend = cartesian_path(
-        scene, T_pre, T_bg, q_pre, sc.cartesian_step_m, max_joint_step_rad=sc.max_joint_step_rad
-    )
+    with contextlib.ExitStack() as stack:  # setting it down: the held object meets the table
+        for oid in held:
+            stack.enter_context(scene.table_contact_allowed(oid))
+        descend = cartesian_path(
+            scene,
+            T_pre,
+            T_bg,
+            q_pre,
+            sc.cartesian_step_m,
+            max_joint_step_rad=sc.max_joint_step_rad,
+            finger_width_m=width,
+        )
     if descend is None:
         return fail("no straight descent to the place pose")
     retreat = cartesian_path(

@@ -3,7 +3,10 @@
 Like MoveIt's planning scene: a private PyBullet client in DIRECT mode holding pybullet_data's
 ``franka_panda/panda.urdf`` fixed at the origin of the base frame ``b``, the table as a box
 (top at z = 0) and each estimated object as a collision box of its ``ObjectModel.extent_m``
-at the *estimated* pose. It never sees the simulator's world.
+at the *estimated* pose. It never sees the simulator's world. An object the hand holds is
+*attached* (:meth:`PlanningScene.attach`): its box follows the grasp frame in every collision
+query and is checked against the table, the other objects and the arm (not the hand and
+fingers holding it), so a transit that would drag the carried object through something fails.
 
 Every query (FK, IK, collision) sets joint states, computes, then restores the previous
 joint state, so queries never leak into one another. Units: m, rad.
@@ -11,6 +14,7 @@ joint state, so queries never leak into one another. Units: m, rad.
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 from collections.abc import Callable, Iterator
 
@@ -84,6 +88,8 @@ class PlanningScene:
         shape = p.createCollisionShape(p.GEOM_BOX, halfExtents=((hi - lo) / 2).tolist(), physicsClientId=c)
         self._table = p.createMultiBody(0.0, shape, -1, ((hi + lo) / 2).tolist(), physicsClientId=c)
         self._objects: dict[str, tuple[int, tuple[float, float, float]]] = {}
+        self._attached: dict[str, np.ndarray] = {}  # object id -> T_go (object in grasp frame)
+        self._table_contact: set[str] = set()  # attached objects allowed to touch the table
         self._set_joints(np.asarray(self.cfg.home_q_rad, float), self.cfg.gripper_open_width_m)
 
     # -- lifecycle ---------------------------------------------------------------------------
@@ -118,10 +124,49 @@ class PlanningScene:
             p.resetBasePositionAndOrientation(self._objects[object_id][0], pos, orn, physicsClientId=c)
 
     def remove_object(self, object_id: str) -> None:
-        """Remove an object; unknown ids raise ValueError."""
+        """Remove an object (and its attachment); unknown ids raise ValueError."""
         if object_id not in self._objects:
             raise ValueError(f"remove_object: unknown object {object_id!r}")
+        self._attached.pop(object_id, None)
+        self._table_contact.discard(object_id)
         p.removeBody(self._objects.pop(object_id)[0], physicsClientId=self._client)
+
+    def attach(self, object_id: str, model: ObjectModel, T_go: np.ndarray) -> None:
+        """The hand holds ``object_id``: from now on its box is at ``FK(q) @ T_go`` in every
+        collision query (``T_go``: the object in the grasp frame, e.g. ``inv(T_og)``)."""
+        T_go = np.asarray(T_go, dtype=float)
+        if T_go.shape != (4, 4) or not np.all(np.isfinite(T_go)):
+            raise ValueError(f"attach({object_id!r}): T_go must be a finite 4x4 array")
+        self.set_object(object_id, model, self._link_T(self.tcp_link) @ self.T_link_g @ T_go)
+        self._attached[object_id] = T_go.copy()
+
+    def detach(self, object_id: str, T_bo: np.ndarray | None = None) -> None:
+        """The hand let go: the object stays a static box (at ``T_bo`` if given)."""
+        if object_id not in self._attached:
+            raise ValueError(f"detach: {object_id!r} is not attached")
+        del self._attached[object_id]
+        self._table_contact.discard(object_id)
+        if T_bo is not None:
+            body = self._objects[object_id][0]
+            T_bo = np.asarray(T_bo, dtype=float)
+            p.resetBasePositionAndOrientation(
+                body, T_bo[:3, 3].tolist(), R_to_quat(T_bo[:3, :3]).tolist(), physicsClientId=self._client
+            )
+
+    @property
+    def attached(self) -> tuple[str, ...]:
+        return tuple(self._attached)
+
+    @contextlib.contextmanager
+    def table_contact_allowed(self, object_id: str):
+        """Within the block the attached ``object_id`` may touch the table (setting it down)."""
+        if object_id not in self._attached:
+            raise ValueError(f"table_contact_allowed: {object_id!r} is not attached")
+        self._table_contact.add(object_id)
+        try:
+            yield self
+        finally:
+            self._table_contact.discard(object_id)
 
     @property
     def object_ids(self) -> tuple[str, ...]:
@@ -298,6 +343,10 @@ class PlanningScene:
         is reported if closer than the margin); non-adjacent robot link pairs use
         ``self_margin_m``. ``ignore_object`` skips finger-vs-that-object pairs (the object
         being grasped, at the grasp pose); the hand and arm are still checked against it.
+        An attached object is first moved to ``FK(q7) @ T_go``; its pairs with the hand and the
+        fingers are skipped, and it is checked against the table (unless in
+        :meth:`table_contact_allowed`) and every other object, reported as
+        ``(object id, other, distance)``.
         """
         q = self._check_q(q7)
         if not 0.0 <= finger_width_m <= self.cfg.gripper.max_width_m + 1e-9:
@@ -309,16 +358,38 @@ class PlanningScene:
         saved = self._get_joints()
         try:
             self._set_joints(q, finger_width_m)
+            if self._attached:
+                T_bg = self._link_T(self.tcp_link) @ self.T_link_g
+                for oid, T_go in self._attached.items():
+                    T = T_bg @ T_go
+                    p.resetBasePositionAndOrientation(
+                        self._objects[oid][0],
+                        T[:3, 3].tolist(),
+                        R_to_quat(T[:3, :3]).tolist(),
+                        physicsClientId=c,
+                    )
             others = [("table", self._table)] + [(k, v[0]) for k, v in self._objects.items()]
             for name, body in others:
+                held = name in self._attached
                 for pt in p.getClosestPoints(r, body, cc.env_margin_m, physicsClientId=c):
                     link = pt[3]
                     if name == "table" and link in _TABLE_EXEMPT:
                         continue
-                    if name == ignore_object and link in FINGER_JOINTS:
+                    if (name == ignore_object or held) and link in FINGER_JOINTS:
+                        continue
+                    if held and link == _HAND_LINK:
                         continue
                     if pt[8] < cc.env_margin_m:
                         hits.append((self.link_names[link], name, float(pt[8])))
+            for oid in self._attached:
+                body = self._objects[oid][0]
+                for name, other in others:
+                    if other == body or (name == "table" and oid in self._table_contact):
+                        continue
+                    for pt in p.getClosestPoints(body, other, cc.env_margin_m, physicsClientId=c):
+                        if pt[8] < cc.env_margin_m:
+                            hits.append((oid, name, float(pt[8])))
+                            break
             for a, b in _SELF_PAIRS:
                 for pt in p.getClosestPoints(r, r, cc.self_margin_m, a, b, physicsClientId=c):
                     if pt[8] < cc.self_margin_m:  # touching (0) is not a collision

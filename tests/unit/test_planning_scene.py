@@ -174,3 +174,43 @@ def test_validation_errors(scene, box_model):
         scene.set_object("box_a", box_model, np.full((4, 4), np.nan))
     with pytest.raises(ValueError, match="unknown object"):
         scene.remove_object("nope")
+
+
+def test_attached_object_follows_the_hand_and_is_checked(scene, box_model):
+    """A held box hanging below the fingers: the hand and fingers holding it are not hits; the
+    box itself is checked against the table (unless setting it down) and other objects."""
+    home = np.asarray(scene.cfg.home_q_rad)
+    T_bg = scene.fk(home)
+    drop = 0.04  # the box hangs 4 cm lower than a centred grasp: clear of the hand
+    T_go = make_T(rot_z(math.pi / 2), (0.0, 0.0, drop))  # grasp z points down: +z_g is down
+    half_z = box_model.extent_m[2] / 2
+    scene.attach("box_a", box_model, T_go)
+    try:
+        assert scene.attached == ("box_a",)
+        assert not scene.in_collision(home, 0.05)  # held between the fingers, in the air
+        # lower the hand until the held box's bottom is 5 mm into the table
+        z_tcp = drop + half_z - 0.005
+        T_low = make_T(T_bg[:3, :3], (T_bg[0, 3], T_bg[1, 3], z_tcp))
+        q_low = scene.ik(T_low, home)
+        assert q_low is not None
+        hits = scene.collisions(q_low, 0.05)
+        assert ("box_a", "table") in {(a, b) for a, b, _ in hits}, hits
+        assert all(a == "box_a" for a, _, _ in hits), hits  # the arm itself is clear
+        with scene.table_contact_allowed("box_a"):
+            assert not scene.in_collision(q_low, 0.05)
+        assert scene.in_collision(q_low, 0.05)  # allowed only within the block
+        # an obstacle only the carried box reaches (below the hand, at home)
+        T_obs = T_bg @ T_go @ make_T(t=(0.0, 0.0, box_model.extent_m[2]))
+        scene.set_object("obstacle", box_model, T_obs)
+        try:
+            assert ("box_a", "obstacle") in {(a, b) for a, b, _ in scene.collisions(home, 0.05)}
+        finally:
+            scene.remove_object("obstacle")
+        scene.detach("box_a", T_bo=make_T(t=(0.5, 0.3, half_z)))
+        assert scene.attached == ()
+        assert not scene.in_collision(q_low, 0.05)  # it stayed where it was let go
+        with pytest.raises(ValueError, match="not attached"):
+            scene.detach("box_a")
+    finally:
+        scene.remove_object("box_a")
+    assert scene.object_ids == () and scene.attached == ()
