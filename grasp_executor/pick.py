@@ -9,7 +9,7 @@ lift -> re-perception (the object rose with the hand) -> place. Every failure ra
 * ``missed``: closed on nothing (width below the band, or no finger contact);
 * ``blocked``: stopped on something wider; ``slipped`` / ``dropped``: did not rise with the hand
   or fell out of it; ``unverified``: not re-perceived after the lift;
-* ``unreachable`` / ``no_plan``: no grasp with verified IK and free paths;
+* ``unreachable`` / ``no_plan``: no grasp with verified IK / with free paths;
 * ``too_uncertain``: the grasps left were refused for their P(success);
 * ``approach_refused``: the approach controller refused a step (error too large, no IK, ...).
 
@@ -45,12 +45,14 @@ VIEW_SETTLE_OBSERVATIONS = 3  # fused observations to wait for at a new view
 
 
 def failure_class_of(rejections: dict[str, int]) -> str:
-    """Why no grasp was left: "too_uncertain" if some grasp was refused only for its P(success),
-    "no_plan" if the paths failed, else "unreachable" (kinematics / collisions)."""
-    if rejections.get("estimate_too_uncertain"):
-        return "too_uncertain"
+    """Why no grasp was left: "no_plan" if some grasp failed only at the paths (they are checked
+    after P(success): that grasp was certain and reachable enough, and more observations would
+    not help it), else "too_uncertain" if some grasp was refused for its P(success), else
+    "unreachable" (kinematics / collisions)."""
     if any(k.endswith("_path_infeasible") or k == "transit_no_plan" for k in rejections):
         return "no_plan"
+    if rejections.get("estimate_too_uncertain"):
+        return "too_uncertain"
     return "unreachable"
 
 

@@ -7,7 +7,17 @@
 * ``too_uncertain``: the fixed camera publishes a 10 cm calibration std, so the fused estimate
   is far too uncertain for any grasp's tolerance (and stays so after 5 more observations);
 * ``unreachable``: the executor's planning scene believes the table top is 25 cm higher, so
-  every grasp collides with it.
+  every grasp collides with it;
+* ``missed``: the fixed camera's true pose is 25 cm (along its x axis) from the one it
+  publishes, so the estimate is 25 cm beside the box (its covariance does not know) and the
+  fingers close on nothing;
+* ``dropped``: the fingers' friction coefficient is 0.02: the closure holds the box at the
+  right width, and it slides out of the pads during the lift;
+* ``no_plan``: OMPL gets 0.1 ms and one attempt (and no straight-line shortcut) for every
+  transit, so grasps that pass every other check have no path.
+
+``slipped`` (still between the pads but not risen) is produced by unit cases only: with low
+friction the box leaves the pads during the 15 cm lift (``dropped``).
 """
 
 from __future__ import annotations
@@ -20,6 +30,7 @@ pytestmark = pytest.mark.integration
 
 BOX = """
 [sim]
+%s
 [[sim.objects]]
 object_id = "box_a"
 xyz_m = [0.5, 0.0, 0.055]
@@ -32,16 +43,22 @@ max_attempts = 2
 """  # the executor table is open: a case may add keys, then sub-tables
 
 
+NO_PLAN = "[executor.planner]\ntime_limit_s = 0.0001\ntry_straight_line = false\nmax_attempts = 1\n"
+
+
 @pytest.mark.parametrize(
-    ("failure", "camera", "executor"),
+    ("failure", "sim", "camera", "executor"),
     [
-        ("blocked", "", "success_width_band_m = 0.000001\n"),
-        ("too_uncertain", "extrinsic_sigma_t_m = 0.1", ""),
-        ("unreachable", "", "[executor.scene]\ntable_max_xyz_m = [1.0, 0.7, 0.25]\n"),
+        ("blocked", "", "", "success_width_band_m = 0.000001\n"),
+        ("too_uncertain", "", "extrinsic_sigma_t_m = 0.1", ""),
+        ("unreachable", "", "", "[executor.scene]\ntable_max_xyz_m = [1.0, 0.7, 0.25]\n"),
+        ("missed", "", "calib_error_xyz_m = [0.25, 0.0, 0.0]", ""),
+        ("dropped", "finger_lateral_friction = 0.02", "", ""),
+        ("no_plan", "", "", NO_PLAN),
     ],
 )
-def test_failure_class_is_reported_and_retried(tmp_path, failure, camera, executor):
-    s = _run_up(tmp_path, (BOX % camera) + executor, base=None)
+def test_failure_class_is_reported_and_retried(tmp_path, failure, sim, camera, executor):
+    s = _run_up(tmp_path, (BOX % (sim, camera)) + executor, base=None)
     assert s["result"] == "failed", s["_log"]
     assert s["reason"] == failure, (s["reason"], s["executor_detail"], s["_log"])
     assert s["attempts"] == 2 and s["states"].count("attempt_failed") == 2, s["states"]
