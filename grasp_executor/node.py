@@ -10,6 +10,7 @@ on sim time from ``clock``; it never reads the simulator's object poses.
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import json
 import logging
@@ -32,6 +33,7 @@ from messages.types import (
     JointState,
     JointTrajectory,
     ObjectEstimate,
+    PoseObservation,
     RobotStop,
 )
 
@@ -79,6 +81,8 @@ class _Executor:
         self.picked = False  # a grasp was verified (the object is held or being placed)
         self.need_fused = 0  # after "too_uncertain": wait for a better estimate (more observations)
         self.views: list[dict] = []  # what each new view after a failure did
+        # stamps (sim s) of the wrist camera's observations of the object (the new view's data)
+        self.wrist_obs_s: collections.deque[float] = collections.deque(maxlen=256)
 
     # ------------------------------------------------------------ inputs
     def on_estimate(self, e: ObjectEstimate) -> None:
@@ -88,6 +92,13 @@ class _Executor:
             self.estimate = e
             self.n_estimates += 1
             self._cv.notify_all()
+
+    def on_observation(self, o: PoseObservation) -> None:
+        """Front-end output: the executor only notes when the wrist camera saw its object."""
+        if o.camera_id == self.cfg.wrist_camera_id and o.object_id == self.object_id:
+            with self._cv:
+                self.wrist_obs_s.append(o.stamp_s)
+                self._cv.notify_all()
 
     def on_joints(self, js: JointState) -> None:
         self.joints = js
@@ -140,7 +151,7 @@ class _Executor:
             st = self.status
             self.pub_status.put(dataclasses.replace(st, stamp_s=self.now()))
 
-    def _wait(self, pred, timeout_sim_s: float, what: str):
+    def wait_until(self, pred, timeout_sim_s: float, what: str):
         """Wait until pred() returns a true value (returned) or timeout in sim time."""
         t_end = self.now() + timeout_sim_s
         with self._cv:
@@ -170,11 +181,11 @@ class _Executor:
             return None
 
         if kind != "trajectory":
-            s = self._wait(done, duration_s + COMMAND_SLACK_S, f"{kind} #{seq}")
+            s = self.wait_until(done, duration_s + COMMAND_SLACK_S, f"{kind} #{seq}")
         else:
             limit = cfg.overrun_factor * duration_s + cfg.overrun_slack_s
             try:
-                s = self._wait(done, limit, f"trajectory #{seq}")
+                s = self.wait_until(done, limit, f"trajectory #{seq}")
             except ExecutionError as e:
                 if e.failure_class != "timeout":
                     raise
@@ -231,7 +242,7 @@ class _Executor:
             return None
 
         try:
-            return self._wait(fresh, cfg.estimate_fresh_wait_s, f"a fresh estimate of {e.object_id}")
+            return self.wait_until(fresh, cfg.estimate_fresh_wait_s, f"a fresh estimate of {e.object_id}")
         except ExecutionError as err:
             if err.failure_class != "timeout":
                 raise
@@ -286,13 +297,13 @@ class _Executor:
                 return e
             return None
 
-        return self._wait(ok, timeout_s, f"estimate of {self.object_id} (>= {min_fused} fused)")
+        return self.wait_until(ok, timeout_s, f"estimate of {self.object_id} (>= {min_fused} fused)")
 
     def recover(self) -> None:
         """After a failed attempt: open, back off upward, return home (only with fresh joint
         states: after a halt for stale ones, wait for them first)."""
         try:
-            self._wait(
+            self.wait_until(
                 lambda: (
                     self.joints is not None
                     and self.now() - self.joints.stamp_s <= self.cfg.joint_state_deadline_s
@@ -342,6 +353,8 @@ class _Executor:
             self._close_stage()
             info["stage_sim_s"] = {s: round(v, 3) for s, v in self.stage_s.items()}
             info["sim_time_to_success_s"] = round(self.now() - t0, 2)
+            if self.views:
+                info["views"] = self.views
             self.set_state("succeeded", last_error="", detail=json.dumps(info))
             return 0
         self.set_state("failed", last_error=last[0], detail=f"{k} attempt(s): {last[1]}")
@@ -353,6 +366,8 @@ def run(cfg: ExecutorConfig, node: Node) -> int:
     ex = _Executor(cfg, node)
     node.follow_clock()
     node.subscribe("estimator/estimates", ObjectEstimate, ex.on_estimate)
+    if cfg.wrist_camera_id:
+        node.subscribe("estimator/observations", PoseObservation, ex.on_observation)
     node.subscribe("robot/joint_states", JointState, ex.on_joints)
     node.subscribe("robot/gripper/state", GripperState, ex.on_gripper)
     node.subscribe("robot/command_status", CommandStatus, ex.on_command_status)

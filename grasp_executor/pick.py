@@ -41,7 +41,8 @@ log = logging.getLogger("grasp_executor.node")
 LIFTING, PLACING = CARRYING_STATES  # the states the back end and front end treat as carrying
 CHECK_TIMEOUT_S = 4.0  # sim s to wait for a re-perceived estimate after the lift / the place
 STEP_ESTIMATE_WAIT_S = 1.0  # sim s an approach step waits for a new estimate (else reuses the last)
-VIEW_SETTLE_OBSERVATIONS = 3  # fused observations to wait for at a new view
+VIEW_SETTLE_OBSERVATIONS = 3  # wrist-camera observations to wait for at a new view
+VIEW_SETTLE_TIMEOUT_S = 10.0  # sim s for them (the first at a new view may need a global registration)
 
 
 def failure_class_of(rejections: dict[str, int]) -> str:
@@ -299,10 +300,31 @@ def look_again(ex: _Executor) -> dict:
     else:
         log.info("no reachable wrist view with a plan (%d ranked)", len(plan.ranked))
         return {"view": "none reachable"}
-    n0 = est.observations_fused
     ex.move(path.waypoints_q, cfg.velocity_fraction)
+    t_arrived = ex.now()
+
+    def absorbed():
+        """VIEW_SETTLE_OBSERVATIONS wrist observations since arriving, and an estimate at least as
+        new as the last of them (other cameras' observations do not count: they saw nothing new)."""
+        seen = [t for t in ex.wrist_obs_s if t >= t_arrived]
+        e = ex.estimate
+        if len(seen) >= VIEW_SETTLE_OBSERVATIONS and e is not None and e.stamp_s >= seen[-1]:
+            return e
+        return None
+
+    out = {"view_predicted_std_g": [round(float(v), 6) for v in view.std_post_g]}
     try:
-        ex.wait_estimate(n0 + VIEW_SETTLE_OBSERVATIONS, min_epoch=est.epoch, timeout_s=CHECK_TIMEOUT_S)
-    except ExecutionError as e:
-        log.info("no new observations at the wrist view: %s", e.reason)
-    return {"view_predicted_std_g": [round(float(v), 6) for v in view.std_post_g]}
+        e = ex.wait_until(
+            absorbed, VIEW_SETTLE_TIMEOUT_S, f"{VIEW_SETTLE_OBSERVATIONS} observations at the wrist view"
+        )
+    except ExecutionError as err:
+        if err.failure_class != "timeout":
+            raise
+        log.info("the wrist view gave no estimate in time: %s", err.reason)
+        return {**out, "view_absorbed": False}
+    g_std = np.sqrt(np.diag(grasp_frame_covariance(grasp.T_og, e.cov_bo))) if e.cov_bo is not None else None
+    return {
+        **out,
+        "view_absorbed": True,
+        "std_g_after": None if g_std is None else [round(float(v), 6) for v in g_std],
+    }

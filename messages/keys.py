@@ -125,7 +125,7 @@ TOPICS: tuple[Topic, ...] = (
         "posegrasp_msgs/msg/PoseObservation",
         "per frame",
         "frontend",
-        "backend",
+        "backend, executor (wrist view)",
         "T_co with covariance, ICP quality, T_bc used.",
     ),
     Topic(
