@@ -342,15 +342,67 @@ def command_error_stats(summaries: list[dict]) -> dict | None:
     }
 
 
+def calibration_split(records: list[dict], T_bc_true: np.ndarray) -> dict | None:
+    """Split the grasp command's true error (:func:`command_error_stats`) into the part the
+    trial's drawn calibration error of the one fixed camera explains and the rest.
+
+    The sim publishes ``T_bc_true @ E`` (E from the trial's calib_error): an estimate that has
+    converged on that camera's frames is off by ``xi_o = Log(T_co^-1 E T_co)`` in the object frame,
+    so the command by ``-Ad(T_og^-1) xi_o`` (first order; T_co from the truth at closing). The
+    rest is the front end's and the fusion's error. Per axis [rx ry rz tx ty tz] RMS (mrad, mm);
+    None without records that have both.
+    """
+    from messages.se3 import adjoint, exp_se3, inv, log_se3
+    from robot_sim.camera import T_from_xyz_rpy
+
+    eps, cal, var = [], [], []
+    for r in records:
+        s, err = r["summary"], (r.get("params") or {}).get("calib_error") or {}
+        ae = s.get("approach_error")
+        d = s.get("executor_detail")
+        if not isinstance(ae, dict) or len(err) != 1 or not isinstance(d, dict):
+            continue
+        fc = (d.get("approach") or {}).get("final_command")
+        if not isinstance(fc, dict):
+            continue
+        (e,) = err.values()
+        T_og = np.reshape(fc["T_og"], (4, 4))
+        e_g = np.asarray(ae["eps_g"], dtype=float)
+        T_bo = np.reshape(fc["T_bg_cmd"], (4, 4)) @ exp_se3(e_g) @ inv(T_og)
+        T_co = inv(T_bc_true) @ T_bo
+        xi_o = log_se3(inv(T_co) @ T_from_xyz_rpy(e["xyz_m"], e["rpy_rad"]) @ T_co)
+        eps.append(e_g)
+        cal.append(-adjoint(inv(T_og)) @ xi_o)
+        var.append(np.diag(np.reshape(ae["predicted_cov_g"], (6, 6))))
+    if not eps:
+        return None
+    E, C = np.array(eps), np.array(cal)
+
+    def rms(a):
+        return np.round(1e3 * np.sqrt(np.mean(a**2, axis=0)), 3).tolist()
+
+    return {
+        "n": len(eps),
+        "measured_rms_mrad_mm": rms(E),
+        "calibration_part_rms_mrad_mm": rms(C),
+        "rest_rms_mrad_mm": rms(E - C),
+        "predicted_std_mrad_mm": np.round(1e3 * np.sqrt(np.mean(var, axis=0)), 3).tolist(),
+    }
+
+
 def _q(xs: list[float], q: float) -> float | None:
     return round(float(np.quantile(xs, q)), 3) if xs else None
 
 
-def aggregate(trials: list[dict], modes: typing.Sequence[str]) -> dict:
-    """Per-mode aggregates of trial records ``{"mode", "summary", ...}`` (+ paired counts)."""
+def aggregate(trials: list[dict], modes: typing.Sequence[str], T_bc_true: np.ndarray | None = None) -> dict:
+    """Per-mode aggregates of trial records ``{"mode", "summary", ...}`` (+ paired counts);
+    ``T_bc_true``: the true pose of the one fixed camera (for :func:`calibration_split`)."""
     out: dict = {}
     for m in modes:
         rs = [t["summary"] for t in trials if t["mode"] == m]
+        split = (
+            None if T_bc_true is None else calibration_split([t for t in trials if t["mode"] == m], T_bc_true)
+        )
         ok = sum(s.get("result") == "succeeded" for s in rs)
         lo, hi = wilson_interval(ok, len(rs))
         times, sources = [], set()
@@ -383,6 +435,7 @@ def aggregate(trials: list[dict], modes: typing.Sequence[str]) -> dict:
         out[m] = {
             "approach_measured_over_predicted_std": ratio,
             "command_error_vs_truth": command_error_stats(rs),
+            "command_error_calibration_split": split,
             "trials": len(rs),
             "succeeded": ok,
             "success_rate": round(ok / len(rs), 4) if rs else None,
@@ -451,6 +504,13 @@ def print_table(agg: dict, modes: typing.Sequence[str]) -> None:
                 f"{m}: grasp command vs truth over {ce['n']} trials, std measured / predicted "
                 f"[rx ry rz tx ty tz]: {ce['ratio']} (measured {ce['measured_std_mrad_mm']} mrad/mm), "
                 f"ANEES/6 {ce['anees_over_6']}"
+            )
+        sp = agg[m].get("command_error_calibration_split")
+        if sp:
+            print(
+                f"{m}: of it (rms mrad/mm), the drawn calibration error explains "
+                f"{sp['calibration_part_rms_mrad_mm']}, the rest (front end + fusion) is "
+                f"{sp['rest_rms_mrad_mm']}"
             )
 
 
@@ -530,6 +590,14 @@ def _space(args, base: dict) -> TrialSpace:
     )
 
 
+def _fixed_camera_pose(cams) -> np.ndarray | None:
+    """The true T_bc of the fixed camera when there is exactly one (else None)."""
+    from robot_sim.camera import T_bc_from_look_at
+
+    world = [c for c in cams if c.mount == "world"]
+    return T_bc_from_look_at(world[0].eye_m, world[0].target_m, world[0].up) if len(world) == 1 else None
+
+
 def _setup(args) -> dict:
     """Check the arguments and the mode overrides; the settings recorded in the JSON."""
     from robot_sim.config import SimConfig
@@ -556,6 +624,7 @@ def _setup(args) -> dict:
         "base_tables": base,
         "space": space,
         "world_cameras_with_calib_error": world,
+        "T_bc_true": _fixed_camera_pose(cams),
     }
 
 
@@ -593,12 +662,12 @@ def run_bench_pick(args) -> int:
         f"factor {space.real_time_factor:g}; `up --timeout-s {args.timeout_s:g}`"
     )
     sys.stdout.flush()
-    settings = {k: to_dict(v) for k, v in st.items() if k != "base_tables"}
+    settings = {k: to_dict(v) for k, v in st.items() if k not in ("base_tables", "T_bc_true")}
     records: list[dict] = []
     out: dict = {"bench": "pick", "machine": machine, "settings": settings, "complete": False}
 
     def dump() -> None:
-        out.update(trials=records, aggregates=aggregate(records, modes))
+        out.update(trials=records, aggregates=aggregate(records, modes, st["T_bc_true"]))
         if args.json:
             Path(args.json).write_text(json.dumps(out, indent=1) + "\n")
 

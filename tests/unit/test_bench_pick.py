@@ -260,3 +260,33 @@ def test_command_error_stats_pool_trials_against_the_prediction():
     assert np.allclose(st["ratio"], 1.0, atol=0.1)
     assert st["anees_over_6"] == pytest.approx(1.0, abs=0.1)
     assert command_error_stats([{"result": "failed"}]) is None
+
+
+def test_calibration_split_explains_a_pure_calibration_error():
+    """A command made from an estimate that is off only by the camera's drawn calibration:
+    the split attributes all of it to the calibration."""
+    from deploy.bench_pick import calibration_split
+    from messages.se3 import inv, log_se3, look_at, make_T, rot_z
+    from robot_sim.camera import T_from_xyz_rpy
+
+    T_bc = look_at((1.05, 0.0, 0.55), (0.5, 0.0, 0.05))
+    T_og = make_T(rot_z(0.2), (0.0, 0.0, 0.02))
+    recs = []
+    rng = np.random.default_rng(4)
+    for _ in range(5):
+        T_bo = make_T(rot_z(rng.uniform(-3, 3)), (0.5 + rng.uniform(-0.05, 0.05), 0.0, 0.055))
+        err = {"xyz_m": rng.normal(0, 0.002, 3).tolist(), "rpy_rad": rng.normal(0, 0.002, 3).tolist()}
+        T_est = T_bc @ T_from_xyz_rpy(err["xyz_m"], err["rpy_rad"]) @ inv(T_bc) @ T_bo
+        T_cmd = T_est @ T_og
+        eps = log_se3(inv(T_cmd) @ T_bo @ T_og)
+        detail = _final_command(T_cmd, T_og, np.eye(6) * 1e-6)
+        summary = {
+            "approach_error": {"eps_g": eps.tolist(), "predicted_cov_g": (np.eye(6) * 1e-6).ravel().tolist()}
+        }
+        recs.append(
+            {"summary": {**summary, "executor_detail": detail}, "params": {"calib_error": {"fixed": err}}}
+        )
+    sp = calibration_split(recs, T_bc)
+    assert sp["n"] == 5
+    assert max(sp["rest_rms_mrad_mm"]) < 0.02 * max(sp["measured_rms_mrad_mm"])
+    assert np.allclose(sp["calibration_part_rms_mrad_mm"], sp["measured_rms_mrad_mm"], rtol=0.02)
