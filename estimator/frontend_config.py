@@ -324,6 +324,16 @@ class CovarianceConfig:
     the covariance stays finite. ``inflation`` scales the whole covariance (1 = as computed);
     ``floor_sigma_*`` add a diagonal floor (0 = none): an allowance for model error (bias),
     which repeated noise draws do not show.
+
+    Systematic part: a frame's error is not all noise that the next frame redraws. The same
+    view gives much the same grazing-angle dropouts and silhouette, hence much the same bias:
+    over 12 box poses x 15 noise draws (seeds 777000+, not the benchmark's) the per-pose mean
+    error was 0.3-0.7 of the per-frame spread in rotation and 0.15-1.5 in translation (duck: up
+    to 0.4), and it vanished with the sim's grazing dropouts off. ``systematic_fraction`` = b
+    states it as ``b^2 cov_co`` of an error shared by the frames of one camera: the front end
+    publishes it in camera_pose's covariance (camera frame), which the back end fuses as one
+    offset per camera, so it does not average away. Not for frames with weak directions (their
+    cov_co there is the weak-axis prior, not a measurement). 0 = none.
     """
 
     inflation: float = 1.0
@@ -336,9 +346,11 @@ class CovarianceConfig:
     facing_min_cos: float = 0.25
     weak_eig_ratio: float = 2e-3
     weak_prior_sigma_m: float = 0.1
+    systematic_fraction: float = 0.5
 
     def __post_init__(self) -> None:
         _positive("covariance.inflation", self.inflation)
+        _non_negative("covariance.systematic_fraction", self.systematic_fraction)
         _non_negative("covariance.floor_sigma_rot_rad", self.floor_sigma_rot_rad)
         _non_negative("covariance.floor_sigma_t_m", self.floor_sigma_t_m)
         _positive("covariance.edge_jump_rel", self.edge_jump_rel)

@@ -83,6 +83,10 @@ class Observation:
     view_support: float = float("nan")
     # K x 6 unit directions of xi (GTSAM order, body frame) the frame barely constrains
     weak_directions: np.ndarray = field(default_factory=lambda: np.zeros((0, 6)))
+    # covariance of the error this view shares with the next frames of the same camera
+    # (covariance.systematic_fraction), as a right perturbation of T_bc (GTSAM order, camera
+    # frame): what the node adds to the extrinsic covariance it publishes
+    cov_systematic_c: np.ndarray = field(default_factory=lambda: np.zeros((6, 6)))
 
 
 @dataclass(frozen=True)
@@ -483,6 +487,13 @@ class FrontEnd:
             result.T_co, fit.cov, T_bc, self.target.symmetries, T_bo_ref, self.target.symmetry_axis
         )
         lap("symmetry")
+        weak = _moved_directions(fit.weak_directions, S)
+        b = self.cfg.covariance.systematic_fraction
+        sys_c = np.zeros((6, 6))
+        if b > 0 and len(weak) == 0:  # T_co Exp(xi) = Exp(Ad(T_co) xi) T_co
+            A = adjoint(T_co)
+            sys_c = b * b * (A @ cov @ A.T)
+            sys_c = 0.5 * (sys_c + sys_c.T)
         return Observation(
             T_co=T_co,
             cov_co=cov,
@@ -494,5 +505,6 @@ class FrontEnd:
             plane_rmse_m=fit.plane_rmse_m,
             info_eig_ratio=fit.info_eig_ratio,
             view_support=support[0] / max(support[0] + support[1], 1),
-            weak_directions=_moved_directions(fit.weak_directions, S),
+            weak_directions=weak,
+            cov_systematic_c=sys_c,
         )

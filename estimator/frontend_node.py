@@ -199,7 +199,7 @@ class _Frontend:
                 T_co=o.T_co,
                 cov_co=o.cov_co,
                 T_bc=ext.T_bc,
-                cov_bc=ext.cov_bc,
+                cov_bc=ext.cov_bc + o.cov_systematic_c,
                 fitness=o.fitness,
                 inlier_rmse_m=o.inlier_rmse_m,
                 correspondences=o.correspondences,

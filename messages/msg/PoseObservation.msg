@@ -8,7 +8,10 @@ string object_id
 string camera_id
 # T_co: object pose in the camera optical frame, with its covariance.
 geometry_msgs/PoseWithCovariance pose
-# T_bc used for this frame (camera pose in "base") and its calibration covariance.
+# T_bc used for this frame (camera pose in "base") and the covariance of the errors every frame
+# of this camera shares: its calibration, plus the part of this view's registration error that the
+# next frames of the same view repeat (front end covariance.systematic_fraction). The back end
+# fuses it as one offset per camera_id.
 geometry_msgs/PoseWithCovariance camera_pose
 # ICP quality: inlier fraction of the scene points [0, 1], inlier RMSE (m),
 # number of correspondences, number of scene points registered.

@@ -266,3 +266,21 @@ def test_malformed_inputs_raise(frontend):
         frontend.process(depth, np.zeros((3, 3)), T_bc)
     with pytest.raises(ValueError, match="depth_m"):
         frontend.process(np.ones(5, np.float32), K, T_bc)
+
+
+def test_systematic_part_is_a_fraction_of_the_frame_covariance_in_the_camera_frame(model):
+    """cov_systematic_c = b^2 Ad(T_co) cov_co Ad(T_co)^T: a right perturbation of T_bc that moves
+    T_bo exactly as the fraction b of the frame's own error would."""
+    from dataclasses import replace
+
+    from messages.se3 import adjoint
+
+    T_bo = box_pose(35, 0.6, 0.15)
+    depth, K, T_bc = frame(model, T_bo, seed=3)
+    for b in (0.0, 0.5):
+        cfg = FrontendConfig()
+        cfg = replace(cfg, covariance=replace(cfg.covariance, systematic_fraction=b))
+        obs = FrontEnd(cfg, model).process(depth, K, T_bc).observation
+        assert obs is not None and len(obs.weak_directions) == 0
+        J = adjoint(inv(obs.T_co))  # the back end's map of a T_bc perturbation to frame o
+        np.testing.assert_allclose(J @ obs.cov_systematic_c @ J.T, b * b * obs.cov_co, rtol=1e-6, atol=1e-16)
