@@ -7,6 +7,9 @@ offset 1 cm / 5 deg in a random direction. Errors ``xi`` are in the body frame o
 axis pools the draws of every pose after removing that pose's mean (its bias):
 ``sqrt(sum_(pose,draw) ((xi - mean_pose) / sigma_pred)^2 / sum_pose (n_pose - 1))`` (1 = calibrated,
 > 1 overconfident). The TRUTH ratio is the same without removing the mean (bias included).
+SYSTEMATIC: the rms over poses of each pose's mean error in predicted-std units, with the
+sampling variance of that mean (spread^2 / n) removed: the fraction of a frame's error that the
+next frames of the same view repeat (FrontendConfig covariance.systematic_fraction states it).
 
 Raw registration: the registration alone on the same object cloud the front end registered, from
 the same start: point-to-plane ICP (the front end's schedule) from the prior when there is one,
@@ -53,6 +56,7 @@ def run_calibration(objects: list[str], n_poses: int, n_draws: int, seed: int, f
     for oi, oid in enumerate(objects):
         fe = FrontEnd(fcfg, load_object_model(oid))
         z_spread, z_truth, dof, frames, accepted, per_pose = [], [], 0, 0, 0, []
+        bias2, floor2 = [], []  # per pose: squared mean z, and its sampling variance (spread^2 / n)
         for k in range(n_poses):
             pose_seed = seed * 100003 + 50000 + 1000 * oi + k
             pose = render_pose(oid, pose_seed, xy_m=0.05)
@@ -77,6 +81,9 @@ def run_calibration(objects: list[str], n_poses: int, n_draws: int, seed: int, f
             xis, sig = np.array(xis), np.array(sig)
             z_spread.append((xis - xis.mean(axis=0)) / sig)
             z_truth.append(xis / sig)
+            z = xis / sig
+            bias2.append(z.mean(axis=0) ** 2)
+            floor2.append(z.var(axis=0, ddof=1) / len(z))
             dof += len(xis) - 1
             per_pose.append(
                 {
@@ -91,6 +98,10 @@ def run_calibration(objects: list[str], n_poses: int, n_draws: int, seed: int, f
             zs, zt = np.vstack(z_spread), np.vstack(z_truth)
             res["spread_ratio"] = np.sqrt((zs**2).sum(axis=0) / dof).tolist()
             res["truth_ratio"] = np.sqrt((zt**2).mean(axis=0)).tolist()
+            # the per-pose mean error in units of the predicted std, its sampling noise removed:
+            # what the frames of one view repeat (compare covariance.systematic_fraction)
+            sysf = np.mean(bias2, axis=0) - np.mean(floor2, axis=0)
+            res["systematic_fraction"] = np.sqrt(np.clip(sysf, 0.0, None)).tolist()
         out[oid] = res
     return out
 
@@ -161,11 +172,19 @@ def print_calibration(calibration: dict) -> None:
     print("\ncovariance calibration (default noise, prior 1cm/5deg, repeated noise draws per pose)")
     print(f"{'object':7s} {'frames':>6s} {'ok':>4s}  {'ratio':9s}  rx    ry    rz    tx    ty    tz")
     for oid, cal in calibration.items():
-        for label, key in (("spread", "spread_ratio"), ("truth", "truth_ratio")):
+        for label, key in (
+            ("spread", "spread_ratio"),
+            ("truth", "truth_ratio"),
+            ("system.", "systematic_fraction"),
+        ):
             vals = cal.get(key)
             s = " ".join(f"{x:5.2f}" for x in vals) if vals else "  -"
             print(f"{oid:7s} {cal['frames']:6d} {cal['accepted']:4d}  {label:9s} {s}")
     print("spread = std of the draws about each pose's mean / predicted std; truth = rms error / predicted")
+    print(
+        "system. = rms over poses of each pose's mean error / predicted std, its sampling noise removed "
+        "(the part a view repeats; front end covariance.systematic_fraction states it)"
+    )
 
 
 def print_targets(rows: list[dict]) -> None:
