@@ -36,7 +36,8 @@ NODES = {
 DEFAULT_PORT = 7447
 
 
-def _load(spec: str):
+def load_spec(spec: str):
+    """The object a ``"module:name"`` spec (as in :data:`NODES`) names."""
     mod, name = spec.split(":")
     return getattr(importlib.import_module(mod), name)
 
@@ -115,7 +116,7 @@ def _run_node(name: str, args) -> int:
     from deploy.node import Node, install_stop_handlers, setup_logging
 
     cfg_spec, run_spec, _ = NODES[name]
-    cfg = load_config(_load(cfg_spec), config_path(args), section=name)
+    cfg = load_config(load_spec(cfg_spec), config_path(args), section=name)
     node_name = name
     if name == "frontend" and args.camera:
         cfg = dataclasses.replace(cfg, camera_id=args.camera)
@@ -127,7 +128,7 @@ def _run_node(name: str, args) -> int:
     setup_logging(node_name, args.log_level)
     stop = threading.Event()
     install_stop_handlers(stop)
-    run = _load(run_spec)
+    run = load_spec(run_spec)
     extra = {}
     if name == "backend":
         from estimator.obs_log import ObsLogConfig

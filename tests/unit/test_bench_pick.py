@@ -1,4 +1,5 @@
-"""deploy.bench_pick, the pure parts: trial parameters, generated TOML, statistics, parsing, clean-up."""
+"""deploy.bench_pick and bench_pick_stats, the pure parts: trial parameters, generated TOML,
+statistics, parsing, clean-up."""
 
 from __future__ import annotations
 
@@ -18,17 +19,14 @@ from deploy.bench_pick import (
     MODES,
     OPEN_LOOP_OVERRIDES,
     TrialSpace,
-    aggregate,
     check_overrides,
-    failure_class,
     parse_summary,
     stop_run,
-    time_to_grasp,
     trial_config,
     trial_params,
     validate_config,
-    wilson_interval,
 )
+from deploy.bench_pick_stats import aggregate, failure_class, time_to_grasp, wilson_interval
 from deploy.config import ConfigError, dumps_toml
 from grasp_executor.config import ExecutorConfig
 from robot_sim.scenario import place_objects, scenario_path
@@ -238,7 +236,7 @@ def test_approach_error_is_the_command_against_truth_modulo_symmetry():
 
 
 def test_command_error_stats_pool_trials_against_the_prediction():
-    from deploy.bench_pick import command_error_stats
+    from deploy.bench_pick_stats import command_error_stats
 
     rng = np.random.default_rng(3)
     P = np.diag(np.array([2e-3, 2e-3, 4e-3, 1e-3, 2e-3, 1e-3]) ** 2)
@@ -265,7 +263,7 @@ def test_command_error_stats_pool_trials_against_the_prediction():
 def test_calibration_split_explains_a_pure_calibration_error():
     """A command made from an estimate that is off only by the camera's drawn calibration:
     the split attributes all of it to the calibration."""
-    from deploy.bench_pick import calibration_split
+    from deploy.bench_pick_stats import calibration_split
     from messages.se3 import inv, log_se3, look_at, make_T, rot_z
     from robot_sim.camera import T_from_xyz_rpy
 

@@ -17,7 +17,7 @@ import pybullet as p
 import pytest
 from scipy.spatial import cKDTree
 
-from deploy.cli import NODES, _load
+from deploy.cli import NODES, load_spec
 from deploy.config import ConfigError, dump_toml, from_dict, load_config
 from deploy.launcher import effective_config
 from messages.objects import load_object_model
@@ -281,7 +281,7 @@ def test_scenario_tables_are_known_nodes_and_load(path: Path):
     data = tomllib.loads(path.read_text())
     assert "sim" in data and set(data) <= set(NODES)
     for name in data:
-        load_config(_load(NODES[name][0]), path, section=name)  # unknown keys would raise
+        load_config(load_spec(NODES[name][0]), path, section=name)  # unknown keys would raise
     place_objects(load_config(SimConfig, path, section="sim"))  # and the objects can be placed
 
 
