@@ -15,6 +15,7 @@ Panda hand (URDF ``panda_hand``: flange rotated -pi/4 about z), tcp ``panda_gras
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -152,6 +153,23 @@ def robot_boxes(q_arm: np.ndarray, gripper_width_m: float | None, cfg: SelfFilte
     return boxes
 
 
+_CORNERS = np.array([[i, j, k] for i in (0, 1) for j in (0, 1) for k in (0, 1)], dtype=float)
+
+
+@functools.lru_cache(maxsize=8)
+def _boxes_with_bounds(q_bytes: bytes, gripper_width_m: float | None, cfg: SelfFilterConfig) -> tuple:
+    """(box, aabb lo, aabb hi) per robot box, cached per configuration: a robot at rest (the
+    fixed camera's usual case) costs the forward kinematics once, not every frame. ``q_bytes``
+    are the float64 bytes of the (rounded) 7 joint angles."""
+    q = np.frombuffer(q_bytes, dtype=float)
+    out = []
+    for box in robot_boxes(q, gripper_width_m, cfg):
+        local = box.lo_m + _CORNERS * (box.hi_m - box.lo_m)
+        world = local @ box.T_b_box[:3, :3].T + box.T_b_box[:3, 3]
+        out.append((box, world.min(axis=0), world.max(axis=0)))
+    return tuple(out)
+
+
 def self_filter_mask(
     points_b: np.ndarray,
     q_arm: np.ndarray,
@@ -160,18 +178,25 @@ def self_filter_mask(
 ) -> np.ndarray:
     """Mask (True = keep) of the Nx3 base-frame points that are NOT on the robot.
 
-    Each box is first tested against its axis-aligned bounds in frame b (cheap column
-    comparisons); only the points inside those go through the exact oriented-box test.
+    Each box is first tested against its axis-aligned bounds in frame b: a box whose bounds miss
+    the cloud's bounds is skipped (a tracking window near the object usually misses every link),
+    else cheap column comparisons pick the points inside them, and only those go through the
+    exact oriented-box test.
     """
     keep = np.ones(len(points_b), dtype=bool)
     if not cfg.enabled or len(points_b) == 0:
         return keep
-    cols = [np.ascontiguousarray(points_b[:, k]) for k in range(3)]
-    corners = np.array([[i, j, k] for i in (0, 1) for j in (0, 1) for k in (0, 1)], dtype=float)
-    for box in robot_boxes(q_arm, gripper_width_m, cfg):
-        local = box.lo_m + corners * (box.hi_m - box.lo_m)
-        world = local @ box.T_b_box[:3, :3].T + box.T_b_box[:3, 3]
-        lo, hi = world.min(axis=0), world.max(axis=0)
+    # keyed to 1e-5 rad / 1e-5 m (microns at the hand, against a padding of millimetres): a
+    # settled arm's joint states jitter in the last digits
+    q = np.round(np.asarray(q_arm, dtype=float).reshape(-1), 5) + 0.0
+    w = None if gripper_width_m is None else round(float(gripper_width_m), 5)
+    cloud_lo, cloud_hi = points_b.min(axis=0), points_b.max(axis=0)
+    cols = None
+    for box, lo, hi in _boxes_with_bounds(q.tobytes(), w, cfg):
+        if np.any(lo > cloud_hi) or np.any(hi < cloud_lo):
+            continue
+        if cols is None:
+            cols = [np.ascontiguousarray(points_b[:, k]) for k in range(3)]
         near = (cols[0] >= lo[0]) & (cols[0] <= hi[0])
         for k in (1, 2):
             near &= (cols[k] >= lo[k]) & (cols[k] <= hi[k])

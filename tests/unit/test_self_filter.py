@@ -160,3 +160,18 @@ def test_base_pose_moves_the_boxes():
     at_origin = panda_fk(q)["hand"]
     expected = make_T(rot_z(np.pi), (1.0, 0.0, 0.0)) @ at_origin
     np.testing.assert_allclose(hand.T_b_box, expected, atol=1e-12)
+
+
+@pytest.mark.parametrize("centre", [(0.5, 0.0, 0.05), (0.35, 0.0, 0.45), (0.1, 0.0, 0.3)])
+def test_mask_equals_the_exact_box_test_on_every_point(centre):
+    """The bounds pre-checks only skip work: the mask is the exact oriented-box test, for a
+    window away from the robot (every box skipped), at the hand and around the shoulder."""
+    rng = np.random.default_rng(11)
+    cfg = SelfFilterConfig()
+    pts = np.asarray(centre) + rng.uniform(-0.12, 0.12, (4000, 3))
+    exact = np.ones(len(pts), dtype=bool)
+    for box in robot_boxes(np.asarray(PANDA_READY_Q), 0.08, cfg):
+        exact &= ~box.contains(pts)
+    got = self_filter_mask(pts, np.asarray(PANDA_READY_Q), 0.08, cfg)
+    np.testing.assert_array_equal(got, exact)
+    assert centre[2] < 0.1 or not exact.all()  # the hand / shoulder windows do hit the robot
