@@ -167,6 +167,13 @@ def aggregate(trials: list[dict], modes: typing.Sequence[str], T_bc_true: np.nda
             if isinstance(s.get("grasp_estimate"), dict) and s["grasp_estimate"].get("error_mm") is not None
         ]
         fails = Counter(c for c in (failure_class(s) for s in rs) if c is not None)
+        # failed attempts of trials that went on to succeed (the retry recovered them)
+        recovered = Counter(
+            f.get("class") or "?"
+            for s in rs
+            if s.get("result") == "succeeded"
+            for f in s.get("attempt_failures") or []
+        )
         # closed-loop approach: the executor's measured vs predicted std of the pose error per
         # axis, pooled over the trials (sqrt of the mean variances)
         st = [
@@ -196,6 +203,7 @@ def aggregate(trials: list[dict], modes: typing.Sequence[str], T_bc_true: np.nda
             "time_to_grasp_s": times,
             "grasp_estimate_error_mm_median": _q(errs, 0.5),
             "failure_classes": dict(fails.most_common()),
+            "recovered_attempt_failures": dict(recovered.most_common()),
         }
     if len(modes) == 2:
         a, b = modes
@@ -244,6 +252,11 @@ def print_table(agg: dict, modes: typing.Sequence[str]) -> None:
     src = sorted({s for m in modes for s in agg[m]["time_to_grasp_source"]})
     print(f"time to grasp: successful trials, from {', '.join(src) or 'n/a'}; err = grasp-time estimate")
     for m in modes:
+        rec = agg[m].get("recovered_attempt_failures")
+        if rec:
+            print(
+                f"{m}: failed attempts the retry recovered: " + ", ".join(f"{k} x{v}" for k, v in rec.items())
+            )
         r = agg[m].get("approach_measured_over_predicted_std")
         if r:
             print(f"{m}: approach error std measured / predicted [rx ry rz tx ty tz]: {r}")

@@ -90,6 +90,8 @@ class _Watch:
     at_grasp: tuple[ObjectEstimate | None, ObjectPoses | None] | None = None
     # truth when the executor last started closing the gripper (the approach's end)
     at_closing: ObjectPoses | None = None
+    # every failed attempt: {"attempt", "class", "reason"} (retried or not)
+    attempt_failures: list = field(default_factory=list)
     lock: threading.Lock = field(default_factory=threading.Lock)
     changed: threading.Event = field(default_factory=threading.Event)
 
@@ -207,6 +209,10 @@ class Launcher:
                         w.at_grasp = (w.estimate, w.truth)
                     elif s.state == "closing":
                         w.at_closing = w.truth
+                    elif s.state == "attempt_failed":
+                        w.attempt_failures.append(
+                            {"attempt": s.attempt, "class": s.last_error, "reason": s.detail[:300]}
+                        )
             if new:
                 extra = (
                     f" — {s.last_error}: {s.detail}"
@@ -396,6 +402,7 @@ def up(args) -> int:
                 est, truth, st = la.watch.estimate, la.watch.truth, la.watch.status
                 at_grasp, first_truth = la.watch.at_grasp, la.watch.first_truth
                 at_closing = la.watch.at_closing
+                attempt_failures = list(la.watch.attempt_failures)
                 states = list(la.watch.states)
             node.close()
             codes = la.stop_all()
@@ -424,6 +431,7 @@ def up(args) -> int:
             "executor_detail": detail,
             "approach_error": approach_error(detail, at_closing, st.object_id if st else ""),
             "states": [s for s, _ in states],
+            "attempt_failures": attempt_failures,
             "exit_codes": codes,
             "seed": args.seed,
             "object_start_xy_yaw": start,

@@ -288,3 +288,22 @@ def test_calibration_split_explains_a_pure_calibration_error():
     assert sp["n"] == 5
     assert max(sp["rest_rms_mrad_mm"]) < 0.02 * max(sp["measured_rms_mrad_mm"])
     assert np.allclose(sp["calibration_part_rms_mrad_mm"], sp["measured_rms_mrad_mm"], rtol=0.02)
+
+
+def test_recovered_attempt_failures_are_counted_for_successful_trials_only():
+    ok = {"result": "succeeded", "attempts": 2, "attempt_failures": [{"attempt": 1, "class": "overrun"}]}
+    bad = {
+        "result": "failed",
+        "reason": "missed",
+        "attempts": 2,
+        "attempt_failures": [{"class": "missed"}] * 2,
+    }
+    agg = aggregate(
+        [
+            {"trial": 0, "mode": "closed_loop", "summary": ok},
+            {"trial": 1, "mode": "closed_loop", "summary": bad},
+        ],
+        ["closed_loop"],
+    )
+    assert agg["closed_loop"]["recovered_attempt_failures"] == {"overrun": 1}
+    assert agg["closed_loop"]["failure_classes"] == {"missed": 1}
