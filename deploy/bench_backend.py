@@ -96,14 +96,23 @@ class Stream:
     inlier: np.ndarray  # bool per observation
 
 
-def make_stream(rng: np.random.Generator, n: int, outlier_frac: float) -> Stream:
+def make_stream(
+    rng: np.random.Generator, n: int, outlier_frac: float, shared_calibration: bool = False
+) -> Stream:
+    """``n`` observations of one static pose from the three cameras. Each camera's extrinsic
+    error is drawn per observation, or with ``shared_calibration`` once per camera (a fixed
+    calibration offset, as the simulator's) and the observations name their camera."""
     T_bo = make_T(rot_z(rng.uniform(-np.pi, np.pi)), (rng.uniform(0.4, 0.6), rng.uniform(-0.1, 0.1), 0.055))
     cams = _cameras(T_bo[:3, 3])
+    offsets = (
+        [np.linalg.cholesky(c) @ rng.standard_normal(6) for _, c in cams] if shared_calibration else None
+    )
     obs, T_meas, cov_meas, inlier = [], [], [], np.ones(n, dtype=bool)
     for k in range(n):
-        T_bc, cov_bc = cams[int(rng.integers(len(cams)))]
+        ci = int(rng.integers(len(cams)))
+        T_bc, cov_bc = cams[ci]
         cov_co = _cov_co(rng)
-        eta = np.linalg.cholesky(cov_bc) @ rng.standard_normal(6)
+        eta = np.linalg.cholesky(cov_bc) @ rng.standard_normal(6) if offsets is None else offsets[ci]
         xi = np.linalg.cholesky(cov_co) @ rng.standard_normal(6)
         T_co = inv(T_bc @ exp_se3(eta)) @ T_bo @ exp_se3(xi)
         if rng.random() < outlier_frac:
@@ -111,7 +120,8 @@ def make_stream(rng: np.random.Generator, n: int, outlier_frac: float) -> Stream
             w = _unit(rng.standard_normal(3)) * np.radians(rng.uniform(10.0, 90.0))
             T_co = T_co @ exp_se3(np.r_[w, _unit(rng.standard_normal(3)) * rng.uniform(0.02, 0.10)])
         A = adjoint(inv(T_co))
-        obs.append(ObservationInput("obj", 0.1 * k, T_bc, cov_bc, T_co, cov_co))
+        cam = f"cam{ci}" if shared_calibration else ""
+        obs.append(ObservationInput("obj", 0.1 * k, T_bc, cov_bc, T_co, cov_co, camera_id=cam))
         T_meas.append(T_bc @ T_co)
         cov_meas.append(cov_co + A @ cov_bc @ A.T)
     return Stream(T_bo, obs, T_meas, cov_meas, inlier)
@@ -231,6 +241,33 @@ def monte_carlo(runs: int, n_max: int, seed: int) -> dict:
     for li, p in enumerate(OUTLIER_LEVELS):
         streams = [make_stream(np.random.default_rng([seed, li, r]), n_max, p) for r in range(runs)]
         out[f"{round(100 * p)}%"] = _summarise([_run_one(s, cps) for s in streams], cps)
+    return out
+
+
+def calibration_consistency(runs: int, n: int, seed: int) -> dict:
+    """ANEES/6 and rms error of the fused estimate after ``n`` outlier-free observations when each
+    camera's calibration error is one fixed offset, fused with calibration_model "common" (the
+    default) and "independent" (every frame's as if drawn anew)."""
+    streams = [
+        make_stream(np.random.default_rng([seed, 99, r]), n, 0.0, shared_calibration=True)
+        for r in range(runs)
+    ]
+    lo, hi = chi2.ppf(0.005, 6 * runs) / (6 * runs), chi2.ppf(0.995, 6 * runs) / (6 * runs)
+    out = {"runs": runs, "n": n, "anees_band": [float(lo), float(hi)]}
+    for model in ("common", "independent"):
+        errs = []
+        for s in streams:
+            core = FusionCore(dataclasses.replace(BackendConfig(), calibration_model=model))
+            for o in s.obs:
+                core.add_observation(o)
+            e = core.estimate("obj")
+            errs.append(_errors(e.T_bo, e.cov_bo, s.T_bo))
+        a = np.array(errs)
+        out[model] = {
+            "anees_over_6": float(np.nanmean(a[:, 2])) / 6,
+            "rms_t_mm": 1e3 * float(np.sqrt(np.mean(a[:, 0] ** 2))),
+            "rms_r_deg": math.degrees(float(np.sqrt(np.mean(a[:, 1] ** 2)))),
+        }
     return out
 
 
@@ -412,10 +449,18 @@ def run_bench_backend(args) -> int:
     n_max = args.n_max or (20 if quick else 100)
     t0 = time.perf_counter()
     mc = monte_carlo(runs, n_max, args.seed)
+    cal = calibration_consistency(runs, n_max, args.seed)
     t_mc = time.perf_counter() - t0
     tm = timing(TIMING_NS[:3] if quick else TIMING_NS, 1 if quick else 3, args.seed, 100 if quick else 1000)
     tg = targets(mc, tm)
     _print_tables(mc, tm, tg)
+    print(
+        f"\nfixed calibration offsets (drawn once per camera and run), {cal['runs']} runs x {cal['n']} "
+        f"observations: ANEES/6 {cal['common']['anees_over_6']:.2f} with calibration_model common, "
+        f"{cal['independent']['anees_over_6']:.2f} independent (99% band "
+        f"[{cal['anees_band'][0]:.2f}, {cal['anees_band'][1]:.2f}]); rms error "
+        f"{cal['common']['rms_t_mm']:.2f} mm / {cal['common']['rms_r_deg']:.3f} deg"
+    )
     t_rec = time.perf_counter()
     rec = recovery(RECOVERY_NS[:1] if quick else RECOVERY_NS, args.seed)
     print(
@@ -436,6 +481,7 @@ def run_bench_backend(args) -> int:
             "methods": {m: v for m, v in METHODS.items()},
         },
         "monte_carlo": mc,
+        "calibration_consistency": cal,
         "timing": tm,
         "targets": tg,
         "recovery": rec,
