@@ -178,6 +178,9 @@ class SelectionConfig:
     check_lift: bool = True
     check_paths: bool = True  # approach / lift Cartesian paths and transit joint path
     cartesian_step_m: float = 0.01
+    # straight TCP paths keep only the waypoints a joint-space segment cannot skip within this
+    # (m; 0.5 deg in rotation): the trajectory stops at every waypoint (0 = keep them all)
+    cartesian_merge_tol_m: float = 0.001
     max_joint_step_rad: float = 0.2  # per Cartesian step; larger = IK branch flip
     follow_up_ik_seeds: int = 3  # grasp / lift IK: seeds tried near the previous solution
     # IK is tried for at most this many grasps (the best by quality that do not approach from
@@ -188,6 +191,7 @@ class SelectionConfig:
         _check(-1.0 <= self.max_approach_up_cos <= 1.0, "max_approach_up_cos in [-1, 1]")
         _check(self.joint_margin_ref > 0 and self.travel_ref_rad > 0, "score refs must be > 0")
         _check(self.cartesian_step_m > 0, "cartesian_step_m must be > 0")
+        _check(self.cartesian_merge_tol_m >= 0, "cartesian_merge_tol_m must be >= 0")
         _check(self.max_joint_step_rad > 0, "max_joint_step_rad must be > 0")
         _check(self.follow_up_ik_seeds >= 1, "follow_up_ik_seeds must be >= 1")
         _check(self.max_ik_candidates >= 1, "max_ik_candidates must be >= 1")

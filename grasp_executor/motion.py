@@ -15,6 +15,7 @@ from messages.se3 import exp_so3, inv, log_so3, make_T, rotation_angle_rad
 __all__ = [
     "cartesian_path",
     "interpolate_pose",
+    "merge_straight",
     "joint_path_collision_free",
     "time_parameterize",
     "trapezoid_duration_s",
@@ -108,6 +109,8 @@ def cartesian_path(
     finger_width_m: float | None = None,
     ignore_object: str | None = None,
     ik_seeds: int = 2,
+    merge_tol_m: float = 0.0,
+    merge_tol_rad: float = math.radians(0.5),
 ) -> np.ndarray | None:
     """Joint waypoints (N+1, 7) moving the TCP on the straight line ``T_start -> T_goal``.
 
@@ -119,6 +122,10 @@ def cartesian_path(
     ``finger_width_m`` is given -- is in collision (finger contacts on ``ignore_object``
     allowed). Row 0 is ``q_start``, which must realise
     ``T_start`` within 1 mm / 1 deg (ValueError otherwise).
+
+    ``merge_tol_m`` > 0 then drops the waypoints the joint-space straight line between their
+    neighbours can skip (:func:`merge_straight`): the trajectory, which stops at every
+    waypoint, then stops only where the line needs it.
     """
     T_start, T_goal = np.asarray(T_start, float), np.asarray(T_goal, float)
     q_prev = np.asarray(q_start, dtype=float).reshape(7)
@@ -141,7 +148,59 @@ def cartesian_path(
             return None
         path.append(q)
         q_prev = q
-    return np.asarray(path)
+    path = np.asarray(path)
+    if merge_tol_m > 0:
+        path = merge_straight(
+            scene, path, T_start, T_goal, merge_tol_m, merge_tol_rad, finger_width_m, ignore_object
+        )
+    return path
+
+
+def merge_straight(
+    scene: PlanningScene,
+    path_q: np.ndarray,
+    T_start: np.ndarray,
+    T_goal: np.ndarray,
+    tol_m: float,
+    tol_rad: float,
+    finger_width_m: float | None = None,
+    ignore_object: str | None = None,
+) -> np.ndarray:
+    """The waypoints of a :func:`cartesian_path` result that the motion needs.
+
+    Waypoint k of the N+1 realises ``interpolate_pose(T_start, T_goal, k / N)``. Greedily from
+    the first, the farthest waypoint j is kept such that the joint-space segment to it stays
+    within ``tol_m`` / ``tol_rad`` of the line at every skipped waypoint's place and halfway
+    between them (FK of the interpolated configuration against the interpolated pose), and --
+    with ``finger_width_m`` -- is collision-free there. The first and last rows are kept.
+    """
+    P = np.asarray(path_q, dtype=float)
+    n = len(P) - 1
+    if n < 2:
+        return P
+
+    def fits(i: int, j: int) -> bool:
+        for k2 in range(2 * i + 1, 2 * j):  # half-waypoint steps strictly inside (i, j)
+            u = 0.5 * k2
+            q = P[i] + (u - i) / (j - i) * (P[j] - P[i])
+            T_ref = interpolate_pose(T_start, T_goal, u / n)
+            T = scene.fk(q)
+            if np.linalg.norm(T[:3, 3] - T_ref[:3, 3]) > tol_m:
+                return False
+            if rotation_angle_rad(T[:3, :3].T @ T_ref[:3, :3]) > tol_rad:
+                return False
+            if finger_width_m is not None and scene.in_collision(q, finger_width_m, ignore_object):
+                return False
+        return True
+
+    keep, i = [0], 0
+    while i < n:
+        j = n
+        while j > i + 1 and not fits(i, j):
+            j -= 1
+        keep.append(j)
+        i = j
+    return P[keep]
 
 
 def joint_path_collision_free(

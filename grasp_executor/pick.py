@@ -141,6 +141,7 @@ def _lift_path(ex: _Executor, width_m: float) -> np.ndarray:
         q,
         sc.cartesian_step_m,
         max_joint_step_rad=sc.max_joint_step_rad,
+        merge_tol_m=sc.cartesian_merge_tol_m,
         finger_width_m=min(width_m, cfg.gripper_open_width_m),
         ignore_object=ex.object_id,
     )

@@ -93,12 +93,19 @@ def plan_place(
             q_pre,
             sc.cartesian_step_m,
             max_joint_step_rad=sc.max_joint_step_rad,
+            merge_tol_m=sc.cartesian_merge_tol_m,
             finger_width_m=width,
         )
     if descend is None:
         return fail("no straight descent to the place pose")
     retreat = cartesian_path(
-        scene, T_bg, T_pre, descend[-1], sc.cartesian_step_m, max_joint_step_rad=sc.max_joint_step_rad
+        scene,
+        T_bg,
+        T_pre,
+        descend[-1],
+        sc.cartesian_step_m,
+        max_joint_step_rad=sc.max_joint_step_rad,
+        merge_tol_m=sc.cartesian_merge_tol_m,
     )
     if retreat is None:
         return fail("no straight retreat from the place pose")

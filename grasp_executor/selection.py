@@ -211,6 +211,7 @@ def _path_stage(
         cand.q_pregrasp,
         sc.cartesian_step_m,
         max_joint_step_rad=sc.max_joint_step_rad,
+        merge_tol_m=sc.cartesian_merge_tol_m,
         finger_width_m=cfg.gripper_open_width_m,
         ignore_object=object_id,
     )
@@ -226,6 +227,7 @@ def _path_stage(
             q_grasp,
             sc.cartesian_step_m,
             max_joint_step_rad=sc.max_joint_step_rad,
+            merge_tol_m=sc.cartesian_merge_tol_m,
             finger_width_m=min(cand.grasp.width_m, cfg.gripper_open_width_m),
             ignore_object=object_id,
         )

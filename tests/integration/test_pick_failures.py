@@ -60,5 +60,9 @@ NO_PLAN = "[executor.planner]\ntime_limit_s = 0.0001\ntry_straight_line = false\
 def test_failure_class_is_reported_and_retried(tmp_path, failure, sim, camera, executor):
     s = _run_up(tmp_path, (BOX % (sim, camera)) + executor, base=None)
     assert s["result"] == "failed", s["_log"]
-    assert s["reason"] == failure, (s["reason"], s["executor_detail"], s["_log"])
+    first = s["attempt_failures"][0]
+    assert first["class"] == failure, (s["attempt_failures"], s["_log"])
     assert s["attempts"] == 2 and s["states"].count("attempt_failed") == 2, s["states"]
+    # the retry meets the same constructed cause (a dropped box may lie differently after it)
+    if failure != "dropped":
+        assert s["reason"] == failure, (s["reason"], s["executor_detail"])

@@ -185,3 +185,29 @@ def test_config_limits_and_validation():
         ExecutorConfig(home_q_rad=(0.0,) * 6)
     with pytest.raises(ValueError, match="trajectory_rate_hz"):
         ExecutorConfig(trajectory_rate_hz=5.0)
+
+
+def test_merged_cartesian_path_stays_on_the_line_and_stops_less(scene):
+    """The joint-space segments between the kept waypoints stay within the merge tolerance of
+    the straight TCP line everywhere (checked densely, not only where the merge looked), the
+    ends are exact, and the time-parameterised motion is shorter than stopping every 1 cm."""
+    home = np.asarray(CFG.home_q_rad)
+    T0 = scene.fk(home)
+    T1 = make_T(T0[:3, :3], T0[:3, 3] + np.array([0.12, 0.05, -0.2]))
+    full = cartesian_path(scene, T0, T1, home, 0.01)
+    merged = cartesian_path(scene, T0, T1, home, 0.01, merge_tol_m=0.001)
+    assert full is not None and merged is not None
+    assert 2 <= len(merged) < len(full)
+    assert np.array_equal(merged[0], full[0]) and np.array_equal(merged[-1], full[-1])
+    u_kept = [int(np.flatnonzero(np.all(full == q, axis=1))[0]) / (len(full) - 1) for q in merged]
+    for k in range(len(merged) - 1):
+        (qa, ua), (qb, ub) = (merged[k], u_kept[k]), (merged[k + 1], u_kept[k + 1])
+        for s in np.linspace(0.0, 1.0, 41):
+            T = scene.fk(qa + s * (qb - qa))
+            T_ref = interpolate_pose(T0, T1, ua + s * (ub - ua))
+            assert np.linalg.norm(T[:3, 3] - T_ref[:3, 3]) < 0.0012  # 1 mm + what lies between samples
+            assert rotation_angle_rad(T[:3, :3].T @ T_ref[:3, :3]) < math.radians(0.6)
+    _, t_full = time_parameterize(full, VMAX, AMAX)
+    _, t_merged = time_parameterize(merged, VMAX, AMAX)
+    assert t_merged[-1] < 0.7 * t_full[-1]
+    assert np.array_equal(cartesian_path(scene, T0, T1, home, 0.01, merge_tol_m=0.0), full)
