@@ -126,7 +126,10 @@ class Node:
     def publisher(self, topic_name: str, cls: type, drop_when_congested: bool = False) -> Publisher:
         msgtype = codec.msgtype_of(cls)
         key = keys.key_for(topic_name, msgtype, self.domain)
-        raw = self.session.publisher(key, drop_when_congested=drop_when_congested)
+        priority, express = keys.qos_of(topic_name)
+        raw = self.session.publisher(
+            key, drop_when_congested=drop_when_congested, priority=priority, express=express
+        )
         return Publisher(raw, self.gid, msgtype, topic_name)
 
     # ------------------------------------------------------------ subscribe

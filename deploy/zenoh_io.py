@@ -78,10 +78,22 @@ class Session:
     def zid(self) -> str:
         return str(self._s.info.zid())
 
-    def publisher(self, key: str, reliable: bool = True, drop_when_congested: bool = False) -> RawPublisher:
+    def publisher(
+        self,
+        key: str,
+        reliable: bool = True,
+        drop_when_congested: bool = False,
+        priority: str = "data",
+        express: bool = False,
+    ) -> RawPublisher:
+        """``priority``: one of messages.keys.PRIORITIES; ``express``: send without batching."""
         cc = zenoh.CongestionControl.DROP if drop_when_congested else zenoh.CongestionControl.BLOCK
         rel = zenoh.Reliability.RELIABLE if reliable else zenoh.Reliability.BEST_EFFORT
-        return RawPublisher(self._s.declare_publisher(key, congestion_control=cc, reliability=rel))
+        prio = getattr(zenoh.Priority, priority.upper())
+        pub = self._s.declare_publisher(
+            key, congestion_control=cc, reliability=rel, priority=prio, express=express
+        )
+        return RawPublisher(pub)
 
     def subscribe(self, key: str, callback: Callable[[str, bytes, bytes | None], None]) -> None:
         """callback(key, payload, attachment|None) runs on a zenoh thread."""

@@ -24,6 +24,8 @@ __all__ = [
     "ESTIMATE_QUERY",
     "estimate_query_key",
     "dds_type_name",
+    "PRIORITIES",
+    "qos_of",
 ]
 
 _TOPIC_RE = re.compile(r"[a-z][a-z0-9_]*(/[a-z0-9_{}]+)*")  # used with fullmatch
@@ -155,6 +157,38 @@ TOPICS: tuple[Topic, ...] = (
 )
 
 _BY_NAME = {t.name: t for t in TOPICS}
+
+#: Zenoh priorities used (zenoh.Priority names, highest first)
+PRIORITIES = ("real_time", "interactive_high", "data", "data_low")
+# The control loop's topics go ahead of bulk data and are sent without batching: a depth image
+# (300 kB) queued in the sim's session must not hold back the joint states, the clock or a
+# command behind it (the executor halts on joint states older than 0.25 s sim).
+_CONTROL = {
+    "clock",
+    "robot/joint_states",
+    "robot/joint_trajectory",
+    "robot/gripper/command",
+    "robot/gripper/state",
+    "robot/stop",
+    "robot/command_status",
+}
+_BULK = {"camera/{camera}/depth"}
+
+
+def qos_of(topic_name: str) -> tuple[str, bool]:
+    """(priority, express) a publisher of ``topic_name`` (a concrete camera topic too) uses:
+    control topics "real_time" for robot/stop, else "interactive_high", express; depth images
+    "data_low"; the rest "data". ValueError for an unknown topic."""
+    topic_name = re.sub(r"^camera/[a-z][a-z0-9_]*/", "camera/{camera}/", topic_name)
+    topic(topic_name)  # known topics only
+    if topic_name == "robot/stop":
+        return "real_time", True
+    if topic_name in _CONTROL:
+        return "interactive_high", True
+    if topic_name in _BULK:
+        return "data_low", False
+    return "data", False
+
 
 #: Queryable answering the back end's current estimates (late joiners).
 ESTIMATE_QUERY = "posegrasp/query/estimates"
