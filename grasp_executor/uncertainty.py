@@ -56,7 +56,7 @@ from scipy.stats import multivariate_normal, norm
 
 from grasp_executor.config import ExecutorConfig, HandBodyConfig, UncertaintyConfig
 from messages.se3 import adjoint, inv
-from messages.validate import MessageError, check_finite, check_spd, check_transform
+from messages.validate import check_psd, check_spd, check_transform
 
 __all__ = [
     "AXES",
@@ -130,15 +130,7 @@ def grasp_frame_covariance(T_og: np.ndarray, cov_o: np.ndarray, psd: bool = Fals
 
     ``cov_o`` must be positive definite, or with ``psd`` semi-definite (e.g. a calibration part)."""
     A = adjoint(inv(check_transform("T_og", T_og)))
-    if psd:
-        C = check_finite("cov_o", cov_o)
-        scale = max(float(np.max(np.abs(C))), 1e-300) if C.size else 1.0
-        if C.shape != (6, 6) or np.max(np.abs(C - C.T)) > 1e-9 * scale:
-            raise MessageError("cov_o: must be a symmetric 6x6 matrix")
-        if float(np.min(np.linalg.eigvalsh(0.5 * (C + C.T)))) < -1e-9 * scale:
-            raise MessageError("cov_o: covariance is not positive semi-definite")
-    else:
-        C = check_spd("cov_o", cov_o, rel_tol=0.0)
+    C = check_psd("cov_o", cov_o) if psd else check_spd("cov_o", cov_o, rel_tol=0.0)
     S = A @ C @ A.T
     return 0.5 * (S + S.T)
 

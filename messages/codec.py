@@ -22,6 +22,7 @@ from messages.validate import (
     check_camera_id,
     check_finite,
     check_frame_id,
+    check_psd,
     check_spd,
     check_transform,
     check_unit_quaternion,
@@ -551,15 +552,12 @@ def _uncalibration_cov(T: np.ndarray, C_total: np.ndarray | None, flat) -> np.nd
         raise MessageError(
             f"estimate: calibration_covariance must be empty or 36 entries with a covariance, got {C.size}"
         )
-    C = check_finite("calibration_covariance", C).reshape(6, 6)
-    scale = max(float(np.max(np.abs(C))), 1e-300)
-    if np.max(np.abs(C - C.T)) > 1e-9 * scale:
-        raise MessageError("estimate: calibration_covariance is not symmetric")
-    C = ros_to_gtsam_cov(T, 0.5 * (C + C.T))
-    rest = C_total - C
-    tol = 1e-9 * max(float(np.max(np.abs(C_total))), 1e-300)
-    if float(np.min(np.linalg.eigvalsh(C))) < -tol or float(np.min(np.linalg.eigvalsh(rest))) < -tol:
-        raise MessageError("estimate: calibration_covariance must be PSD and within pose.covariance")
+    scale = float(np.max(np.abs(C_total)))
+    C = ros_to_gtsam_cov(T, check_psd("calibration_covariance", C.reshape(6, 6), scale))
+    try:
+        check_psd("pose.covariance - calibration_covariance", C_total - C, scale)
+    except MessageError:
+        raise MessageError("estimate: calibration_covariance must lie within pose.covariance") from None
     return C
 
 

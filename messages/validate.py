@@ -14,6 +14,7 @@ __all__ = [
     "check_unit_quaternion",
     "RIGID_TOL",
     "check_spd",
+    "check_psd",
     "check_frame_id",
     "FRAME_BASE",
     "camera_frame_id",
@@ -99,6 +100,22 @@ def check_spd(name: str, C, rel_tol: float = 1e-9) -> np.ndarray:
     if w[0] <= rel_tol * max(w[-1], 0.0) or w[0] <= 0.0:
         raise MessageError(f"{name}: covariance is not positive definite (min eigenvalue {w[0]:.3g})")
     return 0.5 * C + 0.5 * C.T  # == 0.5 * (C + C.T), without overflow
+
+
+def check_psd(name: str, C, ref_scale: float | None = None) -> np.ndarray:
+    """A finite, symmetric, positive semi-definite 6x6 (e.g. a part of a covariance), symmetrised;
+    MessageError otherwise. Tolerances are 1e-9 of ``ref_scale`` (default: C's largest entry)."""
+    C = check_finite(name, C)
+    if C.shape != (6, 6):
+        raise MessageError(f"{name}: covariance must be 6x6, got {C.shape}")
+    scale = max(float(np.max(np.abs(C))) if ref_scale is None else float(ref_scale), 1e-300)
+    if np.max(np.abs(C - C.T)) > 1e-9 * scale:
+        raise MessageError(f"{name}: covariance is not symmetric")
+    C = 0.5 * (C + C.T)
+    w0 = float(np.linalg.eigvalsh(C)[0])
+    if w0 < -1e-9 * scale:
+        raise MessageError(f"{name}: covariance is not positive semi-definite (min eigenvalue {w0:.3g})")
+    return C
 
 
 def check_frame_id(name: str, frame_id: str, allowed: str = "any") -> str:

@@ -142,7 +142,10 @@ def test_calibration_covariance_round_trips():
     "bad, why",
     [
         (lambda C, P: 2.0 * P, "within pose.covariance"),
-        (lambda C, P: C - 2.0 * np.diag(np.diag(C)), "PSD"),
+        (
+            lambda C, P: C - 2.0 * np.diag(np.diag(C)),
+            "calibration_covariance: covariance is not positive semi-definite",
+        ),
     ],
 )
 def test_bad_calibration_covariance_is_rejected(bad, why):
