@@ -64,7 +64,7 @@ from grasp_executor.config import ApproachConfig
 from grasp_executor.uncertainty import grasp_frame_covariance
 from messages.objects import ObjectModel
 from messages.se3 import exp_se3, inv, log_se3, make_T
-from messages.validate import check_transform
+from messages.validate import check_psd, check_transform
 
 if TYPE_CHECKING:  # PlanningScene imports pybullet: only the caller's instance is used
     from grasp_executor.planning_scene import PlanningScene
@@ -78,6 +78,7 @@ __all__ = [
     "ErrorPredictor",
     "StepResult",
     "check_gain",
+    "final_command",
     "gain_matrix",
     "grasp_frame_covariance",
     "independent_noise_covariances",
@@ -116,20 +117,6 @@ def check_gain(K: np.ndarray | tuple[float, ...]) -> float:
     return rho
 
 
-def _check_psd(S: np.ndarray, name: str) -> np.ndarray:
-    """6x6 symmetric positive semi-definite, else ValueError (returns the symmetrised matrix)."""
-    S = np.asarray(S, dtype=float)
-    if S.shape != (6, 6) or not np.all(np.isfinite(S)):
-        raise ValueError(f"{name} must be a finite 6x6 matrix, got shape {S.shape}")
-    scale = max(float(np.max(np.abs(S))), 1e-300)
-    if np.max(np.abs(S - S.T)) > 1e-9 * scale:
-        raise ValueError(f"{name} is not symmetric")
-    S = 0.5 * (S + S.T)
-    if float(np.min(np.linalg.eigvalsh(S))) < -1e-9 * scale:
-        raise ValueError(f"{name} is not positive semi-definite")
-    return S
-
-
 def stationary_error_covariance(K: np.ndarray, Sigma_w: np.ndarray) -> np.ndarray:
     """Stationary covariance of ``e_k+1 = (I-K) e_k + w_k``, ``w_k ~ N(0, Sigma_w)`` white.
 
@@ -139,7 +126,7 @@ def stationary_error_covariance(K: np.ndarray, Sigma_w: np.ndarray) -> np.ndarra
     k = gain_matrix(K)
     check_gain(k)
     A = np.eye(6) - k
-    S = solve_discrete_lyapunov(A, _check_psd(Sigma_w, "Sigma_w"))
+    S = solve_discrete_lyapunov(A, check_psd("Sigma_w", Sigma_w))
     return 0.5 * (S + S.T)
 
 
@@ -151,7 +138,7 @@ def independent_noise_covariances(K: np.ndarray, Sigma_n: np.ndarray) -> tuple[n
     of eps_k, ``Sigma_e = Sigma_eps + Sigma_n``. For K = k I: ``Sigma_eps = k / (2 - k) Sigma_n``.
     """
     k = gain_matrix(K)
-    Sn = _check_psd(Sigma_n, "Sigma_n")
+    Sn = check_psd("Sigma_n", Sigma_n)
     S_eps = stationary_error_covariance(k, k @ Sn @ k.T)
     return S_eps, S_eps + Sn
 
@@ -176,8 +163,8 @@ class ErrorPredictor:
             raise ValueError(f"estimate_model must be one of {ESTIMATE_MODELS}, got {model!r}")
         self.K = gain_matrix(K)
         self.model = model
-        S = _check_psd(Sigma_plan, "Sigma_plan")
-        Sb = np.zeros((6, 6)) if Sigma_b is None else _check_psd(Sigma_b, "Sigma_b")
+        S = check_psd("Sigma_plan", Sigma_plan)
+        Sb = np.zeros((6, 6)) if Sigma_b is None else check_psd("Sigma_b", Sigma_b)
         self.P = S.copy()  # cov(eps_k): the plan's error eps_0 = -m_plan = -(a_plan + b)
         self._C_prev = Sb - S  # cov(eps_k, a_k-1)
         self._S_prev = S - Sb
@@ -189,8 +176,8 @@ class ErrorPredictor:
     def observe(self, Sigma_k: np.ndarray, Sigma_b: np.ndarray | None = None) -> np.ndarray:
         """Predicted 6x6 covariance of the measured error e_k for an estimate of covariance
         Sigma_k, of which ``Sigma_b`` (default none) is the shared calibration offset's part."""
-        Sb = self._Sb if Sigma_b is None else _check_psd(Sigma_b, "Sigma_b")
-        S = _check_psd(Sigma_k, "Sigma_k") - Sb
+        Sb = self._Sb if Sigma_b is None else check_psd("Sigma_b", Sigma_b)
+        S = check_psd("Sigma_k", Sigma_k) - Sb
         C = np.zeros((6, 6))
         if self.model == "fused":
             drop = self._S_prev - S  # an efficient fusion only shrinks its covariance
@@ -288,6 +275,17 @@ class ApproachStats:
         }
 
 
+def final_command(T_og: np.ndarray, T_bg_cmd: np.ndarray, cov_g: np.ndarray) -> dict:
+    """JSON-ready final grasp command of an approach: the grasp, the commanded grasp pose (4x4,
+    frame b, row-major) and the predicted covariance of its error against the real object
+    (6x6, frame g), for a launcher or benchmark that can compare it with the world."""
+    return {
+        "T_og": np.round(T_og, 9).ravel().tolist(),
+        "T_bg_cmd": np.round(T_bg_cmd, 9).ravel().tolist(),
+        "predicted_true_cov_g": np.asarray(cov_g, dtype=float).ravel().tolist(),
+    }
+
+
 def _Tz(s: float) -> np.ndarray:
     return make_T(t=[0.0, 0.0, s])
 
@@ -349,7 +347,6 @@ class ApproachController:
         self._V, self._s = V, self.pregrasp_offset_m
         self._k, self._at_grasp, self._done = 0, 0, False
         self.predictor = ErrorPredictor(self.K, Sg, self.cfg.estimate_model, Sb)
-        self._plan = (V.copy(), Sg)
         self.stats = ApproachStats()
         self.history = []
 
@@ -462,12 +459,8 @@ class ApproachController:
         statistics, the stationary prediction at the last estimate's covariance and the
         predicted std of the true error (command vs the real object) now."""
         out = {"rho": round(self.rho, 4), "steps": len(self.history), "stats": self.stats.summary()}
-        if self._V is not None:  # for a check against ground truth across runs (bench pick)
-            out["final_command"] = {
-                "T_og": np.round(self.T_og, 9).ravel().tolist(),
-                "T_bg_cmd": np.round(self._V, 9).ravel().tolist(),
-                "predicted_true_cov_g": self.predictor.true_error_covariance().ravel().tolist(),
-            }
+        if self._V is not None:
+            out["final_command"] = final_command(self.T_og, self._V, self.predictor.true_error_covariance())
         if self._last_cov_o is not None:
             st = self.stationary_prediction(self._last_cov_o)
             for key in ("measured", "true"):

@@ -92,19 +92,15 @@ def _select(ex: _Executor, est: ObjectEstimate):
 def _approach(ex: _Executor, c, est: ObjectEstimate) -> dict:
     """Pre-grasp -> grasp: with ``approach.closed_loop`` one controller step per new estimate
     (each a short trajectory), else the straight path planned at selection."""
-    from grasp_executor.closed_loop import ApproachController
+    from grasp_executor.closed_loop import ApproachController, final_command
 
     cfg, ac = ex.cfg, ex.cfg.approach
     if not ac.closed_loop:
         path = c.approach_path_q if c.approach_path_q is not None else c.q_grasp[None, :]
         ex.move(path, cfg.cartesian_velocity_fraction)
-        # the command is the plan's: its true error is the planning estimate's (grasp frame)
-        final = {
-            "T_og": np.round(c.grasp.T_og, 9).ravel().tolist(),
-            "T_bg_cmd": np.round(c.T_bg, 9).ravel().tolist(),
-            "predicted_true_cov_g": grasp_frame_covariance(c.grasp.T_og, est.cov_bo).ravel().tolist(),
-        }
-        return {"closed_loop": False, "final_command": final}
+        # the command is the plan's: its error is the planning estimate's (grasp frame)
+        cov_g = grasp_frame_covariance(c.grasp.T_og, est.cov_bo)
+        return {"closed_loop": False, "final_command": final_command(c.grasp.T_og, c.T_bg, cov_g)}
     ctl = ApproachController(ex.scene, ac, c.grasp.T_og, ex.object_id, ex.model)
     ctl.start(est.T_bo, est.cov_bo, ex.q_now(), est.cov_calib)
     last, steps = est, 0
