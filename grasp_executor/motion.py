@@ -183,11 +183,8 @@ def merge_straight(
         for k2 in range(2 * i + 1, 2 * j):  # half-waypoint steps strictly inside (i, j)
             u = 0.5 * k2
             q = P[i] + (u - i) / (j - i) * (P[j] - P[i])
-            T_ref = interpolate_pose(T_start, T_goal, u / n)
-            T = scene.fk(q)
-            if np.linalg.norm(T[:3, 3] - T_ref[:3, 3]) > tol_m:
-                return False
-            if rotation_angle_rad(T[:3, :3].T @ T_ref[:3, :3]) > tol_rad:
+            e_t, e_r = scene.pose_error(interpolate_pose(T_start, T_goal, u / n), q)
+            if e_t > tol_m or e_r > tol_rad:
                 return False
             if finger_width_m is not None and scene.in_collision(q, finger_width_m, ignore_object):
                 return False

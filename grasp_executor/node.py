@@ -14,6 +14,7 @@ import collections
 import dataclasses
 import json
 import logging
+import math
 import threading
 import time
 
@@ -228,21 +229,13 @@ class _Executor:
         cfg = self.cfg
         if self.now() - e.stamp_s <= cfg.estimate_deadline_s:
             return e
-
-        def fresh():
-            n = self.estimate
-            if (
-                n is not None
-                and n.cov_bo is not None
-                and n.epoch >= e.epoch
-                and n.observations_fused >= e.observations_fused
-                and self.now() - n.stamp_s <= cfg.estimate_deadline_s
-            ):
-                return n
-            return None
-
         try:
-            return self.wait_until(fresh, cfg.estimate_fresh_wait_s, f"a fresh estimate of {e.object_id}")
+            return self.wait_estimate(
+                e.observations_fused,
+                min_epoch=e.epoch,
+                timeout_s=cfg.estimate_fresh_wait_s,
+                max_age_s=cfg.estimate_deadline_s,
+            )
         except ExecutionError as err:
             if err.failure_class != "timeout":
                 raise
@@ -284,7 +277,12 @@ class _Executor:
         min_epoch: int = 0,
         newer_than_s: float = -1.0,
         timeout_s: float = ESTIMATE_TIMEOUT_S,
+        max_age_s: float = math.inf,
     ) -> ObjectEstimate:
+        """The first estimate (newest first) with a covariance, of epoch >= ``min_epoch``, at least
+        ``min_fused`` observations, stamped after ``newer_than_s`` and at most ``max_age_s`` (sim s)
+        old; ExecutionError "timeout" after ``timeout_s`` sim s."""
+
         def ok():
             e = self.estimate
             if (
@@ -293,6 +291,7 @@ class _Executor:
                 and e.epoch >= min_epoch
                 and e.observations_fused >= min_fused
                 and e.stamp_s > newer_than_s
+                and self.now() - e.stamp_s <= max_age_s
             ):
                 return e
             return None

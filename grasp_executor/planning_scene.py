@@ -121,7 +121,15 @@ class PlanningScene:
             body = p.createMultiBody(0.0, shape, -1, pos, orn, physicsClientId=c)
             self._objects[object_id] = (body, ext)
         else:
-            p.resetBasePositionAndOrientation(self._objects[object_id][0], pos, orn, physicsClientId=c)
+            self._move_body(object_id, T_bo)
+
+    def _move_body(self, object_id: str, T_bo: np.ndarray) -> None:
+        p.resetBasePositionAndOrientation(
+            self._objects[object_id][0],
+            T_bo[:3, 3].tolist(),
+            R_to_quat(T_bo[:3, :3]).tolist(),
+            physicsClientId=self._client,
+        )
 
     def remove_object(self, object_id: str) -> None:
         """Remove an object (and its attachment); unknown ids raise ValueError."""
@@ -147,11 +155,7 @@ class PlanningScene:
         del self._attached[object_id]
         self._table_contact.discard(object_id)
         if T_bo is not None:
-            body = self._objects[object_id][0]
-            T_bo = np.asarray(T_bo, dtype=float)
-            p.resetBasePositionAndOrientation(
-                body, T_bo[:3, 3].tolist(), R_to_quat(T_bo[:3, :3]).tolist(), physicsClientId=self._client
-            )
+            self._move_body(object_id, np.asarray(T_bo, dtype=float))
 
     @property
     def attached(self) -> tuple[str, ...]:
@@ -361,13 +365,7 @@ class PlanningScene:
             if self._attached:
                 T_bg = self._link_T(self.tcp_link) @ self.T_link_g
                 for oid, T_go in self._attached.items():
-                    T = T_bg @ T_go
-                    p.resetBasePositionAndOrientation(
-                        self._objects[oid][0],
-                        T[:3, 3].tolist(),
-                        R_to_quat(T[:3, :3]).tolist(),
-                        physicsClientId=c,
-                    )
+                    self._move_body(oid, T_bg @ T_go)
             others = [("table", self._table)] + [(k, v[0]) for k, v in self._objects.items()]
             for name, body in others:
                 held = name in self._attached
