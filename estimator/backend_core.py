@@ -319,7 +319,7 @@ class FusionCore:
         if tr is None or not tr.started:
             raise KeyError(f"no estimate for {object_id!r}")
         g = tr.graph
-        cov, cal = self._covariance(tr)
+        cov, cal, _ = self._covariance(tr)
         return Estimate(
             object_id=object_id,
             stamp_s=tr.stamp_s,
@@ -334,21 +334,22 @@ class FusionCore:
         )
 
     @staticmethod
-    def _covariance(tr: _Track) -> tuple[np.ndarray | None, np.ndarray | None]:
-        """(cov_bo, its calibration part) of the track's epoch (module docstring, *Calibration*)."""
+    def _covariance(tr: _Track) -> tuple[np.ndarray | None, np.ndarray | None, dict]:
+        """(cov_bo, its calibration part, {camera: S_c}) of the track's epoch (module docstring,
+        *Calibration*); the part is None and the dict empty without camera terms."""
         g = tr.graph
         terms = g.consider_terms() if g.P is not None else None
         if terms is None:
-            return g.P, None
+            return g.P, None, {}
         M, B = terms
         P = g.P
         noise = P @ M @ P
+        S = {c: P @ Bc for c, Bc in B.items()}
         cal = np.zeros((6, 6))
-        for c, Bc in B.items():
-            S = P @ Bc
-            cal += S @ tr.cal_cov[c] @ S.T
+        for c, Sc in S.items():
+            cal += Sc @ tr.cal_cov[c] @ Sc.T
         noise, cal = 0.5 * (noise + noise.T), 0.5 * (cal + cal.T)
-        return noise + cal, cal
+        return noise + cal, cal, S
 
     def add_observation(self, obs: ObservationInput) -> AddResult:
         """Gate, fuse and re-estimate one observation. Raises ValueError for malformed input
@@ -410,14 +411,13 @@ class FusionCore:
         old = tr.graph
         prior, terms = None, None
         if old is not None and old.T_hat is not None:
-            total, cal = self._covariance(tr)
+            total, cal, S = self._covariance(tr)
             cov = (total if total is not None else 0.0) + self._walk_cov
             prior = _Factor(old.T_hat, cov, _information(cov), robust=False)
             if cal is not None:  # the old estimate's calibration error enters through the prior
                 L = prior.info
                 noise = cov - cal
-                B = {c: L @ (old.P @ Bc) for c, Bc in old.consider_terms()[1].items()}
-                terms = (L @ (0.5 * (noise + noise.T)) @ L, B)
+                terms = (L @ (0.5 * (noise + noise.T)) @ L, {c: L @ Sc for c, Sc in S.items()})
         tr.epoch += 1
         tr.fused = 0
         tr.pending_epoch = False

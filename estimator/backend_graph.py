@@ -111,17 +111,9 @@ class _EpochGraph:
             cond = self._condensed(c.condense_batch)
             if cond is not None:
                 prior, remove = cond
-                if self.cond_meat is not None or any(
-                    o.info_J is not None for o in self.raw[: c.condense_batch]
-                ):
-                    if self.cond_meat is None:  # the terms so far: the prior's information
-                        self.cond_meat = (
-                            self.prior.info.copy() if self.prior is not None else np.zeros((6, 6))
-                        )
-                    for o in self.raw[: c.condense_batch]:
-                        self.cond_meat = self.cond_meat + (o.info if o.meat is None else o.meat)
-                        if o.info_J is not None:
-                            self.cond_B[o.camera_id] = self.cond_B.get(o.camera_id, 0.0) + o.info_J
+                terms = self._terms(self.raw[: c.condense_batch])  # they leave the raw window
+                if terms is not None:
+                    self.cond_meat, self.cond_B = terms
                 self.prior, self.raw = prior, self.raw[c.condense_batch :]
                 new.append(prior)
         self.raw.append(f)
@@ -196,14 +188,19 @@ class _EpochGraph:
     def consider_terms(self) -> tuple[np.ndarray, dict[str, np.ndarray]] | None:
         """(M, {camera: B_c}) over the epoch's factors, M = sum of meat, B_c = sum of info_J; None
         if no factor of the epoch shares a camera calibration (the marginal is then exact)."""
-        if self.cond_meat is None and all(f.info_J is None for f in self.raw):
+        return self._terms(self.raw)
+
+    def _terms(self, factors: list[_Factor]) -> tuple[np.ndarray, dict[str, np.ndarray]] | None:
+        """The terms no longer raw (cond_meat/cond_B; while none had a camera, the prior's
+        information) plus those of ``factors``; None while no factor has a camera."""
+        if self.cond_meat is None and all(f.info_J is None for f in factors):
             return None
         if self.cond_meat is not None:
             M = self.cond_meat.copy()
         else:
             M = self.prior.info.copy() if self.prior is not None else np.zeros((6, 6))
         B = dict(self.cond_B)
-        for f in self.raw:
+        for f in factors:
             M += f.info if f.meat is None else f.meat
             if f.info_J is not None:
                 B[f.camera_id] = B.get(f.camera_id, 0.0) + f.info_J
