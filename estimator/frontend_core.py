@@ -133,9 +133,8 @@ class FrontEnd:
         self._global_model = None  # FPFH features of the model, on first global registration
         self._n_global = 0
         self._failures = 0  # frames in a row without an observation
-        self._edges = None  # ((frame, window), depth-edge mask, its K), computed once per frame
-        self._window: tuple[int, int, int, int] | None = None  # the tracking window being processed
         self._table_plane: seg.TablePlane | None = None  # last whole-frame fit (frame b)
+        self._ray_cache: tuple | None = None  # (K, shape, stride), x/z and y/z of the pixel rays
         # Set by MultiFrontEnd: one frame's whole-frame segmentation, shared between models.
         self.shared_segmentation: dict | None = None
 
@@ -201,7 +200,8 @@ class FrontEnd:
             return (consistent, r.fitness, -r.inlier_rmse_m)
 
         def judged(result: reg.Registration):
-            fit = reg.censi_covariance(result, self.target, cfg.covariance, *self._edge_mask(depth_np, K_np))
+            edges = self._edge_mask(depth_np, K_np, result.source_points_c)
+            fit = reg.censi_covariance(result, self.target, cfg.covariance, *edges)
             support = support_of(result)
             below = None
             if plane is not None:
@@ -240,28 +240,60 @@ class FrontEnd:
         near = np.linalg.norm(cluster_c.mean(axis=0) - T_co_prior[:3, 3]) < 2.0 * self.target.half_diag_m
         return T_co_prior if near else None
 
-    def _edge_mask(self, depth_np: np.ndarray, K_np: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(depth-edge mask, its K) of this frame -- of the tracking window only while one is
-        processed (K shifted to the window) -- computed once per frame and window."""
-        c = self.cfg.covariance
-        key = (id(depth_np), self._window)
-        if self._edges is None or self._edges[0] != key:
-            if self._window is None:
-                self._edges = (key, seg.depth_edge_mask(depth_np, c.edge_jump_rel, c.edge_radius_px), K_np)
-            else:
-                pad = c.edge_radius_px + 1
-                v0, v1, u0, u1 = self._window
-                v0, u0 = max(0, v0 - pad), max(0, u0 - pad)
-                sub = depth_np[v0 : v1 + pad, u0 : u1 + pad]
-                K_w = K_np.copy()
-                K_w[0, 2] -= u0
-                K_w[1, 2] -= v0
-                self._edges = (key, seg.depth_edge_mask(sub, c.edge_jump_rel, c.edge_radius_px), K_w)
-        return self._edges[1], self._edges[2]
+    def _window_points(self, depth_m, roi, xz, yz, T_bc, plane: seg.TablePlane | None) -> np.ndarray:
+        """Camera-frame points of the tracking window ``roi`` (:meth:`_roi_window`) that lie in the
+        prior's sphere and, with a table ``plane`` (frame b), above it as
+        :func:`estimator.segmentation.table_keep_mask` keeps them. Computed on the window's pixel
+        grid in frame c (the sphere and the plane moved there), so only the kept pixels become
+        points."""
+        cfg = self.cfg
+        st = cfg.pixel_stride
+        v0, v1, u0, u1, _, radius, c_c = roi
+        rows, cols = slice(v0 // st, -(-v1 // st)), slice(u0 // st, -(-u1 // st))
+        z = depth_m[v0:v1:st, u0:u1:st].astype(np.float64)
+        x, y = xz[rows, cols] * z, yz[rows, cols] * z
+        with np.errstate(invalid="ignore"):  # NaN depth compares False
+            keep = (z >= cfg.min_depth_m) & (z <= cfg.max_depth_m)
+            keep &= (x - c_c[0]) ** 2 + (y - c_c[1]) ** 2 + (z - c_c[2]) ** 2 <= radius * radius
+            if plane is not None:  # n_b . (R_bc p + t_bc) + d = (R_bc^T n_b) . p + (n_b . t_bc + d)
+                n_c = T_bc[:3, :3].T @ plane.normal_b
+                above = max(cfg.plane.distance_threshold_m, cfg.plane.above_margin_m)
+                off = float(plane.normal_b @ T_bc[:3, 3]) + plane.offset_m - above
+                keep &= n_c[0] * x + n_c[1] * y + n_c[2] * z + off > 0.0
+        return np.column_stack([x[keep], y[keep], z[keep]])
 
-    def _roi_window(self, shape, K, T_bc, T_bo_ref) -> tuple[int, int, int, int, np.ndarray, float] | None:
-        """Pixel window (v0, v1, u0, u1) around the prior's bounding sphere, its centre in b and
-        radius (m); None if the sphere is not wholly in front of the camera."""
+    def _rays(self, K: np.ndarray, shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+        """The pixel rays of this camera (:func:`estimator.segmentation.ray_grid`), kept while K
+        and the image size stay the same."""
+        key = (K.tobytes(), tuple(shape), self.cfg.pixel_stride)
+        if self._ray_cache is None or self._ray_cache[0] != key:
+            self._ray_cache = (key, *seg.ray_grid(K, shape, self.cfg.pixel_stride))
+        return self._ray_cache[1], self._ray_cache[2]
+
+    def _edge_mask(
+        self, depth_np: np.ndarray, K_np: np.ndarray, p_c: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """(depth-edge mask, its K) over the pixels of the camera-frame points ``p_c`` only: their
+        bounding box, padded by ``edge_radius_px + 1`` so that every jump within reach of a point's
+        pixel is inside (K shifted to the box)."""
+        c = self.cfg.covariance
+        h, w = depth_np.shape
+        z = np.maximum(p_c[:, 2], 1e-9)
+        u = K_np[0, 0] * p_c[:, 0] / z + K_np[0, 1] * p_c[:, 1] / z + K_np[0, 2]
+        v = K_np[1, 1] * p_c[:, 1] / z + K_np[1, 2]
+        pad = c.edge_radius_px + 1
+        u0, u1 = max(0, int(np.floor(u.min())) - pad), min(w, int(np.ceil(u.max())) + pad + 1)
+        v0, v1 = max(0, int(np.floor(v.min())) - pad), min(h, int(np.ceil(v.max())) + pad + 1)
+        if u1 <= u0 or v1 <= v0:  # no point projects into the image
+            u0, u1, v0, v1 = 0, w, 0, h
+        K_w = K_np.copy()
+        K_w[0, 2] -= u0
+        K_w[1, 2] -= v0
+        return seg.depth_edge_mask(depth_np[v0:v1, u0:u1], c.edge_jump_rel, c.edge_radius_px), K_w
+
+    def _roi_window(self, shape, K, T_bc, T_bo_ref) -> tuple | None:
+        """Pixel window (v0, v1, u0, u1) around the prior's bounding sphere, its centre in b,
+        radius (m) and centre in c; None if the sphere is not wholly in front of the camera."""
         ic = self.cfg.init
         radius = ic.roi_radius_factor * self.target.half_diag_m + ic.roi_margin_m
         centre_b = T_bo_ref[:3, :3] @ self.target.shape.centroid + T_bo_ref[:3, 3]
@@ -277,7 +309,7 @@ class FrontEnd:
         u1, v1 = int(min(w, np.ceil(u.max()) + 1)), int(min(h, np.ceil(v.max()) + 1))
         if u1 <= u0 or v1 <= v0:
             return None
-        return v0, v1, u0, u1, centre_b, radius
+        return v0, v1, u0, u1, centre_b, radius, c_c
 
     def process(
         self,
@@ -306,8 +338,8 @@ class FrontEnd:
         if T_bo_ref is not None:
             T_bo_ref = check_transform("T_bo_ref", T_bo_ref)
         depth_np, K_np = np.asarray(depth_m), np.asarray(K, dtype=float)
-        if depth_np.ndim != 2:
-            raise ValueError(f"depth_m must be a HxW array, got shape {depth_np.shape}")
+        if depth_np.ndim != 2 or depth_np.size == 0:
+            raise ValueError(f"depth_m must be a non-empty HxW array, got shape {depth_np.shape}")
         times: dict[str, float] = {}
         counts: dict[str, int] = {}
         clock = [time.perf_counter()]
@@ -326,11 +358,9 @@ class FrontEnd:
         if T_init_ref is not None and cfg.init.use_prior and cfg.init.roi_enabled and self._table_plane:
             roi = self._roi_window(depth_np.shape, K_np, T_bc, T_init_ref)
             if roi is not None:
-                self._window = tuple(roi[:4])
                 result = self._process_view(
                     depth_np, K_np, T_bc, arm_q, gripper_width_m, T_bo_ref, T_init_ref, lap, roi, exclude_b
                 )
-        self._window = None
         if result is None or not result[0]:
             result = self._process_view(
                 depth_np, K_np, T_bc, arm_q, gripper_width_m, T_bo_ref, T_init_ref, lap, None, exclude_b
@@ -376,32 +406,25 @@ class FrontEnd:
                 labels.copy(),
             )
         # 1. back-projection to the camera and base frames
+        st = cfg.pixel_stride
+        xz, yz = self._rays(K, depth_m.shape)
+        plane = self._table_plane if roi is not None else None
         if roi is None:
-            pts_c = seg.backproject(depth_m, K, cfg.pixel_stride, cfg.min_depth_m, cfg.max_depth_m)
-        else:
-            v0, v1, u0, u1 = roi[:4]
-            K_w = K.copy()
-            K_w[0, 2] -= u0
-            K_w[1, 2] -= v0
-            pts_c = seg.backproject(
-                depth_m[v0:v1, u0:u1], K_w, cfg.pixel_stride, cfg.min_depth_m, cfg.max_depth_m
-            )
+            pts_c = seg.backproject_rays(depth_m[::st, ::st], xz, yz, cfg.min_depth_m, cfg.max_depth_m)
+        else:  # the window's pixels in the prior's sphere and (if known) above the table
+            pts_c = self._window_points(depth_m, roi, xz, yz, T_bc, plane)
         pts_b = seg.transform_points(T_bc, pts_c)
         lap("back_projection", len(pts_c))
         if len(pts_c) == 0:
+            if roi is not None:
+                return fail(f"{REASON_NO_POINTS}: no valid depth above the table near the prior")
             return fail(f"{REASON_NO_POINTS}: no valid depth in the image")
-        # 2. workspace crop (and the prior's sphere)
+        # 2. workspace crop
         keep = seg.crop_mask(pts_b, cfg.workspace)
-        if roi is not None:
-            keep &= np.linalg.norm(pts_b - roi[4], axis=1) <= roi[5]
         pts_c, pts_b = pts_c[keep], pts_b[keep]
         lap("crop", len(pts_b))
         # 3-4. robot self filter, table plane removal (the table is static in b: a window reuses
-        # the last whole frame's plane, so it is removed first there and the filter sees fewer points)
-        plane = self._table_plane if roi is not None else None
-        if roi is not None and plane is not None:
-            keep = seg.table_keep_mask(pts_b, plane, cfg.plane)
-            pts_c, pts_b = pts_c[keep], pts_b[keep]
+        # the last whole frame's plane, removed with the sphere above, so the filter sees fewer points)
         if arm_q is not None:
             keep = self_filter_mask(pts_b, arm_q, width, cfg.self_filter)
             pts_c, pts_b = pts_c[keep], pts_b[keep]
@@ -420,10 +443,12 @@ class FrontEnd:
         if roi is not None and cfg.init.track_direct:
             # tracking: the points near the prior registered from it directly; clustering only
             # when that fails a gate or the fitness (foreign points lower it)
-            near = (
-                np.linalg.norm(pts_b - roi[4], axis=1)
-                <= self.target.half_diag_m + cfg.init.track_direct_margin_m
-            )
+            r_near = self.target.half_diag_m + cfg.init.track_direct_margin_m
+            if r_near >= roi[5]:  # the window's sphere is no larger: every point is near
+                near = np.ones(len(pts_b), dtype=bool)
+            else:
+                d = pts_b - roi[4]
+                near = np.einsum("ij,ij->i", d, d) <= r_near * r_near
             if np.count_nonzero(near) >= cfg.gate.min_points:
                 r = self._register_cluster(
                     pts_c[near], depth_m, K, T_bc, plane, lap, T_init_ref, fast_only=True

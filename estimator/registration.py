@@ -74,6 +74,9 @@ class ModelTarget:
     symmetries: tuple[np.ndarray, ...]
     cloud: o3d_engine.ModelCloud
     symmetry_axis: np.ndarray | None = None  # unit, frame o: any spin about it is a symmetry
+    # per sample, for view_support's facing test without moving every sample: n . p and |p|^2
+    n_dot_p_o: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    p_sq_o: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
 
 def prepare_model_target(model: ObjectModel, cfg: IcpConfig) -> ModelTarget:
@@ -91,6 +94,8 @@ def prepare_model_target(model: ObjectModel, cfg: IcpConfig) -> ModelTarget:
         half_diag_m=0.5 * float(np.linalg.norm(np.asarray(model.extent_m, dtype=float))),
         symmetries=syms,
         cloud=o3d_engine.ModelCloud(pts, nrm),
+        n_dot_p_o=np.einsum("ij,ij->i", nrm, pts),
+        p_sq_o=np.einsum("ij,ij->i", pts, pts),
         symmetry_axis=(
             np.asarray(model.symmetry_axis, dtype=float)
             if model.symmetry == "continuous" and model.symmetry_axis is not None
@@ -284,8 +289,11 @@ def _classified_pairs(reg: Registration, target: ModelTarget, cfg: CovarianceCon
     src_idx, tgt_idx = reg.correspondences[:, 0], reg.correspondences[:, 1]
     q, n = target.points_o[tgt_idx], target.normals_o[tgt_idx]
     p_c = reg.source_points_c[src_idx]
-    dist = np.maximum(np.linalg.norm(p_c, axis=1), 1e-9)
-    cos_inc = -np.einsum("ij,ij->i", n @ reg.T_co[:3, :3].T, p_c) / dist
+    T_oc = inv(reg.T_co)
+    x = transform_points(T_oc, p_c)  # the scene points in frame o
+    dist = np.sqrt(np.maximum(np.einsum("ij,ij->i", p_c, p_c), 1e-18))
+    # n_c . p_c = n . (R^T p_c) = n . (x - t_oc): the incidence without rotating the normals
+    cos_inc = (n @ T_oc[:3, 3] - np.einsum("ij,ij->i", n, x)) / dist
     facing = cos_inc > cfg.facing_min_cos  # an edge-on face's pairs are silhouette pairs
     on_edge = np.zeros(len(p_c), dtype=bool)
     if edge_mask is not None and K is not None and len(p_c):
@@ -294,7 +302,6 @@ def _classified_pairs(reg: Registration, target: ModelTarget, cfg: CovarianceCon
     counts = (int(interior.sum()), int(edge.sum()), int(back.sum()))
     if counts[0] <= 6:
         return None, None, None, facing, counts
-    x = transform_points(inv(reg.T_co), p_c)
     r = np.einsum("ij,ij->i", n, x - q)
     J = point_to_plane_jacobian(x, n)
     s2 = max(float(r[interior] @ r[interior]) / (counts[0] - 6), 1e-12)
@@ -373,11 +380,15 @@ def view_support(
     free-space violation: wrong object, wrong size, or a wrong local minimum). Nearer
     measurements (occluders, e.g. fingers) and pixels without a return are not counted.
     """
-    p_c = transform_points(T_co, target.points_o)
-    n_c = target.normals_o @ T_co[:3, :3].T
-    dist = np.linalg.norm(p_c, axis=1)
-    cos_inc = -np.einsum("ij,ij->i", n_c, p_c) / np.maximum(dist, 1e-9)
-    p_c = p_c[(cos_inc > min_cos_incidence) & (p_c[:, 2] > 1e-6)]
+    # facing test in frame o, so only the facing samples are moved: with s = R^T t,
+    # n_c . p_c = n . p + n . s and |p_c|^2 = |p|^2 + 2 p . s + |t|^2
+    R, t = T_co[:3, :3], T_co[:3, 3]
+    s = R.T @ t
+    n_dot_p = target.n_dot_p_o + target.normals_o @ s
+    dist = np.sqrt(np.maximum(target.p_sq_o + 2.0 * (target.points_o @ s) + float(t @ t), 1e-18))
+    facing = -n_dot_p > min_cos_incidence * dist
+    p_c = target.points_o[facing] @ R.T + t
+    p_c = p_c[p_c[:, 2] > 1e-6]
     u = np.rint(K[0, 0] * p_c[:, 0] / p_c[:, 2] + K[0, 1] * p_c[:, 1] / p_c[:, 2] + K[0, 2])
     v = np.rint(K[1, 1] * p_c[:, 1] / p_c[:, 2] + K[1, 2])
     h, w = depth_m.shape

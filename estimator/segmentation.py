@@ -18,16 +18,55 @@ __all__ = [
     "PcaShape",
     "TablePlane",
     "backproject",
+    "backproject_rays",
     "cluster_points",
     "crop_mask",
     "depth_edge_mask",
     "fit_table_plane",
     "mesh_surface_shape",
     "pca_shape",
+    "ray_grid",
     "select_cluster",
     "table_keep_mask",
     "transform_points",
 ]
+
+
+def _check_backprojection(depth: np.ndarray, K: np.ndarray, stride: int) -> None:
+    if depth.ndim != 2 or depth.size == 0:
+        raise ValueError(f"depth_m must be a non-empty HxW array, got shape {depth.shape}")
+    if K.shape != (3, 3) or not np.all(np.isfinite(K)) or K[0, 0] <= 0 or K[1, 1] <= 0:
+        raise ValueError(f"K must be a finite 3x3 intrinsic matrix with fx, fy > 0, got {K}")
+    if stride < 1:
+        raise ValueError(f"stride must be >= 1, got {stride}")
+
+
+def ray_grid(K: np.ndarray, shape: tuple[int, int], stride: int = 1) -> tuple[np.ndarray, np.ndarray]:
+    """(x/z, y/z) of the pixel rays, each ``ceil(H/stride) x ceil(W/stride)``: the part of
+    :func:`backproject` that depends only on the camera, to compute once and slice per window."""
+    K = np.asarray(K, dtype=float)
+    _check_backprojection(np.zeros((1, 1)), K, stride)
+    v, u = np.mgrid[0 : shape[0] : stride, 0 : shape[1] : stride].astype(np.float64)
+    fx, fy, cx, cy, s = K[0, 0], K[1, 1], K[0, 2], K[1, 2], K[0, 1]
+    y = (v - cy) / fy
+    return (u - cx - s * y) / fx, y
+
+
+def backproject_rays(
+    depth_m: np.ndarray, x_over_z: np.ndarray, y_over_z: np.ndarray, min_depth_m: float, max_depth_m: float
+) -> np.ndarray:
+    """Camera-frame points (Nx3, m) of the pixels of ``depth_m`` with a depth in
+    ``[min_depth_m, max_depth_m]``, given their rays from :func:`ray_grid` (same shape)."""
+    with np.errstate(invalid="ignore"):
+        ok = (depth_m >= min_depth_m) & (depth_m <= max_depth_m)  # NaN compares False
+    if not np.isfinite(max_depth_m):
+        ok &= np.isfinite(depth_m)
+    z = depth_m[ok].astype(np.float64)
+    out = np.empty((len(z), 3))
+    np.multiply(x_over_z[ok], z, out=out[:, 0])
+    np.multiply(y_over_z[ok], z, out=out[:, 1])
+    out[:, 2] = z
+    return out
 
 
 def backproject(
@@ -45,21 +84,9 @@ def backproject(
     """
     depth = np.asarray(depth_m)
     K = np.asarray(K, dtype=float)
-    if depth.ndim != 2 or depth.size == 0:
-        raise ValueError(f"depth_m must be a non-empty HxW array, got shape {depth.shape}")
-    if K.shape != (3, 3) or not np.all(np.isfinite(K)) or K[0, 0] <= 0 or K[1, 1] <= 0:
-        raise ValueError(f"K must be a finite 3x3 intrinsic matrix with fx, fy > 0, got {K}")
-    if stride < 1:
-        raise ValueError(f"stride must be >= 1, got {stride}")
-    z = depth[::stride, ::stride].astype(np.float64)
-    v, u = np.mgrid[0 : depth.shape[0] : stride, 0 : depth.shape[1] : stride]
-    with np.errstate(invalid="ignore"):
-        ok = np.isfinite(z) & (z >= min_depth_m) & (z <= max_depth_m)
-    z, u, v = z[ok], u[ok].astype(np.float64), v[ok].astype(np.float64)
-    fx, fy, cx, cy, s = K[0, 0], K[1, 1], K[0, 2], K[1, 2], K[0, 1]
-    y = (v - cy) / fy
-    x = (u - cx - s * y) / fx
-    return np.column_stack([x * z, y * z, z])
+    _check_backprojection(depth, K, stride)
+    xz, yz = ray_grid(K, depth.shape, stride)
+    return backproject_rays(depth[::stride, ::stride], xz, yz, min_depth_m, max_depth_m)
 
 
 def depth_edge_mask(depth_m: np.ndarray, jump_rel: float, radius_px: int) -> np.ndarray:

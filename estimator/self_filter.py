@@ -158,16 +158,17 @@ _CORNERS = np.array([[i, j, k] for i in (0, 1) for j in (0, 1) for k in (0, 1)],
 
 @functools.lru_cache(maxsize=8)
 def _boxes_with_bounds(q_bytes: bytes, gripper_width_m: float | None, cfg: SelfFilterConfig) -> tuple:
-    """(box, aabb lo, aabb hi) per robot box, cached per configuration: a robot at rest (the
-    fixed camera's usual case) costs the forward kinematics once, not every frame. ``q_bytes``
-    are the float64 bytes of the (rounded) 7 joint angles."""
+    """(boxes, their axis-aligned bounds lo Bx3 and hi Bx3 in frame b), cached per configuration:
+    a robot at rest (the fixed camera's usual case) costs the forward kinematics once, not every
+    frame. ``q_bytes`` are the float64 bytes of the (rounded) 7 joint angles."""
     q = np.frombuffer(q_bytes, dtype=float)
-    out = []
-    for box in robot_boxes(q, gripper_width_m, cfg):
+    boxes = tuple(robot_boxes(q, gripper_width_m, cfg))
+    lo, hi = np.zeros((len(boxes), 3)), np.zeros((len(boxes), 3))
+    for k, box in enumerate(boxes):
         local = box.lo_m + _CORNERS * (box.hi_m - box.lo_m)
         world = local @ box.T_b_box[:3, :3].T + box.T_b_box[:3, 3]
-        out.append((box, world.min(axis=0), world.max(axis=0)))
-    return tuple(out)
+        lo[k], hi[k] = world.min(axis=0), world.max(axis=0)
+    return boxes, lo, hi
 
 
 def self_filter_mask(
@@ -190,17 +191,17 @@ def self_filter_mask(
     # settled arm's joint states jitter in the last digits
     q = np.round(np.asarray(q_arm, dtype=float).reshape(-1), 5) + 0.0
     w = None if gripper_width_m is None else round(float(gripper_width_m), 5)
+    boxes, lo, hi = _boxes_with_bounds(q.tobytes(), w, cfg)
     cloud_lo, cloud_hi = points_b.min(axis=0), points_b.max(axis=0)
+    overlapping = np.flatnonzero(np.all(lo <= cloud_hi, axis=1) & np.all(hi >= cloud_lo, axis=1))
     cols = None
-    for box, lo, hi in _boxes_with_bounds(q.tobytes(), w, cfg):
-        if np.any(lo > cloud_hi) or np.any(hi < cloud_lo):
-            continue
+    for k in overlapping:
         if cols is None:
-            cols = [np.ascontiguousarray(points_b[:, k]) for k in range(3)]
-        near = (cols[0] >= lo[0]) & (cols[0] <= hi[0])
-        for k in (1, 2):
-            near &= (cols[k] >= lo[k]) & (cols[k] <= hi[k])
+            cols = [np.ascontiguousarray(points_b[:, j]) for j in range(3)]
+        near = (cols[0] >= lo[k, 0]) & (cols[0] <= hi[k, 0])
+        for j in (1, 2):
+            near &= (cols[j] >= lo[k, j]) & (cols[j] <= hi[k, j])
         idx = np.flatnonzero(near)
         if len(idx):
-            keep[idx[box.contains(points_b[idx])]] = False
+            keep[idx[boxes[k].contains(points_b[idx])]] = False
     return keep

@@ -259,4 +259,10 @@ def point_to_plane_jacobian(x_o: np.ndarray, n_o: np.ndarray) -> np.ndarray:
     With ``x_i = T_oc_hat p_i`` (a scene point in the object frame) ``T_oc`` becomes
     ``exp(-xi) T_oc_hat``, so ``x_i -> x_i - omega x x_i - v`` and ``J_i = [(n_i x x_i)^T, -n_i^T]``.
     """
-    return np.hstack([np.cross(n_o, x_o), -n_o])
+    n, x = np.asarray(n_o, dtype=float), np.asarray(x_o, dtype=float)
+    J = np.empty((len(n), 6))
+    J[:, 0] = n[:, 1] * x[:, 2] - n[:, 2] * x[:, 1]  # n x x, written out (np.cross is slower here)
+    J[:, 1] = n[:, 2] * x[:, 0] - n[:, 0] * x[:, 2]
+    J[:, 2] = n[:, 0] * x[:, 1] - n[:, 1] * x[:, 0]
+    np.negative(n, out=J[:, 3:])
+    return J
