@@ -10,11 +10,12 @@ offset by a fixed size in a random direction.
 Errors are ``xi = log_se3(inv(T_co_true) @ T_co_est S)`` ([rot rad, trans m], body frame of
 the object, GTSAM order, the same as ``cov_co``), with S the object symmetry closest to the
 truth (the covariance is moved to that representative too). The Cramer-Rao bound per axis is
-``sqrt(diag(inv(sum_i J_i^T J_i / sigma_i^2)))`` over the object's pixels (at the front end's
-``pixel_stride``) at the TRUE pose, ``J_i`` the point-to-plane Jacobian, ``sigma_i`` the
-configured depth std (axial + quantisation) at the pixel's depth projected on the surface
-normal (``sigma_z |n . p| / z``). It ignores lateral/edge noise, so it is a lower bound.
-The benchmark reads the ground truth; the front end never does.
+:func:`deploy.bench_frontend_crb.crb_std` of each frame (at the front end's ``pixel_stride``):
+the surface's information at the TRUE pose under the configured axial + quantisation noise,
+``inf`` on an axis only the silhouette constrains. The efficiency per axis is
+``sqrt(mean xi^2) / sqrt(mean crb^2)`` over the successful frames with a finite bound on that
+axis (1 = efficient); the frames without one are counted. The benchmark reads the ground truth;
+the front end never does.
 """
 
 from __future__ import annotations
@@ -27,7 +28,6 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from deploy.bench_frontend_calib import (
     print_calibration,
@@ -37,15 +37,15 @@ from deploy.bench_frontend_calib import (
     targets,
 )
 from deploy.bench_frontend_common import Pose, nearest_symmetry, random_offset, render_pose
+from deploy.bench_frontend_crb import crb_std, dense_model
 from deploy.bench_sim import machine_info
 from estimator.frontend_config import FrontendConfig
 from estimator.frontend_core import FrontEnd
-from estimator.registration import point_to_plane_jacobian
 from messages.objects import load_object_model
 from messages.se3 import adjoint, exp_se3, inv, log_se3, pose_error
-from robot_sim.depth_noise import DepthNoiseConfig, apply_depth_noise, depth_sigma_total_m
+from robot_sim.depth_noise import DepthNoiseConfig, apply_depth_noise
 
-__all__ = ["NOISE_LEVELS", "OFFSETS", "STAGES", "crb_std", "run_bench_frontend"]
+__all__ = ["NOISE_LEVELS", "OFFSETS", "STAGES", "run_bench_frontend"]
 
 _DEFAULT_NOISE = DepthNoiseConfig()
 #: label -> depth noise of the simulated camera
@@ -75,52 +75,6 @@ STAGES: dict[str, tuple[str, ...]] = {
 SUCCESS_T_M = 0.005
 SUCCESS_R_RAD = math.radians(5.0)
 AXES = ("rx", "ry", "rz", "tx", "ty", "tz")
-
-
-def crb_std(
-    depth_clean_m: np.ndarray,
-    depth_noisy_m: np.ndarray,
-    cos_incidence: np.ndarray,
-    K: np.ndarray,
-    T_co_true: np.ndarray,
-    model_points_o: np.ndarray,
-    model_normals_o: np.ndarray,
-    noise: DepthNoiseConfig,
-    pixel_stride: int = 1,
-    on_surface_tol_m: float = 0.003,
-) -> tuple[np.ndarray, int]:
-    """(Cramer-Rao std per axis [rot rad x3, trans m x3] of ``T_co`` (right perturbation), pixels used).
-
-    Object pixels: noise-free returns within ``on_surface_tol_m`` of a model sample at the true
-    pose that also have a return in the noisy image (dropouts carry no information). Each one
-    gives a point-to-plane residual with std ``sigma_z(z) |n_c . p_c| / z``. Zero noise gives
-    zeros; fewer than 6 pixels or a rank-deficient information matrix gives NaNs.
-    """
-    h, w = depth_clean_m.shape
-    v, u = np.mgrid[0:h:pixel_stride, 0:w:pixel_stride]
-    z = depth_clean_m[v, u].astype(float)
-    ok = np.isfinite(z) & np.isfinite(depth_noisy_m[v, u]) & (z > 0)
-    u, v, z = u[ok], v[ok], z[ok]
-    cos = np.asarray(cos_incidence, dtype=float)[v, u]
-    p_c = np.stack([(u - K[0, 2]) / K[0, 0] * z, (v - K[1, 2]) / K[1, 1] * z, z], axis=1)
-    T_oc = inv(T_co_true)
-    x_o = p_c @ T_oc[:3, :3].T + T_oc[:3, 3]
-    dist, idx = cKDTree(model_points_o).query(x_o)
-    on = dist < on_surface_tol_m
-    x_o, n_o, p_c, z, cos = x_o[on], model_normals_o[idx[on]], p_c[on], z[on], cos[on]
-    if len(z) < 6:
-        return np.full(6, np.nan), int(len(z))
-    if not noise.enabled:
-        return np.zeros(6), int(len(z))
-    theta = np.arccos(np.clip(np.nan_to_num(cos, nan=1.0), 0.0, 1.0))
-    sigma_z = depth_sigma_total_m(z, noise, float(K[0, 0]), theta)
-    n_c = n_o @ T_co_true[:3, :3].T
-    sigma_r = np.maximum(sigma_z * np.abs(np.einsum("ij,ij->i", n_c, p_c)) / z, 1e-9)
-    J = point_to_plane_jacobian(x_o, n_o) / sigma_r[:, None]
-    H = J.T @ J
-    if np.linalg.cond(H) > 1e14:
-        return np.full(6, np.nan), int(len(z))
-    return np.sqrt(np.clip(np.diag(np.linalg.inv(H)), 0.0, None)), int(len(z))
 
 
 def _stage_times(timings: dict[str, float]) -> dict[str, float]:
@@ -180,8 +134,12 @@ def _aggregate(recs: list[dict]) -> dict:
     for r in recs:
         if not r["ok"]:
             out["rejections"][r["reason"]] = out["rejections"].get(r["reason"], 0) + 1
-    crb = np.array([r["crb_std"] for r in recs], dtype=float)
-    out["mean_crb_std"] = np.nanmean(crb, axis=0).tolist() if np.isfinite(crb).any() else None
+    crb = np.array([r["crb_std"] for r in recs], dtype=float)  # NaN: no bound on that axis
+    out["mean_crb_std"] = (
+        [None if not np.isfinite(v) else float(v) for v in np.nanmean(crb, axis=0)]
+        if np.isfinite(crb).any()
+        else None
+    )
     if good:
         xi = np.array([r["xi"] for r in good])
         pred = np.array([r["pred_std"] for r in good])
@@ -195,12 +153,16 @@ def _aggregate(recs: list[dict]) -> dict:
         c_t, c_r = np.sqrt((c[:, 3:] ** 2).sum(1)), np.sqrt((c[:, :3] ** 2).sum(1))
         e_t = np.array([r["e_t_m"] for r in good])
         e_r = np.array([r["e_r_rad"] for r in good])
+        bounded = np.isfinite(c) & (c > 0)  # per frame and axis
         with np.errstate(divide="ignore", invalid="ignore"):
-            out["median_e_t_over_crb"] = _nanmed(e_t / np.where(c_t > 0, c_t, np.nan))
-            out["median_e_r_over_crb"] = _nanmed(e_r / np.where(c_r > 0, c_r, np.nan))
-            mc = np.nanmean(c, axis=0) if np.isfinite(c).any() else np.full(6, np.nan)
-            eff = rms / np.where(mc > 0, mc, np.nan)
-        out["rms_error_over_crb"] = [None if not np.isfinite(v) else float(v) for v in eff]
+            out["median_e_t_over_crb"] = _nanmed(e_t / np.where(np.isfinite(c_t) & (c_t > 0), c_t, np.nan))
+            out["median_e_r_over_crb"] = _nanmed(e_r / np.where(np.isfinite(c_r) & (c_r > 0), c_r, np.nan))
+        eff = []
+        for k in range(6):
+            m = bounded[:, k]
+            eff.append(float(np.sqrt(np.mean(xi[m, k] ** 2) / np.mean(c[m, k] ** 2))) if m.any() else None)
+        out["rms_error_over_crb"] = eff  # sqrt(mean xi^2 / mean crb^2) over the bounded frames
+        out["crb_unbounded_frames"] = [int(np.sum(np.isnan(c[:, k]))) for k in range(6)]
     out["median_raw_s"] = _nanmed(r.get("raw_s") for r in recs if r["ok"])
     out["median_frame_over_raw"] = _nanmed(r.get("frame_over_raw") for r in recs if r["ok"])
     out["median_stage_s"] = {k: float(np.median([r["stages_s"][k] for r in recs])) for k in STAGES}
@@ -305,7 +267,7 @@ def run_bench_frontend(args) -> int:
     frame_time = 0.0
     for oi, oid in enumerate(objects):
         fe = FrontEnd(fcfg, load_object_model(oid))
-        tgt = fe.target
+        dense = dense_model(fe.model)
         for k in range(trials_n):
             pose_seed = seed * 100003 + 1000 * oi + k
             pose = render_pose(oid, pose_seed, xy_m=0.05)
@@ -321,8 +283,7 @@ def run_bench_frontend(args) -> int:
                     pose.cos_incidence,
                     pose.K,
                     T_co_true,
-                    tgt.points_o,
-                    tgt.normals_o,
+                    dense,
                     ncfg,
                     fcfg.pixel_stride,
                 )
@@ -337,7 +298,7 @@ def run_bench_frontend(args) -> int:
                         noise=noise_name,
                         offset=off_name,
                         pose_seed=pose_seed,
-                        crb_std=[float(x) for x in crb],
+                        crb_std=[float(x) if np.isfinite(x) else None for x in crb],  # None: unbounded
                         crb_pixels=n_px,
                     )
                     trials.append(rec)

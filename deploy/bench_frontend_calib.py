@@ -144,11 +144,13 @@ def targets(conditions: list[dict], calibration: dict, symmetric: dict[str, bool
             worst = max(v for v in eff if v is not None) if any(v is not None for v in eff) else None
             rows.append(
                 _row(
-                    f"single-shot rms error / CRB std, {oid}, prior {c['offset']}",
+                    f"single-shot rms error / rms CRB std, {oid}, prior {c['offset']}",
                     worst,
                     f"<= {CRB_LIMIT} per axis",
                     None if worst is None else worst <= CRB_LIMIT,
-                    " ".join("-" if v is None else f"{v:.2f}" for v in eff),
+                    " ".join("-" if v is None else f"{v:.2f}" for v in eff)
+                    + "; frames without a bound per axis "
+                    + " ".join(str(n) for n in a.get("crb_unbounded_frames", [])),
                 )
             )
     for c in conditions:

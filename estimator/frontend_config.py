@@ -224,6 +224,24 @@ class IcpConfig:
     ``max_iterations[k]`` iterations and robust-kernel scale ``kernel_k_m[k]``
     (``kernel`` is "tukey", "huber", "cauchy" or "none"). The model target is
     ``model_samples`` area-uniform surface samples with exact mesh normals.
+
+    After the schedule, up to ``ray_iterations`` Gauss-Newton steps fit the depth camera's own
+    error model (:func:`estimator.registration.refine_along_rays`): each scene point is paired with
+    the model surface ON ITS OWN PIXEL RAY (the mesh ray-cast at the current pose), not with the
+    nearest model sample, because a depth camera's error lies along the ray; its residual gets the
+    std that implies, ``sigma_z cos(incidence) |p| / z`` (cos at least ``ray_min_cos``; sigma_z
+    estimated from the residuals), and Tukey's kernel at ``ray_tukey_c`` sigma. So grazing faces
+    count for what they measure, pairs at edges are on the right face, and a pixel that took a
+    neighbour's depth across the silhouette (lateral edge noise) pairs with nothing: its ray misses
+    the model, or hits it more than ``ray_max_gap_m`` away. The pose moves only along directions
+    whose information (rotation scaled by the model's half-diagonal) is at least
+    ``ray_min_eig_ratio`` of the strongest. On 20 poses per object of ``bench frontend`` (prior
+    1 cm / 5 deg, default noise) the rms error over the Cramer-Rao bound went from [1.88 0.99
+    1.29 7.27 1.09 1.60] to [1.46 1.44 1.22 0.60 0.95 0.90] per axis [rx ry rz tx ty tz] for the
+    box and from [0.93 1.34 1.32 1.61 1.07 1.50] to about [0.8 0.9 1.0 1.1 0.9 0.9] for the duck;
+    ``ray_min_cos`` 0.25 is a little more efficient and 0.4 a little less, but the higher it is
+    the less a few grazing pixels (some of them taken from a neighbour) count. 0 = off (the
+    schedule's answer).
     """
 
     max_corr_dist_m: tuple[float, ...] = (0.03, 0.012, 0.005)
@@ -235,6 +253,11 @@ class IcpConfig:
     model_samples: int = 2000
     model_seed: int = 0
     max_source_points: int = 3000
+    ray_iterations: int = 10
+    ray_min_cos: float = 0.3
+    ray_tukey_c: float = 4.685
+    ray_max_gap_m: float = 0.02
+    ray_min_eig_ratio: float = 1e-6
 
     def __post_init__(self) -> None:
         n = len(self.max_corr_dist_m)
@@ -251,6 +274,15 @@ class IcpConfig:
             raise ValueError(f"icp.kernel must be tukey|huber|cauchy|none, got {self.kernel!r}")
         if self.model_samples < 100 or self.max_source_points < 10:
             raise ValueError("icp.model_samples must be >= 100 and max_source_points >= 10")
+        if self.ray_iterations < 0 or not 0 < self.ray_min_eig_ratio < 1 or not 0 < self.ray_min_cos <= 1:
+            raise ValueError(
+                "icp.ray_iterations must be >= 0, ray_min_eig_ratio in (0, 1) and ray_min_cos in (0, 1], "
+                f"got {self.ray_iterations}, {self.ray_min_eig_ratio}, {self.ray_min_cos}"
+            )
+        if not self.ray_tukey_c > 0 or not self.ray_max_gap_m > 0:
+            raise ValueError(
+                f"icp.ray_tukey_c and ray_max_gap_m must be > 0, got {self.ray_tukey_c}, {self.ray_max_gap_m}"
+            )
 
 
 @dataclass(frozen=True)
@@ -311,11 +343,15 @@ class CovarianceConfig:
     matched to model samples the camera cannot see or sees edge-on: the contour). The
     information of the edge and back classes is divided by ``edge_info_discount`` and
     ``back_info_discount`` (>= 1): their errors are correlated along the silhouette, so they
-    carry fewer independent measurements than pixels. 1.5 and 3 are measured, not derived: they
-    bring the predicted std to the spread of repeated noise draws (8 poses x 12 draws per object,
-    a seed the benchmark does not use; with 1 and 1 the duck is 1.2-1.4x overconfident in
-    rotation and a box seen on two faces up to 1.6x along their common edge, which only the
-    contour fixes).
+    carry fewer independent measurements than pixels. With the ray steps
+    (``IcpConfig.ray_iterations``, ``ray_information``) the surface's information is the rays'
+    (a pixel that took a neighbour's depth pairs with nothing there, so edge pixels need no
+    discount: 1.0), and the nearest-sample pairs, silhouette included, count only along the
+    directions the rays leave free. 10 for the silhouette is measured, not derived: over 8 poses
+    x 12 noise draws per object the spread ratio per axis was within [0.82, 1.26] with 3 and
+    [0.82, 1.18] with 10 (box seen on two faces: the shift along their common edge, which only
+    the contour holds, was 2.6x overconfident on one pose with 3); seed 3 (another 8 poses) gave
+    [0.83, 1.15] with either. Without the ray steps, 1.5 and 3 (the earlier measurement).
 
     Weak directions: eigen-directions of the information (rotation scaled by the model's
     half-diagonal, so both blocks are in metres) whose eigenvalue is below ``weak_eig_ratio``
@@ -337,12 +373,15 @@ class CovarianceConfig:
     """
 
     inflation: float = 1.0
+    # with the ray steps (IcpConfig.ray_iterations), the surface's information is theirs: the
+    # covariance is then that of the estimator that made the pose
+    ray_information: bool = True
     floor_sigma_rot_rad: float = 0.0
     floor_sigma_t_m: float = 0.0
     edge_jump_rel: float = 0.03
     edge_radius_px: int = 2
-    edge_info_discount: float = 1.5
-    back_info_discount: float = 3.0
+    edge_info_discount: float = 1.0
+    back_info_discount: float = 10.0
     facing_min_cos: float = 0.25
     weak_eig_ratio: float = 2e-3
     weak_prior_sigma_m: float = 0.1
@@ -440,6 +479,7 @@ class GlobalRegConfig:
                 kernel=self.refine_kernel,
                 kernel_k_m=self.refine_kernel_k_m,
                 max_source_points=self.max_source_points,
+                ray_iterations=0,  # the front end refines the chosen pose along the rays itself
             )
         except ValueError as e:
             raise ValueError(f"global_registration refinement: {e}") from None

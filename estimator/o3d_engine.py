@@ -13,6 +13,7 @@ import open3d as o3d
 
 __all__ = [
     "IcpOutcome",
+    "MeshRaycaster",
     "ModelCloud",
     "RansacOutcome",
     "cluster_dbscan",
@@ -154,6 +155,28 @@ def evaluate_alignment(
         np.ascontiguousarray(T_ts, dtype=np.float64),
     )
     return float(res.fitness), float(res.inlier_rmse)
+
+
+class MeshRaycaster:
+    """Rays against a fixed triangle mesh (Open3D's RaycastingScene, Embree), built once."""
+
+    def __init__(self, vertices: np.ndarray, faces: np.ndarray) -> None:
+        V = np.ascontiguousarray(vertices, dtype=np.float32)
+        F = np.ascontiguousarray(faces, dtype=np.uint32)
+        if V.ndim != 2 or V.shape[1] != 3 or F.ndim != 2 or F.shape[1] != 3 or len(F) == 0:
+            raise ValueError(f"need Vx3 vertices and a non-empty Fx3 faces, got {V.shape}, {F.shape}")
+        self._scene = o3d.t.geometry.RaycastingScene()
+        self._scene.add_triangles(o3d.core.Tensor(V), o3d.core.Tensor(F))
+
+    def cast(self, origin: np.ndarray, directions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(distance to the first hit along each unit direction from ``origin`` (inf = miss),
+        that triangle's unit normal Nx3) in the mesh's frame."""
+        d = np.asarray(directions, dtype=np.float32)
+        rays = np.empty((len(d), 6), dtype=np.float32)
+        rays[:, :3] = np.asarray(origin, dtype=np.float32)
+        rays[:, 3:] = d
+        ans = self._scene.cast_rays(o3d.core.Tensor(rays))
+        return ans["t_hit"].numpy().astype(np.float64), ans["primitive_normals"].numpy().astype(np.float64)
 
 
 def voxel_downsample(points: np.ndarray, voxel_m: float) -> np.ndarray:

@@ -19,6 +19,7 @@ from estimator.segmentation import PcaShape, mesh_surface_shape, pca_shape, tran
 from messages.objects import ObjectModel, sample_surface
 from messages.se3 import (
     adjoint,
+    exp_se3,
     exp_so3,
     inv,
     make_T,
@@ -37,6 +38,7 @@ __all__ = [
     "REASON_LOW_FITNESS",
     "FitQuality",
     "ModelTarget",
+    "RayFit",
     "Registration",
     "censi_covariance",
     "gate_registration",
@@ -45,6 +47,7 @@ __all__ = [
     "point_to_plane_jacobian",
     "point_to_plane_residuals",
     "prepare_model_target",
+    "refine_along_rays",
     "refine_icp",
     "register_candidates",
     "resolve_symmetry",
@@ -74,9 +77,15 @@ class ModelTarget:
     symmetries: tuple[np.ndarray, ...]
     cloud: o3d_engine.ModelCloud
     symmetry_axis: np.ndarray | None = None  # unit, frame o: any spin about it is a symmetry
+    raycaster: o3d_engine.MeshRaycaster | None = None  # the mesh, for refine_along_rays
     # per sample, for view_support's facing test without moving every sample: n . p and |p|^2
-    n_dot_p_o: np.ndarray = field(default_factory=lambda: np.zeros(0))
-    p_sq_o: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    # (derived from points_o and normals_o, also by dataclasses.replace)
+    n_dot_p_o: np.ndarray = field(init=False, repr=False)
+    p_sq_o: np.ndarray = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "n_dot_p_o", np.einsum("ij,ij->i", self.normals_o, self.points_o))
+        object.__setattr__(self, "p_sq_o", np.einsum("ij,ij->i", self.points_o, self.points_o))
 
 
 def prepare_model_target(model: ObjectModel, cfg: IcpConfig) -> ModelTarget:
@@ -94,8 +103,7 @@ def prepare_model_target(model: ObjectModel, cfg: IcpConfig) -> ModelTarget:
         half_diag_m=0.5 * float(np.linalg.norm(np.asarray(model.extent_m, dtype=float))),
         symmetries=syms,
         cloud=o3d_engine.ModelCloud(pts, nrm),
-        n_dot_p_o=np.einsum("ij,ij->i", nrm, pts),
-        p_sq_o=np.einsum("ij,ij->i", pts, pts),
+        raycaster=o3d_engine.MeshRaycaster(V, F),
         symmetry_axis=(
             np.asarray(model.symmetry_axis, dtype=float)
             if model.symmetry == "continuous" and model.symmetry_axis is not None
@@ -148,8 +156,22 @@ def initial_candidates(points_c: np.ndarray, target: ModelTarget, cfg: InitConfi
 
 
 @dataclass(frozen=True)
+class RayFit:
+    """The last step of :func:`refine_along_rays`: per paired point its camera-frame position
+    ``points_c`` (Mx3), the Jacobian ``J`` (Mx6 over xi) of its residual, its weight ``weights``
+    (Tukey over the squared std in units of sigma_z) and the estimated ``sigma2`` (sigma_z^2, m^2):
+    the information of the pose from the surface is ``J^T diag(weights) J / sigma2``."""
+
+    points_c: np.ndarray
+    J: np.ndarray
+    weights: np.ndarray
+    sigma2: float
+
+
+@dataclass(frozen=True)
 class Registration:
-    """ICP result: ``T_co`` and Open3D's figures at the last stage's distance.
+    """ICP result: ``T_co`` (after the ray steps, if any) and Open3D's figures and pairs of the
+    schedule's last stage, at its distance; ``ray_fit`` the last ray step (None without one).
 
     ``correspondences`` is Mx2 (row of ``source_points_c``, row of the model samples).
     """
@@ -159,6 +181,7 @@ class Registration:
     inlier_rmse_m: float
     correspondences: np.ndarray
     source_points_c: np.ndarray
+    ray_fit: RayFit | None = None
 
     @property
     def n_correspondences(self) -> int:
@@ -197,7 +220,71 @@ def refine_icp(
         T_oc = out.T_ts
     if out is None:
         raise ValueError("refine_icp needs at least one stage")
-    return Registration(inv(T_oc), out.fitness, out.inlier_rmse_m, out.correspondences, src)
+    T_co = inv(T_oc)
+    if stages is None and cfg.ray_iterations > 0 and target.raycaster is not None:
+        # the figures and pairs stay the schedule's: the ray steps move the pose by a fraction of
+        # the sample spacing, and the covariance wants the nearest-sample pairs (they include the
+        # silhouette's, which no ray gives)
+        T_co, fit = refine_along_rays(src, target, T_co, cfg)
+        return Registration(T_co, out.fitness, out.inlier_rmse_m, out.correspondences, src, fit)
+    return Registration(T_co, out.fitness, out.inlier_rmse_m, out.correspondences, src)
+
+
+def refine_along_rays(
+    points_c: np.ndarray, target: ModelTarget, T_co: np.ndarray, cfg: IcpConfig
+) -> tuple[np.ndarray, RayFit | None]:
+    """(``T_co``, :class:`RayFit` of the last step or None if no step was made) after at most
+    ``cfg.ray_iterations`` Gauss-Newton steps of the depth camera's own error model (see
+    :class:`IcpConfig`): each point is paired with the model surface its pixel
+    ray hits at the current pose, its residual ``r = n . (x - s)`` has std ``sigma_z cos |p| / z``
+    (the noise is along the ray; cos = the incidence, at least ``cfg.ray_min_cos``), sigma_z is
+    estimated each step (MAD of the depth errors ``|x - s| z / |p|``) and Tukey's kernel on the
+    depth error at ``cfg.ray_tukey_c`` sigma drops outliers. Directions with information below
+    ``cfg.ray_min_eig_ratio`` of the largest (rotation scaled by the half-diagonal) do not move.
+    Stops early when a step moves < 1 um / 1 urad."""
+    rho = np.linalg.norm(points_c, axis=1)
+    ok = rho > 1e-9
+    pts, rho = points_c[ok], rho[ok]
+    dirs_c = pts / rho[:, None]
+    rho_over_z = rho / np.maximum(pts[:, 2], 1e-9)
+    scale = np.r_[np.full(3, 1.0 / target.half_diag_m), np.ones(3)]  # xi = scale * y
+    fit = None
+    for _ in range(cfg.ray_iterations):
+        T_oc = inv(T_co)
+        d_o = dirs_c @ T_oc[:3, :3].T  # the rays in frame o, from the camera centre T_oc[:3, 3]
+        t_hit, n = target.raycaster.cast(T_oc[:3, 3], d_o)
+        n_dot_d = np.einsum("ij,ij->i", n, d_o)
+        with np.errstate(invalid="ignore"):
+            gap = rho - t_hit  # along the ray; inf where the ray misses the model
+        hit = np.isfinite(gap) & (np.abs(gap) < cfg.ray_max_gap_m)
+        if np.count_nonzero(hit) < 7:
+            break
+        r = gap[hit] * n_dot_d[hit]  # n . (x - s), x the point and s the hit on the same ray
+        rel = np.maximum(np.abs(n_dot_d[hit]), cfg.ray_min_cos) * rho_over_z[hit]  # std / sigma_z
+        # the kernel judges the depth error itself (std sigma_z at any incidence): on a grazing
+        # face n . (x - s) hides it, and a pixel that took its neighbour's depth across a
+        # discontinuity is off by more than the jump there
+        u = gap[hit] / rho_over_z[hit]
+        sigma = 1.4826 * float(np.median(np.abs(u)))
+        if not sigma > 0:
+            break
+        un = u / (cfg.ray_tukey_c * sigma)
+        w = np.where(np.abs(un) < 1.0, (1.0 - un**2) ** 2, 0.0) / rel**2
+        x = rho[hit, None] * d_o[hit] + T_oc[:3, 3]
+        J = point_to_plane_jacobian(x, n[hit]) * scale  # over y
+        H = (J * w[:, None]).T @ J
+        g = (J * w[:, None]).T @ r
+        lam, V = np.linalg.eigh(0.5 * (H + H.T))
+        if not lam[-1] > 0:
+            break
+        strong = lam >= cfg.ray_min_eig_ratio * lam[-1]
+        Vs = V[:, strong]
+        dxi = -(Vs @ ((Vs.T @ g) / lam[strong])) * scale
+        T_co = T_co @ exp_se3(dxi)
+        fit = RayFit(pts[hit], J / scale, w, sigma * sigma)
+        if np.abs(dxi[:3]).max() < 1e-6 and np.abs(dxi[3:]).max() < 1e-6:
+            break
+    return T_co, fit
 
 
 def register_candidates(
@@ -342,9 +429,22 @@ def censi_covariance(
     J, r, w, facing, counts = _classified_pairs(reg, target, cfg, edge_mask, K)
     if J is None:
         return FitQuality(np.full((6, 6), np.nan), 0.0, float("nan"), class_counts=counts)
-    H = (J * w[:, None]).T @ J
     scale = np.r_[np.full(3, 1.0 / target.half_diag_m), np.ones(3)]  # xi = scale * y
-    H_y = H * np.outer(scale, scale)
+    H_y = ((J * w[:, None]).T @ J) * np.outer(scale, scale)
+    rf = reg.ray_fit
+    if rf is not None and cfg.ray_information and len(rf.weights) > 6:
+        # The surface's information as the ray steps weighed it (their error model: the pose is
+        # theirs), edge pixels discounted as above. Where the rays barely constrain the pose (a
+        # face's outline: its in-plane shifts and spin) the ray steps did not move it, so there it
+        # is the nearest-sample fit's, silhouette included, and so is the information.
+        w_s = rf.weights / rf.sigma2
+        if edge_mask is not None and K is not None:
+            on_edge = _pixels_on(np.asarray(edge_mask, dtype=bool), rf.points_c, np.asarray(K, dtype=float))
+            w_s = np.where(on_edge, w_s / cfg.edge_info_discount, w_s)
+        H_ray = ((rf.J * w_s[:, None]).T @ rf.J) * np.outer(scale, scale)
+        lam_r, V_r = np.linalg.eigh(0.5 * (H_ray + H_ray.T))
+        Q = V_r[:, lam_r < cfg.weak_eig_ratio * max(lam_r[-1], 0.0)]
+        H_y = H_ray + Q @ (Q.T @ H_y @ Q) @ Q.T
     if target.symmetry_axis is not None:  # the declared free spin carries no information
         d = np.r_[target.symmetry_axis, np.zeros(3)]
         P = np.eye(6) - np.outer(d, d)
