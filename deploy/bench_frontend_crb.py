@@ -80,7 +80,17 @@ def crb_std(
     p_c = np.stack([(u - K[0, 2]) / K[0, 0] * z, (v - K[1, 2]) / K[1, 1] * z, z], axis=1)
     T_oc = inv(T_co_true)
     x_o = p_c @ T_oc[:3, :3].T + T_oc[:3, 3]
-    dist, idx = model.tree.query(x_o)
+    dist, idx = model.tree.query(x_o, distance_upper_bound=on_surface_tol_m)  # misses: inf, len
+    near = np.isfinite(dist)
+    x_o, idx, dist, z, zn, cos, p_c = (
+        x_o[near],
+        idx[near],
+        dist[near],
+        z[near],
+        zn[near],
+        cos[near],
+        p_c[near],
+    )
     n_o = model.normals_o[idx]
     rng_m = np.linalg.norm(p_c, axis=1)
     cos_model = np.abs(np.einsum("ij,ij->i", n_o @ T_co_true[:3, :3].T, p_c)) / rng_m
