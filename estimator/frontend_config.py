@@ -257,6 +257,8 @@ class IcpConfig:
     ray_min_cos: float = 0.3
     ray_tukey_c: float = 4.685
     ray_max_gap_m: float = 0.02
+    ray_min_hit_cos: float = 0.1
+    ray_max_pair_loss: float = 0.04
     ray_min_eig_ratio: float = 1e-6
 
     def __post_init__(self) -> None:
@@ -278,6 +280,11 @@ class IcpConfig:
             raise ValueError(
                 "icp.ray_iterations must be >= 0, ray_min_eig_ratio in (0, 1) and ray_min_cos in (0, 1], "
                 f"got {self.ray_iterations}, {self.ray_min_eig_ratio}, {self.ray_min_cos}"
+            )
+        if not 0 <= self.ray_min_hit_cos < 1 or not 0 < self.ray_max_pair_loss < 1:
+            raise ValueError(
+                "icp.ray_min_hit_cos must be in [0, 1) and ray_max_pair_loss in (0, 1), got "
+                f"{self.ray_min_hit_cos}, {self.ray_max_pair_loss}"
             )
         if not self.ray_tukey_c > 0 or not self.ray_max_gap_m > 0:
             raise ValueError(

@@ -241,14 +241,15 @@ def refine_along_rays(
     estimated each step (MAD of the depth errors ``|x - s| z / |p|``) and Tukey's kernel on the
     depth error at ``cfg.ray_tukey_c`` sigma drops outliers. Directions with information below
     ``cfg.ray_min_eig_ratio`` of the largest (rotation scaled by the half-diagonal) do not move.
-    Stops early when a step moves < 1 um / 1 urad."""
+    Stops early when a step moves < 1 um / 1 urad, and goes back one step when the points paired
+    (non-zero weight) fall more than ``cfg.ray_max_pair_loss`` below the first step's."""
     rho = np.linalg.norm(points_c, axis=1)
     ok = rho > 1e-9
     pts, rho = points_c[ok], rho[ok]
     dirs_c = pts / rho[:, None]
     rho_over_z = rho / np.maximum(pts[:, 2], 1e-9)
     scale = np.r_[np.full(3, 1.0 / target.half_diag_m), np.ones(3)]  # xi = scale * y
-    fit = None
+    fit, n_first, T_prev = None, None, T_co
     for _ in range(cfg.ray_iterations):
         T_oc = inv(T_co)
         d_o = dirs_c @ T_oc[:3, :3].T  # the rays in frame o, from the camera centre T_oc[:3, 3]
@@ -256,7 +257,9 @@ def refine_along_rays(
         n_dot_d = np.einsum("ij,ij->i", n, d_o)
         with np.errstate(invalid="ignore"):
             gap = rho - t_hit  # along the ray; inf where the ray misses the model
-        hit = np.isfinite(gap) & (np.abs(gap) < cfg.ray_max_gap_m)
+        # a return from a surface seen more edge-on than ray_min_hit_cos is no camera's: a pixel
+        # beside the silhouette that took its neighbour's depth, paired with the rim of a wrong pose
+        hit = np.isfinite(gap) & (np.abs(gap) < cfg.ray_max_gap_m) & (np.abs(n_dot_d) >= cfg.ray_min_hit_cos)
         if np.count_nonzero(hit) < 7:
             break
         r = gap[hit] * n_dot_d[hit]  # n . (x - s), x the point and s the hit on the same ray
@@ -270,6 +273,13 @@ def refine_along_rays(
             break
         un = u / (cfg.ray_tukey_c * sigma)
         w = np.where(np.abs(un) < 1.0, (1.0 - un**2) ** 2, 0.0) / rel**2
+        n_used = int(np.count_nonzero(w))
+        if n_first is None:
+            n_first = n_used
+        elif n_used < (1.0 - cfg.ray_max_pair_loss) * n_first:
+            # the steps are buying a lower cost by turning points out of the model's outline, which
+            # pairs them with nothing (a cluster that is part of the object invites it): undo that
+            return T_prev, fit  # the pose before the last step, and the fit made there
         x = rho[hit, None] * d_o[hit] + T_oc[:3, 3]
         J = point_to_plane_jacobian(x, n[hit]) * scale  # over y
         H = (J * w[:, None]).T @ J
@@ -280,6 +290,7 @@ def refine_along_rays(
         strong = lam >= cfg.ray_min_eig_ratio * lam[-1]
         Vs = V[:, strong]
         dxi = -(Vs @ ((Vs.T @ g) / lam[strong])) * scale
+        T_prev = T_co
         T_co = T_co @ exp_se3(dxi)
         fit = RayFit(pts[hit], J / scale, w, sigma * sigma)
         if np.abs(dxi[:3]).max() < 1e-6 and np.abs(dxi[3:]).max() < 1e-6:

@@ -53,11 +53,13 @@ def test_bench_frontend_quick(tmp_path):
     assert clean["mean_crb_std"] == [0.0] * 6  # no depth noise: no bound
     assert len(clean["calibration_ratio"]) == 6 and all(v >= 0 for v in clean["calibration_ratio"])
     # with noise the bound is positive and (a lower bound) below the predicted std on every axis
+    # the surface constrains (None: only the silhouette holds that axis in this frame)
     noisy = by[("default", "1cm/5deg")]
     crb = noisy["mean_crb_std"]
-    assert all(v > 0 for v in crb)
+    assert all(v is None or v > 0 for v in crb) and any(v is not None for v in crb)
     if noisy["successes"]:
-        assert all(c < p for c, p in zip(crb, noisy["mean_pred_std"], strict=True))
+        assert all(c is None or c < p for c, p in zip(crb, noisy["mean_pred_std"], strict=True))
+        assert len(noisy["rms_error_over_crb"]) == 6 and len(noisy["crb_unbounded_frames"]) == 6
     # no prior: the global-registration stage does the work; with a prior it is nearly free
     assert by[("default", "none")]["median_stage_s"]["global"] > noisy["median_stage_s"]["global"]
     # the raw registration on the same cloud is timed for every accepted frame
