@@ -148,7 +148,14 @@ def _aggregate(recs: list[dict]) -> dict:
         out["rms_error"] = rms.tolist()
         out["mean_error"] = xi.mean(axis=0).tolist()
         out["mean_pred_std"] = mean_pred.tolist()
-        out["calibration_ratio"] = (rms / mean_pred).tolist()  # 1 = calibrated, > 1 overconfident
+        # per frame error over its own predicted std, rms over frames: 1 = calibrated, > 1
+        # overconfident (rms error / mean std would mix frames whose std differs 10x: a box axis
+        # only the silhouette holds against one its faces fix)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            z = xi / np.where(pred > 0, pred, np.nan)
+        out["calibration_ratio"] = [
+            float(np.sqrt(np.nanmean(z[:, k] ** 2))) if np.isfinite(z[:, k]).any() else 0.0 for k in range(6)
+        ]
         c = np.array([r["crb_std"] for r in good], dtype=float)
         c_t, c_r = np.sqrt((c[:, 3:] ** 2).sum(1)), np.sqrt((c[:, :3] ** 2).sum(1))
         e_t = np.array([r["e_t_m"] for r in good])
@@ -329,8 +336,9 @@ def run_bench_frontend(args) -> int:
         f"= {sustained:.2f} frames/s"
     )
     print(
-        "calibration ratio = rms error / mean predicted std per body axis (1 = calibrated, < 1 "
-        "conservative); t/CRB, r/CRB = median error norm / Cramer-Rao std norm (perfect: no bound)"
+        "calibration ratio = rms over frames of error / that frame's predicted std per body axis (1 = "
+        "calibrated, < 1 conservative); t/CRB, r/CRB = median error norm / Cramer-Rao std norm (perfect: "
+        "no bound)"
     )
     out = {
         "bench": "frontend",
