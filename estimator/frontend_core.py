@@ -423,14 +423,12 @@ class FrontEnd:
         keep = seg.crop_mask(pts_b, cfg.workspace)
         pts_c, pts_b = pts_c[keep], pts_b[keep]
         lap("crop", len(pts_b))
-        # 3-4. robot self filter, table plane removal (the table is static in b: a window reuses
-        # the last whole frame's plane, removed with the sphere above, so the filter sees fewer points)
-        if arm_q is not None:
-            keep = self_filter_mask(pts_b, arm_q, width, cfg.self_filter)
-            pts_c, pts_b = pts_c[keep], pts_b[keep]
-        lap("self_filter", len(pts_b))
         if len(pts_b) == 0:
-            return fail(f"{REASON_EMPTY_WORKSPACE}: no points left after crop and self filter")
+            return fail(f"{REASON_EMPTY_WORKSPACE}: no points left after the workspace crop")
+        # 3-4. table plane removal, then the robot self filter on what stands above the table (a
+        # window reuses the last whole frame's plane, removed with the sphere above; a whole frame
+        # fits it first: the robot's points are RANSAC outliers, and the filter then tests the few
+        # points above the table instead of the whole workspace)
         if roi is None:
             plane = seg.fit_table_plane(pts_b, cfg.plane)
             if plane is not None:
@@ -438,6 +436,12 @@ class FrontEnd:
                 keep = seg.table_keep_mask(pts_b, plane, cfg.plane)
                 pts_c, pts_b = pts_c[keep], pts_b[keep]
         lap("plane", len(pts_b))
+        if arm_q is not None and len(pts_b):
+            keep = self_filter_mask(pts_b, arm_q, width, cfg.self_filter)
+            pts_c, pts_b = pts_c[keep], pts_b[keep]
+        lap("self_filter", len(pts_b))
+        if len(pts_b) == 0 and plane is None:  # nothing but the robot (a bare table: no cluster)
+            return fail(f"{REASON_EMPTY_WORKSPACE}: no points left after crop and self filter")
         if plane is None and cfg.plane.require_plane:
             return fail(f"{REASON_NO_TABLE}: no near-horizontal table plane found")
         if roi is not None and cfg.init.track_direct:
