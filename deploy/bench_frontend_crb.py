@@ -28,6 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
+from estimator.registration import tangent_scale
 from messages.objects import ObjectModel, sample_surface
 from messages.se3 import inv, point_to_plane_jacobian
 from robot_sim.depth_noise import DepthNoiseConfig, depth_sigma_total_m
@@ -49,8 +50,7 @@ def dense_model(model: ObjectModel, n_samples: int = 100_000, seed: int = 1) -> 
     """``n_samples`` area-uniform samples of the model's mesh (about 0.6 mm apart on a 5 x 7 x 11 cm box)."""
     V, F = model.mesh()
     pts, nrm = sample_surface(V, F, n_samples, np.random.default_rng(seed))
-    half = 0.5 * float(np.linalg.norm(np.asarray(model.extent_m, dtype=float)))
-    return DenseModel(pts, nrm, cKDTree(pts), half)
+    return DenseModel(pts, nrm, cKDTree(pts), model.half_diagonal_m)
 
 
 def crb_std(
@@ -105,7 +105,7 @@ def crb_std(
         return np.zeros(6), n_px
     sigma_r = np.maximum(sigma_z[on] * cos[on] * rng_m[on] / z[on], 1e-9)
     J = point_to_plane_jacobian(x_o[on], n_o[on]) / sigma_r[:, None]
-    scale = np.r_[np.full(3, 1.0 / model.half_diag_m), np.ones(3)]  # xi = scale * y (metres both)
+    scale = tangent_scale(model.half_diag_m)  # xi = scale * y (metres both)
     H_y = (J.T @ J) * np.outer(scale, scale)
     lam, V = np.linalg.eigh(0.5 * (H_y + H_y.T))
     null = lam <= null_ratio * lam[-1]

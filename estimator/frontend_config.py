@@ -105,6 +105,11 @@ class PlaneConfig:
     require_plane: bool = True
     seed: int = 0
 
+    @property
+    def keep_above_m(self) -> float:
+        """Height (m) above the plane below which a point is table: inlier band or margin."""
+        return max(self.distance_threshold_m, self.above_margin_m)
+
     def __post_init__(self) -> None:
         _positive("plane.distance_threshold_m", self.distance_threshold_m)
         if self.ransac_n < 3:

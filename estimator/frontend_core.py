@@ -257,8 +257,7 @@ class FrontEnd:
             keep &= (x - c_c[0]) ** 2 + (y - c_c[1]) ** 2 + (z - c_c[2]) ** 2 <= radius * radius
             if plane is not None:  # n_b . (R_bc p + t_bc) + d = (R_bc^T n_b) . p + (n_b . t_bc + d)
                 n_c = T_bc[:3, :3].T @ plane.normal_b
-                above = max(cfg.plane.distance_threshold_m, cfg.plane.above_margin_m)
-                off = float(plane.normal_b @ T_bc[:3, 3]) + plane.offset_m - above
+                off = float(plane.normal_b @ T_bc[:3, 3]) + plane.offset_m - cfg.plane.keep_above_m
                 keep &= n_c[0] * x + n_c[1] * y + n_c[2] * z + off > 0.0
         return np.column_stack([x[keep], y[keep], z[keep]])
 
@@ -278,9 +277,7 @@ class FrontEnd:
         pixel is inside (K shifted to the box)."""
         c = self.cfg.covariance
         h, w = depth_np.shape
-        z = np.maximum(p_c[:, 2], 1e-9)
-        u = K_np[0, 0] * p_c[:, 0] / z + K_np[0, 1] * p_c[:, 1] / z + K_np[0, 2]
-        v = K_np[1, 1] * p_c[:, 1] / z + K_np[1, 2]
+        u, v = seg.pixel_coords(p_c, K_np)
         pad = c.edge_radius_px + 1
         u0, u1 = max(0, int(np.floor(u.min())) - pad), min(w, int(np.ceil(u.max())) + pad + 1)
         v0, v1 = max(0, int(np.floor(v.min())) - pad), min(h, int(np.ceil(v.max())) + pad + 1)
@@ -301,8 +298,7 @@ class FrontEnd:
         corners = c_c + radius * np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)])
         if corners[:, 2].min() <= self.cfg.min_depth_m:
             return None
-        u = K[0, 0] * corners[:, 0] / corners[:, 2] + K[0, 1] * corners[:, 1] / corners[:, 2] + K[0, 2]
-        v = K[1, 1] * corners[:, 1] / corners[:, 2] + K[1, 2]
+        u, v = seg.pixel_coords(corners, K)
         h, w = shape
         st = self.cfg.pixel_stride
         u0, v0 = int(max(0, np.floor(u.min()))) // st * st, int(max(0, np.floor(v.min()))) // st * st

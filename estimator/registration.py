@@ -15,7 +15,7 @@ import numpy as np
 
 from estimator import o3d_engine
 from estimator.frontend_config import CovarianceConfig, GateConfig, IcpConfig, InitConfig
-from estimator.segmentation import PcaShape, mesh_surface_shape, pca_shape, transform_points
+from estimator.segmentation import PcaShape, mesh_surface_shape, pca_shape, pixel_coords, transform_points
 from messages.objects import ObjectModel, sample_surface
 from messages.se3 import (
     adjoint,
@@ -51,6 +51,7 @@ __all__ = [
     "refine_icp",
     "register_candidates",
     "resolve_symmetry",
+    "tangent_scale",
 ]
 
 REASON_FEW_CORRESPONDENCES = "few_correspondences"
@@ -88,6 +89,12 @@ class ModelTarget:
         object.__setattr__(self, "p_sq_o", np.einsum("ij,ij->i", self.points_o, self.points_o))
 
 
+def tangent_scale(half_diag_m: float) -> np.ndarray:
+    """``s`` with ``xi = s * y``: y has the rotation block times the half-diagonal, so both
+    blocks are in metres and eigenvalues of information over y compare across them."""
+    return np.r_[np.full(3, 1.0 / half_diag_m), np.ones(3)]
+
+
 def prepare_model_target(model: ObjectModel, cfg: IcpConfig) -> ModelTarget:
     """Sample ``cfg.model_samples`` surface points (seeded) and their face normals."""
     V, F = model.mesh()
@@ -100,7 +107,7 @@ def prepare_model_target(model: ObjectModel, cfg: IcpConfig) -> ModelTarget:
         vertices_o=V,
         shape=shape,
         flips=_distinct_flips(shape, syms),
-        half_diag_m=0.5 * float(np.linalg.norm(np.asarray(model.extent_m, dtype=float))),
+        half_diag_m=model.half_diagonal_m,
         symmetries=syms,
         cloud=o3d_engine.ModelCloud(pts, nrm),
         raycaster=o3d_engine.MeshRaycaster(V, F),
@@ -220,14 +227,13 @@ def refine_icp(
         T_oc = out.T_ts
     if out is None:
         raise ValueError("refine_icp needs at least one stage")
-    T_co = inv(T_oc)
+    T_co, fit = inv(T_oc), None
     if stages is None and cfg.ray_iterations > 0 and target.raycaster is not None:
         # the figures and pairs stay the schedule's: the ray steps move the pose by a fraction of
         # the sample spacing, and the covariance wants the nearest-sample pairs (they include the
         # silhouette's, which no ray gives)
         T_co, fit = refine_along_rays(src, target, T_co, cfg)
-        return Registration(T_co, out.fitness, out.inlier_rmse_m, out.correspondences, src, fit)
-    return Registration(T_co, out.fitness, out.inlier_rmse_m, out.correspondences, src)
+    return Registration(T_co, out.fitness, out.inlier_rmse_m, out.correspondences, src, fit)
 
 
 def refine_along_rays(
@@ -248,7 +254,7 @@ def refine_along_rays(
     pts, rho = points_c[ok], rho[ok]
     dirs_c = pts / rho[:, None]
     rho_over_z = rho / np.maximum(pts[:, 2], 1e-9)
-    scale = np.r_[np.full(3, 1.0 / target.half_diag_m), np.ones(3)]  # xi = scale * y
+    scale = tangent_scale(target.half_diag_m)  # xi = scale * y
     fit, n_first, T_prev = None, None, T_co
     for _ in range(cfg.ray_iterations):
         T_oc = inv(T_co)
@@ -371,9 +377,7 @@ class FitQuality:
 
 def _pixels_on(mask: np.ndarray, p_c: np.ndarray, K: np.ndarray) -> np.ndarray:
     """mask[v, u] at the pixels of camera-frame points (False outside the image)."""
-    z = np.maximum(p_c[:, 2], 1e-9)
-    u = np.rint(K[0, 0] * p_c[:, 0] / z + K[0, 1] * p_c[:, 1] / z + K[0, 2]).astype(np.int64)
-    v = np.rint(K[1, 1] * p_c[:, 1] / z + K[1, 2]).astype(np.int64)
+    u, v = (np.rint(c).astype(np.int64) for c in pixel_coords(p_c, K))
     h, w = mask.shape
     inside = (u >= 0) & (u < w) & (v >= 0) & (v < h)
     out = np.zeros(len(p_c), dtype=bool)
@@ -440,7 +444,7 @@ def censi_covariance(
     J, r, w, facing, counts = _classified_pairs(reg, target, cfg, edge_mask, K)
     if J is None:
         return FitQuality(np.full((6, 6), np.nan), 0.0, float("nan"), class_counts=counts)
-    scale = np.r_[np.full(3, 1.0 / target.half_diag_m), np.ones(3)]  # xi = scale * y
+    scale = tangent_scale(target.half_diag_m)  # xi = scale * y
     H_y = ((J * w[:, None]).T @ J) * np.outer(scale, scale)
     rf = reg.ray_fit
     if rf is not None and cfg.ray_information and len(rf.weights) > 6:
@@ -500,8 +504,7 @@ def view_support(
     facing = -n_dot_p > min_cos_incidence * dist
     p_c = target.points_o[facing] @ R.T + t
     p_c = p_c[p_c[:, 2] > 1e-6]
-    u = np.rint(K[0, 0] * p_c[:, 0] / p_c[:, 2] + K[0, 1] * p_c[:, 1] / p_c[:, 2] + K[0, 2])
-    v = np.rint(K[1, 1] * p_c[:, 1] / p_c[:, 2] + K[1, 2])
+    u, v = (np.rint(c) for c in pixel_coords(p_c, K))
     h, w = depth_m.shape
     inside = (u >= 0) & (u < w) & (v >= 0) & (v < h)
     z = p_c[inside, 2]

@@ -25,6 +25,7 @@ __all__ = [
     "fit_table_plane",
     "mesh_surface_shape",
     "pca_shape",
+    "pixel_coords",
     "ray_grid",
     "select_cluster",
     "table_keep_mask",
@@ -32,20 +33,26 @@ __all__ = [
 ]
 
 
-def _check_backprojection(depth: np.ndarray, K: np.ndarray, stride: int) -> None:
-    if depth.ndim != 2 or depth.size == 0:
-        raise ValueError(f"depth_m must be a non-empty HxW array, got shape {depth.shape}")
+def _check_intrinsics(K: np.ndarray, stride: int) -> None:
     if K.shape != (3, 3) or not np.all(np.isfinite(K)) or K[0, 0] <= 0 or K[1, 1] <= 0:
         raise ValueError(f"K must be a finite 3x3 intrinsic matrix with fx, fy > 0, got {K}")
     if stride < 1:
         raise ValueError(f"stride must be >= 1, got {stride}")
 
 
+def pixel_coords(points_c: np.ndarray, K: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(u, v) pixel coordinates (float) of Nx3 camera-frame points, depth clamped to >= 1e-9 m
+    (a point at or behind the camera lands far outside the image)."""
+    z = np.maximum(points_c[:, 2], 1e-9)
+    x, y = points_c[:, 0] / z, points_c[:, 1] / z
+    return K[0, 0] * x + K[0, 1] * y + K[0, 2], K[1, 1] * y + K[1, 2]
+
+
 def ray_grid(K: np.ndarray, shape: tuple[int, int], stride: int = 1) -> tuple[np.ndarray, np.ndarray]:
     """(x/z, y/z) of the pixel rays, each ``ceil(H/stride) x ceil(W/stride)``: the part of
     :func:`backproject` that depends only on the camera, to compute once and slice per window."""
     K = np.asarray(K, dtype=float)
-    _check_backprojection(np.zeros((1, 1)), K, stride)
+    _check_intrinsics(K, stride)
     v, u = np.mgrid[0 : shape[0] : stride, 0 : shape[1] : stride].astype(np.float64)
     fx, fy, cx, cy, s = K[0, 0], K[1, 1], K[0, 2], K[1, 2], K[0, 1]
     y = (v - cy) / fy
@@ -84,7 +91,8 @@ def backproject(
     """
     depth = np.asarray(depth_m)
     K = np.asarray(K, dtype=float)
-    _check_backprojection(depth, K, stride)
+    if depth.ndim != 2 or depth.size == 0:
+        raise ValueError(f"depth_m must be a non-empty HxW array, got shape {depth.shape}")
     xz, yz = ray_grid(K, depth.shape, stride)
     return backproject_rays(depth[::stride, ::stride], xz, yz, min_depth_m, max_depth_m)
 
@@ -201,7 +209,7 @@ def fit_table_plane(points_b: np.ndarray, cfg: PlaneConfig) -> TablePlane | None
 
 def table_keep_mask(points_b: np.ndarray, plane: TablePlane, cfg: PlaneConfig) -> np.ndarray:
     """Mask of points above the table: not plane inliers and higher than the margin."""
-    return plane.height_m(points_b) > max(cfg.distance_threshold_m, cfg.above_margin_m)
+    return plane.height_m(points_b) > cfg.keep_above_m
 
 
 def cluster_points(points_b: np.ndarray, cfg: ClusterConfig) -> np.ndarray:
