@@ -8,7 +8,10 @@ lift -> re-perception (the object rose with the hand) -> place. Every failure ra
 
 * ``missed``: closed on nothing (width below the band, or no finger contact);
 * ``blocked``: stopped on something wider; ``slipped`` / ``dropped``: did not rise with the hand
-  or fell out of it; ``unverified``: not re-perceived after the lift;
+  or fell out of it (``dropped`` also when it left the fingers during the transit to the place:
+  it is then retried); ``unverified``: not re-perceived after the lift;
+* ``misplaced``: set down further than ``place_tolerance_m`` from the place position (not
+  retried);
 * ``unreachable`` / ``no_plan``: no grasp with verified IK / with free paths;
 * ``too_uncertain``: the grasps left were refused for their P(success);
 * ``approach_refused``: the approach controller refused a step (error too large, no IK, ...).
@@ -252,7 +255,10 @@ def _place(ex: _Executor, c, est: ObjectEstimate, held_width_m: float) -> dict:
         if not plan.ok:
             raise ExecutionError("no_place_plan", plan.reason)
         ex.move(plan.transit_q, cfg.velocity_fraction)
+        _check_held(ex, held_width_m, "the transit to the place")
         ex.move(plan.descend_q, cfg.cartesian_velocity_fraction)
+        # lost while being set down: where it came to rest is judged by the place check below
+        left_early = _lost(ex, held_width_m)
         ex.grip(cfg.gripper_open_width_m, cfg.grasp_force_n)
         ex.scene.detach(ex.object_id, plan.T_bo_place)  # released where it was set down
     finally:
@@ -268,12 +274,36 @@ def _place(ex: _Executor, c, est: ObjectEstimate, held_width_m: float) -> dict:
     if err > cfg.place_tolerance_m:
         raise ExecutionError(
             "misplaced",
-            f"object {1e3 * err:.1f} mm from the place position > {1e3 * cfg.place_tolerance_m:.0f} mm",
+            f"object {1e3 * err:.1f} mm from the place position > {1e3 * cfg.place_tolerance_m:.0f} mm"
+            + (f"; it left the fingers before the release: {left_early}" if left_early else ""),
         )
     return {
+        "left_fingers_before_release": left_early,
         "place_error_mm": round(1e3 * err, 1),
         "placed_at": [round(float(v), 4) for v in after.T_bo[:3, 3]],
     }
+
+
+def _lost(ex: _Executor, held_width_m: float) -> str:
+    """Why the fingers no longer hold the object ("" while they do): the opening fell below
+    the held width by more than the success band, or the contact is gone. "" also without a
+    gripper state (nothing to judge by; the place check still runs)."""
+    g, band = ex.gripper, ex.cfg.success_width_band_m
+    if g is None or (g.width_m >= held_width_m - band and g.contact):
+        return ""
+    return (
+        f"width {1e3 * g.width_m:.1f} mm (held at {1e3 * held_width_m:.1f} mm), "
+        f"contact {g.contact}, {g.force_n:.1f} N"
+    )
+
+
+def _check_held(ex: _Executor, held_width_m: float, where: str) -> None:
+    """Raise ``dropped`` if the fingers lost the object during ``where``. The object is then
+    no longer in the hand, so the attempt may be retried (``ex.picked`` is cleared)."""
+    why = _lost(ex, held_width_m)
+    if why:
+        ex.picked = False
+        raise ExecutionError("dropped", f"the object left the fingers during {where}: {why}")
 
 
 def look_again(ex: _Executor) -> dict:

@@ -11,8 +11,11 @@
 * ``missed``: the fixed camera's true pose is 25 cm (along its x axis) from the one it
   publishes, so the estimate is 25 cm beside the box (its covariance does not know) and the
   fingers close on nothing;
-* ``dropped``: the fingers' friction coefficient is 0.02: the closure holds the box at the
-  right width, and it slides out of the pads during the lift;
+* ``dropped``: the fingers' friction coefficient is 0.005: the closure holds the box at the
+  right width, and it slides out of the pads during the lift. Two 40 N pads then carry at most
+  2 * 0.005 * 40 = 0.4 N of the box's 1.5 N weight. (At 0.02 they carry 1.6 N: the box held
+  through the lift on one CI run and slid out during the transit to the place, which the
+  executor now reports as ``dropped`` too, see tests/unit/test_pick_held.py);
 * ``no_plan``: OMPL gets 0.1 ms and one attempt (and no straight-line shortcut) for every
   transit, so grasps that pass every other check have no path.
 
@@ -53,7 +56,7 @@ NO_PLAN = "[executor.planner]\ntime_limit_s = 0.0001\ntry_straight_line = false\
         ("too_uncertain", "", "extrinsic_sigma_t_m = 0.1", ""),
         ("unreachable", "", "", "[executor.scene]\ntable_max_xyz_m = [1.0, 0.7, 0.25]\n"),
         ("missed", "", "calib_error_xyz_m = [0.25, 0.0, 0.0]", ""),
-        ("dropped", "finger_lateral_friction = 0.02", "", ""),
+        ("dropped", "finger_lateral_friction = 0.005", "", ""),
         ("no_plan", "", "", NO_PLAN),
     ],
 )
