@@ -90,11 +90,19 @@ def _run_frame(fe: FrontEnd, pose: Pose, depth: np.ndarray, T_bo_ref: np.ndarray
     if not r.ok:
         return rec
     T_init = None if T_bo_ref is None else inv(pose.T_bc) @ T_bo_ref
+    raw_other = float("nan")
     try:
-        raw = raw_registration_s(fe, r.cluster_points_c, T_init)
+        raw = raw_registration_s(fe, r.cluster_points_c, T_init, r.global_seed)
+        if T_init is None:  # the same cloud, another RANSAC seed (see bench_frontend_calib)
+            raw_other = raw_registration_s(fe, r.cluster_points_c, None, (r.global_seed or 0) + 7919)
     except ValueError:  # too few points for global features: no raw figure
         raw = float("nan")
-    rec.update(raw_s=raw, frame_over_raw=total / raw if raw > 0 else None, used_roi=r.used_roi)
+    rec.update(
+        raw_s=raw,
+        frame_over_raw=total / raw if raw > 0 else None,
+        frame_over_raw_other_seed=total / raw_other if raw_other > 0 else None,
+        used_roi=r.used_roi,
+    )
     o = r.observation
     T_co_true = inv(pose.T_bc_true) @ pose.T_bo_true
     syms = tuple(fe.model.symmetries)
@@ -172,6 +180,9 @@ def _aggregate(recs: list[dict]) -> dict:
         out["crb_unbounded_frames"] = [int(np.sum(np.isnan(c[:, k]))) for k in range(6)]
     out["median_raw_s"] = _nanmed(r.get("raw_s") for r in recs if r["ok"])
     out["median_frame_over_raw"] = _nanmed(r.get("frame_over_raw") for r in recs if r["ok"])
+    out["median_frame_over_raw_other_seed"] = _nanmed(
+        r.get("frame_over_raw_other_seed") for r in recs if r["ok"]
+    )
     out["median_stage_s"] = {k: float(np.median([r["stages_s"][k] for r in recs])) for k in STAGES}
     med_total = float(np.median([r["total_s"] for r in recs]))
     out["median_total_s"] = med_total
@@ -202,8 +213,8 @@ def _print_tables(conditions: list[dict]) -> None:
         )
     print()
     h2 = f"{'object':7s} {'noise':9s} {'prior':10s} " + " ".join(f"{s[:10]:>10s}" for s in STAGES)
-    h2 += f" {'total ms':>9s} {'raw ms':>7s} {'frame/raw':>9s} {'frames/s':>8s}"
-    print(h2 + "   (median ms per stage)")
+    h2 += f" {'total ms':>9s} {'raw ms':>7s} {'frame/raw':>9s} {'seed 2':>6s} {'frames/s':>8s}"
+    print(h2 + "   (median ms per stage; seed 2: frame/raw with another RANSAC seed for raw)")
     print("-" * len(h2))
     for c in conditions:
         a = c["stats"]
@@ -211,7 +222,8 @@ def _print_tables(conditions: list[dict]) -> None:
         print(
             f"{c['object']:7s} {c['noise']:9s} {c['offset']:10s} {st} "
             f"{1e3 * a['median_total_s']:9.1f} {_fmt(a.get('median_raw_s'), 1e3, '7.1f')} "
-            f"{_fmt(a.get('median_frame_over_raw'), 1.0, '9.2f')} {_fmt(a['fps'], 1.0, '8.2f')}"
+            f"{_fmt(a.get('median_frame_over_raw'), 1.0, '9.2f')} "
+            f"{_fmt(a.get('median_frame_over_raw_other_seed'), 1.0, '6.2f')} {_fmt(a['fps'], 1.0, '8.2f')}"
         )
 
 

@@ -14,7 +14,12 @@ next frames of the same view repeat (FrontendConfig covariance.systematic_fracti
 Raw registration: the registration alone on the same object cloud the front end registered, from
 the same start: point-to-plane ICP (the front end's schedule) from the prior when there is one,
 else FPFH + RANSAC global registration and then ICP. ``frame / raw`` is the whole front end's time
-for the frame over that.
+for the frame over that. The global registration runs with the RANSAC seed the frame used
+(``FrameResult.global_seed``), so both make the same hypotheses and spend the same RANSAC time;
+the frame's extra is segmentation, covariance, gating and, when the global result fails a gate,
+the search over the other initial poses. RANSAC time varies several-fold between seeds on the
+same cloud (duck: 37-223 ms), so with another seed the per-frame ratio mostly measures that
+(reported as ``frame / raw, other seed``).
 """
 
 from __future__ import annotations
@@ -40,11 +45,17 @@ CRB_LIMIT = 1.5
 GLOBAL_SUCCESS_MIN = 0.95
 
 
-def raw_registration_s(fe: FrontEnd, cluster_c: np.ndarray, T_co_init: np.ndarray | None) -> float:
-    """Wall time (s) of the bare registration of ``cluster_c`` (see the module docstring)."""
+def raw_registration_s(
+    fe: FrontEnd, cluster_c: np.ndarray, T_co_init: np.ndarray | None, global_seed: int | None = 1
+) -> float:
+    """Wall time (s) of the bare registration of ``cluster_c`` (see the module docstring): ICP
+    from ``T_co_init``, or without one global registration with RANSAC seed ``global_seed``
+    first."""
     t0 = time.perf_counter()
     if T_co_init is None:
-        T_co_init = fe.global_registration(cluster_c, seed_offset=1).T_co
+        T_co_init = fe.global_registration(
+            cluster_c, seed_offset=1 if global_seed is None else global_seed
+        ).T_co
     reg.refine_icp(cluster_c, fe.target, T_co_init, fe.cfg.icp)
     return time.perf_counter() - t0
 

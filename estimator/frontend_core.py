@@ -105,6 +105,9 @@ class FrameResult:
     table_plane: tuple[float, float, float, float] | None = None
     used_roi: bool = False  # the observation came from the pixel window around the prior
     cluster_points_c: np.ndarray | None = None  # the registered cluster (camera frame, m)
+    # RANSAC seed of the global registration run on that cluster (None: seeded by a prior);
+    # FrontEnd.global_registration(cluster_points_c, global_seed) repeats it exactly
+    global_seed: int | None = None
 
     @property
     def ok(self) -> bool:
@@ -132,6 +135,8 @@ class FrontEnd:
         self.target = reg.prepare_model_target(model, cfg.icp)
         self._global_model = None  # FPFH features of the model, on first global registration
         self._n_global = 0
+        self._last_seed: int | None = None  # seed of the last _global_seed call of this cluster
+        self._obs_seed: int | None = None  # ... of the cluster the observation came from
         self._failures = 0  # frames in a row without an observation
         self._table_plane: seg.TablePlane | None = None  # last whole-frame fit (frame b)
         self._ray_cache: tuple | None = None  # (K, shape, stride), x/z and y/z of the pixel rays
@@ -152,6 +157,7 @@ class FrontEnd:
     def _global_seed(self, cluster_c) -> np.ndarray | None:
         """T_co from global registration (a new RANSAC seed each call), or None (too few points)."""
         self._n_global += 1
+        self._last_seed = self._n_global
         try:
             return self.global_registration(cluster_c, self._n_global).T_co
         except ValueError:
@@ -350,7 +356,7 @@ class FrontEnd:
         # Tracking: seed from the prior; after reinit_after_failures frames in a row without an
         # observation the prior is not trusted for initialisation (global registration again).
         T_init_ref = T_bo_ref if self._failures < cfg.init.reinit_after_failures else None
-        result = None
+        result, self._obs_seed = None, None
         if T_init_ref is not None and cfg.init.use_prior and cfg.init.roi_enabled and self._table_plane:
             roi = self._roi_window(depth_np.shape, K_np, T_bc, T_init_ref)
             if roi is not None:
@@ -364,7 +370,8 @@ class FrontEnd:
         obs, reason, plane, used_roi, cluster_c = result
         coeffs = None if plane is None else plane.coefficients
         self._failures = 0 if obs is not None else self._failures + 1
-        return FrameResult(obs, reason, times, counts, coeffs, used_roi, cluster_c)
+        seed = self._obs_seed if obs is not None else None
+        return FrameResult(obs, reason, times, counts, coeffs, used_roi, cluster_c, seed)
 
     def _process_view(self, depth_m, K, T_bc, arm_q, width, T_bo_ref, T_init_ref, lap, roi, exclude_b):
         """(observation or None, reason, plane, used roi, cluster points c) of the whole frame
@@ -493,12 +500,13 @@ class FrontEnd:
         # 6-9. per candidate cluster: initial poses, ICP, covariance and gates; keep the best
         best, best_idx, first_reason = None, None, ""
         for idx in (choice.ranked or (choice.indices,))[: cfg.cluster.max_candidates]:
+            self._last_seed = None
             r = self._register_cluster(pts_c[idx], depth_m, K, T_bc, plane, lap, T_init_ref)
             if isinstance(r, str):
                 first_reason = first_reason or r
                 continue
             if best is None or r[0].fitness > best[0].fitness:
-                best, best_idx = r, idx
+                best, best_idx, self._obs_seed = r, idx, self._last_seed
             if r[0].fitness >= cfg.cluster.accept_fitness:
                 break
         if best is None:

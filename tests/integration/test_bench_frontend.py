@@ -64,6 +64,12 @@ def test_bench_frontend_quick(tmp_path):
     assert by[("default", "none")]["median_stage_s"]["global"] > noisy["median_stage_s"]["global"]
     # the raw registration on the same cloud is timed for every accepted frame
     assert noisy["median_raw_s"] > 0 and noisy["median_frame_over_raw"] > 0
+    # without a prior the raw global registration repeats the frame's RANSAC seed, and is also
+    # timed with another one; with a prior there is no RANSAC to repeat
+    assert noisy["median_frame_over_raw_other_seed"] is None
+    no_prior = by[("default", "none")]
+    if no_prior["accepted"]:
+        assert no_prior["median_frame_over_raw_other_seed"] > 0
     # calibration: repeated noise draws of one pose (quick: 1 pose x 4 draws)
     cal = data["calibration"]["box_a"]
     assert cal["frames"] == 4 and 0 < cal["accepted"] <= 4

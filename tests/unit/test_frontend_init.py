@@ -41,6 +41,22 @@ def test_without_prior_global_registration_runs_and_the_pose_is_right(duck, yaw)
     assert_pose_close(res.observation.T_bo, T_true, duck.symmetries)
 
 
+def test_frame_reports_the_ransac_seed_that_repeats_its_global_registration(duck):
+    """FrameResult.global_seed: the global registration of the registered cluster with that seed
+    is the one the frame ran (the benchmark times raw registration with it); None from a prior."""
+    T_true = _resting(duck, 0.9)
+    depth, K, T_bc = _scene(duck, T_true, seed=6)
+    fe = FrontEnd(FrontendConfig(), duck)
+    fe.process(depth, K, T_bc)  # a second frame: the seed is no longer the first one
+    res = fe.process(depth, K, T_bc)
+    assert res.observation is not None, res.reason
+    assert res.global_seed == fe._n_global == 2
+    again = fe.global_registration(res.cluster_points_c, res.global_seed)
+    assert_pose_close(T_bc @ again.T_co, res.observation.T_bo, duck.symmetries)
+    tracked = fe.process(depth, K, T_bc, T_bo_ref=res.observation.T_bo)
+    assert tracked.observation is not None and tracked.global_seed is None
+
+
 def test_with_a_prior_no_global_registration_and_the_prior_seeds_icp(duck):
     T_true = _resting(duck, 1.1)
     depth, K, T_bc = _scene(duck, T_true, seed=4)
