@@ -46,16 +46,14 @@ GLOBAL_SUCCESS_MIN = 0.95
 
 
 def raw_registration_s(
-    fe: FrontEnd, cluster_c: np.ndarray, T_co_init: np.ndarray | None, global_seed: int | None = 1
+    fe: FrontEnd, cluster_c: np.ndarray, T_co_init: np.ndarray | None, global_seed: int | None = None
 ) -> float:
     """Wall time (s) of the bare registration of ``cluster_c`` (see the module docstring): ICP
-    from ``T_co_init``, or without one global registration with RANSAC seed ``global_seed``
-    first."""
+    from ``T_co_init``, or without one global registration with RANSAC seed ``global_seed`` (None:
+    1, for a frame that ran none) first."""
     t0 = time.perf_counter()
     if T_co_init is None:
-        T_co_init = fe.global_registration(
-            cluster_c, seed_offset=1 if global_seed is None else global_seed
-        ).T_co
+        T_co_init = fe.global_registration(cluster_c, 1 if global_seed is None else global_seed).T_co
     reg.refine_icp(cluster_c, fe.target, T_co_init, fe.cfg.icp)
     return time.perf_counter() - t0
 

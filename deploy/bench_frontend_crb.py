@@ -29,6 +29,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from estimator.registration import tangent_scale
+from estimator.segmentation import ray_grid
 from messages.objects import ObjectModel, sample_surface
 from messages.se3 import inv, point_to_plane_jacobian
 from robot_sim.depth_noise import DepthNoiseConfig, depth_sigma_total_m
@@ -70,14 +71,15 @@ def crb_std(
     """(Cramer-Rao std per axis [rot rad x3, trans m x3] of ``T_co``, pixels used); see the module
     docstring. Zero noise gives zeros; fewer than 6 pixels gives NaNs; an axis the surface does not
     constrain gives ``inf``."""
-    h, w = depth_clean_m.shape
-    v, u = np.mgrid[0:h:pixel_stride, 0:w:pixel_stride]
-    z = depth_clean_m[v, u].astype(float)
-    zn = depth_noisy_m[v, u].astype(float)
+    st = pixel_stride
+    xz, yz = ray_grid(K, depth_clean_m.shape, st)
+    z = depth_clean_m[::st, ::st].astype(float)
+    zn = depth_noisy_m[::st, ::st].astype(float)
     ok = np.isfinite(z) & np.isfinite(zn) & (z > 0)
-    u, v, z, zn = u[ok], v[ok], z[ok], zn[ok]
-    cos = np.clip(np.nan_to_num(np.asarray(cos_incidence, dtype=float)[v, u], nan=0.0), 0.0, 1.0)
-    p_c = np.stack([(u - K[0, 2]) / K[0, 0] * z, (v - K[1, 2]) / K[1, 1] * z, z], axis=1)
+    z, zn = z[ok], zn[ok]
+    cos = np.asarray(cos_incidence, dtype=float)[::st, ::st][ok]
+    cos = np.clip(np.nan_to_num(cos, nan=0.0), 0.0, 1.0)
+    p_c = np.stack([xz[ok] * z, yz[ok] * z, z], axis=1)
     T_oc = inv(T_co_true)
     x_o = p_c @ T_oc[:3, :3].T + T_oc[:3, 3]
     dist, idx = model.tree.query(x_o, distance_upper_bound=on_surface_tol_m)  # misses: inf, len

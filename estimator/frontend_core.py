@@ -135,8 +135,7 @@ class FrontEnd:
         self.target = reg.prepare_model_target(model, cfg.icp)
         self._global_model = None  # FPFH features of the model, on first global registration
         self._n_global = 0
-        self._last_seed: int | None = None  # seed of the last _global_seed call of this cluster
-        self._obs_seed: int | None = None  # ... of the cluster the observation came from
+        self._obs_seed: int | None = None  # RANSAC seed behind this frame's observation (if any)
         self._failures = 0  # frames in a row without an observation
         self._table_plane: seg.TablePlane | None = None  # last whole-frame fit (frame b)
         self._ray_cache: tuple | None = None  # (K, shape, stride), x/z and y/z of the pixel rays
@@ -157,7 +156,6 @@ class FrontEnd:
     def _global_seed(self, cluster_c) -> np.ndarray | None:
         """T_co from global registration (a new RANSAC seed each call), or None (too few points)."""
         self._n_global += 1
-        self._last_seed = self._n_global
         try:
             return self.global_registration(cluster_c, self._n_global).T_co
         except ValueError:
@@ -500,13 +498,15 @@ class FrontEnd:
         # 6-9. per candidate cluster: initial poses, ICP, covariance and gates; keep the best
         best, best_idx, first_reason = None, None, ""
         for idx in (choice.ranked or (choice.indices,))[: cfg.cluster.max_candidates]:
-            self._last_seed = None
+            n_global = self._n_global
             r = self._register_cluster(pts_c[idx], depth_m, K, T_bc, plane, lap, T_init_ref)
             if isinstance(r, str):
                 first_reason = first_reason or r
                 continue
             if best is None or r[0].fitness > best[0].fitness:
-                best, best_idx, self._obs_seed = r, idx, self._last_seed
+                # the seed of this cluster's global registration, if it ran one (_global_seed)
+                best, best_idx = r, idx
+                self._obs_seed = self._n_global if self._n_global > n_global else None
             if r[0].fitness >= cfg.cluster.accept_fitness:
                 break
         if best is None:

@@ -79,14 +79,14 @@ class ObjectModel:
     symmetry_axis: np.ndarray | None = None  # unit 3-vector in o, only for "continuous"
     collision_mesh_path: Path | None = None  # None: collide with mesh_path
 
+    mesh_scale: tuple[float, float, float] = (1.0, 1.0, 1.0)  # per-axis, file units -> m
+    origin_offset_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    origin_rotvec_rad: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
     @property
     def half_diagonal_m(self) -> float:
         """Half the diagonal of the axis-aligned extent (m): the model's radius for scaling."""
         return 0.5 * float(np.linalg.norm(np.asarray(self.extent_m, dtype=float)))
-
-    mesh_scale: tuple[float, float, float] = (1.0, 1.0, 1.0)  # per-axis, file units -> m
-    origin_offset_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    origin_rotvec_rad: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
     @property
     def T_o_mesh(self) -> np.ndarray:
