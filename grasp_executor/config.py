@@ -25,6 +25,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from grasp_executor.gain import ESTIMATE_MODELS, check_gain, gain_matrix
 from messages.se3 import exp_so3, make_T
 from messages.validate import require as _check
 
@@ -373,8 +374,6 @@ class ApproachConfig:
     ik_seeds: int = 2  # seeds per step near the current q (stay on its IK branch)
 
     def __post_init__(self) -> None:
-        from grasp_executor.closed_loop import ESTIMATE_MODELS, check_gain, gain_matrix  # numpy only
-
         if self.closed_loop:
             check_gain(self.gain)
         else:
@@ -392,8 +391,6 @@ class ApproachConfig:
 
     def K(self) -> np.ndarray:
         """The 6x6 gain actually applied (zero when ``closed_loop`` is off)."""
-        from grasp_executor.closed_loop import gain_matrix
-
         return gain_matrix(self.gain) if self.closed_loop else np.zeros((6, 6))
 
 

@@ -45,7 +45,6 @@ lives in :mod:`grasp_executor.mesh_grasps`; its public functions are re-exported
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import hashlib
 import heapq
@@ -53,7 +52,6 @@ import itertools
 import json
 import math
 import sys
-import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -62,24 +60,21 @@ import numpy as np
 
 from grasp_executor.config import ExecutorConfig, GraspDBConfig
 from grasp_executor.grasps import Grasp, grasp_quality_factors, symmetry_group
-from grasp_executor.mesh_grasps import _body_collides as _body_collides
 from grasp_executor.mesh_grasps import (
-    _cast,
-    _context,
-    _cross,
-    _Ctx,
-    _db_cfg,
-    _Eval,
-    _evaluate,
-    _margins,
-    _oriented,
+    MeshContext,
+    PoseEval,
+    cast_lines,
+    cross3,
+    db_config,
+    eval_margins,
     evaluate_grasp,
+    evaluate_pose,
     grasp_margins,
+    mesh_context,
+    oriented_normal,
 )
-from grasp_executor.mesh_grasps import _near_rect as _near_rect
-from grasp_executor.mesh_grasps import _patch as _patch
 from grasp_executor.uncertainty import GraspMargins
-from messages.objects import ASSETS_DIR, ObjectModel, list_object_models, load_object_model, sample_surface
+from messages.objects import ASSETS_DIR, ObjectModel, load_object_model, sample_surface
 from messages.se3 import exp_so3, make_T, rot_z
 
 __all__ = [
@@ -92,7 +87,6 @@ __all__ = [
     "generate_database",
     "grasp_margins",
     "load_database",
-    "main",
     "save_database",
 ]
 
@@ -174,7 +168,7 @@ class _Symmetry:
         return out
 
 
-def _seed_candidates(ctx: _Ctx, report: Progress) -> tuple[np.ndarray, np.ndarray]:
+def _seed_candidates(ctx: MeshContext, report: Progress) -> tuple[np.ndarray, np.ndarray]:
     """Quality upper bounds (K,) and poses (K,4,4) for every closing line x approach direction."""
     db, gc, gg = ctx.db, ctx.cfg.gripper, ctx.cfg.grasp_gen
     ok = ctx.area2 > 1e-14
@@ -182,7 +176,7 @@ def _seed_candidates(ctx: _Ctx, report: Progress) -> tuple[np.ndarray, np.ndarra
     res = [np.empty(0)] * 4
     chunk = 100
     for s in range(0, len(P), chunk):
-        r = _cast(ctx, P[s : s + chunk], N[s : s + chunk])
+        r = cast_lines(ctx, P[s : s + chunk], N[s : s + chunk])
         res = [np.concatenate([a, b]) for a, b in zip(res, r, strict=True)]
         report(0.3 * min(1.0, (s + chunk) / len(P)), "closing lines")
     t_lo, t_hi, i_lo, i_hi = res
@@ -191,7 +185,7 @@ def _seed_candidates(ctx: _Ctx, report: Progress) -> tuple[np.ndarray, np.ndarra
     lines = []
     for k in np.flatnonzero((i_lo >= 0) & (t_hi - t_lo > db.min_width_m) & (t_hi - t_lo < w_max)):
         u = N[k]
-        n0, n1 = _oriented(ctx, int(i_lo[k]), u, -1.0), _oriented(ctx, int(i_hi[k]), u, 1.0)
+        n0, n1 = oriented_normal(ctx, int(i_lo[k]), u, -1.0), oriented_normal(ctx, int(i_hi[k]), u, 1.0)
         if max(math.acos(min(1.0, -n0 @ u)), math.acos(min(1.0, n1 @ u))) >= atan_mu:
             continue
         contacts = np.array([P[k] + t_lo[k] * u, P[k] + t_hi[k] * u])
@@ -208,18 +202,18 @@ def _seed_candidates(ctx: _Ctx, report: Progress) -> tuple[np.ndarray, np.ndarra
     E = np.eye(3)[np.argmin(np.abs(U), axis=1)]  # the object axis least aligned with the line
     A = E - np.sum(E * U, axis=1, keepdims=True) * U
     A /= np.linalg.norm(A, axis=1, keepdims=True)
-    B = _cross(U, A)
+    B = cross3(U, A)
     phi = 2.0 * np.pi * np.arange(db.n_approach) / db.n_approach
     Z = np.cos(phi)[None, :, None] * A[:, None] + np.sin(phi)[None, :, None] * B[:, None]
     Uk = np.broadcast_to(U[:, None], Z.shape)
     T = np.tile(np.eye(4), (len(lines), db.n_approach, 1, 1))
-    T[..., :3, 0], T[..., :3, 1], T[..., :3, 2], T[..., :3, 3] = _cross(Uk, Z), Uk, Z, C[:, None]
+    T[..., :3, 0], T[..., :3, 1], T[..., :3, 2], T[..., :3, 3] = cross3(Uk, Z), Uk, Z, C[:, None]
     return np.repeat(bounds, db.n_approach), T.reshape(-1, 4, 4)
 
 
 def _select(
-    ctx: _Ctx, sym: _Symmetry, bounds: np.ndarray, poses: np.ndarray, report: Progress
-) -> list[_Eval]:
+    ctx: MeshContext, sym: _Symmetry, bounds: np.ndarray, poses: np.ndarray, report: Progress
+) -> list[PoseEval]:
     """Lazy-greedy, round-robin over approach bins, deduplicated up to symmetry (module doc)."""
     db = ctx.db
     heaps: dict[int, list] = {}
@@ -234,7 +228,7 @@ def _select(
         heaps.setdefault(int(b), []).append((key(float(bound)), 1, next(counter), T))
     for h in heaps.values():
         heapq.heapify(h)
-    kept: list[_Eval] = []
+    kept: list[PoseEval] = []
     orbit_R, orbit_t = np.zeros((0, 3, 3)), np.zeros((0, 3))
     cos_max = math.cos(db.dedupe_angle_rad)
     total, n_pops, n_all = 0, 0, max(1, len(bounds))
@@ -246,7 +240,7 @@ def _select(
         cos = (np.einsum("kij,ij->k", orbit_R[close], T[:3, :3]) - 1.0) / 2.0
         return bool(np.any(cos >= cos_max))
 
-    def next_best(h: list) -> _Eval | None | bool:
+    def next_best(h: list) -> PoseEval | None | bool:
         """The bin's best acceptable grasp; None when empty; False when out of evaluations."""
         nonlocal n_pops
         budget = db.evals_per_turn
@@ -257,7 +251,7 @@ def _select(
             if near(item if pending else item.T):
                 continue
             if not pending:
-                item.margins = _margins(ctx, item)
+                item.margins = eval_margins(ctx, item)
                 mg = item.margins
                 room = np.min(mg.as_array()[:5] * [-1, 1, -1, 1, 1])  # NaN propagates
                 if room >= db.min_shift_room_m:  # else no tolerance to any pose error: drop it
@@ -267,7 +261,7 @@ def _select(
                 heapq.heappush(h, entry)
                 return False
             budget -= 1
-            ev = _evaluate(ctx, item)
+            ev = evaluate_pose(ctx, item)
             if not isinstance(ev, str):  # evaluated entries go before equal (quantised) bounds
                 heapq.heappush(h, (key(ev.quality), 0, next(counter), ev))
         return None
@@ -295,7 +289,7 @@ def _hash(obj) -> str:
     return hashlib.sha256(json.dumps(obj, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
-def _hashes(ctx: _Ctx) -> dict:
+def _hashes(ctx: MeshContext) -> dict:
     V = np.round(ctx.V, 9) + 0.0
     mesh = hashlib.sha256(V.tobytes() + np.asarray(ctx.F, np.int64).tobytes()).hexdigest()[:16]
     m, cfg, asdict = ctx.model, ctx.cfg, dataclasses.asdict
@@ -333,13 +327,13 @@ def generate_database(
     ``progress``: True draws a bar on stderr, a callable receives ``(fraction, stage)``.
     """
     cfg = cfg or ExecutorConfig()
-    ctx = _context(model, cfg, _db_cfg(cfg, db))
+    ctx = mesh_context(model, cfg, db_config(cfg, db))
     report = _stderr_bar(model.object_id) if progress is True else (progress or (lambda f, s: None))
     sym = _Symmetry(model, ctx.db.n_axis_steps)
     kept = _select(ctx, sym, *_seed_candidates(ctx, report), report)
     rows = []
     for cls, ev in enumerate(kept):
-        mg = (ev.margins or _margins(ctx, ev)).as_array()
+        mg = (ev.margins or eval_margins(ctx, ev)).as_array()
         for T, G, flipped in sym.orbit(ev.T):
             order = [1, 0] if flipped else [0, 1]
             m = mg.copy()
@@ -394,7 +388,7 @@ def save_database(database: GraspDatabase, grasp_dir: Path = GRASP_DIR) -> tuple
     return npz, js
 
 
-def _stale(header: dict, ctx: _Ctx) -> list[str]:
+def _stale(header: dict, ctx: MeshContext) -> list[str]:
     want = {"generator_version": GENERATOR_VERSION, **_hashes(ctx)}
     return [k for k, v in want.items() if header.get(k) != v]
 
@@ -415,7 +409,7 @@ def load_database(
         raise ValueError(f"on_stale must be 'error' or 'regenerate', got {on_stale!r}")
     cfg = cfg or ExecutorConfig()
     model = load_object_model(object_id, assets_dir)
-    ctx = _context(model, cfg, _db_cfg(cfg, db))
+    ctx = mesh_context(model, cfg, db_config(cfg, db))
     npz = Path(grasp_dir) / f"{object_id}.npz"
     problem = ""
     if not npz.is_file():
@@ -440,50 +434,3 @@ def load_database(
     )
     arrays = (data[k] for k in ("contacts_o", "normals_o", "factors", "margins"))
     return GraspDatabase(object_id, grasps, *arrays, header)
-
-
-def main(argv: list[str] | None = None) -> int:
-    """``posegrasp grasps generate [--objects ...]``: (re)generate and store grasp databases."""
-    ap = argparse.ArgumentParser(prog="posegrasp grasps generate", description=__doc__.splitlines()[0])
-    ap.add_argument("--objects", nargs="*", default=None, help="object ids (default: the whole catalog)")
-    ap.add_argument("--config", default=None, metavar="FILE", help="TOML with an [executor] table")
-    ap.add_argument("--out-dir", default=str(GRASP_DIR), help="where to write <id>.npz / <id>.json")
-    ap.add_argument("--check", action="store_true", help="only check the stored files; exit 1 if stale")
-    ap.add_argument("--quiet", action="store_true", help="no progress bar")
-    args = ap.parse_args(argv)
-    try:
-        cfg = ExecutorConfig()
-        if args.config:
-            from deploy.config import load_config  # tools layer, imported late
-
-            cfg = load_config(ExecutorConfig, args.config, section="executor")
-        ids = args.objects or list_object_models()
-        if not args.check:
-            print("object   grasps classes best q median q  time s     KB")
-        bad = 0
-        for oid in ids:
-            if args.check:
-                try:
-                    load_database(oid, cfg, grasp_dir=Path(args.out_dir))
-                    print(f"{oid:<8} up to date")
-                except StaleDatabaseError as e:
-                    print(f"{oid:<8} {e}")
-                    bad += 1
-                continue
-            t0 = time.perf_counter()
-            database = generate_database(load_object_model(oid), cfg, progress=not args.quiet)
-            dt = time.perf_counter() - t0
-            npz, _ = save_database(database, Path(args.out_dir))
-            q = [g.quality for g in database.grasps] or [0.0]
-            print(
-                f"{oid:<8} {len(database):>6} {database.header['n_classes']:>7} {max(q):>6.3f} "
-                f"{float(np.median(q)):>8.3f} {dt:>7.2f} {npz.stat().st_size / 1024:>6.0f}"
-            )
-        return 1 if bad else 0
-    except ValueError as e:
-        print(f"posegrasp grasps generate: {e}", file=sys.stderr)
-        return 2
-
-
-if __name__ == "__main__":
-    sys.exit(main())

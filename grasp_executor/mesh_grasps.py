@@ -4,12 +4,12 @@ Frames: o object, g grasp (z_g approach, y_g closing, origin = TCP). Used by the
 generator (:mod:`grasp_executor.grasp_db`, whose docstring describes the whole method) and for
 checking any grasp pose on a mesh:
 
-* :func:`_cast`: lines against the mesh triangles (vectorised Moller-Trumbore), the extreme
+* :func:`cast_lines`: lines against the mesh triangles (vectorised Moller-Trumbore), the extreme
   intersections of each line (the fingers come from outside).
-* :func:`evaluate_grasp` (``_evaluate``): pad rays along y_g find where each pad stops; the TCP
+* :func:`evaluate_grasp` (``evaluate_pose``): pad rays along y_g find where each pad stops; the TCP
   is re-centred between the pads; width, contact fraction, ``grasps.grasp_quality_factors``
   and the gripper-body collision test (open fingers + palm, swept back by the pre-grasp).
-* :func:`grasp_margins` (``_margins``): the :class:`~grasp_executor.uncertainty.GraspMargins`
+* :func:`grasp_margins` (``eval_margins``): the :class:`~grasp_executor.uncertainty.GraspMargins`
   (pad/face overlap along x_g and z_g, depth clearance, finger lever) of an evaluated grasp.
 """
 
@@ -26,11 +26,26 @@ from grasp_executor.grasps import Grasp, grasp_quality_factors
 from grasp_executor.uncertainty import GraspMargins
 from messages.objects import ObjectModel, sample_surface
 
-__all__ = ["evaluate_grasp", "grasp_margins"]
+__all__ = [
+    "MeshContext",
+    "PoseEval",
+    "body_collides",
+    "cast_lines",
+    "contact_patch",
+    "cross3",
+    "db_config",
+    "eval_margins",
+    "evaluate_grasp",
+    "evaluate_pose",
+    "grasp_margins",
+    "mesh_context",
+    "near_rect",
+    "oriented_normal",
+]
 
 
 @dataclass
-class _Eval:
+class PoseEval:
     T: np.ndarray
     width: float
     quality: float
@@ -41,7 +56,7 @@ class _Eval:
 
 
 @dataclass
-class _Ctx:
+class MeshContext:
     model: ObjectModel  # friction replaced by mu
     cfg: ExecutorConfig
     db: GraspDBConfig
@@ -62,14 +77,14 @@ class _Ctx:
         self.body_pts = np.vstack([pts, V])
 
 
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+def cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Broadcasting cross product over the last axis (np.cross is slow on small batches)."""
     a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
     b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
     return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
 
 
-def _cast(ctx: _Ctx, o: np.ndarray, d: np.ndarray, idx: np.ndarray | None = None):
+def cast_lines(ctx: MeshContext, o: np.ndarray, d: np.ndarray, idx: np.ndarray | None = None):
     """Lines ``o + t d`` (all t; ``d`` one (3,) or per line (L,3)) against the mesh triangles
     ``idx`` (default all), Moller-Trumbore per component: smallest/largest hit parameter and
     the triangle there (inf / -inf and -1 where a line misses)."""
@@ -107,7 +122,9 @@ def _cast(ctx: _Ctx, o: np.ndarray, d: np.ndarray, idx: np.ndarray | None = None
     return out
 
 
-def _near_rect(ctx: _Ctx, p: np.ndarray, x: np.ndarray, z: np.ndarray, xr: tuple, zr: tuple) -> np.ndarray:
+def near_rect(
+    ctx: MeshContext, p: np.ndarray, x: np.ndarray, z: np.ndarray, xr: tuple, zr: tuple
+) -> np.ndarray:
     """Triangles whose projection on the plane (x, z) through ``p`` overlaps the rectangle
     ``xr`` x ``zr`` (lines along the plane's normal through the rectangle can only hit those)."""
     vx, vz = ((ctx.V - p) @ x)[ctx.F], ((ctx.V - p) @ z)[ctx.F]
@@ -118,12 +135,12 @@ def _near_rect(ctx: _Ctx, p: np.ndarray, x: np.ndarray, z: np.ndarray, xr: tuple
     return np.flatnonzero(ok)
 
 
-def _oriented(ctx: _Ctx, tri: int, d: np.ndarray, sign: float) -> np.ndarray:
+def oriented_normal(ctx: MeshContext, tri: int, d: np.ndarray, sign: float) -> np.ndarray:
     n = ctx.n[tri]
     return n if sign * float(n @ d) >= 0.0 else -n
 
 
-def _body_collides(ctx: _Ctx, T: np.ndarray) -> bool:
+def body_collides(ctx: MeshContext, T: np.ndarray) -> bool:
     """Any mesh sample inside the open fingers or palm, swept back along -z_g by the pre-grasp."""
     gc, h, db = ctx.cfg.gripper, ctx.db.hand, ctx.db
     q = (ctx.body_pts - T[:3, 3]) @ T[:3, :3]
@@ -137,25 +154,27 @@ def _body_collides(ctx: _Ctx, T: np.ndarray) -> bool:
     return bool(np.any(finger) or np.any(palm))
 
 
-def _evaluate(ctx: _Ctx, T: np.ndarray) -> _Eval | str:
+def evaluate_pose(ctx: MeshContext, T: np.ndarray) -> PoseEval | str:
     """Evaluate the grasp pose ``T`` (TCP anywhere on its closing line): result or reason."""
     gc, gg, db = ctx.cfg.gripper, ctx.cfg.grasp_gen, ctx.db
     R, t = T[:3, :3], T[:3, 3]
     x, y, z = R[:, 0], R[:, 1], R[:, 2]
-    t_lo, t_hi, i_lo, i_hi = (v[0] for v in _cast(ctx, t[None], y, _near_rect(ctx, t, x, z, (0, 0), (0, 0))))
+    t_lo, t_hi, i_lo, i_hi = (
+        v[0] for v in cast_lines(ctx, t[None], y, near_rect(ctx, t, x, z, (0, 0), (0, 0)))
+    )
     if i_lo < 0:
         return "closing line misses the object"
     T0 = T.copy()
     T0[:3, 3] = t + 0.5 * (t_lo + t_hi) * y
-    if _body_collides(ctx, T0):  # cheap and the most common rejection: test first
+    if body_collides(ctx, T0):  # cheap and the most common rejection: test first
         return "gripper body collides with the object"
     nz, nx = db.pad_samples
     gz = gc.pad_center_z_m + gc.pad_length_m * ((np.arange(nz) + 0.5) / nz - 0.5)
     gx = gc.pad_width_m * ((np.arange(nx) + 0.5) / nx - 0.5)
     zz, xx = (a.ravel() for a in np.meshgrid(gz, gx, indexing="ij"))
     origins = t + np.outer(xx, x) + np.outer(zz, z)
-    s_lo, s_hi, j_lo, j_hi = _cast(
-        ctx, origins, y, _near_rect(ctx, t, x, z, (gx[0], gx[-1]), (gz[0], gz[-1]))
+    s_lo, s_hi, j_lo, j_hi = cast_lines(
+        ctx, origins, y, near_rect(ctx, t, x, z, (gx[0], gx[-1]), (gz[0], gz[-1]))
     )
     hit = np.isfinite(s_hi)
     if not np.any(hit):
@@ -176,7 +195,7 @@ def _evaluate(ctx: _Ctx, T: np.ndarray) -> _Eval | str:
     c_lo, n_lo = (t + t_lo * y, i_lo) if t_lo <= minus + tol else (origins[k_lo] + s_lo[k_lo] * y, j_lo[k_lo])
     c_hi, n_hi = (t + t_hi * y, i_hi) if t_hi >= plus - tol else (origins[k_hi] + s_hi[k_hi] * y, j_hi[k_hi])
     contacts = np.array([c_lo, c_hi])
-    normals = np.array([_oriented(ctx, int(n_lo), y, -1.0), _oriented(ctx, int(n_hi), y, 1.0)])
+    normals = np.array([oriented_normal(ctx, int(n_lo), y, -1.0), oriented_normal(ctx, int(n_hi), y, 1.0)])
     fac = grasp_quality_factors(ctx.model, ctx.cfg, contacts, normals, y, frac, width)
     if fac["friction"] <= 0.0:
         return "outside the friction cone"
@@ -185,12 +204,12 @@ def _evaluate(ctx: _Ctx, T: np.ndarray) -> _Eval | str:
         return f"quality {q:.3f} < {db.min_quality}"
     Tc = T.copy()
     Tc[:3, 3] = t + 0.5 * (plus + minus) * y
-    if np.linalg.norm(Tc[:3, 3] - T0[:3, 3]) > 1e-9 and _body_collides(ctx, Tc):
+    if np.linalg.norm(Tc[:3, 3] - T0[:3, 3]) > 1e-9 and body_collides(ctx, Tc):
         return "gripper body collides with the object"
-    return _Eval(Tc, width, min(q, 1.0), np.array(list(fac.values())), contacts, normals)
+    return PoseEval(Tc, width, min(q, 1.0), np.array(list(fac.values())), contacts, normals)
 
 
-def _patch(ctx: _Ctx, T: np.ndarray, width: float, side: int, axis: int, contact_g: np.ndarray):
+def contact_patch(ctx: MeshContext, T: np.ndarray, width: float, side: int, axis: int, contact_g: np.ndarray):
     """Extent along ``axis`` of g (0 = x, 2 = z) of the patch where the pad on ``side`` (+1: +y_g)
     touches the object, on the line through that side's contact (``contact_g``, frame g):
     2 mm scan, edges refined to 0.25 mm; (nan, nan) if the pad does not touch there."""
@@ -198,10 +217,10 @@ def _patch(ctx: _Ctx, T: np.ndarray, width: float, side: int, axis: int, contact
     base = t + contact_g[other] * R[:, other]
     s = contact_g[axis] + 0.002 * np.arange(-25, 26)
     span = {axis: (s[0], s[-1]), other: (contact_g[other], contact_g[other])}
-    idx = _near_rect(ctx, t, R[:, 0], R[:, 2], span[0], span[2])
+    idx = near_rect(ctx, t, R[:, 0], R[:, 2], span[0], span[2])
 
     def touch(s: np.ndarray) -> np.ndarray:
-        s_lo, s_hi, _, _ = _cast(ctx, base + np.outer(s, R[:, axis]), R[:, 1], idx)
+        s_lo, s_hi, _, _ = cast_lines(ctx, base + np.outer(s, R[:, axis]), R[:, 1], idx)
         return s_hi >= width / 2 - tol if side > 0 else s_lo <= -width / 2 + tol
 
     flags = touch(s)
@@ -224,7 +243,7 @@ def _patch(ctx: _Ctx, T: np.ndarray, width: float, side: int, axis: int, contact
     return ends[0], ends[1]
 
 
-def _margins(ctx: _Ctx, ev: _Eval) -> GraspMargins:
+def eval_margins(ctx: MeshContext, ev: PoseEval) -> GraspMargins:
     """:class:`GraspMargins` of an evaluated grasp (see uncertainty.py for their use)."""
     gc, h, T, w = ctx.cfg.gripper, ctx.db.hand, ev.T, ev.width
     R, t = T[:3, :3], T[:3, 3]
@@ -237,7 +256,7 @@ def _margins(ctx: _Ctx, ev: _Eval) -> GraspMargins:
     for axis, (lp, hp) in windows.items():
         lo, hi = -math.inf, math.inf
         for side, c in ((-1, ev.contacts[0]), (1, ev.contacts[1])):
-            a, b = _patch(ctx, T, w, side, axis, R.T @ (c - t))
+            a, b = contact_patch(ctx, T, w, side, axis, R.T @ (c - t))
             r = m * min(hp - lp, b - a)  # keep m of the pad, or of the patch if it is smaller
             lo, hi = max(lo, a - hp + r), min(hi, b - lp - r)
         shifts += [lo, hi]
@@ -256,15 +275,17 @@ def _margins(ctx: _Ctx, ev: _Eval) -> GraspMargins:
     return GraspMargins(*shifts, float(deep), lever, float(theta0), float(ctx.model.friction))
 
 
-def _db_cfg(cfg: ExecutorConfig, db: GraspDBConfig | None) -> GraspDBConfig:
+def db_config(cfg: ExecutorConfig, db: GraspDBConfig | None) -> GraspDBConfig:
     return db or getattr(cfg, "grasp_db", None) or GraspDBConfig()
 
 
-def _context(model: ObjectModel, cfg: ExecutorConfig, db: GraspDBConfig) -> _Ctx:
+def mesh_context(model: ObjectModel, cfg: ExecutorConfig, db: GraspDBConfig) -> MeshContext:
     V, F = model.collision_mesh() if db.mesh_source == "collision" else model.mesh()
     mu = float(db.friction_mu or model.friction)
     pre = float(db.pregrasp_offset_m or cfg.pregrasp_offset_m)
-    return _Ctx(dataclasses.replace(model, friction=mu), cfg, db, np.asarray(V, float), np.asarray(F), pre)
+    return MeshContext(
+        dataclasses.replace(model, friction=mu), cfg, db, np.asarray(V, float), np.asarray(F), pre
+    )
 
 
 def evaluate_grasp(
@@ -274,7 +295,7 @@ def evaluate_grasp(
     re-centred, ``width_m``, ``quality``, ``factors``, ``contacts_o``, ``normals_o``) or the
     reason it is rejected."""
     cfg = cfg or ExecutorConfig()
-    ev = _evaluate(_context(model, cfg, _db_cfg(cfg, db)), np.asarray(T_og, float))
+    ev = evaluate_pose(mesh_context(model, cfg, db_config(cfg, db)), np.asarray(T_og, float))
     if isinstance(ev, str):
         return ev
     fac = dict(zip(("friction", "torque", "contact", "slack"), ev.factors, strict=True))
@@ -287,8 +308,8 @@ def grasp_margins(
 ) -> GraspMargins:
     """:class:`GraspMargins` of any grasp (e.g. from ``box_grasps``) measured on the mesh."""
     cfg = cfg or ExecutorConfig()
-    ctx = _context(model, cfg, _db_cfg(cfg, db))
-    ev = _evaluate(ctx, np.asarray(grasp.T_og, float))
+    ctx = mesh_context(model, cfg, db_config(cfg, db))
+    ev = evaluate_pose(ctx, np.asarray(grasp.T_og, float))
     if isinstance(ev, str):
         raise ValueError(f"grasp {grasp.grasp_id} is not valid on {model.object_id}: {ev}")
-    return _margins(ctx, ev)
+    return eval_margins(ctx, ev)

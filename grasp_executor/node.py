@@ -20,7 +20,6 @@ import time
 
 import numpy as np
 
-from deploy.node import Node
 from grasp_executor import pick
 from grasp_executor.config import ExecutorConfig
 from grasp_executor.errors import ExecutionError
@@ -37,6 +36,7 @@ from messages.types import (
     PoseObservation,
     RobotStop,
 )
+from runtime.node import Node
 
 __all__ = ["run", "ExecutionError"]  # ExecutionError: grasp_executor.errors
 

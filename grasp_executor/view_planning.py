@@ -10,7 +10,7 @@ perturbation ``T_bo = T_bo_hat @ exp_se3(xi)`` (body frame of o).
    roll about it nearest the camera's current orientation (+ ``roll_offsets_rad``). Views whose
    nearest object point is inside the sensor's minimum range are refused.
 2. **Predicted information** of one depth frame, as the front end would compute it (Censi
-   point-to-plane, ``estimator.registration``): model surface samples (``sample_surface``, each
+   point-to-plane, ``estimator.frontend.registration``): model surface samples (``sample_surface``, each
    standing for ``area / N``) facing the camera (incidence cosine >= ``min_incidence_cos``),
    inside the image and the depth range, not self-occluded (a per-cell z-buffer, only for
    non-convex meshes); each stands for ``pixels_i = a |n.d| fx fy / (z^2 d_z)`` pixels

@@ -160,8 +160,8 @@ class PoseObservation:
     # K x 6 unit directions of xi = [omega, v] (GTSAM order, object body frame, like cov_co)
     # that the frame barely constrains; cov_co along them is the weak-axis prior.
     weak_directions: np.ndarray = field(default_factory=lambda: np.zeros((0, 6)))
-    info_eig_ratio: float = float("nan")  # unit-free, see estimator.registration.censi_covariance
-    view_support: float = float("nan")  # fraction [0, 1], see estimator.registration.view_support
+    info_eig_ratio: float = float("nan")  # unit-free, see estimator.frontend.registration.censi_covariance
+    view_support: float = float("nan")  # fraction [0, 1], see estimator.frontend.registration.view_support
 
 
 @dataclass(frozen=True)

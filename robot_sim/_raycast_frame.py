@@ -2,7 +2,7 @@
 nearest hits, the separable camera rays, and exact analytic ray / box intersection.
 
 Camera frame ``c`` is the ROS optical frame; the ray of pixel ``(u, v)`` is
-``[x_n[u], y_n[v], 1]`` (see :class:`robot_sim.raycast.CameraRays`), so a hit parameter is
+``[x_n[u], y_n[v], 1]`` (see :class:`CameraRays`), so a hit parameter is
 the z depth (m).
 """
 
@@ -10,12 +10,8 @@ from __future__ import annotations
 
 import math
 import threading
-from typing import TYPE_CHECKING
 
 import numpy as np
-
-if TYPE_CHECKING:
-    from robot_sim.raycast import CameraRays
 
 MIN_FRONT_Z_M = 1e-4  # geometry is clipped to z_c >= this before projecting
 F32 = np.float32
@@ -29,6 +25,35 @@ def inv_T(T: np.ndarray) -> np.ndarray:
     out[:3, :3] = T[:3, :3].T
     out[:3, 3] = -T[:3, :3].T @ T[:3, 3]
     return out
+
+
+class CameraRays:
+    """Per-camera ray directions, computed once: ``dirs_c`` (H x W x 3, float32, camera
+    frame, z = 1) for a pinhole ``K`` (px; fx, fy, cx, cy) and ``width_px`` x ``height_px``
+    image; ``dirs_c[v, u] = [x_n[u], y_n[v], 1]`` (float64 ``x_n``, ``y_n``) and ``inv_norm``
+    = 1 / |dirs_c| (float32, H x W).
+
+    Hits closer than ``near_m`` (inside the sensor's minimum range) or farther than
+    ``far_m`` give no return (NaN); a too-close surface still blocks what is behind it.
+    """
+
+    def __init__(self, K: np.ndarray, width_px: int, height_px: int, near_m: float, far_m: float):
+        if not 0.0 < near_m < far_m:
+            raise ValueError(f"need 0 < near < far, got near={near_m}, far={far_m}")
+        if width_px <= 0 or height_px <= 0:
+            raise ValueError(f"image size must be positive, got {width_px} x {height_px}")
+        self.K = np.array(K, dtype=np.float64).reshape(3, 3)
+        self.width_px, self.height_px = int(width_px), int(height_px)
+        self.near_m, self.far_m = float(near_m), float(far_m)
+        fx, fy, cx, cy = self.K[0, 0], self.K[1, 1], self.K[0, 2], self.K[1, 2]
+        v, u = np.mgrid[0 : self.height_px, 0 : self.width_px].astype(np.float64)
+        d = np.stack([(u - cx) / fx, (v - cy) / fy, np.ones_like(u)], axis=-1)
+        self.dirs_c = d.astype(np.float32)
+        self.inv_norm = (1.0 / np.linalg.norm(d, axis=-1)).astype(np.float32)
+        self.x_n = (np.arange(self.width_px) - cx) / fx
+        self.y_n = (np.arange(self.height_px) - cy) / fy
+        for a in (self.dirs_c, self.inv_norm, self.x_n, self.y_n):
+            a.flags.writeable = False
 
 
 class Frame:

@@ -13,7 +13,6 @@ import logging
 import queue
 import time
 
-from deploy.node import Node
 from messages import keys
 from messages.types import (
     CameraExtrinsic,
@@ -29,6 +28,7 @@ from messages.types import (
     RobotStop,
 )
 from robot_sim.config import SimConfig
+from runtime.node import Node
 
 __all__ = ["run"]
 

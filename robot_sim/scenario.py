@@ -5,8 +5,7 @@ Pure numpy (no engine): :func:`resolve_spawns` turns the configured
 random where asked, resting on the table (z from the collision mesh), footprints
 non-overlapping with a clearance, clear of the robot base and on the table.
 :func:`place_objects` does that for a whole :class:`~robot_sim.config.SimConfig`.
-Scenario files are ``scenarios/<name>.toml`` (a ``[sim]`` table plus optional tables
-of other nodes); :func:`scenario_path` resolves a bare name or a path.
+Scenario files (``scenarios/<name>.toml``) are found by :func:`runtime.config.scenario_path`.
 
 Frames: ``b`` base (table top z = 0), ``o`` object (see ``messages.objects``). Units m, rad.
 A footprint is the convex hull of the object's collision-mesh vertices projected on the
@@ -26,10 +25,7 @@ from messages.se3 import make_T, rot_x, rot_y, rot_z
 from robot_sim.config import ObjectSpawn, SimConfig
 
 __all__ = [
-    "SCENARIOS_DIR",
     "PlacedObject",
-    "list_scenarios",
-    "scenario_path",
     "rest_orientations",
     "footprint_xy",
     "polygon_distance",
@@ -37,7 +33,6 @@ __all__ = [
     "place_objects",
 ]
 
-SCENARIOS_DIR = Path(__file__).resolve().parents[1] / "scenarios"
 _FACE_TOL_M = 1e-4  # vertices this close to a bounding-box face form its support polygon
 _REST_MARGIN_M = 0.002  # centre of mass at least this far inside the support polygon
 _MIN_TIP_RAD = 0.12  # ... and a tilt of at least this much needed to tip the object over
@@ -58,27 +53,6 @@ class PlacedObject(NamedTuple):
     name: str
     model: ObjectModel
     T_bo: np.ndarray
-
-
-# ---------------------------------------------------------------- scenario files
-def list_scenarios(scenarios_dir: Path = SCENARIOS_DIR) -> list[str]:
-    """Names of the scenario files (``<name>.toml``) in ``scenarios_dir``, sorted."""
-    return sorted(p.stem for p in Path(scenarios_dir).glob("*.toml"))
-
-
-def scenario_path(name_or_path: str | Path, scenarios_dir: Path = SCENARIOS_DIR) -> Path:
-    """The TOML file of a scenario: an existing path as given, else ``<dir>/<name>.toml``.
-
-    Raises ValueError naming the known scenarios if neither exists.
-    """
-    p = Path(name_or_path)
-    if p.is_file():
-        return p
-    stem = p.name[: -len(".toml")] if p.name.endswith(".toml") else p.name
-    cand = Path(scenarios_dir) / f"{stem}.toml"
-    if p.parent == Path(".") and cand.is_file():
-        return cand
-    raise ValueError(f"no scenario {str(name_or_path)!r}: known are {list_scenarios(scenarios_dir)}")
 
 
 # ---------------------------------------------------------------- 2-D geometry

@@ -1,7 +1,7 @@
 """Crash safety of the real back-end process: SIGKILL, restart with the same observation log.
 
 The test process is the Zenoh listener (front end + executor stand-in); the back end runs
-as ``python -m deploy.cli backend --obs-log-dir DIR`` and connects to it. It is killed with
+as ``python -m tools.cli backend --obs-log-dir DIR`` and connects to it. It is killed with
 SIGKILL (once when idle, once in the middle of a burst, with a torn record appended as a
 write cut short would leave it) and restarted on the same log: it must answer the same
 estimate through the queryable and its republication, with every acknowledged
@@ -23,13 +23,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from test_backend_node import OBJ, PROBE, T_BO_MOVED, Driver, observation, query, status
-from zenoh_helpers import free_port, open_nodes, publish_until, wait_for
 
-from deploy.bench_recovery import replay_seconds, time_to_recover, write_synthetic_log
-from estimator.backend_config import BackendConfig
-from estimator.backend_core import FusionCore
-from estimator.obs_log import (
+from estimator.backend.config import BackendConfig
+from estimator.backend.core import FusionCore
+from estimator.backend.obs_log import (
     LoggedCore,
     ObsLogConfig,
     RecordType,
@@ -39,6 +36,10 @@ from estimator.obs_log import (
 )
 from messages import codec
 from messages.types import ObjectEstimate
+from tests.support.backend_driver import PROBE, T_BO_MOVED, Driver, query, status
+from tests.support.observation_stream import OBJ, observation
+from tests.support.zenoh_helpers import free_port, open_nodes, publish_until, wait_for
+from tools.bench.recovery import replay_seconds, time_to_recover, write_synthetic_log
 
 pytestmark = pytest.mark.integration
 
@@ -52,7 +53,7 @@ def backend_process(tmp_path: Path, port: int, log_dir: Path, tag: str) -> Itera
     cfg = tmp_path / "backend.toml"
     cfg.write_text("[backend]\nrepublish_period_s = 0.0\n")
     ep = f"tcp/127.0.0.1:{port}"
-    cmd = [sys.executable, "-u", "-m", "deploy.cli", "backend", "--config", str(cfg)]
+    cmd = [sys.executable, "-u", "-m", "tools.cli", "backend", "--config", str(cfg)]
     cmd += ["--obs-log-dir", str(log_dir), "--connect", ep, "--listen", "tcp/127.0.0.1:0"]
     env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
     with open(tmp_path / f"backend-{tag}.out", "wb") as out:

@@ -2,7 +2,7 @@
 the estimate queryable for late joiners, executor states that stop/restart fusion, the
 symmetry declared by the observations, clean stop.
 
-``estimator.backend_node.run`` runs in a thread with its own Node (the listener); a second
+``estimator.backend.node.run`` runs in a thread with its own Node (the listener); a second
 Node plays the front end / executor / sim clock. Scene as in tests/unit/test_backend_core.py.
 """
 
@@ -10,94 +10,29 @@ from __future__ import annotations
 
 import contextlib
 import logging
-import threading
 from collections.abc import Iterator
 
 import numpy as np
 import pytest
 from scipy.stats import chi2
-from zenoh_helpers import Collector, connector_settings, free_port, open_nodes, publish_until, wait_for
 
-from deploy.node import Node
-from estimator.backend_config import BackendConfig
-from estimator.backend_core import FusionCore
-from estimator.backend_node import run
-from estimator.obs_log import observation_input
-from messages import codec, keys
-from messages.attachment import ATTACHMENT_SIZE, decode_attachment
+from estimator.backend.config import BackendConfig
+from estimator.backend.core import FusionCore
+from estimator.backend.obs_log import observation_input
+from messages import codec
 from messages.objects import load_object_model
 from messages.se3 import inv, log_se3, make_T, pose_error, rot_z
-from messages.types import Clock, ExecutorStatus, ObjectEstimate, PoseObservation, Symmetry
-from tests.unit.observation_stream import BOX_SYMMETRY, OBJ, T_BO, observation
+from messages.types import Clock, ObjectEstimate, PoseObservation, Symmetry
+from runtime.node import Node
+from tests.support.backend_driver import PROBE, T_BO_MOVED, Driver, query, running_backend, status
+from tests.support.observation_stream import BOX_SYMMETRY, OBJ, T_BO, observation
+from tests.support.zenoh_helpers import (
+    connector_settings,
+    publish_until,
+    wait_for,
+)
 
 pytestmark = pytest.mark.integration
-
-PROBE = "probe_obj"  # declares no symmetry; used to wait for routes
-T_BO_MOVED = make_T(rot_z(-0.4), (0.45, 0.12, 0.055))
-
-
-def status(stamp_s: float, state: str, object_id: str = OBJ) -> ExecutorStatus:
-    return ExecutorStatus(stamp_s=stamp_s, state=state, attempt=1, object_id=object_id)
-
-
-@contextlib.contextmanager
-def running_backend(cfg: BackendConfig) -> Iterator[tuple[Node, Node, dict]]:
-    """(backend node, driver node, result) with run(cfg, backend) in a thread; stops and joins."""
-    with open_nodes("backend", "driver", port=free_port()) as (be, drv):
-        result: dict = {}
-
-        def target() -> None:
-            try:
-                result["rc"] = run(cfg, be)
-            except BaseException as e:  # surfaced by the test, not swallowed by the thread
-                result["error"] = e
-
-        t = threading.Thread(target=target, name="backend-run", daemon=True)
-        t.start()
-        try:
-            yield be, drv, result
-        finally:
-            be.stop.set()
-            t.join(timeout=5.0)
-            result["alive_after_stop"] = t.is_alive()
-
-
-class Driver:
-    """Front end + executor + clock stand-in on the second node; collects published estimates."""
-
-    def __init__(self, drv: Node):
-        self.node = drv
-        self.estimates = Collector()
-        drv.subscribe("estimator/estimates", ObjectEstimate, self.estimates)
-        self.clock = drv.publisher("clock", Clock)
-        self.obs = drv.publisher("estimator/observations", PoseObservation)
-        self.status = drv.publisher("executor/status", ExecutorStatus)
-
-    def of(self, object_id: str) -> list[ObjectEstimate]:
-        return [e for e in self.estimates.snapshot() if e.object_id == object_id]
-
-    def wait_routes(self, rng: np.random.Generator) -> None:
-        """Publish probe observations until an estimate of the probe object comes back."""
-        ok = publish_until(
-            lambda: self.obs.put(observation(rng, 0.0, object_id=PROBE)),
-            lambda: len(self.of(PROBE)) > 0,
-            period_s=0.1,
-        )
-        assert ok, "back end did not answer within the propagation timeout"
-
-    def query(self, object_id: str = "*") -> list[ObjectEstimate]:
-        return query(self.node, object_id)
-
-
-def query(node: Node, object_id: str = "*") -> list[ObjectEstimate]:
-    """The back end's answer to a query for one object or all ("*")."""
-    out = []
-    for key, payload, att in node.session.get(keys.estimate_query_key(object_id)):
-        assert key.startswith(keys.estimate_query_key("*")[:-1])
-        assert att is not None and len(att) == ATTACHMENT_SIZE
-        decode_attachment(att)
-        out.append(codec.decode(ObjectEstimate, payload))
-    return out
 
 
 @contextlib.contextmanager
@@ -244,7 +179,7 @@ def test_newest_symmetry_declaration_is_used_and_a_change_is_logged_once(caplog)
     rng = np.random.default_rng(8)
     obj = "cyl_x"
     turned = Symmetry("discrete", (make_T(rot_z(np.pi), (0.0, 0.0, 0.0)),))
-    with caplog.at_level(logging.WARNING, logger="estimator.backend_node"):
+    with caplog.at_level(logging.WARNING, logger="estimator.backend.node"):
         with running_backend(BackendConfig(republish_period_s=0)) as (be, drv, result):
             d = Driver(drv)
             d.wait_routes(rng)

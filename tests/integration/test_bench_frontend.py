@@ -7,7 +7,7 @@ import math
 
 import pytest
 
-from tests.integration.cli_helpers import run_posegrasp
+from tests.support.cli_helpers import run_posegrasp
 
 pytestmark = pytest.mark.integration
 

@@ -6,7 +6,7 @@ import json
 
 import pytest
 
-from tests.integration.cli_helpers import run_posegrasp
+from tests.support.cli_helpers import run_posegrasp
 
 pytestmark = pytest.mark.integration
 

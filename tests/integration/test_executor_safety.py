@@ -10,58 +10,24 @@ planned + 0.5 s ("overrun") and joint states that stop arriving while the arm mo
 
 from __future__ import annotations
 
-import json
-import os
-import signal
-import subprocess
-import sys
 import threading
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from deploy.launcher import free_port
 from grasp_executor.node import ExecutionError
 from messages.robot import PANDA_ARM_JOINTS
 from messages.types import CommandStatus, ExecutorStatus, JointState, JointTrajectory, RobotStop
-from tests.integration.zenoh_helpers import Collector, open_nodes, wait_for
+from tests.support.run_up import run_up
+from tests.support.zenoh_helpers import Collector, open_nodes, wait_for
 
 ROOT = Path(__file__).resolve().parents[2]
 pytestmark = pytest.mark.integration
 
 
-def _run_up(tmp_path: Path, toml: str, base: str | None = "default") -> dict:
-    """`posegrasp up` on ``toml`` (with ``base`` scenario first: then ``toml`` is the body of
-    its [executor] table); the launcher's JSON summary plus ``_log`` (its last lines)."""
-    tmp_path.mkdir(parents=True, exist_ok=True)
-    cfg = tmp_path / "cfg.toml"
-    text = (
-        toml if base is None else (ROOT / "scenarios" / f"{base}.toml").read_text() + "\n[executor]\n" + toml
-    )
-    cfg.write_text(text)
-    port = free_port()
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "deploy.cli", "up", "--config", str(cfg), "--port", str(port), "--quiet"]
-        + ["--timeout-s", "150"],
-        cwd=ROOT,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT,
-        text=True,
-        start_new_session=True,
-    )
-    try:
-        out, _ = proc.communicate(timeout=200)
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait(10)
-    lines = [ln for ln in out.splitlines() if ln.strip()]
-    return json.loads(lines[-1]) | {"_log": "\n".join(lines[-30:])}
-
-
 def test_stale_estimate_at_planning_aborts_with_reason(tmp_path):
-    s = _run_up(tmp_path / "a", "max_attempts = 2\nestimate_deadline_s = 1e-6\nestimate_fresh_wait_s = 0.5\n")
+    s = run_up(tmp_path / "a", "max_attempts = 2\nestimate_deadline_s = 1e-6\nestimate_fresh_wait_s = 0.5\n")
     assert s["result"] == "failed", s["_log"]
     assert s["states"].count("halted") == 2 and "pregrasp" not in s["states"], s["states"]
     assert s["reason"] == "stale_estimate", s

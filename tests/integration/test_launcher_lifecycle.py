@@ -15,7 +15,7 @@ from pathlib import Path
 import psutil
 import pytest
 
-from deploy.launcher import free_port
+from runtime.ports import free_port
 
 ROOT = Path(__file__).resolve().parents[2]
 pytestmark = pytest.mark.integration
@@ -29,8 +29,8 @@ def _nodes(port: int) -> dict[str, psutil.Process]:
         except (psutil.NoSuchProcess, psutil.AccessDenied):
             continue
         line = " ".join(cmd)
-        if "deploy.cli" in line and f"127.0.0.1:{port}" in line:
-            name = cmd[cmd.index("deploy.cli") + 1] if "deploy.cli" in cmd else "?"
+        if "tools.cli" in line and f"127.0.0.1:{port}" in line:
+            name = cmd[cmd.index("tools.cli") + 1] if "tools.cli" in cmd else "?"
             out[name] = p
     return out
 
@@ -44,7 +44,7 @@ class _Up:
             [
                 sys.executable,
                 "-m",
-                "deploy.cli",
+                "tools.cli",
                 "up",
                 "--port",
                 str(self.port),

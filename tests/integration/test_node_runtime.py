@@ -1,4 +1,4 @@
-"""deploy.node over loopback Zenoh: typed pub/sub, rmw_zenoh keys and attachments, rejection and
+"""runtime.node over loopback Zenoh: typed pub/sub, rmw_zenoh keys and attachments, rejection and
 callback-error counting, liveliness, and SimClock waits driven by published Clock messages.
 
 Every session: tcp/127.0.0.1 on a free port, multicast scouting off, closed on failure.
@@ -11,7 +11,13 @@ import time
 
 import numpy as np
 import pytest
-from zenoh_helpers import (
+
+from messages import codec, keys
+from messages.attachment import ATTACHMENT_SIZE, decode_attachment, encode_attachment
+from messages.se3 import make_T, rot_z
+from messages.types import Clock, ObjectEstimate
+from runtime.node import Node, SimClock
+from tests.support.zenoh_helpers import (
     Collector,
     connector_settings,
     free_port,
@@ -20,12 +26,6 @@ from zenoh_helpers import (
     publish_until,
     wait_for,
 )
-
-from deploy.node import Node, SimClock
-from messages import codec, keys
-from messages.attachment import ATTACHMENT_SIZE, decode_attachment, encode_attachment
-from messages.se3 import make_T, rot_z
-from messages.types import Clock, ObjectEstimate
 
 pytestmark = pytest.mark.integration
 

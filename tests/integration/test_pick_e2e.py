@@ -21,13 +21,13 @@ import numpy as np
 import psutil
 import pytest
 
-from deploy.launcher import free_port
-from deploy.node import Node
-from deploy.zenoh_io import ZenohSettings
 from grasp_executor.config import ExecutorConfig
 from messages.objects import load_object_model
 from messages.se3 import pose_error
 from messages.types import ExecutorStatus, ObjectEstimate, ObjectPoses, PoseObservation
+from runtime.node import Node
+from runtime.ports import free_port
+from runtime.zenoh_io import ZenohSettings
 
 ROOT = Path(__file__).resolve().parents[2]
 pytestmark = pytest.mark.integration
@@ -42,7 +42,7 @@ def _children_with(port: int) -> list[psutil.Process]:
             cmd = " ".join(p.info["cmdline"] or [])
         except (psutil.NoSuchProcess, psutil.AccessDenied):
             continue
-        if f"127.0.0.1:{port}" in cmd and "deploy.cli" in cmd:
+        if f"127.0.0.1:{port}" in cmd and "tools.cli" in cmd:
             out.append(p)
     return out
 
@@ -85,7 +85,7 @@ def test_up_picks_the_box(tmp_path, scenario):
         [
             sys.executable,
             "-m",
-            "deploy.cli",
+            "tools.cli",
             "up",
             "--scenario",
             scenario,

@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import pytest
 
-from tests.integration.test_executor_safety import _run_up
+from tests.support.run_up import run_up
 
 pytestmark = pytest.mark.integration
 
@@ -61,7 +61,7 @@ NO_PLAN = "[executor.planner]\ntime_limit_s = 0.0001\ntry_straight_line = false\
     ],
 )
 def test_failure_class_is_reported_and_retried(tmp_path, failure, sim, camera, executor):
-    s = _run_up(tmp_path, (BOX % (sim, camera)) + executor, base=None)
+    s = run_up(tmp_path, (BOX % (sim, camera)) + executor, base=None)
     assert s["result"] == "failed", s["_log"]
     first = s["attempt_failures"][0]
     assert first["class"] == failure, (s["attempt_failures"], s["_log"])

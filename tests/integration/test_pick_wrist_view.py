@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import pytest
 
-from tests.integration.test_executor_safety import _run_up
+from tests.support.run_up import run_up
 
 pytestmark = pytest.mark.integration
 
@@ -47,7 +47,7 @@ fov_y_deg = 58.0
 
 
 def test_too_uncertain_then_a_wrist_view_then_success(tmp_path):
-    s = _run_up(tmp_path, SCENE, base=None)
+    s = run_up(tmp_path, SCENE, base=None)
     assert s["result"] == "succeeded", (s["reason"], s["executor_detail"], s["_log"])
     states = s["states"]
     assert s["attempts"] == 2 and states.count("attempt_failed") == 1, states

@@ -25,7 +25,7 @@ from messages.types import (
 )
 from robot_sim.config import CameraConfig, SimConfig
 from robot_sim.depth_noise import DepthNoiseConfig
-from tests.integration.zenoh_helpers import Collector, open_nodes, wait_for
+from tests.support.zenoh_helpers import Collector, open_nodes, wait_for
 
 pytestmark = pytest.mark.integration
 HOME = np.array(SimConfig().home_q_rad)

@@ -15,8 +15,8 @@ import numpy as np
 import pytest
 from scipy.stats import chi2
 
-from estimator.backend_config import BackendConfig
-from estimator.backend_core import FusionCore, ObservationInput
+from estimator.backend.config import BackendConfig
+from estimator.backend.core import FusionCore, ObservationInput
 from messages import codec
 from messages.codec import MessageError
 from messages.se3 import adjoint, exp_se3, inv, log_se3, look_at, make_T, rot_z

@@ -18,8 +18,8 @@ import numpy as np
 import pytest
 from scipy.stats import chi2
 
-from estimator.backend_config import BackendConfig
-from estimator.backend_core import AddResult, FusionCore, ObservationInput
+from estimator.backend.config import BackendConfig
+from estimator.backend.core import AddResult, FusionCore, ObservationInput
 from messages.objects import load_object_model
 from messages.se3 import (
     adjoint,

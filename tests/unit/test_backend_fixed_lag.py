@@ -1,6 +1,6 @@
 """FusionCore's fixed lag, covariance convention, indeterminant systems and determinism.
 
-Streams come from ``deploy.bench_backend.make_stream`` (three cameras with their extrinsic
+Streams come from ``estimator.backend.synthetic.make_stream`` (three cameras with their extrinsic
 covariances, per-observation anisotropic cov_co, optional gross outliers; seeded) or are made
 here directly as ``T_bo_true @ Exp(xi)``. GTSAM is real.
 """
@@ -13,9 +13,9 @@ import numpy as np
 import pytest
 from scipy.stats import chi2
 
-from deploy.bench_backend import make_stream
-from estimator.backend_config import BackendConfig
-from estimator.backend_core import FusionCore, ObservationInput
+from estimator.backend.config import BackendConfig
+from estimator.backend.core import FusionCore, ObservationInput
+from estimator.backend.synthetic import make_stream
 from messages.se3 import adjoint, exp_se3, inv, log_se3, make_T, rot_z
 
 T_BO = make_T(rot_z(0.3), (0.5, 0.0, 0.055))

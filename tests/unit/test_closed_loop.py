@@ -8,16 +8,14 @@ from collections.abc import Iterator
 import numpy as np
 import pytest
 
-from grasp_executor.closed_loop import (
-    ApproachConfig,
-    ApproachController,
-    ErrorPredictor,
+from grasp_executor.closed_loop import ApproachController, ErrorPredictor
+from grasp_executor.config import ApproachConfig, ExecutorConfig
+from grasp_executor.gain import (
     check_gain,
     gain_matrix,
     independent_noise_covariances,
     stationary_error_covariance,
 )
-from grasp_executor.config import ExecutorConfig
 from grasp_executor.planning_scene import PlanningScene
 from messages.objects import load_object_model
 from messages.se3 import exp_se3, inv, log_se3, make_T, rot_z, rotation_angle_rad

@@ -1,4 +1,4 @@
-"""deploy.config: TOML -> frozen dataclasses (defaults, overrides, errors, dump round trip)."""
+"""runtime.config: TOML -> frozen dataclasses (defaults, overrides, errors, dump round trip)."""
 
 from __future__ import annotations
 
@@ -7,8 +7,8 @@ from dataclasses import dataclass, field
 
 import pytest
 
-from deploy.config import ConfigError, dump_toml, from_dict, load_config, to_dict
-from estimator.backend_config import BackendConfig
+from estimator.backend.config import BackendConfig
+from runtime.config import ConfigError, dump_toml, from_dict, load_config, to_dict
 
 
 # ---------------------------------------------------------------- a small nested test tree

@@ -10,13 +10,20 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from hypothesis import given
-from msg_strategies import FAST, assert_cov_close, poses, random_spd, ros_msg_of, spd_covariances
 from scipy.spatial.transform import Rotation
 
 from messages import codec
 from messages import types as m
 from messages.covariance import gtsam_to_ros_cov, ros_to_gtsam_cov
 from messages.se3 import adjoint, exp_se3, inv, log_se3, make_T, rot_x, rot_y, rot_z
+from tests.support.msg_strategies import (
+    FAST,
+    assert_cov_close,
+    poses,
+    random_spd,
+    ros_msg_of,
+    spd_covariances,
+)
 
 N_SAMPLES = 20000
 

@@ -8,13 +8,13 @@ import dataclasses
 import numpy as np
 import pytest
 
-from estimator.frontend_config import FrontendConfig
-from estimator.frontend_core import FrontEnd
-from estimator.registration import REASON_FREE_SPACE, REASON_TABLE_PENETRATION, table_penetration_m
+from estimator.frontend.config import FrontendConfig
+from estimator.frontend.core import FrontEnd
+from estimator.frontend.registration import REASON_FREE_SPACE, REASON_TABLE_PENETRATION, table_penetration_m
 from messages.objects import load_object_model
 from messages.se3 import make_T, rot_y, rot_z
-from tests.unit.synthetic_scene import TABLE, box_mesh, camera, render
-from tests.unit.test_frontend_core import assert_pose_close
+from tests.support.asserts import assert_pose_close
+from tests.support.synthetic_scene import TABLE, box_mesh, camera, render
 
 
 @pytest.fixture(scope="module")

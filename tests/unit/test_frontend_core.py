@@ -14,7 +14,7 @@ import pybullet as pb
 import pybullet_data
 import pytest
 
-from estimator.frontend_config import (
+from estimator.frontend.config import (
     ClusterConfig,
     CovarianceConfig,
     FrontendConfig,
@@ -22,7 +22,7 @@ from estimator.frontend_config import (
     PlaneConfig,
     WorkspaceConfig,
 )
-from estimator.frontend_core import (
+from estimator.frontend.core import (
     REASON_EMPTY_WORKSPACE,
     REASON_NO_CLUSTER,
     REASON_NO_POINTS,
@@ -31,13 +31,13 @@ from estimator.frontend_core import (
     FrameResult,
     FrontEnd,
 )
-from estimator.registration import REASON_FREE_SPACE, REASON_LOW_FITNESS
-from estimator.self_filter import PANDA_READY_Q
+from estimator.frontend.registration import REASON_FREE_SPACE, REASON_LOW_FITNESS
+from estimator.frontend.self_filter import PANDA_READY_Q
 from messages.objects import load_obj_mesh, load_object_model
-from messages.se3 import inv, log_se3, make_T, pose_error, quat_to_R, rot_x, rot_z
-from tests.unit.synthetic_scene import H_PX, TABLE, W_PX, box_mesh, camera, render
+from messages.se3 import inv, log_se3, make_T, quat_to_R, rot_x, rot_z
+from tests.support.asserts import ROT_TOL_RAD, assert_pose_close
+from tests.support.synthetic_scene import H_PX, TABLE, W_PX, box_mesh, camera, render
 
-POS_TOL_M, ROT_TOL_RAD = 0.003, np.deg2rad(1.5)
 PANDA_URDF = Path(pybullet_data.getDataPath()) / "franka_panda" / "panda.urdf"
 MESH_DIR = PANDA_URDF.parent / "meshes" / "collision"
 
@@ -60,11 +60,6 @@ def frame(model, T_bo, seed=0, table=True, extent=None):
     T_bc, K = camera()
     meshes = ([TABLE] if table else []) + [box_mesh(extent or model.extent_m, T_bo)]
     return render(meshes, T_bc, K, seed=seed), K, T_bc
-
-
-def assert_pose_close(T_est, T_true, symmetries, pos_tol_m=POS_TOL_M, rot_tol_rad=ROT_TOL_RAD):
-    e_t, e_r = pose_error(T_est, T_true, list(symmetries))
-    assert e_t < pos_tol_m and e_r < rot_tol_rad, f"error {e_t * 1e3:.2f} mm {np.rad2deg(e_r):.2f}"
 
 
 @pytest.mark.parametrize(

@@ -13,11 +13,11 @@ import dataclasses
 import numpy as np
 import pytest
 
-from estimator import segmentation as seg
-from estimator.frontend_config import FrontendConfig, SelfFilterConfig
-from estimator.frontend_core import FrontEnd
-from estimator.registration import _pixels_on, prepare_model_target, view_support
-from estimator.self_filter import robot_boxes, self_filter_mask
+from estimator.frontend import segmentation as seg
+from estimator.frontend.config import FrontendConfig, SelfFilterConfig
+from estimator.frontend.core import FrontEnd
+from estimator.frontend.registration import _pixels_on, prepare_model_target, view_support
+from estimator.frontend.self_filter import robot_boxes, self_filter_mask
 from messages.objects import load_object_model
 from messages.se3 import exp_se3, exp_so3, inv, look_at, make_T, point_to_plane_jacobian, rot_z
 

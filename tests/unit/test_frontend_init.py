@@ -5,12 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from estimator.frontend_config import FrontendConfig
-from estimator.frontend_core import FrontEnd
+from estimator.frontend.config import FrontendConfig
+from estimator.frontend.core import FrontEnd
 from messages.objects import load_object_model
 from messages.se3 import exp_se3, make_T, rot_z
-from tests.unit.synthetic_scene import TABLE, camera, render
-from tests.unit.test_frontend_core import assert_pose_close
+from tests.support.asserts import assert_pose_close
+from tests.support.synthetic_scene import TABLE, camera, render
 
 
 def _scene(model, T_bo, seed=0):

@@ -7,11 +7,11 @@ import dataclasses
 import numpy as np
 import pytest
 
-from estimator.frontend_config import FrontendConfig
-from estimator.multi_frontend import REASON_ASSOCIATION, MultiFrontEnd
+from estimator.frontend.config import FrontendConfig
+from estimator.frontend.multi import REASON_ASSOCIATION, MultiFrontEnd
 from messages.objects import load_object_model
 from messages.se3 import make_T, pose_error, rot_z
-from tests.unit.synthetic_scene import TABLE, box_mesh, camera, render
+from tests.support.synthetic_scene import TABLE, box_mesh, camera, render
 
 
 @pytest.fixture(scope="module")

@@ -9,9 +9,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from estimator import o3d_engine
-from estimator.frontend_config import CovarianceConfig, IcpConfig
-from estimator.registration import censi_covariance, prepare_model_target, refine_along_rays, refine_icp
+from estimator.frontend import o3d_engine
+from estimator.frontend.config import CovarianceConfig, IcpConfig
+from estimator.frontend.registration import (
+    censi_covariance,
+    prepare_model_target,
+    refine_along_rays,
+    refine_icp,
+)
 from messages.objects import load_object_model
 from messages.se3 import exp_se3, inv, log_se3, make_T, rot_x, rot_z
 

@@ -9,8 +9,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from estimator.frontend_config import CovarianceConfig, GateConfig, IcpConfig, InitConfig
-from estimator.registration import (
+from estimator.frontend.config import CovarianceConfig, GateConfig, IcpConfig, InitConfig
+from estimator.frontend.registration import (
     REASON_DEGENERATE,
     REASON_FEW_CORRESPONDENCES,
     REASON_FREE_SPACE,
@@ -27,7 +27,7 @@ from estimator.registration import (
     resolve_symmetry,
     view_support,
 )
-from estimator.segmentation import mesh_surface_shape, transform_points
+from estimator.frontend.segmentation import mesh_surface_shape, transform_points
 from messages.objects import ObjectModel, load_object_model, sample_surface
 from messages.se3 import adjoint, exp_se3, inv, log_se3, make_T, pose_error, rot_x, rot_y, rot_z
 

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from estimator.frontend_config import ClusterConfig, PlaneConfig, WorkspaceConfig
-from estimator.segmentation import (
+from estimator.frontend.config import ClusterConfig, PlaneConfig, WorkspaceConfig
+from estimator.frontend.segmentation import (
     backproject,
     cluster_points,
     crop_mask,

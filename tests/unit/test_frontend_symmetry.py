@@ -6,9 +6,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from estimator.frontend_config import FrontendConfig
-from estimator.frontend_core import FrontEnd
-from estimator.registration import resolve_symmetry
+from estimator.frontend.config import FrontendConfig
+from estimator.frontend.core import FrontEnd
+from estimator.frontend.registration import resolve_symmetry
 from messages.objects import load_object_model
 from messages.se3 import (
     adjoint,
@@ -21,7 +21,7 @@ from messages.se3 import (
     rotation_angle_rad,
     spin_towards,
 )
-from tests.unit.synthetic_scene import TABLE, camera, render
+from tests.support.synthetic_scene import TABLE, camera, render
 
 
 def _random_R(rng):

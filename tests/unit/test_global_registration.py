@@ -11,19 +11,19 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from estimator.frontend_config import IcpConfig
-from estimator.global_registration import (
+from estimator.frontend.config import IcpConfig
+from estimator.frontend.global_registration import (
     GlobalRegConfig,
     global_register,
     prepare_global_model,
     voxel_representatives,
 )
-from estimator.registration import prepare_model_target
-from estimator.segmentation import backproject
+from estimator.frontend.registration import prepare_model_target
+from estimator.frontend.segmentation import backproject
 from messages.objects import load_object_model
 from messages.se3 import exp_so3, inv, make_T, pose_error
-from tests.unit.synthetic_scene import camera
-from tests.unit.synthetic_scene import render as scene_render
+from tests.support.synthetic_scene import camera
+from tests.support.synthetic_scene import render as scene_render
 
 POS_TOL_M, ROT_TOL_RAD = 0.005, np.deg2rad(5.0)
 N_POSES = 50

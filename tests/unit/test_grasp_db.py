@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from grasp_executor import grasp_db as gdb
+from grasp_executor import mesh_grasps as mg
 from grasp_executor.config import ExecutorConfig
 from grasp_executor.grasps import box_grasps, symmetry_group
 from messages.objects import ASSETS_DIR, list_object_models, load_object_model
@@ -48,12 +49,12 @@ def _find(stack, T, tol=1e-6):
 def test_ray_cast_matches_reference():
     model = load_object_model("duck")
     cfg = ExecutorConfig()
-    ctx = gdb._context(model, cfg, gdb.GraspDBConfig())
+    ctx = mg.mesh_context(model, cfg, gdb.GraspDBConfig())
     rng = np.random.default_rng(3)
     o = rng.uniform(-0.03, 0.03, size=(40, 3))
     d = rng.normal(size=(40, 3))
     d /= np.linalg.norm(d, axis=1, keepdims=True)
-    t_lo, t_hi, i_lo, _ = gdb._cast(ctx, o, d)
+    t_lo, t_hi, i_lo, _ = mg.cast_lines(ctx, o, d)
     n_hit = 0
     for k in range(len(o)):
         ref = _reference_hits(ctx.V, ctx.F, o[k], d[k])
@@ -64,8 +65,8 @@ def test_ray_cast_matches_reference():
         assert t_lo[k] == pytest.approx(ref.min(), abs=1e-9) and t_hi[k] == pytest.approx(ref.max(), abs=1e-9)
     assert n_hit > 20
     # one shared direction, a triangle subset: the same answer as all triangles
-    same = gdb._cast(ctx, o, d[0])
-    sub = gdb._cast(ctx, o, d[0], np.arange(len(ctx.F)))
+    same = mg.cast_lines(ctx, o, d[0])
+    sub = mg.cast_lines(ctx, o, d[0], np.arange(len(ctx.F)))
     assert np.allclose(same[0], sub[0]) and np.array_equal(same[2], sub[2])
 
 
@@ -85,7 +86,7 @@ def test_every_grasp_is_antipodal_and_fits(dbs, models):
     for oid, db in dbs.items():
         mu = db.header["mu"]
         assert mu == pytest.approx(models[oid].friction)
-        ctx = gdb._context(models[oid], cfg, dbc)
+        ctx = mg.mesh_context(models[oid], cfg, dbc)
         for i, g in enumerate(db.grasps):
             R, t, y = g.T_og[:3, :3], g.T_og[:3, 3], g.T_og[:3, 1]
             assert np.allclose(R.T @ R, np.eye(3), atol=1e-9) and np.linalg.det(R) > 0
@@ -250,17 +251,6 @@ def test_progress_callback_and_stderr_bar(capsys):
     gdb.generate_database(model, progress=True, db=FAST)
     err = capsys.readouterr().err
     assert "\r[" in err and "100% box_a" in err and err.endswith("\n")
-
-
-def test_cli_generates_and_checks(tmp_path, capsys):
-    out = tmp_path / "g"
-    assert gdb.main(["--objects", "box_a", "--out-dir", str(out), "--quiet"]) == 0
-    assert (out / "box_a.npz").is_file() and (out / "box_a.json").is_file()
-    assert "box_a" in capsys.readouterr().out
-    assert gdb.main(["--objects", "box_a", "--out-dir", str(out), "--check"]) == 0
-    assert gdb.main(["--objects", "cyl_a", "--out-dir", str(out), "--check"]) == 1  # never generated
-    assert gdb.main(["--objects", "no_such_object", "--out-dir", str(out), "--quiet"]) == 2
-    assert "unknown object model" in capsys.readouterr().err
 
 
 def test_bad_input_is_rejected_with_a_reason():

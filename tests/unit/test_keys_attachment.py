@@ -14,7 +14,6 @@ import struct
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
-from msg_strategies import FAST
 
 from messages import codec
 from messages.attachment import ATTACHMENT_SIZE, Attachment, decode_attachment, encode_attachment
@@ -31,6 +30,7 @@ from messages.keys import (
     topic,
 )
 from messages.typestore import MSG_DIR, PROJECT_PACKAGE, project_msg_definitions, typestore
+from tests.support.msg_strategies import FAST
 
 JOINT_STATE_HASH = "RIHS01_a13ee3a330e346c9d87b5aa18d24e11690752bd33a0350f11c5882bc9179260e"
 STRING_HASH = "RIHS01_df668c740482bbd48fb39d76a70dfd4bd59db1288021743503259e948f6b1a18"

@@ -13,7 +13,6 @@ import numpy as np
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
-from msg_strategies import FAST, THOROUGH, decode_like, replace, sample_objects, tampered
 
 from messages import codec
 from messages import types as m
@@ -26,6 +25,7 @@ from messages.validate import (
     check_spd,
     check_unit_quaternion,
 )
+from tests.support.msg_strategies import FAST, THOROUGH, decode_like, replace, sample_objects, tampered
 
 S = sample_objects()
 POSE_CARRIERS = {  # type -> attribute path(s) of the geometry_msgs/Pose on the wire

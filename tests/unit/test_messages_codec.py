@@ -14,7 +14,14 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
-from msg_strategies import (
+
+from messages import codec
+from messages import types as m
+from messages.covariance import gtsam_to_ros_cov
+from messages.keys import TOPICS
+from messages.se3 import make_T, rot_z
+from messages.typestore import typestore
+from tests.support.msg_strategies import (
     FAST,
     K_DEFAULT,
     assert_cov_close,
@@ -31,13 +38,6 @@ from msg_strategies import (
     texts,
     uint32,
 )
-
-from messages import codec
-from messages import types as m
-from messages.covariance import gtsam_to_ros_cov
-from messages.keys import TOPICS
-from messages.se3 import make_T, rot_z
-from messages.typestore import typestore
 
 
 def roundtrip(obj, camera_id: str | None = None):

@@ -13,7 +13,7 @@ from messages.covariance import gtsam_to_ros_cov, gtsam_to_ros_dirs
 from messages.objects import list_object_models, load_object_model
 from messages.se3 import exp_so3, make_T
 from messages.typestore import typestore
-from tests.unit.msg_strategies import sample_objects
+from tests.support.msg_strategies import sample_objects
 
 OBS = "PoseObservation"
 

@@ -1,4 +1,4 @@
-"""The back end's write-ahead observation log (estimator/obs_log.py): format, damage, replay.
+"""The back end's write-ahead observation log (estimator/backend/obs_log.py): format, damage, replay.
 
 Logs are written by the real writer into pytest's tmp_path; replay goes through a real
 FusionCore (real GTSAM). Scene as in tests/unit/test_backend_core.py: a box seen by one
@@ -17,9 +17,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from estimator.backend_config import BackendConfig
-from estimator.backend_core import FusionCore
-from estimator.obs_log import (
+from estimator.backend.config import BackendConfig
+from estimator.backend.core import FusionCore
+from estimator.backend.obs_log import (
     MAGIC,
     MAX_PAYLOAD_BYTES,
     VERSION,
@@ -41,7 +41,7 @@ from estimator.obs_log import (
 from messages import codec
 from messages.se3 import make_T, rot_z
 from messages.types import PoseObservation
-from tests.unit.observation_stream import OBJ, observation
+from tests.support.observation_stream import OBJ, observation
 
 OTHER = "duck"
 T_BO_MOVED = make_T(rot_z(0.9), (0.56, 0.05, 0.055))
@@ -197,7 +197,7 @@ def test_bad_crc_of_the_last_record_is_a_torn_tail(tmp_path, where, caplog):
     pos = {"crc": last.end - 2, "payload": last.offset + 40, "type": last.offset + 4}[where]
     data[pos] ^= 0x5A
     cfg.path.write_bytes(bytes(data))
-    with caplog.at_level(logging.WARNING, logger="estimator.obs_log"):
+    with caplog.at_level(logging.WARNING, logger="estimator.backend.obs_log"):
         writer, rec = open_log(cfg)
         writer.close()
     assert rec.damage == "torn_tail" and len(rec.records) == 3
@@ -223,7 +223,7 @@ def test_corruption_in_the_middle_stops_there_reports_and_keeps_the_damaged_file
     s = scan(bytes(data))
     assert s.damage == "corrupt" and len(s.records) == 3 and s.valid_end == bad.offset
     assert s.valid_records_after == 3  # found by resynchronising, reported, not replayed
-    with caplog.at_level(logging.ERROR, logger="estimator.obs_log"):
+    with caplog.at_level(logging.ERROR, logger="estimator.backend.obs_log"):
         writer, rec = open_log(cfg)
         writer.close()
     assert (

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from estimator.frontend_node import _JointHistory
+from estimator.frontend.node import _JointHistory
 from messages.robot import PANDA_ARM_JOINTS, PANDA_FINGER_JOINTS, arm_and_gripper
 from messages.types import JointState
 from messages.validate import MessageError

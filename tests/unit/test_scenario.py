@@ -17,20 +17,23 @@ import pybullet as p
 import pytest
 from scipy.spatial import cKDTree
 
-from deploy.cli import NODES, load_spec
-from deploy.config import ConfigError, dump_toml, from_dict, load_config
-from deploy.launcher import effective_config
 from messages.objects import load_object_model
 from messages.se3 import R_to_quat, make_T, quat_to_R, rot_z, rotation_angle_rad
 from robot_sim.config import ObjectSpawn, SimConfig
 from robot_sim.scenario import (
-    SCENARIOS_DIR,
     footprint_xy,
-    list_scenarios,
     place_objects,
     polygon_distance,
     resolve_spawns,
     rest_orientations,
+)
+from runtime.config import (
+    SCENARIOS_DIR,
+    ConfigError,
+    dump_toml,
+    from_dict,
+    list_scenarios,
+    load_config,
     scenario_path,
 )
 
@@ -276,15 +279,6 @@ def test_scenario_round_trips_through_toml(path: Path):
     assert dump_toml(again, prefix="sim.") == text
 
 
-@pytest.mark.parametrize("path", SCENARIO_FILES, ids=lambda p: p.stem)
-def test_scenario_tables_are_known_nodes_and_load(path: Path):
-    data = tomllib.loads(path.read_text())
-    assert "sim" in data and set(data) <= set(NODES)
-    for name in data:
-        load_config(load_spec(NODES[name][0]), path, section=name)  # unknown keys would raise
-    place_objects(load_config(SimConfig, path, section="sim"))  # and the objects can be placed
-
-
 def test_default_scenario_is_the_built_in_default():
     assert load_config(SimConfig, scenario_path("default"), section="sim") == SimConfig()
 
@@ -304,13 +298,6 @@ def test_clutter_scenario_places_box_a_and_at_least_four_others_for_many_seeds()
         placed = place_objects(dataclasses.replace(cfg, seed=seed))
         box = placed[0].T_bo
         assert abs(box[0, 3] - 0.5) <= 0.03 and abs(box[1, 3]) <= 0.03  # the target stays near home
-
-
-def test_a_seeded_launch_keeps_the_scenario_objects(tmp_path):
-    p = effective_config(str(scenario_path("clutter5")), seed=9, rtf=2.0, out_dir=tmp_path)
-    cfg = load_config(SimConfig, p, section="sim")
-    base = load_config(SimConfig, scenario_path("clutter5"), section="sim")
-    assert cfg == dataclasses.replace(base, seed=9, real_time_factor=2.0)
 
 
 def test_unknown_spawn_key_in_a_scenario_is_an_error(tmp_path):

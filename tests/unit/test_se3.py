@@ -11,15 +11,6 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
-from msg_strategies import (
-    FAST,
-    assert_pose_close,
-    assert_rigid,
-    poses,
-    quat_xyzw_to_R_ref,
-    rotation_distance_rad,
-    unit_quaternions,
-)
 from scipy.spatial.transform import Rotation
 
 from messages.objects import load_object_model
@@ -39,6 +30,15 @@ from messages.se3 import (
     rot_y,
     rot_z,
     rotation_angle_rad,
+)
+from tests.support.msg_strategies import (
+    FAST,
+    assert_pose_close,
+    assert_rigid,
+    poses,
+    quat_xyzw_to_R_ref,
+    rotation_distance_rad,
+    unit_quaternions,
 )
 
 try:

@@ -9,8 +9,8 @@ import pybullet as pb
 import pybullet_data
 import pytest
 
-from estimator.frontend_config import SelfFilterConfig
-from estimator.self_filter import PANDA_READY_Q, panda_fk, robot_boxes, self_filter_mask
+from estimator.frontend.config import SelfFilterConfig
+from estimator.frontend.self_filter import PANDA_READY_Q, panda_fk, robot_boxes, self_filter_mask
 from messages.objects import load_obj_mesh, sample_surface
 from messages.se3 import make_T, quat_to_R, rot_z
 

@@ -1,0 +1,93 @@
+"""Synthetic observation streams with known truth, for checking the fusion (pure numpy, seeded).
+
+Per stream a true T_bo (random yaw and position on the table) and observations from three
+cameras (T_bc looking at the object, each with its extrinsic covariance cov_bc) made exactly
+as the back end models them,
+
+    T_co = inv(T_bc Exp(eta)) T_bo Exp(xi),   eta ~ N(0, cov_bc),  xi ~ N(0, cov_co),
+
+with a fresh anisotropic cov_co per observation (per-axis sigma_t 1-2 mm, sigma_r 0.3-1 deg,
+rotated at random). A fraction of the observations are gross outliers: T_co moved 2-10 cm and
+turned 10-90 deg about random axes, reported with an ordinary covariance. ``posegrasp bench
+backend`` and the back end's tests draw from here.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from estimator.backend.core import ObservationInput
+from messages.se3 import adjoint, exp_se3, exp_so3, inv, look_at, make_T, rot_z
+
+__all__ = ["Stream", "make_stream"]
+
+
+def _cameras(target) -> list[tuple[np.ndarray, np.ndarray]]:
+    """(T_bc, cov_bc): two fixed cameras and a wrist camera (looser extrinsic: arm kinematics)."""
+    out = []
+    for eye, s_r, s_t in (
+        ((1.05, 0.0, 0.55), 3e-4, 3e-4),
+        ((0.5, 0.6, 0.5), 5e-4, 5e-4),
+        ((0.55, 0.1, 0.45), 1e-3, 1e-3),
+    ):
+        out.append((look_at(eye, target), np.diag([s_r**2] * 3 + [s_t**2] * 3)))
+    return out
+
+
+def _random_rotation(rng) -> np.ndarray:
+    q = rng.standard_normal(4)
+    return exp_so3(2.0 * np.arccos(min(1.0, abs(q[3]) / np.linalg.norm(q))) * _unit(q[:3]))
+
+
+def _unit(v) -> np.ndarray:
+    return v / np.linalg.norm(v)
+
+
+def _cov_co(rng) -> np.ndarray:
+    R = _random_rotation(rng)
+    B = np.zeros((6, 6))
+    B[:3, :3] = B[3:, 3:] = R
+    s = np.r_[np.radians(rng.uniform(0.3, 1.0, 3)), rng.uniform(1e-3, 2e-3, 3)]
+    return B @ np.diag(s**2) @ B.T
+
+
+@dataclasses.dataclass
+class Stream:
+    T_bo: np.ndarray  # truth
+    obs: list[ObservationInput]
+    T_meas: list[np.ndarray]  # T_bc @ T_co
+    cov_meas: list[np.ndarray]  # its covariance (GTSAM convention, body frame of o)
+    inlier: np.ndarray  # bool per observation
+
+
+def make_stream(
+    rng: np.random.Generator, n: int, outlier_frac: float, shared_calibration: bool = False
+) -> Stream:
+    """``n`` observations of one static pose from the three cameras. Each camera's extrinsic
+    error is drawn per observation, or with ``shared_calibration`` once per camera (a fixed
+    calibration offset, as the simulator's) and the observations name their camera."""
+    T_bo = make_T(rot_z(rng.uniform(-np.pi, np.pi)), (rng.uniform(0.4, 0.6), rng.uniform(-0.1, 0.1), 0.055))
+    cams = _cameras(T_bo[:3, 3])
+    offsets = (
+        [np.linalg.cholesky(c) @ rng.standard_normal(6) for _, c in cams] if shared_calibration else None
+    )
+    obs, T_meas, cov_meas, inlier = [], [], [], np.ones(n, dtype=bool)
+    for k in range(n):
+        ci = int(rng.integers(len(cams)))
+        T_bc, cov_bc = cams[ci]
+        cov_co = _cov_co(rng)
+        eta = np.linalg.cholesky(cov_bc) @ rng.standard_normal(6) if offsets is None else offsets[ci]
+        xi = np.linalg.cholesky(cov_co) @ rng.standard_normal(6)
+        T_co = inv(T_bc @ exp_se3(eta)) @ T_bo @ exp_se3(xi)
+        if rng.random() < outlier_frac:
+            inlier[k] = False
+            w = _unit(rng.standard_normal(3)) * np.radians(rng.uniform(10.0, 90.0))
+            T_co = T_co @ exp_se3(np.r_[w, _unit(rng.standard_normal(3)) * rng.uniform(0.02, 0.10)])
+        A = adjoint(inv(T_co))
+        cam = f"cam{ci}" if shared_calibration else ""
+        obs.append(ObservationInput("obj", 0.1 * k, T_bc, cov_bc, T_co, cov_co, camera_id=cam))
+        T_meas.append(T_bc @ T_co)
+        cov_meas.append(cov_co + A @ cov_bc @ A.T)
+    return Stream(T_bo, obs, T_meas, cov_meas, inlier)

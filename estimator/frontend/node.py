@@ -1,0 +1,261 @@
+"""ICP front-end node: depth frames of one camera in, PoseObservation messages out.
+
+Thin: it pairs each depth frame with the camera info, the extrinsic and the joint
+state nearest its stamp, calls :class:`estimator.frontend.core.FrontEnd`, and
+publishes the observation or counts the rejection reason. Frames arrive faster than
+they may be processed: only the newest waiting frame is kept (older ones are
+counted as skipped).
+"""
+
+from __future__ import annotations
+
+import bisect
+import logging
+import threading
+from collections import deque
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from estimator.frontend.config import FrontendConfig
+from messages import keys
+from messages.objects import load_object_model
+from messages.robot import arm_and_gripper
+from messages.types import (
+    CARRYING_STATES,
+    CameraExtrinsic,
+    CameraInfo,
+    DepthImage,
+    ExecutorStatus,
+    JointState,
+    ObjectEstimate,
+    PoseObservation,
+    Symmetry,
+)
+from runtime.node import Node
+
+__all__ = ["FrontendNodeConfig", "run"]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class FrontendNodeConfig:
+    """``object_id`` and ``object_ids`` (more models) are all registered in every frame, each
+    cluster by one model at most (:class:`estimator.frontend.multi.MultiFrontEnd`)."""
+
+    camera_id: str = "fixed"
+    object_id: str = "box_a"
+    object_ids: tuple[str, ...] = ()
+    # Executor states during which its object is carried: the back end's estimate of it is
+    # stale from then until an estimate of a later epoch arrives (the front end then tracks
+    # from its own latest observation, or registers globally).
+    moving_states: tuple[str, ...] = CARRYING_STATES
+    # A joint state further than this from the depth stamp is not used for the self filter.
+    joint_state_max_skew_s: float = 0.05
+    joint_state_history: int = 300
+    core: FrontendConfig = field(default_factory=FrontendConfig)
+
+
+class _JointHistory:
+    """Stamped arm joint positions + gripper width, nearest-stamp lookup."""
+
+    def __init__(self, n: int):
+        self._t: deque[float] = deque(maxlen=n)
+        self._v: deque[tuple[np.ndarray, float]] = deque(maxlen=n)
+        self._lock = threading.Lock()
+
+    def add(self, js: JointState) -> None:
+        q, w = arm_and_gripper(js)
+        with self._lock:
+            if self._t and js.stamp_s < self._t[-1]:
+                self._t.clear()
+                self._v.clear()
+            self._t.append(js.stamp_s)
+            self._v.append((q, w))
+
+    def nearest(self, t: float, max_skew_s: float) -> tuple[np.ndarray, float] | None:
+        with self._lock:
+            ts = list(self._t)
+            if not ts:
+                return None
+            i = bisect.bisect_left(ts, t)
+            cands = [j for j in (i - 1, i) if 0 <= j < len(ts)]
+            j = min(cands, key=lambda k: abs(ts[k] - t))
+            if abs(ts[j] - t) > max_skew_s:
+                return None
+            return self._v[j]
+
+
+class _Frontend:
+    def __init__(self, cfg: FrontendNodeConfig, node: Node):
+        from estimator.frontend.multi import MultiFrontEnd  # open3d, late
+
+        self.cfg, self.node = cfg, node
+        ids = list(dict.fromkeys((cfg.object_id, *cfg.object_ids)))
+        models = [load_object_model(i) for i in ids]
+        self.symmetry = {m.object_id: Symmetry.of_model(m) for m in models}
+        self.core = MultiFrontEnd(cfg.core, models)
+        self.pub = node.publisher("estimator/observations", PoseObservation)
+        self.info: CameraInfo | None = None
+        self.extrinsics: deque[CameraExtrinsic] = deque(maxlen=50)
+        self.joints = _JointHistory(cfg.joint_state_history)
+        self.estimates: dict[str, ObjectEstimate] = {}
+        self.last_T_bo: dict[str, np.ndarray] = {}
+        self._min_epoch: dict[str, int] = {}  # estimates of older epochs are stale (object moved)
+        self._moving: set[str] = set()
+        self._frame: DepthImage | None = None
+        self._cv = threading.Condition()
+        self.n_ok = 0
+        self.n_frames = 0
+        self.stage_sum_s: dict[str, float] = {}
+
+    # ------------------------------------------------------------ callbacks
+    def on_depth(self, d: DepthImage) -> None:
+        with self._cv:
+            if self._frame is not None:
+                self.node.count("frames_skipped")
+            self._frame = d
+            self._cv.notify()
+
+    def on_info(self, i: CameraInfo) -> None:
+        self.info = i
+
+    def on_extrinsic(self, e: CameraExtrinsic) -> None:
+        self.extrinsics.append(e)
+
+    def on_estimate(self, e: ObjectEstimate) -> None:
+        oid = e.object_id
+        if oid in self.symmetry and oid not in self._moving and e.epoch >= self._min_epoch.get(oid, 0):
+            self.estimates[oid] = e
+
+    def on_status(self, st: ExecutorStatus) -> None:
+        """While the executor carries an object, forget the back end's estimate of it."""
+        oid = st.object_id
+        if oid not in self.symmetry:
+            return
+        if st.state in self.cfg.moving_states and oid not in self._moving:
+            self._moving.add(oid)
+            e = self.estimates.pop(oid, None)
+            self._min_epoch[oid] = max(self._min_epoch.get(oid, 0), (e.epoch + 1) if e else 0)
+            log.info("%s is being moved (executor %s): not tracking from the estimate", oid, st.state)
+        elif st.state not in self.cfg.moving_states and oid in self._moving:
+            self._moving.discard(oid)
+
+    # ------------------------------------------------------------ worker
+    def _extrinsic_for(self, t: float) -> CameraExtrinsic | None:
+        ex = list(self.extrinsics)
+        if not ex:
+            return None
+        return min(ex, key=lambda e: abs(e.stamp_s - t))
+
+    def next_frame(self) -> DepthImage | None:
+        with self._cv:
+            while self._frame is None and not self.node.stop.is_set():
+                self._cv.wait(0.2)
+            f, self._frame = self._frame, None
+            return f
+
+    def process(self, d: DepthImage) -> None:
+        info, ext = self.info, self._extrinsic_for(d.stamp_s)
+        if info is None or ext is None:
+            self.node.count("frames_without_calibration")
+            return
+        if (info.height_px, info.width_px) != d.depth_m.shape:
+            self.node.count("frames_size_mismatch")
+            log.warning(
+                "depth %s does not match camera_info %dx%d", d.depth_m.shape, info.width_px, info.height_px
+            )
+            return
+        js = self.joints.nearest(d.stamp_s, self.cfg.joint_state_max_skew_s)
+        if js is None:
+            self.node.count("frames_without_joint_state")
+        arm_q, width = (None, None) if js is None else js
+        priors, covs = dict(self.last_T_bo), {}
+        for oid, e in self.estimates.items():
+            priors[oid], covs[oid] = e.T_bo, e.cov_bo
+        results = self.core.process(
+            d.depth_m, info.K, ext.T_bc, arm_q=arm_q, gripper_width_m=width, priors=priors, prior_covs=covs
+        )
+        self.n_frames += 1
+        for oid, r in results.items():
+            for k, v in r.timings_s.items():
+                self.stage_sum_s[k] = self.stage_sum_s.get(k, 0.0) + v
+            self._publish(d, ext, oid, r)
+
+    def _publish(self, d: DepthImage, ext: CameraExtrinsic, oid: str, r) -> None:
+        if r.observation is None:
+            n = self.node.count(f"frames_rejected/{r.reason_code}")
+            if n <= 5 or n % 20 == 0:
+                log.info("frame %.2f s, %s: no observation (#%d): %s", d.stamp_s, oid, n, r.reason)
+            return
+        o = r.observation
+        self.last_T_bo[oid] = o.T_bo
+        self.pub.put(
+            PoseObservation(
+                stamp_s=d.stamp_s,
+                object_id=oid,
+                camera_id=self.cfg.camera_id,
+                T_co=o.T_co,
+                cov_co=o.cov_co,
+                T_bc=ext.T_bc,
+                cov_bc=ext.cov_bc + o.cov_systematic_c,
+                fitness=o.fitness,
+                inlier_rmse_m=o.inlier_rmse_m,
+                correspondences=o.correspondences,
+                points_used=o.points_used,
+                symmetry=self.symmetry[oid],
+                weak_directions=o.weak_directions,
+                info_eig_ratio=o.info_eig_ratio,
+                view_support=o.view_support,
+            )
+        )
+        self.n_ok += 1
+        if self.n_ok <= 3 or self.n_ok % 25 == 0:
+            t = r.timings_s
+            log.info(
+                "observation #%d of %s at %.2f s: fitness %.2f, rmse %.2f mm, %d pts, %d weak, "
+                "t_bo = [%.3f, %.3f, %.3f] m, %.0f ms (%s)",
+                self.n_ok,
+                oid,
+                d.stamp_s,
+                o.fitness,
+                1e3 * o.inlier_rmse_m,
+                o.points_used,
+                len(o.weak_directions),
+                *o.T_bo[:3, 3],
+                1e3 * sum(t.values()),
+                ", ".join(f"{k} {1e3 * v:.0f}" for k, v in t.items()),
+            )
+
+
+def run(cfg: FrontendNodeConfig, node: Node) -> int:
+    log.info("front end config: %s", cfg)
+    fe = _Frontend(cfg, node)
+    cam = cfg.camera_id
+    node.follow_clock()
+    node.subscribe(keys.camera_topic("depth", cam)[0], DepthImage, fe.on_depth)
+    node.subscribe(keys.camera_topic("camera_info", cam)[0], CameraInfo, fe.on_info)
+    node.subscribe(keys.camera_topic("extrinsic", cam)[0], CameraExtrinsic, fe.on_extrinsic, camera_id=cam)
+    node.subscribe("robot/joint_states", JointState, fe.joints.add)
+    node.subscribe("estimator/estimates", ObjectEstimate, fe.on_estimate)
+    node.subscribe("executor/status", ExecutorStatus, fe.on_status)
+    while not node.stop.is_set():
+        f = fe.next_frame()
+        if f is None:
+            continue
+        try:
+            fe.process(f)
+        except ValueError as e:  # malformed inputs: counted, the node keeps running
+            node.count("frames_failed")
+            log.warning("frame %.2f s failed: %s", f.stamp_s, e)
+    if fe.n_frames:
+        means = {k: round(1e3 * v / fe.n_frames, 2) for k, v in fe.stage_sum_s.items()}
+        log.info(
+            "processed %d frames, %d observations; mean ms per frame by stage: %s (total %.1f)",
+            fe.n_frames,
+            fe.n_ok,
+            means,
+            sum(means.values()),
+        )
+    return 0

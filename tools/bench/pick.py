@@ -1,0 +1,431 @@
+"""``posegrasp bench pick``: randomized picks through the real processes, closed loop vs open loop.
+
+Each trial draws (seeded by ``--seed`` and the trial index) an object, its resting pose on the
+table (x, y jitter around the default spot in the robot base frame b, yaw about z_b), a depth
+noise level (the axial sigma terms of every camera scaled by U(0.5, 2)) and a calibration error
+of every fixed camera (the error the simulator right-multiplies onto the published T_bc, in the
+camera frame: N(0, 2 mm) per axis and N(0, 0.2 deg) per roll/pitch/yaw). The same trial is run
+in every mode (paired comparison), the mode order alternating trial by trial so slow drifts of
+the machine load hit both modes alike. One run = ``python -m tools.cli up --config <trial TOML>
+--quiet`` in its own session; its last stdout line is the JSON summary.
+
+Modes are TOML overrides of the ``[executor]`` table: ``closed_loop`` keeps the executor's
+defaults, ``open_loop`` applies :data:`OPEN_LOOP_OVERRIDES`. Units: m, rad, s (wall unless
+a name says sim).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+import tomllib
+import typing
+from pathlib import Path
+
+import numpy as np
+
+from runtime.config import ConfigError, dumps_toml, from_dict, load_config, to_dict
+from tools.bench.pick_stats import (
+    aggregate,
+    bar,
+    print_table,
+    write_png,
+)
+
+__all__ = ["OPEN_LOOP_OVERRIDES", "MODES", "TrialSpace", "trial_params", "trial_config", "run_bench_pick"]
+
+ROOT = Path(__file__).resolve().parents[2]
+
+# The open-loop baseline: a single-shot estimate (the first one fused), no correction during
+# the approach, no retry. Nested tables are nested dicts ({"approach": {...}} =
+# [executor.approach]); the bench checks every key against ExecutorConfig before the first run.
+OPEN_LOOP_OVERRIDES: dict = {
+    "max_attempts": 1,
+    "min_estimate_observations": 1,
+    "approach": {"closed_loop": False},
+}
+
+#: mode name -> overrides of the [executor] table
+MODES: dict[str, dict] = {"closed_loop": {}, "open_loop": OPEN_LOOP_OVERRIDES}
+
+#: extra wall seconds the bench waits beyond ``up --timeout-s`` (start-up, clean stop) before killing
+KILL_MARGIN_S = 45.0
+STDERR_TAIL_CHARS = 4000
+
+
+@dataclasses.dataclass(frozen=True)
+class TrialSpace:
+    """Ranges the trial parameters are drawn from (m, rad; base frame b)."""
+
+    objects: tuple[str, ...] = ("box_a",)
+    center_xy_m: tuple[float, float] = (0.5, 0.0)  # the default spot: in reach and in view
+    xy_jitter_m: float = 0.08  # x, y ~ centre + U(+-jitter)
+    yaw_range_rad: float = math.pi  # yaw ~ U(+-range)
+    noise_scale_range: tuple[float, float] = (0.5, 2.0)  # axial sigma factor ~ U(lo, hi)
+    calib_sigma_t_m: float = 0.002  # per axis, camera frame (the sim's published extrinsic sigma)
+    calib_sigma_r_rad: float = 0.002  # per roll/pitch/yaw
+    random_face: bool = False  # let the sim draw a stable resting face (seeded by sim_seed)
+    real_time_factor: float = 1.0  # [sim] real_time_factor of every run (sim s per wall s)
+
+    def __post_init__(self) -> None:
+        lo, hi = self.noise_scale_range
+        for ok, why in [
+            (bool(self.objects), "--objects needs at least one object model"),
+            (self.xy_jitter_m >= 0.0, "xy jitter must be >= 0"),
+            (0.0 <= self.yaw_range_rad <= math.pi, "yaw range must be in [0, pi]"),
+            (0.0 < lo <= hi, "noise scale range needs 0 < lo <= hi"),
+            (self.calib_sigma_t_m >= 0.0 and self.calib_sigma_r_rad >= 0.0, "calibration sigmas >= 0"),
+            (self.real_time_factor > 0.0, "real-time factor must be > 0"),
+        ]:
+            if not ok:
+                raise ConfigError(f"bench pick: {why}")
+
+
+def trial_params(index: int, seed: int, space: TrialSpace, world_cameras: typing.Sequence[str]) -> dict:
+    """The randomized parameters of trial ``index`` (independent of the number of trials).
+
+    ``world_cameras``: ids of the fixed cameras that get a calibration error.
+    """
+    rng = np.random.default_rng([int(seed), int(index)])
+    cx, cy = space.center_xy_m
+    j = space.xy_jitter_m
+    return {
+        "trial": int(index),
+        "object_id": str(space.objects[int(rng.integers(len(space.objects)))]),
+        "xy_m": [round(float(cx + rng.uniform(-j, j)), 5), round(float(cy + rng.uniform(-j, j)), 5)],
+        "yaw_rad": round(float(rng.uniform(-space.yaw_range_rad, space.yaw_range_rad)), 5),
+        "random_face": space.random_face,
+        "real_time_factor": space.real_time_factor,
+        "sim_seed": int(rng.integers(0, 2**31 - 1)),
+        "noise_scale": round(float(rng.uniform(*space.noise_scale_range)), 4),
+        "calib_error": {
+            cid: {
+                "xyz_m": [round(float(v), 6) for v in rng.normal(0.0, space.calib_sigma_t_m, 3)],
+                "rpy_rad": [round(float(v), 7) for v in rng.normal(0.0, space.calib_sigma_r_rad, 3)],
+            }
+            for cid in world_cameras
+        },
+    }
+
+
+def _merge(base: dict, over: dict) -> dict:
+    out = dict(base)
+    for k, v in over.items():
+        out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
+
+
+def trial_config(params: dict, executor_overrides: dict, base: dict | None = None) -> dict:
+    """TOML data of one run: ``base`` (a scenario's tables) with the trial and the mode applied.
+
+    The target (the base's first object, or the default one) is replaced by the trial's object
+    at a fixed pose; other objects of the base stay (they avoid the target). Every camera keeps
+    its base settings with the axial noise scaled; fixed cameras get the drawn calibration error.
+    """
+    from robot_sim.config import ObjectSpawn, SimConfig
+
+    base = dict(base or {})
+    sim_base = from_dict(SimConfig, base.get("sim", {}), "sim")
+    target = ObjectSpawn(
+        object_id=params["object_id"],
+        xyz_m=(params["xy_m"][0], params["xy_m"][1], 0.0),
+        rpy_rad=(0.0, 0.0, params["yaw_rad"]),
+        random_face=bool(params["random_face"]),
+        rest_on_table=True,
+    )
+    cams = []
+    for c in sim_base.cameras:
+        s = params["noise_scale"]
+        noise = dataclasses.replace(
+            c.noise, axial_sigma0_m=c.noise.axial_sigma0_m * s, axial_k_per_m2=c.noise.axial_k_per_m2 * s
+        )
+        err = params["calib_error"].get(c.camera_id) if c.mount == "world" else None
+        if err is not None:
+            c = dataclasses.replace(
+                c, calib_error_xyz_m=tuple(err["xyz_m"]), calib_error_rpy_rad=tuple(err["rpy_rad"])
+            )
+        cams.append(to_dict(dataclasses.replace(c, noise=noise)))
+    others = [to_dict(o) for o in sim_base.objects[1:]]
+    sim = {**base.get("sim", {}), "seed": params["sim_seed"], "objects": [to_dict(target), *others]}
+    if "real_time_factor" in params:
+        sim["real_time_factor"] = params["real_time_factor"]
+    sim["cameras"] = cams
+    out = {**base, "sim": sim}
+    out["frontend"] = {**base.get("frontend", {}), "object_id": params["object_id"]}
+    out["executor"] = _merge(
+        _merge(base.get("executor", {}), {"object_id": params["object_id"]}), executor_overrides
+    )
+    return out
+
+
+def check_overrides(overrides: dict, cls: type | None = None, where: str = "executor") -> None:
+    """Raise ConfigError naming every override key the executor's config does not know."""
+    if cls is None:
+        from grasp_executor.config import ExecutorConfig
+
+        cls = ExecutorConfig
+    hints = typing.get_type_hints(cls)
+    names = {f.name for f in dataclasses.fields(cls)}
+    for k, v in overrides.items():
+        if k not in names:
+            raise ConfigError(
+                f"open-loop baseline: [{where}] has no key {k!r} (OPEN_LOOP_OVERRIDES in "
+                f"tools/bench/pick.py names it, {cls.__name__} does not); known: {sorted(names)}"
+            )
+        if isinstance(v, dict):
+            if not dataclasses.is_dataclass(hints[k]):
+                raise ConfigError(f"open-loop baseline: [{where}] {k!r} is not a table")
+            check_overrides(v, hints[k], f"{where}.{k}")
+
+
+def validate_config(path: Path) -> dict:
+    """Load every table of a generated TOML with the project's loader; place the objects.
+
+    Returns ``{"sim": SimConfig, "executor": ExecutorConfig, ...}``; raises ConfigError.
+    """
+    from robot_sim.scenario import place_objects
+    from tools.nodes import NODES, load_spec
+
+    data = tomllib.loads(path.read_text())
+    out = {name: load_config(load_spec(NODES[name][0]), path, section=name) for name in NODES if name in data}
+    try:
+        place_objects(out["sim"])
+    except ValueError as e:
+        raise ConfigError(f"{path.name}: {e}") from None
+    return out
+
+
+# ------------------------------------------------------------------ one run
+def parse_summary(stdout: str) -> dict | None:
+    """The last stdout line that is a JSON object with a "result" (``up`` prints it last)."""
+    for line in reversed(stdout.strip().splitlines()):
+        line = line.strip()
+        if line.startswith("{"):
+            try:
+                d = json.loads(line)
+            except ValueError:
+                continue
+            if isinstance(d, dict) and "result" in d:
+                return d
+    return None
+
+
+def _descendants(pid: int) -> list[int]:
+    """Pids of all descendants of ``pid`` (Linux /proc; the launcher's nodes run in own sessions)."""
+    children: dict[int, list[int]] = {}
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            ppid = int((d / "stat").read_text().rsplit(")", 1)[1].split()[1])
+        except (OSError, IndexError, ValueError):
+            continue
+        children.setdefault(ppid, []).append(int(d.name))
+    out, todo = [], [pid]
+    while todo:
+        for c in children.get(todo.pop(), []):
+            out.append(c)
+            todo.append(c)
+    return out
+
+
+def _signal(pid: int, sig: int, group: bool) -> None:
+    try:
+        os.killpg(pid, sig) if group else os.kill(pid, sig)
+    except (ProcessLookupError, PermissionError):
+        pass
+
+
+def stop_run(proc: subprocess.Popen, grace_s: float = 25.0) -> None:
+    """SIGINT the ``up`` process group (it stops its nodes cleanly), then SIGKILL what is left."""
+    kids = _descendants(proc.pid)
+    if proc.poll() is None:
+        _signal(proc.pid, signal.SIGINT, True)
+        try:
+            proc.wait(grace_s)
+        except subprocess.TimeoutExpired:
+            _signal(proc.pid, signal.SIGKILL, True)
+            proc.wait(10)
+    for pid in kids:  # nodes in their own sessions that outlived the launcher
+        _signal(pid, signal.SIGKILL, True)
+        _signal(pid, signal.SIGKILL, False)
+
+
+def run_trial(config: Path, timeout_s: float) -> dict:
+    """One ``posegrasp up`` run: its summary, or a synthetic "error"/"timeout" summary."""
+    cmd = [sys.executable, "-m", "tools.cli", "up", "--config", str(config), "--quiet"]
+    cmd += ["--timeout-s", f"{timeout_s:g}"]
+    t0, pipe, killed = time.monotonic(), subprocess.PIPE, False
+    kw = {"stdin": subprocess.DEVNULL, "stdout": pipe, "stderr": pipe, "start_new_session": True}
+    proc = subprocess.Popen(cmd, cwd=ROOT, text=True, **kw)
+    try:
+        out, err = proc.communicate(timeout=timeout_s + KILL_MARGIN_S)
+    except subprocess.TimeoutExpired:
+        killed = True
+        stop_run(proc)
+        out, err = proc.communicate()
+    except BaseException:  # Ctrl-C / SIGTERM of the bench: never leave the nodes behind
+        stop_run(proc)
+        raise
+    wall = round(time.monotonic() - t0, 2)
+    summary = parse_summary(out)
+    if summary is None or killed:
+        why = f"bench killed the run after {wall:.0f} s" if killed else "no JSON summary from `up`"
+        synthetic = {"result": "timeout" if killed else "error", "reason": f"{why} (exit {proc.returncode})"}
+        synthetic.update(attempts=0, duration_s=wall, stderr_tail=err[-STDERR_TAIL_CHARS:])
+        summary = {**synthetic, "up_summary": summary} if summary is not None else synthetic
+    return {"summary": summary, "exit_code": proc.returncode, "wall_s": wall}
+
+
+# ------------------------------------------------------------------ main
+def _base(args) -> tuple[dict, str]:
+    if not getattr(args, "scenario", None):
+        return {}, "built-in defaults"
+    from runtime.config import scenario_path
+
+    try:
+        p = scenario_path(args.scenario)
+    except ValueError as e:
+        raise ConfigError(str(e)) from None
+    return tomllib.loads(p.read_text()), str(p)
+
+
+def _space(args, base: dict) -> TrialSpace:
+    from messages.objects import load_object_model
+    from robot_sim.config import SimConfig
+
+    objects = tuple(args.objects or ("box_a",))
+    for o in objects:
+        try:
+            load_object_model(o)
+        except ValueError as e:
+            raise ConfigError(f"--objects: {e}") from None
+    world = [c for c in from_dict(SimConfig, base.get("sim", {}), "sim").cameras if c.mount == "world"]
+    published = {(c.extrinsic_sigma_t_m, c.extrinsic_sigma_r_rad) for c in world}
+    if len(published) > 1 and (args.calib_sigma_mm is None or args.calib_sigma_deg is None):
+        raise ConfigError(
+            "bench pick: the fixed cameras publish different extrinsic sigmas; give --calib-sigma-mm "
+            "and --calib-sigma-deg"
+        )
+    pub_t, pub_r = published.pop() if published else (0.0, 0.0)
+    return TrialSpace(
+        objects=objects,
+        xy_jitter_m=args.xy_jitter_m,
+        yaw_range_rad=args.yaw_range_rad,
+        calib_sigma_t_m=pub_t if args.calib_sigma_mm is None else 1e-3 * args.calib_sigma_mm,
+        calib_sigma_r_rad=pub_r if args.calib_sigma_deg is None else math.radians(args.calib_sigma_deg),
+        random_face=args.random_face,
+        real_time_factor=getattr(args, "real_time_factor", 1.0),
+    )
+
+
+def _fixed_camera_pose(cams) -> np.ndarray | None:
+    """The true T_bc of the fixed camera when there is exactly one (else None)."""
+    from robot_sim.camera import T_bc_from_look_at
+
+    world = [c for c in cams if c.mount == "world"]
+    return T_bc_from_look_at(world[0].eye_m, world[0].target_m, world[0].up) if len(world) == 1 else None
+
+
+def _setup(args) -> dict:
+    """Check the arguments and the mode overrides; the settings recorded in the JSON."""
+    from robot_sim.config import SimConfig
+
+    n = args.trials if args.trials is not None else (2 if args.quick else 200)
+    modes = list(args.modes or MODES)
+    if n < 1 or any(m not in MODES for m in modes) or args.timeout_s <= 0:
+        raise ConfigError(f"bench pick: need --trials >= 1, --timeout-s > 0, modes in {list(MODES)}")
+    if args.keep_configs and not args.json:
+        raise ConfigError("bench pick: --keep-configs keeps the TOMLs beside the --json file; give --json")
+    for m in modes:
+        check_overrides(MODES[m])
+    base, base_name = _base(args)
+    space = _space(args, base)
+    cams = from_dict(SimConfig, base.get("sim", {}), "sim").cameras
+    world = [c.camera_id for c in cams if c.mount == "world"]
+    return {
+        "trials": n,
+        "modes": modes,
+        "mode_overrides": {m: MODES[m] for m in modes},
+        "seed": args.seed,
+        "timeout_s": args.timeout_s,
+        "base": base_name,
+        "base_tables": base,
+        "space": space,
+        "world_cameras_with_calib_error": world,
+        "T_bc_true": _fixed_camera_pose(cams),
+    }
+
+
+def _run_trials(st: dict, cfg_dir: Path, records: list[dict], on_pair) -> None:
+    """Every trial in every mode (order alternating per trial), appending to ``records``."""
+    modes, n = st["modes"], st["trials"]
+    ok = dict.fromkeys(modes, 0)
+    for i in range(n):
+        params = trial_params(i, st["seed"], st["space"], st["world_cameras_with_calib_error"])
+        for m in modes if i % 2 == 0 else modes[::-1]:
+            path = cfg_dir / f"trial_{i:04d}_{m}.toml"
+            path.write_text(dumps_toml(trial_config(params, MODES[m], st["base_tables"])))
+            validate_config(path)  # every table loads and the objects can be placed
+            sys.stderr.write(bar(len(records), n * len(modes), m, ok))
+            sys.stderr.flush()
+            r = run_trial(path, st["timeout_s"])
+            ok[m] += r["summary"].get("result") == "succeeded"
+            records.append({"trial": i, "mode": m, "params": params, **r})
+        on_pair()
+    sys.stderr.write(bar(len(records), n * len(modes), "done", ok) + "\n")
+
+
+def run_bench_pick(args) -> int:
+    from tools.bench.machine import machine_info
+
+    st = _setup(args)
+    modes, space = st["modes"], st["space"]
+    machine = machine_info()
+    print(f"posegrasp bench pick — {machine['cpus']} cpus, {machine['cpu']}")
+    print(
+        f"{st['trials']} trials x {len(modes)} modes ({', '.join(modes)}), seed {args.seed}, base "
+        f"{st['base']}; objects {list(space.objects)}, xy +-{space.xy_jitter_m} m, yaw "
+        f"+-{space.yaw_range_rad:.2f} rad, axial noise x U{space.noise_scale_range}, calibration "
+        f"{1e3 * space.calib_sigma_t_m:g} mm / {1e3 * space.calib_sigma_r_rad:g} mrad std, real-time "
+        f"factor {space.real_time_factor:g}; `up --timeout-s {args.timeout_s:g}`"
+    )
+    sys.stdout.flush()
+    settings = {k: to_dict(v) for k, v in st.items() if k not in ("base_tables", "T_bc_true")}
+    records: list[dict] = []
+    out: dict = {"bench": "pick", "machine": machine, "settings": settings, "complete": False}
+
+    def dump() -> None:
+        out.update(trials=records, aggregates=aggregate(records, modes, st["T_bc_true"]))
+        if args.json:
+            Path(args.json).write_text(json.dumps(out, indent=1) + "\n")
+
+    tmp = tempfile.TemporaryDirectory(prefix="posegrasp-bench-pick-")
+    cfg_dir = Path(tmp.name)
+    if args.keep_configs:
+        cfg_dir = Path(args.json).with_name(Path(args.json).stem + "_configs")
+        cfg_dir.mkdir(parents=True, exist_ok=True)
+    old_term = signal.signal(signal.SIGTERM, signal.default_int_handler)
+    try:
+        _run_trials(st, cfg_dir, records, dump)
+        out["complete"] = True
+    except KeyboardInterrupt:
+        sys.stderr.write("\ninterrupted: the running trial was stopped; partial results follow\n")
+    finally:
+        signal.signal(signal.SIGTERM, old_term)
+        tmp.cleanup()
+    dump()
+    print_table(out["aggregates"], modes)
+    if args.json:
+        print(f"wrote {args.json}" + (f" (configs in {cfg_dir})" if args.keep_configs else ""))
+    if args.png:
+        write_png(args.png, out["aggregates"], modes)
+        print(f"wrote {args.png}")
+    return 0 if out["complete"] else 130

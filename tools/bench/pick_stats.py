@@ -1,0 +1,310 @@
+"""Statistics and output of ``posegrasp bench pick`` (:mod:`tools.bench.pick` runs the trials).
+
+Per mode: success rate with a Wilson 95 % interval, attempts, time to grasp, failure classes,
+the closed-loop approach's measured vs predicted error std, and, across trials, the final grasp
+command's true error against the executor's predicted covariance of it (with the part the drawn
+calibration error explains split off); a printed table and a PNG. Units: mrad / mm in reports,
+rad / m inside.
+"""
+
+from __future__ import annotations
+
+import math
+import typing
+from collections import Counter
+
+import numpy as np
+
+__all__ = [
+    "aggregate",
+    "bar",
+    "calibration_split",
+    "command_error_stats",
+    "failure_class",
+    "print_table",
+    "time_to_grasp",
+    "wilson_interval",
+    "write_png",
+]
+
+
+# ------------------------------------------------------------------ statistics
+def wilson_interval(k: int, n: int, z: float = 1.959964) -> tuple[float, float]:
+    """Wilson score interval of a binomial proportion k/n (95% for the default z)."""
+    if n <= 0:
+        return 0.0, 1.0
+    p = k / n
+    den = 1.0 + z * z / n
+    mid = (p + z * z / (2 * n)) / den
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / den
+    return max(0.0, mid - half), min(1.0, mid + half)
+
+
+def time_to_grasp(summary: dict) -> tuple[float | None, str]:
+    """Time to a confirmed grasp of a successful run (s) and its source.
+
+    The executor's ``sim_time_to_success_s`` (sim s from its start to the success check) when
+    its detail has it, else the run's wall duration; None for a failed run.
+    """
+    if summary.get("result") != "succeeded":
+        return None, ""
+    d = summary.get("executor_detail")
+    if isinstance(d, dict) and isinstance(d.get("sim_time_to_success_s"), (int, float)):
+        return float(d["sim_time_to_success_s"]), "executor sim_time_to_success_s"
+    if isinstance(summary.get("duration_s"), (int, float)):
+        return float(summary["duration_s"]), "run duration (wall)"
+    return None, ""
+
+
+def failure_class(summary: dict) -> str | None:
+    """None for a success; else the executor's failure class or the kind of run error."""
+    result = summary.get("result", "error")
+    if result == "succeeded":
+        return None
+    reason = str(summary.get("reason") or "").strip()
+    if result in ("failed", "aborted") and reason:
+        return reason  # the executor's last_error: missed, slipped, unreachable, no_plan, ...
+    short = reason.split(":", 1)[0].split("(", 1)[0].strip()
+    if short.startswith("no result within"):
+        short = "up timeout"
+    return f"{result}: {short}" if short else str(result)
+
+
+def command_error_stats(summaries: list[dict]) -> dict | None:
+    """Across trials: the true error of the final grasp command (``up``'s "approach_error":
+    eps = Log(T_bg_cmd^-1 T_bo_true T_og), grasp frame, at closing) against the executor's
+    predicted covariance of it. Per axis [rx ry rz tx ty tz]: measured std = RMS of eps,
+    predicted std = sqrt(mean predicted variance) (mrad, mm) and their ratio; ANEES / 6."""
+    ae = [s["approach_error"] for s in summaries if isinstance(s.get("approach_error"), dict)]
+    if not ae:
+        return None
+    eps = np.array([a["eps_g"] for a in ae], dtype=float)
+    var = np.array([np.diag(np.reshape(a["predicted_cov_g"], (6, 6))) for a in ae], dtype=float)
+    meas, pred = np.sqrt(np.mean(eps**2, axis=0)), np.sqrt(np.mean(var, axis=0))
+    nees = [a["nees"] for a in ae if isinstance(a.get("nees"), (int, float))]
+    return {
+        "n": len(ae),
+        "measured_std_mrad_mm": np.round(1e3 * meas, 4).tolist(),
+        "predicted_std_mrad_mm": np.round(1e3 * pred, 4).tolist(),
+        "ratio": np.round(meas / np.maximum(pred, 1e-15), 3).tolist(),
+        "anees_over_6": round(float(np.mean(nees)) / 6.0, 3) if nees else None,
+    }
+
+
+def calibration_split(records: list[dict], T_bc_true: np.ndarray) -> dict | None:
+    """Split the grasp command's true error (:func:`command_error_stats`) into the part the
+    trial's drawn calibration error of the one fixed camera explains and the rest.
+
+    The sim publishes ``T_bc_true @ E`` (E from the trial's calib_error): an estimate that has
+    converged on that camera's frames is off by ``xi_o = Log(T_co^-1 E T_co)`` in the object frame,
+    so the command by ``-Ad(T_og^-1) xi_o`` (first order; T_co from the truth at closing). The
+    rest is the front end's and the fusion's error. Per axis [rx ry rz tx ty tz] RMS (mrad, mm);
+    None without records that have both.
+    """
+    from messages.se3 import adjoint, exp_se3, inv, log_se3
+    from robot_sim.camera import T_from_xyz_rpy
+
+    eps, cal, var = [], [], []
+    for r in records:
+        s, err = r["summary"], (r.get("params") or {}).get("calib_error") or {}
+        ae = s.get("approach_error")
+        d = s.get("executor_detail")
+        if not isinstance(ae, dict) or len(err) != 1 or not isinstance(d, dict):
+            continue
+        fc = (d.get("approach") or {}).get("final_command")
+        if not isinstance(fc, dict):
+            continue
+        (e,) = err.values()
+        T_og = np.reshape(fc["T_og"], (4, 4))
+        e_g = np.asarray(ae["eps_g"], dtype=float)
+        T_bo = np.reshape(fc["T_bg_cmd"], (4, 4)) @ exp_se3(e_g) @ inv(T_og)
+        T_co = inv(T_bc_true) @ T_bo
+        xi_o = log_se3(inv(T_co) @ T_from_xyz_rpy(e["xyz_m"], e["rpy_rad"]) @ T_co)
+        eps.append(e_g)
+        cal.append(-adjoint(inv(T_og)) @ xi_o)
+        var.append(np.diag(np.reshape(ae["predicted_cov_g"], (6, 6))))
+    if not eps:
+        return None
+    E, C = np.array(eps), np.array(cal)
+
+    def rms(a):
+        return np.round(1e3 * np.sqrt(np.mean(a**2, axis=0)), 3).tolist()
+
+    return {
+        "n": len(eps),
+        "measured_rms_mrad_mm": rms(E),
+        "calibration_part_rms_mrad_mm": rms(C),
+        "rest_rms_mrad_mm": rms(E - C),
+        "predicted_std_mrad_mm": np.round(1e3 * np.sqrt(np.mean(var, axis=0)), 3).tolist(),
+    }
+
+
+def _q(xs: list[float], q: float) -> float | None:
+    return round(float(np.quantile(xs, q)), 3) if xs else None
+
+
+def aggregate(trials: list[dict], modes: typing.Sequence[str], T_bc_true: np.ndarray | None = None) -> dict:
+    """Per-mode aggregates of trial records ``{"mode", "summary", ...}`` (+ paired counts);
+    ``T_bc_true``: the true pose of the one fixed camera (for :func:`calibration_split`)."""
+    out: dict = {}
+    for m in modes:
+        rs = [t["summary"] for t in trials if t["mode"] == m]
+        split = (
+            None if T_bc_true is None else calibration_split([t for t in trials if t["mode"] == m], T_bc_true)
+        )
+        ok = sum(s.get("result") == "succeeded" for s in rs)
+        lo, hi = wilson_interval(ok, len(rs))
+        times, sources = [], set()
+        for s in rs:
+            v, src = time_to_grasp(s)
+            if v is not None:
+                times.append(v)
+                sources.add(src)
+        att = [s["attempts"] for s in rs if isinstance(s.get("attempts"), int)]
+        errs = [
+            s["grasp_estimate"]["error_mm"]
+            for s in rs
+            if isinstance(s.get("grasp_estimate"), dict) and s["grasp_estimate"].get("error_mm") is not None
+        ]
+        fails = Counter(c for c in (failure_class(s) for s in rs) if c is not None)
+        # failed attempts of trials that went on to succeed (the retry recovered them)
+        recovered = Counter(
+            f.get("class") or "?"
+            for s in rs
+            if s.get("result") == "succeeded"
+            for f in s.get("attempt_failures") or []
+        )
+        # closed-loop approach: the executor's measured vs predicted std of the pose error per
+        # axis, pooled over the trials (sqrt of the mean variances)
+        st = [
+            s["executor_detail"]["approach"]["stats"]
+            for s in rs
+            if isinstance(s.get("executor_detail"), dict)
+            and isinstance(s["executor_detail"].get("approach"), dict)
+            and s["executor_detail"]["approach"].get("stats", {}).get("n")
+        ]
+        ratio = None
+        if st:
+            meas = np.sqrt(np.mean([np.square(x["measured_std_mrad_mm"]) for x in st], axis=0))
+            pred = np.sqrt(np.mean([np.square(x["predicted_std_mrad_mm"]) for x in st], axis=0))
+            ratio = [round(float(v), 3) for v in meas / np.maximum(pred, 1e-12)]
+        out[m] = {
+            "approach_measured_over_predicted_std": ratio,
+            "command_error_vs_truth": command_error_stats(rs),
+            "command_error_calibration_split": split,
+            "trials": len(rs),
+            "succeeded": ok,
+            "success_rate": round(ok / len(rs), 4) if rs else None,
+            "wilson95": [round(lo, 4), round(hi, 4)],
+            "attempts_mean": round(float(np.mean(att)), 3) if att else None,
+            "time_to_grasp_median_s": _q(times, 0.5),
+            "time_to_grasp_p90_s": _q(times, 0.9),
+            "time_to_grasp_source": sorted(sources),
+            "time_to_grasp_s": times,
+            "grasp_estimate_error_mm_median": _q(errs, 0.5),
+            "failure_classes": dict(fails.most_common()),
+            "recovered_attempt_failures": dict(recovered.most_common()),
+        }
+    if len(modes) == 2:
+        a, b = modes
+        res = {(t["trial"], t["mode"]): t["summary"].get("result") == "succeeded" for t in trials}
+        pairs = [(res[(i, a)], res[(i, b)]) for i, m in res if m == a and (i, b) in res]
+        out["paired"] = {
+            "pairs": len(pairs),
+            "both_ok": sum(x and y for x, y in pairs),
+            f"only_{a}": sum(x and not y for x, y in pairs),
+            f"only_{b}": sum(y and not x for x, y in pairs),
+            "both_failed": sum(not x and not y for x, y in pairs),
+        }
+    return out
+
+
+# ------------------------------------------------------------------ output
+def bar(done: int, total: int, mode: str, ok: dict, width: int = 30) -> str:
+    n = int(width * done / max(total, 1))
+    oks = ", ".join(f"{m}: {k} ok" for m, k in ok.items())
+    return f"\r[{'#' * n}{'.' * (width - n)}] {done}/{total} {mode} — {oks}"
+
+
+def _fmt(v, spec: str) -> str:
+    return "—" if v is None else format(v, spec)
+
+
+def print_table(agg: dict, modes: typing.Sequence[str]) -> None:
+    hdr = (
+        f"{'mode':12s} {'trials':>6s} {'success':>8s} {'Wilson 95%':>15s} {'attempts':>8s} "
+        f"{'t med s':>8s} {'t p90 s':>8s} {'err mm':>7s}  failures"
+    )
+    print(hdr)
+    print("-" * len(hdr))
+    for m in modes:
+        a = agg[m]
+        rate = "—" if a["success_rate"] is None else f"{100 * a['success_rate']:.1f}%"
+        ci = f"[{100 * a['wilson95'][0]:.1f}, {100 * a['wilson95'][1]:.1f}]%"
+        fails = ", ".join(f"{k} x{v}" for k, v in a["failure_classes"].items()) or "none"
+        print(
+            f"{m:12s} {a['trials']:6d} {rate:>8s} {ci:>15s} {_fmt(a['attempts_mean'], '8.2f')} "
+            f"{_fmt(a['time_to_grasp_median_s'], '8.1f')} {_fmt(a['time_to_grasp_p90_s'], '8.1f')} "
+            f"{_fmt(a['grasp_estimate_error_mm_median'], '7.2f')}  {fails}"
+        )
+    if "paired" in agg:
+        print("paired: " + ", ".join(f"{k} {v}" for k, v in agg["paired"].items()))
+    src = sorted({s for m in modes for s in agg[m]["time_to_grasp_source"]})
+    print(f"time to grasp: successful trials, from {', '.join(src) or 'n/a'}; err = grasp-time estimate")
+    for m in modes:
+        rec = agg[m].get("recovered_attempt_failures")
+        if rec:
+            print(
+                f"{m}: failed attempts the retry recovered: " + ", ".join(f"{k} x{v}" for k, v in rec.items())
+            )
+        r = agg[m].get("approach_measured_over_predicted_std")
+        if r:
+            print(f"{m}: approach error std measured / predicted [rx ry rz tx ty tz]: {r}")
+        ce = agg[m].get("command_error_vs_truth")
+        if ce:
+            print(
+                f"{m}: grasp command vs truth over {ce['n']} trials, std measured / predicted "
+                f"[rx ry rz tx ty tz]: {ce['ratio']} (measured {ce['measured_std_mrad_mm']} mrad/mm), "
+                f"ANEES/6 {ce['anees_over_6']}"
+            )
+        sp = agg[m].get("command_error_calibration_split")
+        if sp:
+            print(
+                f"{m}: of it (rms mrad/mm), the drawn calibration error explains "
+                f"{sp['calibration_part_rms_mrad_mm']}, the rest (front end + fusion) is "
+                f"{sp['rest_rms_mrad_mm']}"
+            )
+
+
+def write_png(path: str, agg: dict, modes: typing.Sequence[str]) -> None:
+    """Success rate per mode with Wilson 95% error bars, and a histogram of time to grasp."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (ax0, ax1) = plt.subplots(1, 2, figsize=(10, 4.2))
+    rates = [100 * (agg[m]["success_rate"] or 0.0) for m in modes]
+    lo = [r - 100 * agg[m]["wilson95"][0] for r, m in zip(rates, modes, strict=True)]
+    hi = [100 * agg[m]["wilson95"][1] - r for r, m in zip(rates, modes, strict=True)]
+    colours = ["tab:blue", "tab:orange", "tab:green", "tab:red"]
+    ax0.bar(modes, rates, yerr=[lo, hi], capsize=6, color=colours[: len(modes)])
+    for i, m in enumerate(modes):
+        ax0.text(i, 2, f"{agg[m]['succeeded']}/{agg[m]['trials']}", ha="center")
+    ax0.set_ylim(0, 105)
+    ax0.set_ylabel("success rate (%), Wilson 95% interval")
+    ax0.set_title("pick success per mode")
+    allt = [t for m in modes for t in agg[m]["time_to_grasp_s"]]
+    bins = np.linspace(min(allt), max(allt) + 1e-6, 21) if allt else 10
+    for m, c in zip(modes, colours, strict=False):
+        if agg[m]["time_to_grasp_s"]:
+            ax1.hist(agg[m]["time_to_grasp_s"], bins=bins, alpha=0.55, color=c, label=m)
+    ax1.set_xlabel("time to grasp (s; executor sim time where reported), successful trials")
+    ax1.set_ylabel("trials")
+    ax1.set_title("time to grasp")
+    if allt:
+        ax1.legend()
+    fig.suptitle("posegrasp bench pick")
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)

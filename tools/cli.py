@@ -1,0 +1,228 @@
+"""``posegrasp`` command line: one subcommand per process, plus ``up`` for all of them.
+
+Heavy modules (pybullet, open3d, gtsam) are imported only by the subcommand that needs them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import logging
+import sys
+import threading
+
+from runtime.cli_args import add_config_args, add_zenoh_args, config_path, zenoh_settings
+from runtime.config import ConfigError, dump_toml, load_config
+from tools.nodes import NODES, load_spec
+
+
+def _run_node(name: str, args) -> int:
+    from runtime.node import Node, install_stop_handlers, setup_logging
+
+    cfg_spec, run_spec, _ = NODES[name]
+    cfg = load_config(load_spec(cfg_spec), config_path(args), section=name)
+    node_name = name
+    if name == "frontend" and args.camera:
+        cfg = dataclasses.replace(cfg, camera_id=args.camera)
+    if name == "frontend":
+        node_name = f"frontend_{cfg.camera_id}"  # one front end per camera
+    if args.dump_config:
+        sys.stdout.write(dump_toml(cfg, prefix=f"{name}."))
+        return 0
+    setup_logging(node_name, args.log_level)
+    stop = threading.Event()
+    install_stop_handlers(stop)
+    run = load_spec(run_spec)
+    extra = {}
+    if name == "backend":
+        from estimator.backend.obs_log import ObsLogConfig
+
+        extra["obs_log"] = ObsLogConfig(dir=args.obs_log_dir)
+    node = Node(node_name, zenoh_settings(args, listens_by_default=(name == "sim")), stop)
+    try:
+        return int(run(cfg, node, **extra) or 0)
+    finally:
+        node.close()
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(
+        prog="posegrasp",
+        description="posegrasp: perception-to-grasp "
+        "over Zenoh (PyBullet sim, ICP front end, GTSAM back end, executor)",
+    )
+    sub = ap.add_subparsers(dest="command", required=True)
+    for name, (_, _, desc) in NODES.items():
+        p = sub.add_parser(name, help=f"run {desc}", description=f"Run {desc} as one process.")
+        add_config_args(p)
+        add_zenoh_args(p, listens_by_default=(name == "sim"))
+        if name == "frontend":
+            p.add_argument(
+                "--camera",
+                default=None,
+                metavar="ID",
+                help="camera this front end serves (overrides [frontend] camera_id)",
+            )
+        if name == "backend":
+            p.add_argument(
+                "--obs-log-dir",
+                default="",
+                metavar="DIR",
+                help="crash safety: log every input here (fsynced) and replay it on start; "
+                "one directory per run (default: no log)",
+            )
+    up = sub.add_parser(
+        "up",
+        help="run all four processes and pick one object",
+        description="Start sim, frontend, backend and executor as separate "
+        "processes, stream their logs, stop all on completion, "
+        "Ctrl-C or when one dies. Exit 0 only on a successful pick; "
+        "the last stdout line is a JSON summary.",
+    )
+    add_config_args(up)
+    up.add_argument("--seed", type=int, default=None, help="randomise the scenario with this seed")
+    up.add_argument("--timeout-s", type=float, default=240.0, help="wall-clock limit for the run")
+    up.add_argument("--port", type=int, default=0, help="loopback port of the sim's listener (0 = free)")
+    up.add_argument("--real-time-factor", type=float, default=None, help="override [sim] real_time_factor")
+    up.add_argument(
+        "--liveliness-grace-s",
+        type=float,
+        default=5.0,
+        help="how long a running process may lose its liveliness token before the run fails",
+    )
+    up.add_argument("--quiet", action="store_true", help="only progress lines, not every log line")
+    bench = sub.add_parser(
+        "bench",
+        help="benchmarks (print a table, write JSON)",
+        description="Benchmarks: each prints a table and writes JSON with --json.",
+    )
+    bsub = bench.add_subparsers(dest="bench", required=True)
+    bs = bsub.add_parser("sim", help="depth frames/s per camera and real-time factor of the simulator")
+    bs.add_argument("--json", default=None, metavar="FILE", help="write the results as JSON here")
+    bs.add_argument("--seconds", type=float, default=10.0, help="measurement window per case (wall s)")
+    bs.add_argument("--warmup", type=float, default=2.0, help="wall s to skip after the sim is up")
+    bs.add_argument("--rate-hz", type=float, default=30.0, help="requested camera rate (sim Hz)")
+    bs.add_argument("--rtf", type=float, default=1.0, help="requested real-time factor")
+    bs.add_argument("--cases", nargs="*", default=None, help="only these case labels")
+    bf = bsub.add_parser(
+        "frontend",
+        help="front-end accuracy vs the Cramer-Rao bound, covariance calibration, time per stage",
+        description="Objects x depth-noise levels x prior offsets on frames from the simulator's "
+        "renderer: success rate, errors against the Cramer-Rao bound, covariance calibration per "
+        "axis, median time per stage and frames/s.",
+    )
+    bf.add_argument("--json", default=None, metavar="FILE", help="write the results as JSON here")
+    bf.add_argument("--png", default=None, metavar="FILE", help="plot error against predicted std here")
+    bf.add_argument(
+        "--calib-poses", type=int, default=None, help="calibration: poses per object (default 8, quick 1)"
+    )
+    bf.add_argument(
+        "--calib-draws",
+        type=int,
+        default=None,
+        help="calibration: noise draws per pose (default 20, quick 4)",
+    )
+    bf.add_argument("--trials", type=int, default=None, help="random poses per object (default 50, quick 2)")
+    bf.add_argument("--objects", nargs="*", default=None, help="object models (default box_a duck)")
+    bf.add_argument("--seed", type=int, default=0, help="seed of the poses, noise and prior offsets")
+    bf.add_argument("--quick", action="store_true", help="smallest run (2 poses per object)")
+    bb = bsub.add_parser(
+        "backend",
+        help="back-end fusion error vs the Cramer-Rao bound, NEES, per-update time vs baselines",
+        description="Monte-Carlo observation streams (0/10/30%% gross outliers) through the back end, "
+        "filterpy Kalman filters, the SE(3) mean and batch GNC: error vs N against the Cramer-Rao "
+        "bound, NEES coverage and ANEES band, per-update time at 10 ... 10,000 observations.",
+    )
+    bb.add_argument("--json", default=None, metavar="FILE", help="write the results as JSON here")
+    bb.add_argument("--png", default=None, metavar="FILE", help="plot error against N per method here")
+    bb.add_argument(
+        "--runs", type=int, default=None, help="Monte-Carlo runs per level (default 100, quick 10)"
+    )
+    bb.add_argument("--n-max", type=int, default=None, help="observations per run (default 100, quick 20)")
+    bb.add_argument("--seed", type=int, default=0, help="seed of the streams")
+    bb.add_argument("--quick", action="store_true", help="smoke test: few runs, short streams (seconds)")
+    bp = bsub.add_parser(
+        "pick",
+        help="randomized picks through the real processes: closed loop vs an open-loop baseline",
+        description="N randomized trials (object, pose, depth noise, camera calibration error), each "
+        "run by `posegrasp up` in every mode (closed_loop, open_loop) with the same parameters: success "
+        "rate with a Wilson 95%% interval, attempts, time to grasp, failure classes.",
+    )
+    bp.add_argument("--json", default=None, metavar="FILE", help="write the results as JSON here")
+    bp.add_argument("--png", default=None, metavar="FILE", help="plot success rate and time to grasp here")
+    bp.add_argument("--trials", type=int, default=None, help="trials per mode (default 200, quick 2)")
+    bp.add_argument("--quick", action="store_true", help="smallest run (2 trials per mode)")
+    bp.add_argument("--seed", type=int, default=0, help="seed of the trial parameters")
+    bp.add_argument("--objects", nargs="*", default=None, help="object models drawn from (default box_a)")
+    bp.add_argument("--modes", nargs="*", default=None, help="modes to run (default closed_loop open_loop)")
+    bp.add_argument("--scenario", default=None, metavar="NAME", help="base scenario (default: built-in)")
+    bp.add_argument("--timeout-s", type=float, default=90.0, help="`up --timeout-s` of each run (wall s)")
+    bp.add_argument("--xy-jitter-m", type=float, default=0.08, help="x, y ~ (0.5, 0) + U(+-this) m")
+    bp.add_argument("--yaw-range-rad", type=float, default=3.141592653589793, help="yaw ~ U(+-this)")
+    bp.add_argument(
+        "--calib-sigma-mm",
+        type=float,
+        default=None,
+        help="fixed-camera extrinsic translation error std (default: the camera's published sigma)",
+    )
+    bp.add_argument(
+        "--calib-sigma-deg",
+        type=float,
+        default=None,
+        help="fixed-camera rotation error std per axis (default: the camera's published sigma)",
+    )
+    bp.add_argument("--real-time-factor", type=float, default=1.0, help="[sim] real_time_factor of every run")
+    bp.add_argument("--random-face", action="store_true", help="also draw the resting face")
+    bp.add_argument("--keep-configs", action="store_true", help="keep each run's TOML beside --json")
+    grasps = sub.add_parser("grasps", help="the offline grasp databases (assets/grasps/)")
+    gsub = grasps.add_subparsers(dest="grasps", required=True)
+    # tools.grasps_cli.main parses the options (--objects, --check, ...): see main()
+    gsub.add_parser("generate", help="(re)generate and store the grasp database of each object mesh")
+    topics = sub.add_parser("topics", help="print the topic table (key, type, rate, pub, subs)")
+    topics.add_argument("--domain", type=int, default=0)
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:2] == ["grasps", "generate"]:
+        from tools.grasps_cli import main as grasps_main
+
+        return grasps_main(argv[2:])
+    args = build_parser().parse_args(argv)
+    try:
+        if args.command in NODES:
+            return _run_node(args.command, args)
+        if args.command == "up":
+            from tools.launcher import up
+
+            return up(args)
+        if args.command == "bench":
+            if args.bench == "frontend":
+                from tools.bench.frontend import run_bench_frontend
+
+                return run_bench_frontend(args)
+            if args.bench == "backend":
+                from tools.bench.backend import run_bench_backend
+
+                return run_bench_backend(args)
+            if args.bench == "pick":
+                from tools.bench.pick import run_bench_pick
+
+                return run_bench_pick(args)
+            from tools.bench.sim import run_bench_sim
+
+            return {"sim": run_bench_sim}[args.bench](args)
+        if args.command == "topics":
+            from tools.topics_table import print_topics
+
+            return print_topics(args.domain)
+    except ConfigError as e:
+        logging.getLogger("posegrasp").error("configuration error: %s", e)
+        print(f"posegrasp: configuration error: {e}", file=sys.stderr)
+        return 2
+    return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,68 @@
+"""``posegrasp grasps generate``: (re)generate and store the offline grasp databases."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from grasp_executor.config import ExecutorConfig
+from grasp_executor.grasp_db import (
+    GRASP_DIR,
+    StaleDatabaseError,
+    generate_database,
+    load_database,
+    save_database,
+)
+from messages.objects import list_object_models, load_object_model
+from runtime.config import load_config
+
+__all__ = ["main"]
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``posegrasp grasps generate [--objects ...]``: (re)generate and store grasp databases."""
+    ap = argparse.ArgumentParser(prog="posegrasp grasps generate", description=__doc__.splitlines()[0])
+    ap.add_argument("--objects", nargs="*", default=None, help="object ids (default: the whole catalog)")
+    ap.add_argument("--config", default=None, metavar="FILE", help="TOML with an [executor] table")
+    ap.add_argument("--out-dir", default=str(GRASP_DIR), help="where to write <id>.npz / <id>.json")
+    ap.add_argument("--check", action="store_true", help="only check the stored files; exit 1 if stale")
+    ap.add_argument("--quiet", action="store_true", help="no progress bar")
+    args = ap.parse_args(argv)
+    try:
+        cfg = ExecutorConfig()
+        if args.config:
+            cfg = load_config(ExecutorConfig, args.config, section="executor")
+        ids = args.objects or list_object_models()
+        if not args.check:
+            print("object   grasps classes best q median q  time s     KB")
+        bad = 0
+        for oid in ids:
+            if args.check:
+                try:
+                    load_database(oid, cfg, grasp_dir=Path(args.out_dir))
+                    print(f"{oid:<8} up to date")
+                except StaleDatabaseError as e:
+                    print(f"{oid:<8} {e}")
+                    bad += 1
+                continue
+            t0 = time.perf_counter()
+            database = generate_database(load_object_model(oid), cfg, progress=not args.quiet)
+            dt = time.perf_counter() - t0
+            npz, _ = save_database(database, Path(args.out_dir))
+            q = [g.quality for g in database.grasps] or [0.0]
+            print(
+                f"{oid:<8} {len(database):>6} {database.header['n_classes']:>7} {max(q):>6.3f} "
+                f"{float(np.median(q)):>8.3f} {dt:>7.2f} {npz.stat().st_size / 1024:>6.0f}"
+            )
+        return 1 if bad else 0
+    except ValueError as e:
+        print(f"posegrasp grasps generate: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,400 @@
+"""``posegrasp up``: run the four processes, stream their logs, report one JSON line.
+
+The launcher is the one tool besides tests and benchmarks that reads the truth
+topic — only to report the final estimate's error (:mod:`tools.evaluation`); it never feeds it back.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import json
+import logging
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from messages.types import ExecutorStatus, ObjectEstimate, ObjectPoses
+from runtime.config import dumps_toml, to_dict
+from runtime.node import Node, setup_logging
+from runtime.ports import free_port
+from runtime.zenoh_io import ZenohSettings
+from tools.evaluation import approach_error, final_error
+
+__all__ = ["up", "Launcher"]
+
+log = logging.getLogger("up")
+TERMINAL = {"succeeded", "failed", "aborted"}
+
+
+def _die_with_parent() -> None:  # runs in the child before exec
+    try:
+        libc = ctypes.CDLL("libc.so.6", use_errno=True)
+        libc.prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    except OSError:
+        pass
+
+
+#: How far ``up --seed N`` moves the default objects (uniform, m and rad) when the config
+#: does not place them itself.
+SEED_RANDOMIZE_XY_M = 0.06
+SEED_RANDOMIZE_YAW_RAD = 0.8
+
+
+def effective_config(user_path: str | None, seed: int | None, rtf: float | None, out_dir: Path) -> Path:
+    """The user's TOML with the launcher's overrides (seed, real-time factor) merged in."""
+    data = tomllib.loads(Path(user_path).read_text()) if user_path else {}
+    sim = dict(data.get("sim", {}))
+    if seed is not None:
+        sim["seed"] = seed
+        if "objects" not in sim:  # a seeded run randomises the default objects' poses
+            from robot_sim.config import SimConfig
+
+            jitter = {"randomize_xy_m": SEED_RANDOMIZE_XY_M, "randomize_yaw_rad": SEED_RANDOMIZE_YAW_RAD}
+            sim["objects"] = [{**to_dict(o), **jitter} for o in SimConfig().objects]
+    if rtf is not None:
+        sim["real_time_factor"] = rtf
+    if sim:
+        data["sim"] = sim
+    p = out_dir / "posegrasp.toml"
+    p.write_text(dumps_toml(data))
+    tomllib.loads(p.read_text())  # fail here, not in four processes
+    return p
+
+
+@dataclass
+class _Watch:
+    alive: dict = field(default_factory=dict)
+    status: ExecutorStatus | None = None
+    states: list = field(default_factory=list)
+    estimate: ObjectEstimate | None = None
+    n_estimates: int = 0
+    truth: ObjectPoses | None = None
+    first_truth: ObjectPoses | None = None
+    # (estimate, truth) when the executor committed to a grasp (entered "pregrasp")
+    at_grasp: tuple[ObjectEstimate | None, ObjectPoses | None] | None = None
+    # truth when the executor last started closing the gripper (the approach's end)
+    at_closing: ObjectPoses | None = None
+    # every failed attempt: {"attempt", "class", "reason"} (retried or not)
+    attempt_failures: list = field(default_factory=list)
+    lock: threading.Lock = field(default_factory=threading.Lock)
+    changed: threading.Event = field(default_factory=threading.Event)
+
+
+class Launcher:
+    def __init__(self, args, config_path: Path, port: int):
+        self.args, self.config_path, self.port = args, config_path, port
+        self.procs: dict[str, subprocess.Popen] = {}
+        self.names_and_cmds = self.plan()
+        self.names = [n for n, _ in self.names_and_cmds]
+        self.watch = _Watch()
+        self._threads: list[threading.Thread] = []
+
+    # ------------------------------------------------------------ processes
+    def plan(self) -> list[tuple[str, list[str]]]:
+        """(process name = its liveliness name, subcommand + arguments), one front end per camera."""
+        from robot_sim.config import SimConfig
+        from runtime.config import load_config
+
+        cams = [c.camera_id for c in load_config(SimConfig, self.config_path, section="sim").cameras]
+        out = [("sim", ["sim"]), ("backend", ["backend"])]
+        out += [(f"frontend_{c}", ["frontend", "--camera", c]) for c in cams]
+        out.append(("executor", ["executor"]))
+        return out
+
+    def _cmd(self, name: str, sub: list[str]) -> list[str]:
+        ep = f"tcp/127.0.0.1:{self.port}"
+        cmd = [
+            sys.executable,
+            "-u",
+            "-m",
+            "tools.cli",
+            *sub,
+            "--config",
+            str(self.config_path),
+            "--log-level",
+            self.args.log_level,
+        ]
+        cmd += ["--listen", ep] if name == "sim" else ["--connect", ep, "--listen", "tcp/127.0.0.1:0"]
+        return cmd
+
+    def start(self) -> None:
+        root = str(Path(__file__).resolve().parents[1])
+        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        env["PYTHONPATH"] = root + os.pathsep + env.get("PYTHONPATH", "")
+        for name, sub in self.names_and_cmds:
+            p = subprocess.Popen(
+                self._cmd(name, sub),
+                stdout=subprocess.PIPE,
+                stderr=subprocess.STDOUT,
+                stdin=subprocess.DEVNULL,
+                env=env,
+                cwd=root,
+                text=True,
+                bufsize=1,
+                preexec_fn=_die_with_parent,
+                start_new_session=True,
+            )
+            self.procs[name] = p
+            t = threading.Thread(target=self._pump, args=(name, p), daemon=True)
+            t.start()
+            self._threads.append(t)
+
+    def _pump(self, name: str, p: subprocess.Popen) -> None:
+        assert p.stdout is not None
+        for line in p.stdout:
+            if not self.args.quiet:
+                sys.stdout.write(f"[{name:8s}] {line}")
+                sys.stdout.flush()
+
+    def stop_all(self, grace_s: float = 8.0) -> dict[str, int | None]:
+        for p in self.procs.values():
+            if p.poll() is None:
+                try:
+                    os.killpg(p.pid, signal.SIGTERM)
+                    os.killpg(p.pid, signal.SIGCONT)  # a stopped (hung) process must see it too
+                except ProcessLookupError:
+                    pass
+        deadline = time.monotonic() + grace_s
+        for p in self.procs.values():
+            try:
+                p.wait(max(0.1, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                pass
+        for p in self.procs.values():
+            if p.poll() is None:
+                try:
+                    os.killpg(p.pid, signal.SIGKILL)
+                except ProcessLookupError:
+                    pass
+                p.wait(5)
+        for t in self._threads:
+            t.join(2)
+        return {n: p.returncode for n, p in self.procs.items()}
+
+    def dead(self) -> list[str]:
+        return [n for n, p in self.procs.items() if p.poll() is not None]
+
+    # ------------------------------------------------------------ zenoh side
+    def observe(self, node: Node) -> None:
+        w = self.watch
+
+        def alive(name: str, up: bool) -> None:
+            with w.lock:
+                w.alive[name] = up
+            w.changed.set()
+
+        def status(s: ExecutorStatus) -> None:
+            with w.lock:
+                new = w.status is None or (s.state, s.attempt) != (w.status.state, w.status.attempt)
+                w.status = s
+                if new:
+                    w.states.append((s.state, s.attempt))
+                    if s.state == "pregrasp":
+                        w.at_grasp = (w.estimate, w.truth)
+                    elif s.state == "closing":
+                        w.at_closing = w.truth
+                    elif s.state == "attempt_failed":
+                        w.attempt_failures.append(
+                            {"attempt": s.attempt, "class": s.last_error, "reason": s.detail[:300]}
+                        )
+            if new:
+                extra = (
+                    f" — {s.last_error}: {s.detail}"
+                    if s.last_error
+                    else (f" — {s.detail}" if s.detail else "")
+                )
+                progress(f"executor: {s.state} (attempt {s.attempt}){extra}")
+            w.changed.set()
+
+        def estimate(e: ObjectEstimate) -> None:
+            with w.lock:
+                w.estimate = e
+                w.n_estimates += 1
+                n = w.n_estimates
+            if n == 1 or n % 10 == 0:
+                sd = (
+                    "n/a"
+                    if e.cov_bo is None
+                    else f"{1e3 * float(np.sqrt(np.trace(e.cov_bo[3:, 3:]))):.1f} mm"
+                )
+                progress(
+                    f"estimate of {e.object_id}: fused {e.observations_fused}, rejected "
+                    f"{e.observations_rejected}, epoch {e.epoch}, translation std {sd}"
+                )
+
+        def truth(t: ObjectPoses) -> None:
+            with w.lock:
+                w.truth = t
+                if w.first_truth is None:
+                    w.first_truth = t
+
+        node.watch_nodes(alive)
+        node.subscribe("executor/status", ExecutorStatus, status)
+        node.subscribe("estimator/estimates", ObjectEstimate, estimate)
+        node.subscribe("sim/truth", ObjectPoses, truth)
+
+
+def progress(msg: str) -> None:
+    sys.stdout.write(f"[up      ] {time.strftime('%H:%M:%S')} {msg}\n")
+    sys.stdout.flush()
+
+
+def _maybe_json(text: str):
+    try:
+        return json.loads(text)
+    except ValueError:
+        return text
+
+
+def up(args) -> int:
+    setup_logging("up", args.log_level)
+    t0 = time.monotonic()
+    port = args.port or free_port()
+    with tempfile.TemporaryDirectory(prefix="posegrasp-up-") as tmp:
+        from runtime.cli_args import config_path
+
+        cfg = effective_config(config_path(args), args.seed, args.real_time_factor, Path(tmp))
+        if args.dump_config:
+            sys.stdout.write(cfg.read_text())
+            return 0
+        la = Launcher(args, cfg, port)
+        stop = threading.Event()
+        interrupted = threading.Event()
+
+        def on_signal(signum, _f):
+            interrupted.set()
+            stop.set()
+            la.watch.changed.set()
+
+        signal.signal(signal.SIGINT, on_signal)
+        signal.signal(signal.SIGTERM, on_signal)
+        progress(f"starting {', '.join(la.names)} (zenoh peers on tcp/127.0.0.1:{port})")
+        la.start()
+        node = Node("launcher", ZenohSettings.loopback_peer(port), stop)
+        result, reason = "error", ""
+        try:
+            la.observe(node)
+            all_up = False
+            lost_since: dict[str, float] = {}
+            deadline = t0 + args.timeout_s
+            while not stop.is_set():
+                la.watch.changed.wait(0.25)
+                la.watch.changed.clear()
+                with la.watch.lock:
+                    alive = dict(la.watch.alive)
+                    st = la.watch.status
+                if not all_up and all(alive.get(n) for n in la.names):
+                    all_up = True
+                    progress(f"all processes up after {time.monotonic() - t0:.1f} s")
+                if st is not None and st.state in TERMINAL:
+                    result = st.state
+                    reason = st.last_error
+                    break
+                dead = la.dead()
+                if dead:
+                    # the executor exits on its own after a terminal state; give its status a moment
+                    if dead == ["executor"] and la.procs["executor"].returncode in (0, 1):
+                        time.sleep(0.5)
+                        with la.watch.lock:
+                            st = la.watch.status
+                        if st is not None and st.state in TERMINAL:
+                            result, reason = st.state, st.last_error
+                            break
+                    result = "error"
+                    reason = (
+                        f"process(es) died: {', '.join(f'{d} (exit {la.procs[d].returncode})' for d in dead)}"
+                    )
+                    progress(reason)
+                    break
+                # A dead process is caught above by its exit; a token that vanishes while the
+                # process still runs (a stalled, starved or partitioned node) gets a grace period
+                # to come back before the run is declared broken.
+                gone = [n for n in la.names if all_up and alive.get(n) is False]
+                now = time.monotonic()
+                for n in list(lost_since):
+                    if n not in gone:
+                        progress(f"liveliness of {n} is back after {now - lost_since.pop(n):.1f} s")
+                for n in gone:
+                    if n not in lost_since:
+                        lost_since[n] = now
+                        progress(
+                            f"liveliness of {n} lost (process still running); waiting "
+                            f"{args.liveliness_grace_s:.0f} s for it to return"
+                        )
+                expired = [n for n in gone if now - lost_since[n] > args.liveliness_grace_s]
+                if expired:
+                    result, reason = "error", f"liveliness lost: {', '.join(expired)}"
+                    progress(reason)
+                    break
+                if time.monotonic() > deadline:
+                    result, reason = "timeout", f"no result within {args.timeout_s:.0f} s"
+                    progress(reason)
+                    break
+            if interrupted.is_set():
+                result, reason = "interrupted", "stopped by signal"
+            # give the truth/estimate subscribers a last moment
+            time.sleep(0.3)
+        finally:
+            with la.watch.lock:
+                est, truth, st = la.watch.estimate, la.watch.truth, la.watch.status
+                at_grasp, first_truth = la.watch.at_grasp, la.watch.first_truth
+                at_closing = la.watch.at_closing
+                attempt_failures = list(la.watch.attempt_failures)
+                states = list(la.watch.states)
+            node.close()
+            codes = la.stop_all()
+        e_mm, e_deg = final_error(est, truth)
+        detail = _maybe_json(st.detail) if st else ""
+        g_mm, g_deg = final_error(*at_grasp) if at_grasp else (None, None)
+        g_est = at_grasp[0] if at_grasp else None
+        start = None
+        if first_truth is not None and first_truth.T_bo:
+            T0 = first_truth.T_bo[0]
+            start = [
+                round(float(T0[0, 3]), 4),
+                round(float(T0[1, 3]), 4),
+                round(float(np.arctan2(T0[1, 0], T0[0, 0])), 4),
+            ]
+        summary = {
+            "result": result,
+            "reason": reason,
+            "attempts": st.attempt if st else 0,
+            "duration_s": round(time.monotonic() - t0, 2),
+            "final_error_mm": None if e_mm is None else round(e_mm, 2),
+            "final_error_deg": None if e_deg is None else round(e_deg, 3),
+            "observations_fused": est.observations_fused if est else 0,
+            "observations_rejected": est.observations_rejected if est else 0,
+            "estimate_epoch": est.epoch if est else None,
+            "executor_detail": detail,
+            "approach_error": approach_error(detail, at_closing, st.object_id if st else ""),
+            "states": [s for s, _ in states],
+            "attempt_failures": attempt_failures,
+            "exit_codes": codes,
+            "seed": args.seed,
+            "object_start_xy_yaw": start,
+            "grasp_estimate": None
+            if g_est is None
+            else {
+                "error_mm": None if g_mm is None else round(g_mm, 2),
+                "error_deg": None if g_deg is None else round(g_deg, 3),
+                "observations_fused": g_est.observations_fused,
+                "std_t_mm": None
+                if g_est.cov_bo is None
+                else round(1e3 * float(np.sqrt(np.trace(g_est.cov_bo[3:, 3:]))), 3),
+            },
+        }
+        progress(f"done: {result}" + (f" ({reason})" if reason else ""))
+        sys.stdout.write(json.dumps(summary) + "\n")
+        sys.stdout.flush()
+        if result == "succeeded":
+            return 0
+        return 130 if result == "interrupted" else 1
