@@ -26,6 +26,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from grasp_executor.gain import ESTIMATE_MODELS, check_gain, gain_matrix
+from messages.hardware import PANDA_AMAX_RAD_S2, PANDA_READY_Q_RAD, PANDA_VMAX_RAD_S, HardwareConfig
+from messages.scenario import ScenarioConfig
 from messages.se3 import exp_so3, make_T
 from messages.validate import require as _check
 
@@ -65,10 +67,6 @@ PLANNER_NAMES = (
     "lbkpiece",
     "bitstar",
 )
-PANDA_READY_Q_RAD = (0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785)
-# Franka Emika Panda datasheet joint limits (velocity rad/s, acceleration rad/s^2).
-PANDA_VMAX_RAD_S = (2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61)
-PANDA_AMAX_RAD_S2 = (15.0, 7.5, 10.0, 12.5, 15.0, 20.0, 20.0)
 
 
 @dataclass(frozen=True)
@@ -520,14 +518,12 @@ class ViewPlanningConfig:
 class ExecutorConfig:
     """Everything the grasp executor core needs. Frames/units in the field names."""
 
-    object_id: str = "box_a"  # the object model to pick (assets/objects/<id>.toml)
-    home_q_rad: tuple[float, ...] = PANDA_READY_Q_RAD
+    hardware: HardwareConfig = field(default_factory=HardwareConfig)
+    scenario: ScenarioConfig = field(default_factory=ScenarioConfig)
     pregrasp_offset_m: float = 0.10  # back-off along -z_g from the grasp pose
     lift_height_m: float = 0.15  # along +z_b after closing
     gripper_open_width_m: float = 0.08
     grasp_force_n: float = 40.0
-    joint_vmax_rad_s: tuple[float, ...] = PANDA_VMAX_RAD_S
-    joint_amax_rad_s2: tuple[float, ...] = PANDA_AMAX_RAD_S2
     velocity_fraction: float = 0.5  # of joint_vmax for joint-space moves
     acceleration_fraction: float = 0.5  # of joint_amax
     cartesian_velocity_fraction: float = 0.2  # approach / lift moves (slower, near contact)
@@ -554,8 +550,6 @@ class ExecutorConfig:
     # The wrist camera's id ("" = none): after a failed attempt the executor moves it to the view
     # that most reduces the covariance along the chosen grasp's critical axes (view planning).
     wrist_camera_id: str = ""
-    place_xyz_m: tuple[float, float, float] = (0.45, -0.30, 0.055)  # object centre, frame b
-    place_yaw_rad: float = 0.0
     place_tolerance_m: float = 0.02
     tcp: TcpConfig = field(default_factory=TcpConfig)
     gripper: GripperConfig = field(default_factory=GripperConfig)
@@ -571,11 +565,6 @@ class ExecutorConfig:
     view: ViewPlanningConfig = field(default_factory=ViewPlanningConfig)
 
     def __post_init__(self) -> None:
-        _check(len(self.home_q_rad) == 7, "home_q_rad needs 7 joint angles")
-        _check(len(self.joint_vmax_rad_s) == 7, "joint_vmax_rad_s needs 7 values")
-        _check(len(self.joint_amax_rad_s2) == 7, "joint_amax_rad_s2 needs 7 values")
-        _check(min(self.joint_vmax_rad_s) > 0, "joint_vmax_rad_s must be > 0")
-        _check(min(self.joint_amax_rad_s2) > 0, "joint_amax_rad_s2 must be > 0")
         for name in ("velocity_fraction", "acceleration_fraction", "cartesian_velocity_fraction"):
             _check(0.0 < getattr(self, name) <= 1.0, f"{name} must be in (0, 1]")
         _check(self.pregrasp_offset_m > 0, "pregrasp_offset_m must be > 0")
@@ -595,8 +584,33 @@ class ExecutorConfig:
         _check(self.estimate_fresh_wait_s >= 0, "estimate_fresh_wait_s must be >= 0")
         _check(self.overrun_factor >= 1.0, "overrun_factor must be >= 1")
         _check(self.overrun_slack_s >= 0.0, "overrun_slack_s must be >= 0")
-        _check(len(self.place_xyz_m) == 3, "place_xyz_m needs 3 values")
         _check(self.place_tolerance_m > 0, "place_tolerance_m must be > 0")
+
+    # the shared tables, under the names the executor's modules read
+    @property
+    def object_id(self) -> str:
+        """The object model to pick: the scenario's target."""
+        return self.scenario.target
+
+    @property
+    def home_q_rad(self) -> tuple[float, ...]:
+        return self.hardware.arm.home_q_rad
+
+    @property
+    def joint_vmax_rad_s(self) -> tuple[float, ...]:
+        return self.hardware.arm.joint_vmax_rad_s
+
+    @property
+    def joint_amax_rad_s2(self) -> tuple[float, ...]:
+        return self.hardware.arm.joint_amax_rad_s2
+
+    @property
+    def place_xyz_m(self) -> tuple[float, float, float]:
+        return self.scenario.place_xyz_m
+
+    @property
+    def place_yaw_rad(self) -> float:
+        return self.scenario.place_yaw_rad
 
     def vmax_rad_s(self, fraction: float | None = None) -> np.ndarray:
         """Joint velocity limits used for planning: ``fraction`` (default velocity_fraction)."""

@@ -18,20 +18,19 @@ import numpy as np
 import pybullet as p
 import pybullet_data
 
-from messages.objects import ASSETS_DIR
-from messages.robot import PANDA_ARM_JOINTS, PANDA_FINGER_JOINTS
-from messages.se3 import R_to_quat, exp_se3, inv, make_T, quat_to_R
-from robot_sim.camera import (
-    DepthFrame,
+from messages.camera_model import (
+    CameraConfig,
     T_bc_from_look_at,
     T_from_xyz_rpy,
     extrinsic_covariance,
-    gl_depth_to_metric,
-    gl_projection_matrix,
-    gl_view_matrix,
     intrinsics,
 )
-from robot_sim.config import CameraConfig, SimConfig
+from messages.hardware import PANDA_URDF
+from messages.objects import ASSETS_DIR
+from messages.robot import PANDA_ARM_JOINTS, PANDA_FINGER_JOINTS
+from messages.se3 import R_to_quat, exp_se3, inv, make_T, quat_to_R
+from robot_sim.camera import DepthFrame, gl_depth_to_metric, gl_projection_matrix, gl_view_matrix
+from robot_sim.config import SimConfig
 from robot_sim.depth_noise import apply_depth_noise
 from robot_sim.raycast import CameraRays, RaycastRenderer, Shape
 from robot_sim.scenario import place_objects
@@ -131,17 +130,17 @@ class SimWorld:
         self.cfg = cfg = cfg or SimConfig()
         self._cid = p.connect(p.DIRECT)
         self._kw = kw = {"physicsClientId": self._cid}
-        self._dt = 1.0 / cfg.physics_hz
+        self._dt = 1.0 / cfg.advanced.physics_hz
         self._steps = 0
         p.setGravity(0.0, 0.0, -9.81, **kw)
         p.setTimeStep(self._dt, **kw)
-        p.setPhysicsEngineParameter(numSolverIterations=cfg.solver_iterations, **kw)
+        p.setPhysicsEngineParameter(numSolverIterations=cfg.advanced.solver_iterations, **kw)
         self._make_table()
         self._load_robot()
         self._objects = self._spawn_objects(assets_dir)
         self._make_slots()
         self._cameras = self._make_cameras()
-        raycast = any(cc.renderer == "raycast" for cc in cfg.cameras)
+        raycast = any(cc.renderer == "raycast" for cc in cfg.scenario.cameras)
         self._raycaster = self._make_raycaster() if raycast else None
         self._traj: Trajectory | None = None
         self._traj_t0 = 0.0
@@ -149,9 +148,9 @@ class SimWorld:
         self._next_id = 1
         self._grip_target_m = cfg.home_gripper_width_m
         self._grip_t0 = 0.0
-        self._hold(np.asarray(cfg.home_q_rad, dtype=float))
-        self.gripper_command(cfg.home_gripper_width_m, cfg.gripper_max_force_n)
-        for _ in range(int(round(cfg.settle_s * cfg.physics_hz))):
+        self._hold(np.asarray(cfg.hardware.arm.home_q_rad, dtype=float))
+        self.gripper_command(cfg.home_gripper_width_m, cfg.hardware.hand.max_force_n)
+        for _ in range(int(round(cfg.advanced.settle_s * cfg.advanced.physics_hz))):
             p.stepSimulation(**kw)
         self._steps = 0
         self._grip_t0 = 0.0
@@ -160,24 +159,24 @@ class SimWorld:
     def _make_table(self) -> None:
         c = self.cfg
         half = [
-            0.5 * (c.table_x_range_m[1] - c.table_x_range_m[0]),
-            0.5 * (c.table_y_range_m[1] - c.table_y_range_m[0]),
-            0.5 * c.table_thickness_m,
+            0.5 * (c.hardware.table.x_range_m[1] - c.hardware.table.x_range_m[0]),
+            0.5 * (c.hardware.table.y_range_m[1] - c.hardware.table.y_range_m[0]),
+            0.5 * c.hardware.table.thickness_m,
         ]
         centre = [
-            0.5 * (c.table_x_range_m[0] + c.table_x_range_m[1]),
-            0.5 * (c.table_y_range_m[0] + c.table_y_range_m[1]),
-            -0.5 * c.table_thickness_m,
+            0.5 * (c.hardware.table.x_range_m[0] + c.hardware.table.x_range_m[1]),
+            0.5 * (c.hardware.table.y_range_m[0] + c.hardware.table.y_range_m[1]),
+            -0.5 * c.hardware.table.thickness_m,
         ]
         kw = self._kw
         col = p.createCollisionShape(p.GEOM_BOX, halfExtents=half, **kw)
         vis = p.createVisualShape(p.GEOM_BOX, halfExtents=half, rgbaColor=[0.6, 0.5, 0.4, 1], **kw)
         self._table = p.createMultiBody(0.0, col, vis, basePosition=centre, **kw)
-        p.changeDynamics(self._table, -1, lateralFriction=c.table_lateral_friction, **kw)
+        p.changeDynamics(self._table, -1, lateralFriction=c.advanced.table_lateral_friction, **kw)
 
     def _load_robot(self) -> None:
         c, kw = self.cfg, self._kw
-        urdf = Path(pybullet_data.getDataPath()) / "franka_panda" / "panda.urdf"
+        urdf = Path(pybullet_data.getDataPath()) / PANDA_URDF
         flags = p.URDF_ENABLE_CACHED_GRAPHICS_SHAPES
         self._robot = p.loadURDF(str(urdf), [0, 0, 0], useFixedBase=True, flags=flags, **kw)
         info = {}
@@ -196,15 +195,15 @@ class SimWorld:
             upper_rad=tuple(info[n][2] for n in ARM_JOINTS),
             velocity_rad_s=tuple(info[n][4] for n in ARM_JOINTS),
         )
-        for j, q in zip(self._arm, c.home_q_rad, strict=True):
+        for j, q in zip(self._arm, c.hardware.arm.home_q_rad, strict=True):
             p.resetJointState(self._robot, j, q, **kw)
         for j in self._fingers:
             p.resetJointState(self._robot, j, 0.5 * c.home_gripper_width_m, **kw)
             p.changeDynamics(
                 self._robot,
                 j,
-                lateralFriction=c.finger_lateral_friction,
-                spinningFriction=c.finger_spinning_friction,
+                lateralFriction=c.advanced.finger_lateral_friction,
+                spinningFriction=c.advanced.finger_spinning_friction,
                 **kw,
             )
         # The Franka Hand's fingers are mechanically coupled (URDF mimic, which pybullet
@@ -221,10 +220,10 @@ class SimWorld:
             [0, 0, 0],
             **kw,
         )
-        coupling_n = c.finger_coupling_max_force_n
+        coupling_n = c.advanced.finger_coupling_max_force_n
         p.changeConstraint(gear, gearRatio=-1, erp=0.1, maxForce=coupling_n, **kw)
-        self._kp = [c.arm_position_gain] * 7
-        self._kd = [c.arm_velocity_gain] * 7
+        self._kp = [c.advanced.arm_position_gain] * 7
+        self._kd = [c.advanced.arm_velocity_gain] * 7
 
     def _spawn_objects(self, assets_dir: Path) -> dict[str, int]:
         """Spawn the scenario's objects (placed by :func:`robot_sim.scenario.place_objects`:
@@ -259,8 +258,8 @@ class SimWorld:
                 body,
                 -1,
                 lateralFriction=m.friction,
-                spinningFriction=c.object_spinning_friction,
-                rollingFriction=c.object_rolling_friction,
+                spinningFriction=c.advanced.object_spinning_friction,
+                rollingFriction=c.advanced.object_rolling_friction,
                 **kw,
             )
             bodies[placed.name] = body
@@ -332,9 +331,9 @@ class SimWorld:
         return self._slot_of[(self._robot, names[mount])]
 
     def _make_cameras(self) -> dict[str, _Camera]:
-        rng = np.random.default_rng([self.cfg.seed, 2])
+        rng = np.random.default_rng([self.cfg.scenario.seed, 2])
         cams = {}
-        for i, cc in enumerate(self.cfg.cameras):
+        for i, cc in enumerate(self.cfg.scenario.cameras):
             K = intrinsics(cc)
             slot = self._mount_slot(cc.mount)
             if slot < 0:
@@ -351,7 +350,7 @@ class SimWorld:
             proj = gl_projection_matrix(
                 K, cc.width_px, cc.height_px, cc.near_m, cc.far_m, _TINY_SAMPLE_OFFSET_PX
             )
-            noise_rng = np.random.default_rng([self.cfg.seed, 1, i])
+            noise_rng = np.random.default_rng([self.cfg.scenario.seed, 1, i])
             cams[cc.camera_id] = _Camera(
                 cc, K, slot, T_true, T_pub, rays, proj.flatten(order="F").tolist(), noise_rng
             )
@@ -417,10 +416,10 @@ class SimWorld:
         q, qd = self._arm_qv()
         err = float(np.max(np.abs(q - traj.final_rad)))
         tid = self._status.trajectory_id
-        if err <= c.trajectory_goal_tolerance_rad and np.max(np.abs(qd)) <= _SETTLED_RAD_S:
+        if err <= c.advanced.trajectory_goal_tolerance_rad and np.max(np.abs(qd)) <= _SETTLED_RAD_S:
             self._status = TrajectoryStatus("succeeded", tid, err)
             self._hold(traj.final_rad)  # drop the last segment's velocity feed-forward
-        elif self.time_s - self._traj_t0 > traj.duration_s + c.trajectory_goal_time_tolerance_s:
+        elif self.time_s - self._traj_t0 > traj.duration_s + c.advanced.trajectory_goal_time_tolerance_s:
             self._status = TrajectoryStatus("aborted", tid, err)
             self._hold(q)
 
@@ -459,8 +458,8 @@ class SimWorld:
             times_from_start_s,
             q_now,
             self.joint_limits,
-            start_tolerance_rad=self.cfg.trajectory_start_tolerance_rad,
-            velocity_margin=self.cfg.trajectory_velocity_margin,
+            start_tolerance_rad=self.cfg.advanced.trajectory_start_tolerance_rad,
+            velocity_margin=self.cfg.advanced.trajectory_velocity_margin,
         )
 
     def trajectory_state(self) -> TrajectoryStatus:
@@ -481,10 +480,10 @@ class SimWorld:
         ``max_force_n`` (0 < F <= gripper_max_force_n) each; raises ValueError otherwise."""
         c = self.cfg
         w, f = float(width_m), float(max_force_n)
-        if not (np.isfinite(w) and 0.0 <= w <= c.gripper_max_width_m):
-            raise ValueError(f"gripper width {width_m} m outside [0, {c.gripper_max_width_m}]")
-        if not (np.isfinite(f) and 0.0 < f <= c.gripper_max_force_n):
-            raise ValueError(f"gripper force {max_force_n} N outside (0, {c.gripper_max_force_n}]")
+        if not (np.isfinite(w) and 0.0 <= w <= c.hardware.hand.max_width_m):
+            raise ValueError(f"gripper width {width_m} m outside [0, {c.hardware.hand.max_width_m}]")
+        if not (np.isfinite(f) and 0.0 < f <= c.hardware.hand.max_force_n):
+            raise ValueError(f"gripper force {max_force_n} N outside (0, {c.hardware.hand.max_force_n}]")
         for j in self._fingers:
             p.setJointMotorControl2(
                 self._robot,
@@ -492,7 +491,7 @@ class SimWorld:
                 p.POSITION_CONTROL,
                 targetPosition=0.5 * w,
                 force=f,
-                maxVelocity=0.5 * c.gripper_speed_mps,
+                maxVelocity=0.5 * c.advanced.gripper_speed_mps,
                 **self._kw,
             )
         self._grip_target_m, self._grip_t0 = w, self.time_s
@@ -509,8 +508,8 @@ class SimWorld:
             pts = p.getContactPoints(bodyA=self._robot, linkIndexA=j, **kw)
             contact |= any(pt[2] != self._robot for pt in pts)
         moving = rate > _MOVING_MPS
-        short = abs(width - self._grip_target_m) > self.cfg.gripper_width_tolerance_m
-        waited = self.time_s - self._grip_t0 >= self.cfg.gripper_stall_time_s
+        short = abs(width - self._grip_target_m) > self.cfg.advanced.gripper_width_tolerance_m
+        waited = self.time_s - self._grip_t0 >= self.cfg.advanced.gripper_stall_time_s
         stalled = short and not moving and waited
         return GripperState(width, force, contact, stalled, moving, self._grip_target_m)
 

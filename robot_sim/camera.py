@@ -1,4 +1,5 @@
-"""Pinhole depth-camera model (pure numpy, no engine imports).
+"""Pinhole depth-camera helpers of the renderer (pure numpy, no engine imports); the camera model
+itself (intrinsics, mount, noise parameters) is :mod:`messages.camera_model`.
 
 Conventions:
 
@@ -17,18 +18,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from robot_sim.config import CameraConfig
-
 __all__ = [
     "DepthFrame",
-    "T_bc_from_look_at",
-    "T_from_xyz_rpy",
     "backproject",
-    "extrinsic_covariance",
     "gl_depth_to_metric",
     "gl_projection_matrix",
     "gl_view_matrix",
-    "intrinsics",
     "metric_to_gl_depth",
     "project",
 ]
@@ -54,58 +49,6 @@ class DepthFrame:
 
 # OpenGL camera axes (x right, y up, z backward) expressed in the optical frame.
 _GL_FROM_OPTICAL = np.diag([1.0, -1.0, -1.0, 1.0])
-
-
-def intrinsics(cfg: CameraConfig) -> np.ndarray:
-    """3x3 pinhole matrix K (px): ``cfg.intrinsics_px`` (fx, fy, cx, cy) when given, else
-    from the vertical FOV with square pixels and a centred axis."""
-    if cfg.intrinsics_px:
-        fx, fy, cx, cy = (float(x) for x in cfg.intrinsics_px)
-        return np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
-    fy = 0.5 * cfg.height_px / np.tan(0.5 * np.deg2rad(cfg.fov_y_deg))
-    cx = 0.5 * cfg.width_px - 0.5
-    cy = 0.5 * cfg.height_px - 0.5
-    return np.array([[fy, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
-
-
-def T_bc_from_look_at(eye: np.ndarray, target: np.ndarray, up: np.ndarray) -> np.ndarray:
-    """Camera pose T_bc (optical frame) at ``eye`` looking at ``target`` (base frame, m).
-
-    The optical z axis points from eye to target, x is horizontal (perpendicular to
-    ``up``) pointing right, y points down in the image. Raises ValueError when the view
-    direction is degenerate or parallel to ``up``.
-    """
-    eye, target, up = (np.asarray(a, dtype=float).reshape(3) for a in (eye, target, up))
-    fwd = target - eye
-    n = np.linalg.norm(fwd)
-    if not np.isfinite(n) or n < 1e-9:
-        raise ValueError("look-at: eye and target coincide")
-    z = fwd / n
-    right = np.cross(z, up)
-    nr = np.linalg.norm(right)
-    if nr < 1e-6:
-        raise ValueError("look-at: view direction is parallel to the up vector")
-    x = right / nr
-    y = np.cross(z, x)
-    T = np.eye(4)
-    T[:3, :3] = np.column_stack([x, y, z])
-    T[:3, 3] = eye
-    return T
-
-
-def T_from_xyz_rpy(xyz_m: np.ndarray, rpy_rad: np.ndarray) -> np.ndarray:
-    """4x4 transform from a translation (m) and URDF roll-pitch-yaw (rad, fixed axes:
-    R = Rz(yaw) @ Ry(pitch) @ Rx(roll))."""
-    r, p, y = (float(a) for a in np.asarray(rpy_rad, dtype=float).reshape(3))
-    cr, sr, cp, sp, cy, sy = np.cos(r), np.sin(r), np.cos(p), np.sin(p), np.cos(y), np.sin(y)
-    T = np.eye(4)
-    T[:3, :3] = [
-        [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
-        [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
-        [-sp, cp * sr, cp * cr],
-    ]
-    T[:3, 3] = np.asarray(xyz_m, dtype=float).reshape(3)
-    return T
 
 
 def gl_view_matrix(T_bc: np.ndarray) -> np.ndarray:
@@ -181,12 +124,3 @@ def project(points_c: np.ndarray, K: np.ndarray) -> np.ndarray:
     p = np.asarray(points_c, dtype=np.float64).reshape(-1, 3)
     uv = (K @ p.T).T
     return uv[:, :2] / uv[:, 2:3]
-
-
-def extrinsic_covariance(cfg: CameraConfig) -> np.ndarray:
-    """6x6 covariance of T_bc in GTSAM order [rotation (rad), translation (m)].
-
-    Right perturbation ``T_bc = T_bc_hat @ exp_se3(xi)``, isotropic per block.
-    """
-    var = [cfg.extrinsic_sigma_r_rad**2] * 3 + [cfg.extrinsic_sigma_t_m**2] * 3
-    return np.diag(var)

@@ -1,8 +1,11 @@
 """Seeded depth-sensor noise model for Kinect / RealSense-class structured-light and stereo cameras.
 
-Pure numpy, no engine imports. Applied to an ideal z-depth image (camera optical frame ``c``,
-metres, float, NaN = no return) with the per-pixel incidence cosine ``|n . r|`` between the
-surface normal and the viewing ray. Stages, in order (each one can be switched off):
+Pure numpy, no engine imports. The model's parameters and its standard deviations
+(:class:`messages.camera_model.DepthNoiseConfig`, ``depth_sigma_total_m``) are shared with the
+processes that predict what a camera will measure; this module draws the noise. Applied to an
+ideal z-depth image (camera optical frame ``c``, metres, float, NaN = no return) with the
+per-pixel incidence cosine ``|n . r|`` between the surface normal and the viewing ray. Stages, in order (each
+one can be switched off):
 
 1. **Lateral edge noise** (Nguyen et al. 2012, sigma_L ~ 0.8 px): near a depth discontinuity each
    pixel samples the ideal image at a pixel offset ``rint(N(0, sigma_L^2))`` per axis (clipped to
@@ -28,173 +31,13 @@ its float32 uniforms). The image is processed in float32, the output type: ~5 ms
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import numpy as np
 
+from messages.camera_model import DepthNoiseConfig, axial_sigma_clamped_m
 from messages.validate import require as _check
 
-__all__ = [
-    "QUANTISATION_MODES",
-    "DepthNoiseConfig",
-    "apply_depth_noise",
-    "axial_sigma_m",
-    "depth_quantisation_step_m",
-    "depth_sigma_total_m",
-]
-
-QUANTISATION_MODES = ("disparity", "step", "none")
-
-
-def _finite_ge0(x: float) -> bool:
-    return math.isfinite(x) and x >= 0.0
-
-
-@dataclass(frozen=True)
-class DepthNoiseConfig:
-    """Depth noise parameters; defaults model a Kinect-class sensor (Nguyen et al. 2012).
-
-    Angles are incidence angles (0 = surface facing the camera), in degrees where the name says so.
-    ``enabled=False`` returns the input unchanged (as float32). ``perfect()`` switches every
-    term off.
-    """
-
-    enabled: bool = True
-    # Axial: sigma_z = s0 + k (z - z0)^2 [+ c / sqrt(z) * theta^2 / (pi/2 - theta)^2 if angle terms].
-    axial_sigma0_m: float = 0.0012
-    axial_k_per_m2: float = 0.0019
-    axial_z0_m: float = 0.4
-    angle_terms_enabled: bool = False  # Nguyen's angle-dependent axial and lateral terms
-    axial_angle_coeff_m_sqrtm: float = 0.0001  # c in m * sqrt(m)
-    lateral_angle_coeff_px: float = 0.035  # sigma_L = sigma_L0 + c * theta / (pi/2 - theta)
-    angle_term_max_deg: float = 80.0  # theta is clamped here (the terms diverge at 90 deg)
-    # Lateral (edge) noise.
-    lateral_sigma_px: float = 0.8
-    edge_jump_rel: float = 0.03  # 4-neighbour jump > this x nearer depth = discontinuity
-    # Quantisation.
-    quantisation_mode: str = "disparity"
-    baseline_m: float = 0.075
-    disparity_subpixel_px: float = 0.125
-    quant_step_m: float = 0.001
-    # Dropouts.
-    grazing_enabled: bool = True
-    grazing_start_deg: float = 70.0
-    grazing_full_deg: float = 80.0
-    missing_prob: float = 0.002
-    speckle_center_prob: float = 0.0
-    speckle_radius_px: int = 2
-    min_range_m: float = 0.2
-    max_range_m: float = 4.0
-
-    def __post_init__(self) -> None:
-        for name in ("enabled", "angle_terms_enabled", "grazing_enabled"):
-            _check(isinstance(getattr(self, name), bool), f"{name} must be a bool")
-        for name in (
-            "axial_sigma0_m",
-            "axial_k_per_m2",
-            "axial_z0_m",
-            "axial_angle_coeff_m_sqrtm",
-            "lateral_angle_coeff_px",
-            "lateral_sigma_px",
-        ):
-            _check(_finite_ge0(getattr(self, name)), f"{name} must be finite and >= 0: {getattr(self, name)}")
-        _check(
-            0.0 < self.angle_term_max_deg < 90.0,
-            f"angle_term_max_deg must be in (0, 90): {self.angle_term_max_deg}",
-        )
-        _check(self.lateral_sigma_px <= 10.0, f"lateral_sigma_px must be <= 10: {self.lateral_sigma_px}")
-        _check(
-            math.isfinite(self.edge_jump_rel) and self.edge_jump_rel > 0.0,
-            f"edge_jump_rel must be > 0: {self.edge_jump_rel}",
-        )
-        _check(
-            self.quantisation_mode in QUANTISATION_MODES,
-            f"quantisation_mode must be one of {QUANTISATION_MODES}: {self.quantisation_mode!r}",
-        )
-        for name in ("baseline_m", "disparity_subpixel_px", "quant_step_m"):
-            v = getattr(self, name)
-            _check(math.isfinite(v) and v > 0.0, f"{name} must be finite and > 0: {v}")
-        _check(
-            0.0 <= self.grazing_start_deg <= self.grazing_full_deg <= 90.0,
-            "need 0 <= grazing_start_deg <= grazing_full_deg <= 90: "
-            f"{self.grazing_start_deg}, {self.grazing_full_deg}",
-        )
-        for name in ("missing_prob", "speckle_center_prob"):
-            v = getattr(self, name)
-            _check(0.0 <= v <= 1.0, f"{name} must be a probability in [0, 1]: {v}")
-        _check(
-            isinstance(self.speckle_radius_px, int) and 0 <= self.speckle_radius_px <= 50,
-            f"speckle_radius_px must be an int in [0, 50]: {self.speckle_radius_px}",
-        )
-        _check(
-            _finite_ge0(self.min_range_m) and self.min_range_m < self.max_range_m,
-            f"need 0 <= min_range_m < max_range_m: {self.min_range_m}, {self.max_range_m}",
-        )
-
-    @classmethod
-    def perfect(cls) -> DepthNoiseConfig:
-        """A noiseless sensor: disabled, and every term zero/off (identity even if re-enabled)."""
-        return cls(
-            enabled=False,
-            axial_sigma0_m=0.0,
-            axial_k_per_m2=0.0,
-            angle_terms_enabled=False,
-            lateral_sigma_px=0.0,
-            quantisation_mode="none",
-            grazing_enabled=False,
-            missing_prob=0.0,
-            speckle_center_prob=0.0,
-            min_range_m=0.0,
-            max_range_m=math.inf,
-        )
-
-
-def axial_sigma_m(z: np.ndarray | float, cfg: DepthNoiseConfig, theta: np.ndarray | float | None = None):
-    """Axial noise std (m) at z depth ``z`` (m) and incidence angle ``theta`` (rad, 0 = head-on).
-
-    ``s0 + k (z - z0)^2``, plus ``c / sqrt(z) * t^2 / (pi/2 - t)^2`` with t = theta clamped to
-    ``[0, angle_term_max_deg]`` (NaN -> 0) when ``cfg.angle_terms_enabled`` and ``theta`` is given.
-    This is the configured model; it does not look at ``cfg.enabled``. Broadcasts; NaN z -> NaN.
-    """
-    z = np.asarray(z, dtype=np.float64)
-    t = None
-    if cfg.angle_terms_enabled and theta is not None:
-        t = np.asarray(theta, dtype=np.float64)
-        t = np.clip(np.nan_to_num(t, nan=0.0), 0.0, np.deg2rad(cfg.angle_term_max_deg))
-    return _axial_sigma(z, cfg, t)
-
-
-def _axial_sigma(z: np.ndarray, cfg: DepthNoiseConfig, t: np.ndarray | None) -> np.ndarray:
-    """axial_sigma_m with ``t`` already clamped (or None for no angle term)."""
-    sigma = z - cfg.axial_z0_m
-    sigma *= sigma
-    sigma *= cfg.axial_k_per_m2
-    sigma += cfg.axial_sigma0_m
-    if t is not None and cfg.axial_angle_coeff_m_sqrtm > 0.0:
-        ratio = t / (0.5 * np.pi - t)
-        ratio *= ratio
-        ratio *= cfg.axial_angle_coeff_m_sqrtm
-        with np.errstate(divide="ignore", invalid="ignore"):
-            sigma = sigma + ratio / np.sqrt(z)
-    return sigma
-
-
-def depth_quantisation_step_m(z: np.ndarray | float, cfg: DepthNoiseConfig, focal_px: float):
-    """Depth quantisation step (m) at z (m): ``z^2 / (f b) * subpixel`` (disparity), constant, or 0."""
-    z = np.asarray(z, dtype=np.float64)
-    if cfg.quantisation_mode == "disparity":
-        return z**2 / (focal_px * cfg.baseline_m) * cfg.disparity_subpixel_px
-    if cfg.quantisation_mode == "step":
-        return np.full_like(z, cfg.quant_step_m)
-    return np.zeros_like(z)
-
-
-def depth_sigma_total_m(
-    z: np.ndarray | float, cfg: DepthNoiseConfig, focal_px: float, theta: np.ndarray | float | None = None
-):
-    """Std (m) of a measured depth: ``sqrt(sigma_axial^2 + step^2 / 12)`` (valid for sigma >~ step/2)."""
-    step = depth_quantisation_step_m(z, cfg, focal_px)
-    return np.sqrt(axial_sigma_m(z, cfg, theta) ** 2 + step**2 / 12.0)
+__all__ = ["apply_depth_noise"]
 
 
 def _theta_from_cos(cos_inc: np.ndarray, cfg: DepthNoiseConfig) -> np.ndarray:
@@ -380,7 +223,7 @@ def apply_depth_noise(
     if cfg.axial_sigma0_m > 0.0 or cfg.axial_k_per_m2 > 0.0 or cfg.angle_terms_enabled:
         t = None if not (cfg.angle_terms_enabled and cos_inc is not None) else _theta_from_cos(cos_inc, cfg)
         noise = _standard_normal(z.size, rng).reshape(z.shape)
-        noise *= _axial_sigma(z, cfg, t)
+        noise *= axial_sigma_clamped_m(z, cfg, t)
         z += noise
 
     # 3. Quantisation: z_q = C / rint(C / z) with C = f b / subpixel (disparity levels d = k subpixel).

@@ -120,7 +120,7 @@ class _Sim:
     def _on_trajectory(self, tr: JointTrajectory, seq: int) -> None:
         w = self.world
         why = self._stale(tr.stamp_s)
-        if not why and tr.stamp_s > w.time_s + 0.5 / w.cfg.physics_hz:
+        if not why and tr.stamp_s > w.time_s + 0.5 / w.cfg.advanced.physics_hz:
             # scheduled: checked now against the current state, and again when it starts
             try:
                 w.check_trajectory(tr.joint_names, tr.positions, tr.times_from_start_s)
@@ -189,7 +189,7 @@ class _Sim:
             seq, t0 = self.grip_active
             gs = w.gripper_state()
             if w.time_s - t0 > 0.05 and not gs.moving:
-                reached = abs(gs.width_m - gs.target_width_m) <= w.cfg.gripper_width_tolerance_m
+                reached = abs(gs.width_m - gs.target_width_m) <= w.cfg.advanced.gripper_width_tolerance_m
                 if reached or gs.stalled:
                     why = "reached" if reached else "stalled (blocked)"
                     self._status(
@@ -199,8 +199,10 @@ class _Sim:
                         f"{why} at width {gs.width_m:.4f} m, force {gs.force_n:.1f} N",
                     )
                     self.grip_active = None
-            if self.grip_active and w.time_s - t0 > w.cfg.gripper_timeout_s:
-                self._status("gripper", seq, "aborted", f"did not settle in {w.cfg.gripper_timeout_s} s")
+            if self.grip_active and w.time_s - t0 > w.cfg.advanced.gripper_timeout_s:
+                self._status(
+                    "gripper", seq, "aborted", f"did not settle in {w.cfg.advanced.gripper_timeout_s} s"
+                )
                 self.grip_active = None
 
     # ------------------------------------------------------------ publishing
@@ -226,7 +228,6 @@ class _Sim:
 
 
 def run(cfg: SimConfig, node: Node) -> int:
-    log.info("sim config: %s", cfg)
     sim = _Sim(cfg, node)
     node.subscribe(
         "robot/joint_trajectory",
@@ -251,14 +252,14 @@ def run(cfg: SimConfig, node: Node) -> int:
         "robot": 1.0 / cfg.joint_state_rate_hz,
         "truth": 1.0 / cfg.truth_rate_hz,
     }
-    cams = {c.camera_id: 1.0 / c.rate_hz for c in cfg.cameras}
+    cams = {c.camera_id: 1.0 / c.rate_hz for c in cfg.scenario.cameras}
     next_t = {k: 0.0 for k in [*periods, *cams]}
     rtf = cfg.real_time_factor
     wall0, sim0 = time.monotonic(), w.time_s
     last_report = 0.0
     log.info(
         "simulating: physics %.0f Hz, real-time factor %s, cameras %s",
-        cfg.physics_hz,
+        cfg.advanced.physics_hz,
         rtf if rtf > 0 else "max",
         list(cams),
     )

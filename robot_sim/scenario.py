@@ -21,8 +21,9 @@ from typing import NamedTuple
 import numpy as np
 
 from messages.objects import ASSETS_DIR, ObjectModel, load_object_model
+from messages.scenario import ObjectSpawn
 from messages.se3 import make_T, rot_x, rot_y, rot_z
-from robot_sim.config import ObjectSpawn, SimConfig
+from robot_sim.config import SimConfig
 
 __all__ = [
     "PlacedObject",
@@ -278,23 +279,24 @@ def _draw(
 
 
 def place_objects(cfg: SimConfig, assets_dir: Path = ASSETS_DIR) -> list[PlacedObject]:
-    """The objects of a simulator config with their poses (seeded by ``cfg.seed``).
+    """The objects of a simulator config with their poses (seeded by ``cfg.scenario.seed``).
 
     What ``SimWorld`` spawns: load each model once, resolve the spawns on the table with
     the config's clearance, keep-out and drop height.
     """
     models = {
-        oid: load_object_model(oid, assets_dir) for oid in dict.fromkeys(o.object_id for o in cfg.objects)
+        oid: load_object_model(oid, assets_dir)
+        for oid in dict.fromkeys(o.object_id for o in cfg.scenario.objects)
     }
     poses = resolve_spawns(
-        cfg.objects,
+        cfg.scenario.objects,
         models,
-        np.random.default_rng(cfg.seed),
-        cfg.table_x_range_m,
-        cfg.table_y_range_m,
-        keep_out_half_xy_m=cfg.spawn_keep_out_half_xy_m,
-        clearance_m=cfg.spawn_clearance_m,
-        drop_m=cfg.spawn_drop_m,
-        max_tries=cfg.spawn_max_tries,
+        np.random.default_rng(cfg.scenario.seed),
+        cfg.hardware.table.x_range_m,
+        cfg.hardware.table.y_range_m,
+        keep_out_half_xy_m=cfg.advanced.spawn_keep_out_half_xy_m,
+        clearance_m=cfg.scenario.spawn_clearance_m,
+        drop_m=cfg.advanced.spawn_drop_m,
+        max_tries=cfg.advanced.spawn_max_tries,
     )
     return [PlacedObject(name, models[oid], T) for name, oid, T in poses]

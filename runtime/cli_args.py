@@ -63,7 +63,15 @@ def add_config_args(p: argparse.ArgumentParser) -> None:
         metavar="NAME",
         help="a scenario from scenarios/ (e.g. default, clutter5, fast) or a path; instead of --config",
     )
-    p.add_argument("--dump-config", action="store_true", help="print the effective config and exit")
+    p.add_argument(
+        "--dump-config", action="store_true", help="print the effective config (TOML, every key) and exit"
+    )
+    p.add_argument(
+        "--run-dir",
+        default="",
+        metavar="DIR",
+        help="the run folder: the node writes its effective config to DIR/config/<node>.toml",
+    )
     p.add_argument("--log-level", default="INFO")
 
 

@@ -15,6 +15,9 @@ from typing import Any, TypeVar
 
 __all__ = [
     "SCENARIOS_DIR",
+    "SHARED_TABLES",
+    "check_tables",
+    "read_toml",
     "ConfigError",
     "load_config",
     "from_dict",
@@ -26,6 +29,9 @@ __all__ = [
 ]
 
 C = TypeVar("C")
+
+#: top-level tables every node reads (its config class has a field of that name)
+SHARED_TABLES = ("hardware", "scenario")
 
 #: the scenario files shipped with posegrasp (``<name>.toml``)
 SCENARIOS_DIR = Path(__file__).resolve().parents[1] / "scenarios"
@@ -94,11 +100,12 @@ def from_dict(cls: type[C], data: dict, where: str = "") -> C:
                 base = to_dict(f.default_factory())  # type: ignore[misc]
             elif f.default is not dataclasses.MISSING:
                 base = to_dict(f.default)
+        # a node's shared tables are top-level ones in the file: name them so in errors
+        sub = k if (not where or k in SHARED_TABLES) else f"{where}.{k}"
         if base is not None:
-            merged = _deep_merge(base, v)
-            kwargs[k] = from_dict(hints[k], merged, f"{where}.{k}" if where else k)
+            kwargs[k] = from_dict(hints[k], _deep_merge(base, v), sub)
         else:
-            kwargs[k] = _convert(hints[k], v, f"{where}.{k}" if where else k)
+            kwargs[k] = _convert(hints[k], v, sub)
     try:
         return cls(**kwargs)
     except (TypeError, ValueError) as e:
@@ -120,20 +127,68 @@ def to_dict(obj: Any) -> Any:
     return obj
 
 
-def load_config(cls: type[C], path: str | Path | None = None, section: str | None = None) -> C:
-    """Defaults of ``cls`` overridden by the TOML file at ``path`` (optionally one table of it)."""
-    if path is None:
-        return cls()
+def read_toml(path: str | Path) -> dict:
+    """The tables of the TOML file at ``path``; ConfigError (naming the file) if it is missing, a
+    directory, unreadable, not UTF-8 text or not valid TOML."""
     p = Path(path)
     try:
-        data = tomllib.loads(p.read_text())
+        text = p.read_text(encoding="utf-8")
     except FileNotFoundError:
         raise ConfigError(f"config file {p} does not exist") from None
+    except IsADirectoryError:
+        raise ConfigError(f"config file {p} is a directory, not a TOML file") from None
+    except UnicodeDecodeError:
+        raise ConfigError(f"config file {p} is not UTF-8 text (a binary file?)") from None
+    except OSError as e:
+        raise ConfigError(f"config file {p} cannot be read: {e.strerror or e}") from None
+    try:
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
         raise ConfigError(f"{p}: {e}") from None
-    if section is not None:
-        data = data.get(section, {})
-    return from_dict(cls, data)
+
+
+def check_tables(data: dict, known: tuple[str, ...] | list[str], where: str = "config") -> None:
+    """ConfigError if ``data`` has a top-level key that is not one of the ``known`` tables, or a
+    known one that is not a table (``sim = 3``)."""
+    unknown = sorted(set(data) - set(known))
+    if unknown:
+        raise ConfigError(f"{where}: unknown table(s) {unknown}; known tables: {sorted(known)}")
+    for k in known:
+        if k in data and not isinstance(data[k], dict):
+            raise ConfigError(f"{where}: [{k}] must be a table, got {type(data[k]).__name__} {data[k]!r}")
+
+
+def load_config(
+    cls: type[C],
+    path: str | Path | None = None,
+    section: str | None = None,
+    known_tables: tuple[str, ...] | None = None,
+) -> C:
+    """Defaults of ``cls`` overridden by the TOML file at ``path`` (optionally its table ``section``).
+
+    A node's config class has fields named like the shared tables (:data:`SHARED_TABLES`:
+    ``hardware``, ``scenario``); those are filled from the file's top-level tables of that name,
+    the rest from ``[section]``, so every node reads the same hardware and scenario.
+    ``known_tables``: every top-level table the file may hold (a misspelled ``[simm]`` is an error).
+    """
+    if path is None:
+        return cls()
+    data = read_toml(path)
+    where = str(path)
+    if known_tables is not None:
+        check_tables(data, known_tables, where)
+    if section is None:
+        return from_dict(cls, data)
+    table = data.get(section, {})
+    if not isinstance(table, dict):
+        raise ConfigError(f"{where}: [{section}] must be a table, got {type(table).__name__} {table!r}")
+    names = {f.name for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
+    for k in SHARED_TABLES:
+        if k in names and k in table:
+            raise ConfigError(f"{where}: [{section}.{k}] is not a table of [{section}]: write it as [{k}]")
+        if k in names and k in data:
+            table = {**table, k: data[k]}
+    return from_dict(cls, table, section)
 
 
 def _toml_string(v: str) -> str:
@@ -196,8 +251,14 @@ def dumps_toml(d: dict, name: str = "") -> str:
 
 
 def dump_toml(obj: Any, prefix: str = "") -> str:
-    """TOML text of a config dataclass; ``prefix`` ("sim.") names the table it lives in."""
-    return dumps_toml(to_dict(obj), prefix.rstrip("."))
+    """TOML text of a config dataclass; ``prefix`` ("sim.") names the table it lives in. The
+    shared tables of a node's config (``hardware``, ``scenario``) are written as top-level tables,
+    so :func:`load_config` of the text gives the same config back."""
+    d = to_dict(obj)
+    name = prefix.rstrip(".")
+    shared = {k: d.pop(k) for k in SHARED_TABLES if name and k in d}
+    head = dumps_toml(shared) if shared else ""
+    return head + ("\n" if head else "") + dumps_toml(d, name)
 
 
 def list_scenarios(scenarios_dir: Path = SCENARIOS_DIR) -> list[str]:

@@ -12,35 +12,43 @@ import sys
 import threading
 
 from runtime.cli_args import add_config_args, add_zenoh_args, config_path, zenoh_settings
-from runtime.config import ConfigError, dump_toml, load_config
-from tools.nodes import NODES, load_spec
+from runtime.config import ConfigError, dump_toml
+from runtime.config_report import config_line, write_effective_config
+from tools.nodes import NODES, load_node_config, load_spec
+
+
+def _node_config(name: str, args):
+    """The node's effective config: the TOML, then the command-line overrides."""
+    cfg = load_node_config(name, config_path(args))
+    try:
+        if name == "frontend" and args.camera:
+            cfg = dataclasses.replace(cfg, camera_id=args.camera)
+        if name == "backend" and args.obs_log_dir:
+            cfg = dataclasses.replace(cfg, obs_log=dataclasses.replace(cfg.obs_log, dir=args.obs_log_dir))
+    except ValueError as e:
+        raise ConfigError(str(e)) from None
+    return cfg
 
 
 def _run_node(name: str, args) -> int:
     from runtime.node import Node, install_stop_handlers, setup_logging
 
-    cfg_spec, run_spec, _ = NODES[name]
-    cfg = load_config(load_spec(cfg_spec), config_path(args), section=name)
-    node_name = name
-    if name == "frontend" and args.camera:
-        cfg = dataclasses.replace(cfg, camera_id=args.camera)
-    if name == "frontend":
-        node_name = f"frontend_{cfg.camera_id}"  # one front end per camera
+    cfg = _node_config(name, args)
     if args.dump_config:
         sys.stdout.write(dump_toml(cfg, prefix=f"{name}."))
         return 0
+    node_name = f"frontend_{cfg.camera_id}" if name == "frontend" else name  # one front end per camera
     setup_logging(node_name, args.log_level)
+    log = logging.getLogger(node_name)
+    log.info("%s", config_line(cfg, name))
+    if args.run_dir:
+        log.info("effective config: %s", write_effective_config(cfg, name, args.run_dir, node_name))
     stop = threading.Event()
     install_stop_handlers(stop)
-    run = load_spec(run_spec)
-    extra = {}
-    if name == "backend":
-        from estimator.backend.obs_log import ObsLogConfig
-
-        extra["obs_log"] = ObsLogConfig(dir=args.obs_log_dir)
+    run = load_spec(NODES[name][1])
     node = Node(node_name, zenoh_settings(args, listens_by_default=(name == "sim")), stop)
     try:
-        return int(run(cfg, node, **extra) or 0)
+        return int(run(cfg, node) or 0)
     finally:
         node.close()
 
@@ -69,7 +77,7 @@ def build_parser() -> argparse.ArgumentParser:
                 default="",
                 metavar="DIR",
                 help="crash safety: log every input here (fsynced) and replay it on start; "
-                "one directory per run (default: no log)",
+                "one directory per run (overrides [backend.obs_log] dir; default: no log)",
             )
     up = sub.add_parser(
         "up",

@@ -16,18 +16,19 @@ import sys
 import tempfile
 import threading
 import time
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from messages.types import ExecutorStatus, ObjectEstimate, ObjectPoses
-from runtime.config import dumps_toml, to_dict
+from runtime.cli_args import config_path
+from runtime.config import check_tables, dumps_toml, read_toml, to_dict
 from runtime.node import Node, setup_logging
 from runtime.ports import free_port
 from runtime.zenoh_io import ZenohSettings
 from tools.evaluation import approach_error, final_error
+from tools.nodes import TABLES, dump_all, load_all, load_node_config
 
 __all__ = ["up", "Launcher"]
 
@@ -50,23 +51,36 @@ SEED_RANDOMIZE_YAW_RAD = 0.8
 
 
 def effective_config(user_path: str | None, seed: int | None, rtf: float | None, out_dir: Path) -> Path:
-    """The user's TOML with the launcher's overrides (seed, real-time factor) merged in."""
-    data = tomllib.loads(Path(user_path).read_text()) if user_path else {}
-    sim = dict(data.get("sim", {}))
+    """The user's TOML with the launcher's overrides (seed, real-time factor) merged in, written to
+    ``out_dir/posegrasp.toml`` (what every node of the run reads); ConfigError if it is not valid."""
+    data = read_toml(user_path) if user_path else {}
+    check_tables(data, TABLES, str(user_path))
+    scenario = dict(data.get("scenario", {}))
     if seed is not None:
-        sim["seed"] = seed
-        if "objects" not in sim:  # a seeded run randomises the default objects' poses
-            from robot_sim.config import SimConfig
+        scenario["seed"] = seed
+        if "objects" not in scenario:  # a seeded run randomises the default objects' poses
+            from messages.scenario import ScenarioConfig
 
             jitter = {"randomize_xy_m": SEED_RANDOMIZE_XY_M, "randomize_yaw_rad": SEED_RANDOMIZE_YAW_RAD}
-            sim["objects"] = [{**to_dict(o), **jitter} for o in SimConfig().objects]
+            scenario["objects"] = [{**to_dict(o), **jitter} for o in ScenarioConfig().objects]
+        data["scenario"] = scenario
     if rtf is not None:
-        sim["real_time_factor"] = rtf
-    if sim:
-        data["sim"] = sim
+        data["sim"] = {**data.get("sim", {}), "real_time_factor": rtf}
     p = out_dir / "posegrasp.toml"
     p.write_text(dumps_toml(data))
-    tomllib.loads(p.read_text())  # fail here, not in four processes
+    load_all(p)  # fail here, with the key named, not in four processes
+    return p
+
+
+def make_run_dir(run_dir: str) -> Path:
+    """The run folder: ``run_dir`` if given, else ``runs/<UTC date-time>-<pid>`` in the working
+    directory. It holds the run's TOML, each node's effective config and (later) its logs."""
+    p = (
+        Path(run_dir)
+        if run_dir
+        else Path("runs") / (time.strftime("%Y%m%d-%H%M%S", time.gmtime()) + f"-{os.getpid()}")
+    )
+    p.mkdir(parents=True, exist_ok=True)
     return p
 
 
@@ -90,8 +104,9 @@ class _Watch:
 
 
 class Launcher:
-    def __init__(self, args, config_path: Path, port: int):
+    def __init__(self, args, config_path: Path, port: int, run_dir: Path | None = None):
         self.args, self.config_path, self.port = args, config_path, port
+        self.run_dir = run_dir
         self.procs: dict[str, subprocess.Popen] = {}
         self.names_and_cmds = self.plan()
         self.names = [n for n, _ in self.names_and_cmds]
@@ -101,10 +116,7 @@ class Launcher:
     # ------------------------------------------------------------ processes
     def plan(self) -> list[tuple[str, list[str]]]:
         """(process name = its liveliness name, subcommand + arguments), one front end per camera."""
-        from robot_sim.config import SimConfig
-        from runtime.config import load_config
-
-        cams = [c.camera_id for c in load_config(SimConfig, self.config_path, section="sim").cameras]
+        cams = load_node_config("sim", self.config_path).scenario.camera_ids
         out = [("sim", ["sim"]), ("backend", ["backend"])]
         out += [(f"frontend_{c}", ["frontend", "--camera", c]) for c in cams]
         out.append(("executor", ["executor"]))
@@ -123,6 +135,8 @@ class Launcher:
             "--log-level",
             self.args.log_level,
         ]
+        if self.run_dir is not None:
+            cmd += ["--run-dir", str(self.run_dir)]
         cmd += ["--listen", ep] if name == "sim" else ["--connect", ep, "--listen", "tcp/127.0.0.1:0"]
         return cmd
 
@@ -259,142 +273,143 @@ def up(args) -> int:
     setup_logging("up", args.log_level)
     t0 = time.monotonic()
     port = args.port or free_port()
-    with tempfile.TemporaryDirectory(prefix="posegrasp-up-") as tmp:
-        from runtime.cli_args import config_path
+    if args.dump_config:  # the whole effective config of every node, nothing written
+        with tempfile.TemporaryDirectory(prefix="posegrasp-up-") as tmp:
+            cfg = effective_config(config_path(args), args.seed, args.real_time_factor, Path(tmp))
+            sys.stdout.write(dump_all(load_all(cfg)))
+        return 0
+    run_dir = make_run_dir(args.run_dir)
+    cfg = effective_config(config_path(args), args.seed, args.real_time_factor, run_dir)
+    la = Launcher(args, cfg, port, run_dir)
+    stop = threading.Event()
+    interrupted = threading.Event()
 
-        cfg = effective_config(config_path(args), args.seed, args.real_time_factor, Path(tmp))
-        if args.dump_config:
-            sys.stdout.write(cfg.read_text())
-            return 0
-        la = Launcher(args, cfg, port)
-        stop = threading.Event()
-        interrupted = threading.Event()
+    def on_signal(signum, _f):
+        interrupted.set()
+        stop.set()
+        la.watch.changed.set()
 
-        def on_signal(signum, _f):
-            interrupted.set()
-            stop.set()
-            la.watch.changed.set()
-
-        signal.signal(signal.SIGINT, on_signal)
-        signal.signal(signal.SIGTERM, on_signal)
-        progress(f"starting {', '.join(la.names)} (zenoh peers on tcp/127.0.0.1:{port})")
-        la.start()
-        node = Node("launcher", ZenohSettings.loopback_peer(port), stop)
-        result, reason = "error", ""
-        try:
-            la.observe(node)
-            all_up = False
-            lost_since: dict[str, float] = {}
-            deadline = t0 + args.timeout_s
-            while not stop.is_set():
-                la.watch.changed.wait(0.25)
-                la.watch.changed.clear()
-                with la.watch.lock:
-                    alive = dict(la.watch.alive)
-                    st = la.watch.status
-                if not all_up and all(alive.get(n) for n in la.names):
-                    all_up = True
-                    progress(f"all processes up after {time.monotonic() - t0:.1f} s")
-                if st is not None and st.state in TERMINAL:
-                    result = st.state
-                    reason = st.last_error
-                    break
-                dead = la.dead()
-                if dead:
-                    # the executor exits on its own after a terminal state; give its status a moment
-                    if dead == ["executor"] and la.procs["executor"].returncode in (0, 1):
-                        time.sleep(0.5)
-                        with la.watch.lock:
-                            st = la.watch.status
-                        if st is not None and st.state in TERMINAL:
-                            result, reason = st.state, st.last_error
-                            break
-                    result = "error"
-                    reason = (
-                        f"process(es) died: {', '.join(f'{d} (exit {la.procs[d].returncode})' for d in dead)}"
-                    )
-                    progress(reason)
-                    break
-                # A dead process is caught above by its exit; a token that vanishes while the
-                # process still runs (a stalled, starved or partitioned node) gets a grace period
-                # to come back before the run is declared broken.
-                gone = [n for n in la.names if all_up and alive.get(n) is False]
-                now = time.monotonic()
-                for n in list(lost_since):
-                    if n not in gone:
-                        progress(f"liveliness of {n} is back after {now - lost_since.pop(n):.1f} s")
-                for n in gone:
-                    if n not in lost_since:
-                        lost_since[n] = now
-                        progress(
-                            f"liveliness of {n} lost (process still running); waiting "
-                            f"{args.liveliness_grace_s:.0f} s for it to return"
-                        )
-                expired = [n for n in gone if now - lost_since[n] > args.liveliness_grace_s]
-                if expired:
-                    result, reason = "error", f"liveliness lost: {', '.join(expired)}"
-                    progress(reason)
-                    break
-                if time.monotonic() > deadline:
-                    result, reason = "timeout", f"no result within {args.timeout_s:.0f} s"
-                    progress(reason)
-                    break
-            if interrupted.is_set():
-                result, reason = "interrupted", "stopped by signal"
-            # give the truth/estimate subscribers a last moment
-            time.sleep(0.3)
-        finally:
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+    progress(f"run folder {run_dir}; starting {', '.join(la.names)} (zenoh peers on tcp/127.0.0.1:{port})")
+    la.start()
+    node = Node("launcher", ZenohSettings.loopback_peer(port), stop)
+    result, reason = "error", ""
+    try:
+        la.observe(node)
+        all_up = False
+        lost_since: dict[str, float] = {}
+        deadline = t0 + args.timeout_s
+        while not stop.is_set():
+            la.watch.changed.wait(0.25)
+            la.watch.changed.clear()
             with la.watch.lock:
-                est, truth, st = la.watch.estimate, la.watch.truth, la.watch.status
-                at_grasp, first_truth = la.watch.at_grasp, la.watch.first_truth
-                at_closing = la.watch.at_closing
-                attempt_failures = list(la.watch.attempt_failures)
-                states = list(la.watch.states)
-            node.close()
-            codes = la.stop_all()
-        e_mm, e_deg = final_error(est, truth)
-        detail = _maybe_json(st.detail) if st else ""
-        g_mm, g_deg = final_error(*at_grasp) if at_grasp else (None, None)
-        g_est = at_grasp[0] if at_grasp else None
-        start = None
-        if first_truth is not None and first_truth.T_bo:
-            T0 = first_truth.T_bo[0]
-            start = [
-                round(float(T0[0, 3]), 4),
-                round(float(T0[1, 3]), 4),
-                round(float(np.arctan2(T0[1, 0], T0[0, 0])), 4),
-            ]
-        summary = {
-            "result": result,
-            "reason": reason,
-            "attempts": st.attempt if st else 0,
-            "duration_s": round(time.monotonic() - t0, 2),
-            "final_error_mm": None if e_mm is None else round(e_mm, 2),
-            "final_error_deg": None if e_deg is None else round(e_deg, 3),
-            "observations_fused": est.observations_fused if est else 0,
-            "observations_rejected": est.observations_rejected if est else 0,
-            "estimate_epoch": est.epoch if est else None,
-            "executor_detail": detail,
-            "approach_error": approach_error(detail, at_closing, st.object_id if st else ""),
-            "states": [s for s, _ in states],
-            "attempt_failures": attempt_failures,
-            "exit_codes": codes,
-            "seed": args.seed,
-            "object_start_xy_yaw": start,
-            "grasp_estimate": None
-            if g_est is None
-            else {
-                "error_mm": None if g_mm is None else round(g_mm, 2),
-                "error_deg": None if g_deg is None else round(g_deg, 3),
-                "observations_fused": g_est.observations_fused,
-                "std_t_mm": None
-                if g_est.cov_bo is None
-                else round(1e3 * float(np.sqrt(np.trace(g_est.cov_bo[3:, 3:]))), 3),
-            },
-        }
-        progress(f"done: {result}" + (f" ({reason})" if reason else ""))
-        sys.stdout.write(json.dumps(summary) + "\n")
-        sys.stdout.flush()
-        if result == "succeeded":
-            return 0
-        return 130 if result == "interrupted" else 1
+                alive = dict(la.watch.alive)
+                st = la.watch.status
+            if not all_up and all(alive.get(n) for n in la.names):
+                all_up = True
+                progress(f"all processes up after {time.monotonic() - t0:.1f} s")
+            if st is not None and st.state in TERMINAL:
+                result = st.state
+                reason = st.last_error
+                break
+            dead = la.dead()
+            if dead:
+                # the executor exits on its own after a terminal state; give its status a moment
+                if dead == ["executor"] and la.procs["executor"].returncode in (0, 1):
+                    time.sleep(0.5)
+                    with la.watch.lock:
+                        st = la.watch.status
+                    if st is not None and st.state in TERMINAL:
+                        result, reason = st.state, st.last_error
+                        break
+                result = "error"
+                reason = (
+                    f"process(es) died: {', '.join(f'{d} (exit {la.procs[d].returncode})' for d in dead)}"
+                )
+                progress(reason)
+                break
+            # A dead process is caught above by its exit; a token that vanishes while the
+            # process still runs (a stalled, starved or partitioned node) gets a grace period
+            # to come back before the run is declared broken.
+            gone = [n for n in la.names if all_up and alive.get(n) is False]
+            now = time.monotonic()
+            for n in list(lost_since):
+                if n not in gone:
+                    progress(f"liveliness of {n} is back after {now - lost_since.pop(n):.1f} s")
+            for n in gone:
+                if n not in lost_since:
+                    lost_since[n] = now
+                    progress(
+                        f"liveliness of {n} lost (process still running); waiting "
+                        f"{args.liveliness_grace_s:.0f} s for it to return"
+                    )
+            expired = [n for n in gone if now - lost_since[n] > args.liveliness_grace_s]
+            if expired:
+                result, reason = "error", f"liveliness lost: {', '.join(expired)}"
+                progress(reason)
+                break
+            if time.monotonic() > deadline:
+                result, reason = "timeout", f"no result within {args.timeout_s:.0f} s"
+                progress(reason)
+                break
+        if interrupted.is_set():
+            result, reason = "interrupted", "stopped by signal"
+        # give the truth/estimate subscribers a last moment
+        time.sleep(0.3)
+    finally:
+        with la.watch.lock:
+            est, truth, st = la.watch.estimate, la.watch.truth, la.watch.status
+            at_grasp, first_truth = la.watch.at_grasp, la.watch.first_truth
+            at_closing = la.watch.at_closing
+            attempt_failures = list(la.watch.attempt_failures)
+            states = list(la.watch.states)
+        node.close()
+        codes = la.stop_all()
+    e_mm, e_deg = final_error(est, truth)
+    detail = _maybe_json(st.detail) if st else ""
+    g_mm, g_deg = final_error(*at_grasp) if at_grasp else (None, None)
+    g_est = at_grasp[0] if at_grasp else None
+    start = None
+    if first_truth is not None and first_truth.T_bo:
+        T0 = first_truth.T_bo[0]
+        start = [
+            round(float(T0[0, 3]), 4),
+            round(float(T0[1, 3]), 4),
+            round(float(np.arctan2(T0[1, 0], T0[0, 0])), 4),
+        ]
+    summary = {
+        "result": result,
+        "reason": reason,
+        "attempts": st.attempt if st else 0,
+        "duration_s": round(time.monotonic() - t0, 2),
+        "final_error_mm": None if e_mm is None else round(e_mm, 2),
+        "final_error_deg": None if e_deg is None else round(e_deg, 3),
+        "observations_fused": est.observations_fused if est else 0,
+        "observations_rejected": est.observations_rejected if est else 0,
+        "estimate_epoch": est.epoch if est else None,
+        "executor_detail": detail,
+        "approach_error": approach_error(detail, at_closing, st.object_id if st else ""),
+        "states": [s for s, _ in states],
+        "attempt_failures": attempt_failures,
+        "exit_codes": codes,
+        "seed": args.seed,
+        "run_dir": str(run_dir),
+        "object_start_xy_yaw": start,
+        "grasp_estimate": None
+        if g_est is None
+        else {
+            "error_mm": None if g_mm is None else round(g_mm, 2),
+            "error_deg": None if g_deg is None else round(g_deg, 3),
+            "observations_fused": g_est.observations_fused,
+            "std_t_mm": None
+            if g_est.cov_bo is None
+            else round(1e3 * float(np.sqrt(np.trace(g_est.cov_bo[3:, 3:]))), 3),
+        },
+    }
+    progress(f"done: {result}" + (f" ({reason})" if reason else ""))
+    sys.stdout.write(json.dumps(summary) + "\n")
+    sys.stdout.flush()
+    if result == "succeeded":
+        return 0
+    return 130 if result == "interrupted" else 1

@@ -7,19 +7,22 @@ that process runs.
 from __future__ import annotations
 
 import importlib
+from pathlib import Path
 
-__all__ = ["NODES", "load_spec"]
+from runtime.config import SHARED_TABLES, dumps_toml, load_config, to_dict
+
+__all__ = ["NODES", "TABLES", "dump_all", "load_all", "load_node_config", "load_spec"]
 
 #: name -> (config class "module:Class", run function "module:func", description)
 NODES = {
     "sim": ("robot_sim.config:SimConfig", "robot_sim.node:run", "the PyBullet robot simulator"),
     "frontend": (
-        "estimator.frontend.node:FrontendNodeConfig",
+        "estimator.frontend.config:FrontendNodeConfig",
         "estimator.frontend.node:run",
         "the ICP front end (depth -> pose observations)",
     ),
     "backend": (
-        "estimator.backend.config:BackendConfig",
+        "estimator.backend.config:BackendNodeConfig",
         "estimator.backend.node:run",
         "the GTSAM factor-graph back end (observations -> estimates)",
     ),
@@ -35,3 +38,31 @@ def load_spec(spec: str):
     """The object a ``"module:name"`` spec (as in :data:`NODES`) names."""
     mod, name = spec.split(":")
     return getattr(importlib.import_module(mod), name)
+
+
+#: every top-level table a posegrasp TOML may hold
+TABLES = (*SHARED_TABLES, *NODES)
+
+
+def load_node_config(name: str, path: str | Path | None):
+    """The config of node ``name`` from the TOML at ``path`` (None: the defaults): the shared
+    ``[hardware]`` and ``[scenario]`` plus its own table; ConfigError on an unknown table or key."""
+    return load_config(load_spec(NODES[name][0]), path, section=name, known_tables=TABLES)
+
+
+def load_all(path: str | Path | None) -> dict:
+    """{node name: its config} of every node, from one TOML (what ``posegrasp up`` runs)."""
+    return {name: load_node_config(name, path) for name in NODES}
+
+
+def dump_all(cfgs: dict) -> str:
+    """TOML of a whole deployment's effective config (``load_all``'s result): the shared tables
+    once, then each node's own table; loading it back gives the same configs."""
+    first = next(iter(cfgs.values()))
+    data = {k: to_dict(getattr(first, k)) for k in SHARED_TABLES}
+    for name, cfg in cfgs.items():
+        d = to_dict(cfg)
+        for k in SHARED_TABLES:
+            d.pop(k, None)
+        data[name] = d
+    return dumps_toml(data)

@@ -3,19 +3,32 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from pathlib import Path
 
 from scipy.stats import chi2
 
+from messages.hardware import HardwareConfig
+from messages.scenario import ScenarioConfig
 from messages.types import CARRYING_STATES
 
-__all__ = ["BackendConfig", "CALIBRATION_MODELS", "ROBUST_KERNELS"]
+__all__ = [
+    "BackendConfig",
+    "BackendNodeConfig",
+    "CALIBRATION_MODELS",
+    "OBS_LOG_FILE_NAME",
+    "ObsLogConfig",
+    "ROBUST_KERNELS",
+]
 
 #: how camera-calibration covariance enters the fusion (BackendConfig.calibration_model)
 CALIBRATION_MODELS = ("common", "independent")
 
 #: robust kernels on the observation factors (GTSAM mEstimators; "tls" = TruncatedLeastSquares)
 ROBUST_KERNELS = ("none", "huber", "cauchy", "tls")
+
+#: the observation log's file in its directory
+OBS_LOG_FILE_NAME = "backend.obslog"
 
 
 @dataclass(frozen=True)
@@ -110,3 +123,41 @@ class BackendConfig:
             "cauchy": 3.0,
             "tls": math.sqrt(2.0 * chi2.ppf(self.gate_probability, 6)),
         }[self.robust_kernel]
+
+
+@dataclass(frozen=True)
+class ObsLogConfig:
+    """``[backend.obs_log]``: the crash-safe observation log (``estimator/backend/obs_log.py``).
+
+    Every input the back end fuses is appended (and fsynced) before it counts; a restarted back end
+    replays it and publishes the same estimates. ``posegrasp backend --obs-log-dir`` overrides
+    ``dir``.
+    """
+
+    dir: str = ""  # directory of the log; "" = no log (a killed back end restarts empty)
+    # fsync every record before it counts as fused (off: survives a killed process, not a power loss)
+    fsync: bool = True
+    warn_size_mb: float = 100.0  # log a warning once when the log grows past this (MB)
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.warn_size_mb) and self.warn_size_mb > 0):
+            raise ValueError(f"obs_log.warn_size_mb must be > 0, got {self.warn_size_mb}")
+
+    @property
+    def enabled(self) -> bool:
+        return bool(self.dir)
+
+    @property
+    def path(self) -> Path:
+        return Path(self.dir) / OBS_LOG_FILE_NAME
+
+
+@dataclass(frozen=True)
+class BackendNodeConfig:
+    """The back-end node: the shared ``[hardware]`` and ``[scenario]``, ``[backend]`` (its
+    observation log) and ``[backend.advanced]`` (the fusion's tuning, :class:`BackendConfig`)."""
+
+    hardware: HardwareConfig = field(default_factory=HardwareConfig)
+    scenario: ScenarioConfig = field(default_factory=ScenarioConfig)
+    obs_log: ObsLogConfig = field(default_factory=ObsLogConfig)
+    advanced: BackendConfig = field(default_factory=BackendConfig)

@@ -20,9 +20,9 @@ from collections import deque
 
 import numpy as np
 
-from estimator.backend.config import BackendConfig
+from estimator.backend.config import BackendConfig, BackendNodeConfig, ObsLogConfig
 from estimator.backend.core import AddResult, Estimate, FusionCore
-from estimator.backend.obs_log import LoggedCore, ObsLogConfig, ObsLogError, open_log
+from estimator.backend.obs_log import LoggedCore, ObsLogError, open_log
 from messages import codec, keys
 from messages.attachment import encode_attachment
 from messages.types import ExecutorStatus, ObjectEstimate, PoseObservation, Symmetry
@@ -204,10 +204,9 @@ def _recover(cfg: BackendConfig, node: Node, obs_log: ObsLogConfig) -> _Backend:
     return be
 
 
-def run(cfg: BackendConfig, node: Node, obs_log: ObsLogConfig | None = None) -> int:
+def run(node_cfg: BackendNodeConfig, node: Node) -> int:
     """Run the back end until ``node.stop``; 2 if the observation log cannot be used."""
-    obs_log = obs_log or ObsLogConfig()
-    log.info("back end config: %s; %s", cfg, obs_log)
+    cfg, obs_log = node_cfg.advanced, node_cfg.obs_log
     try:
         be = _recover(cfg, node, obs_log)
     except (ObsLogError, OSError) as e:

@@ -56,6 +56,7 @@ from dataclasses import dataclass, field
 from enum import IntEnum
 from pathlib import Path
 
+from estimator.backend.config import OBS_LOG_FILE_NAME, ObsLogConfig
 from estimator.backend.core import AddResult, FusionCore, ObservationInput
 from messages import codec
 from messages.types import PoseObservation
@@ -94,7 +95,7 @@ _REC_HEAD = struct.Struct("<IB")
 _CRC = struct.Struct("<I")
 MAX_PAYLOAD_BYTES = 1 << 20
 _MAX_RECORD_BYTES = _REC_HEAD.size + MAX_PAYLOAD_BYTES + _CRC.size
-FILE_NAME = "backend.obslog"
+FILE_NAME = OBS_LOG_FILE_NAME
 
 
 class RecordType(IntEnum):
@@ -106,24 +107,6 @@ class RecordType(IntEnum):
 
 class ObsLogError(ValueError):
     """The file is not a readable observation log (wrong magic or version)."""
-
-
-@dataclass(frozen=True)
-class ObsLogConfig:
-    """Where and how the back end logs its inputs (wired from ``posegrasp backend --obs-log-dir``)."""
-
-    dir: str = ""  # directory of the log; "" = no log (a killed back end restarts empty)
-    # fsync every record before it counts as fused (off: survives a killed process, not a power loss)
-    fsync: bool = True
-    warn_size_mb: float = 100.0  # log a warning once when the log grows past this (MB)
-
-    @property
-    def enabled(self) -> bool:
-        return bool(self.dir)
-
-    @property
-    def path(self) -> Path:
-        return Path(self.dir) / FILE_NAME
 
 
 @dataclass(frozen=True)

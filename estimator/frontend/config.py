@@ -11,10 +11,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from messages.hardware import HardwareConfig
+from messages.scenario import ScenarioConfig
+
 __all__ = [
     "ClusterConfig",
     "CovarianceConfig",
     "FrontendConfig",
+    "FrontendNodeConfig",
     "GateConfig",
     "IcpConfig",
     "InitConfig",
@@ -499,9 +503,12 @@ class GlobalRegConfig:
 
 @dataclass(frozen=True)
 class FrontendConfig:
-    """Whole front-end config. ``pixel_stride`` subsamples the depth image (1 = all)."""
+    """The front end's tuning (``[frontend.advanced]``). ``pixel_stride`` subsamples the depth
+    image (1 = all). ``joint_state_max_skew_s``: the node pairs each depth frame with the joint
+    state nearest its stamp for the self filter, none if further than this (s)."""
 
     pixel_stride: int = 1
+    joint_state_max_skew_s: float = 0.05
     min_depth_m: float = 0.1
     max_depth_m: float = 3.0
     workspace: WorkspaceConfig = field(default_factory=WorkspaceConfig)
@@ -521,8 +528,39 @@ class FrontendConfig:
                 f"gate.max_rmse_m ({self.gate.max_rmse_m}) must be < icp.max_corr_dist_m[-1] "
                 f"/ sqrt(3) = {d_last / np.sqrt(3.0):.4f} m, else it can never reject"
             )
+        _positive("joint_state_max_skew_s", self.joint_state_max_skew_s)
         if self.pixel_stride < 1:
             raise ValueError(f"pixel_stride must be >= 1, got {self.pixel_stride}")
         _positive("min_depth_m", self.min_depth_m)
         if not self.max_depth_m > self.min_depth_m:
             raise ValueError(f"max_depth_m ({self.max_depth_m}) must be > min_depth_m ({self.min_depth_m})")
+
+
+@dataclass(frozen=True)
+class FrontendNodeConfig:
+    """One front-end node: the shared ``[hardware]`` and ``[scenario]``, ``[frontend]`` and
+    ``[frontend.advanced]`` (:class:`FrontendConfig`).
+
+    ``camera_id``: the scenario camera this front end serves (one front end per camera). It
+    registers the scenario's target object and the models in ``object_ids``, each cluster by one
+    model at most (:class:`estimator.frontend.multi.MultiFrontEnd`); the robot self filter cuts out
+    the arm and hand of ``hardware``.
+    """
+
+    hardware: HardwareConfig = field(default_factory=HardwareConfig)
+    scenario: ScenarioConfig = field(default_factory=ScenarioConfig)
+    camera_id: str = "fixed"
+    object_ids: tuple[str, ...] = ()
+    advanced: FrontendConfig = field(default_factory=FrontendConfig)
+
+    def __post_init__(self) -> None:
+        if self.camera_id not in self.scenario.camera_ids:
+            raise ValueError(
+                f"frontend.camera_id {self.camera_id!r} is not a scenario camera: "
+                f"known are {list(self.scenario.camera_ids)}"
+            )
+
+    @property
+    def registered_ids(self) -> tuple[str, ...]:
+        """The object models this front end registers: the target first, then ``object_ids``."""
+        return tuple(dict.fromkeys((self.scenario.target, *self.object_ids)))

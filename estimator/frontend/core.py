@@ -21,6 +21,7 @@ from estimator.frontend import registration as reg
 from estimator.frontend import segmentation as seg
 from estimator.frontend.config import FrontendConfig
 from estimator.frontend.self_filter import self_filter_mask
+from messages.hardware import HandDescription
 from messages.objects import ObjectModel
 from messages.se3 import adjoint, inv
 from messages.validate import check_transform
@@ -129,9 +130,10 @@ def _moved_directions(dirs: np.ndarray, S: np.ndarray) -> np.ndarray:
 class FrontEnd:
     """Per-camera front end for one object model; model samples are built once."""
 
-    def __init__(self, cfg: FrontendConfig, model: ObjectModel) -> None:
+    def __init__(self, cfg: FrontendConfig, model: ObjectModel, hand: HandDescription | None = None) -> None:
         self.cfg = cfg
         self.model = model
+        self.hand = hand or HandDescription()  # the robot self filter's hand (finger travel)
         self.target = reg.prepare_model_target(model, cfg.icp)
         self._global_model = None  # FPFH features of the model, on first global registration
         self._n_global = 0
@@ -438,7 +440,7 @@ class FrontEnd:
                 pts_c, pts_b = pts_c[keep], pts_b[keep]
         lap("plane", len(pts_b))
         if arm_q is not None and len(pts_b):
-            keep = self_filter_mask(pts_b, arm_q, width, cfg.self_filter)
+            keep = self_filter_mask(pts_b, arm_q, width, cfg.self_filter, self.hand.finger_travel_m)
             pts_c, pts_b = pts_c[keep], pts_b[keep]
         lap("self_filter", len(pts_b))
         if len(pts_b) == 0 and plane is None:  # nothing but the robot (a bare table: no cluster)

@@ -23,6 +23,7 @@ import numpy as np
 
 from estimator.frontend.config import FrontendConfig
 from estimator.frontend.core import FrameResult, FrontEnd
+from messages.hardware import HandDescription
 from messages.objects import ObjectModel
 
 __all__ = ["REASON_ASSOCIATION", "MultiFrontEnd"]
@@ -33,14 +34,16 @@ REASON_ASSOCIATION = "association"
 class MultiFrontEnd:
     """One :class:`FrontEnd` per model, sharing each frame's segmentation."""
 
-    def __init__(self, cfg: FrontendConfig, models: Sequence[ObjectModel]) -> None:
+    def __init__(
+        self, cfg: FrontendConfig, models: Sequence[ObjectModel], hand: HandDescription | None = None
+    ) -> None:
         ids = [m.object_id for m in models]
         if not ids:
             raise ValueError("MultiFrontEnd needs at least one object model")
         if len(set(ids)) != len(ids):
             raise ValueError(f"object models must be distinct, got {ids}")
         self.cfg = cfg
-        self.fronts: dict[str, FrontEnd] = {m.object_id: FrontEnd(cfg, m) for m in models}
+        self.fronts: dict[str, FrontEnd] = {m.object_id: FrontEnd(cfg, m, hand) for m in models}
         self._shared: dict = {}
         for fe in self.fronts.values():
             fe.shared_segmentation = self._shared

@@ -13,11 +13,10 @@ import bisect
 import logging
 import threading
 from collections import deque
-from dataclasses import dataclass, field
 
 import numpy as np
 
-from estimator.frontend.config import FrontendConfig
+from estimator.frontend.config import FrontendNodeConfig
 from messages import keys
 from messages.objects import load_object_model
 from messages.robot import arm_and_gripper
@@ -34,27 +33,17 @@ from messages.types import (
 )
 from runtime.node import Node
 
-__all__ = ["FrontendNodeConfig", "run"]
+__all__ = ["MOVING_STATES", "run"]
 
 log = logging.getLogger(__name__)
 
 
-@dataclass(frozen=True)
-class FrontendNodeConfig:
-    """``object_id`` and ``object_ids`` (more models) are all registered in every frame, each
-    cluster by one model at most (:class:`estimator.frontend.multi.MultiFrontEnd`)."""
-
-    camera_id: str = "fixed"
-    object_id: str = "box_a"
-    object_ids: tuple[str, ...] = ()
-    # Executor states during which its object is carried: the back end's estimate of it is
-    # stale from then until an estimate of a later epoch arrives (the front end then tracks
-    # from its own latest observation, or registers globally).
-    moving_states: tuple[str, ...] = CARRYING_STATES
-    # A joint state further than this from the depth stamp is not used for the self filter.
-    joint_state_max_skew_s: float = 0.05
-    joint_state_history: int = 300
-    core: FrontendConfig = field(default_factory=FrontendConfig)
+#: executor states during which its object is carried: the back end's estimate of it is stale
+#: from then until an estimate of a later epoch arrives (the front end then tracks from its own
+#: latest observation, or registers globally)
+MOVING_STATES = CARRYING_STATES
+#: joint states kept for pairing with depth stamps (3 s at the driver's 100 Hz)
+JOINT_STATE_HISTORY = 300
 
 
 class _JointHistory:
@@ -92,14 +81,13 @@ class _Frontend:
         from estimator.frontend.multi import MultiFrontEnd  # open3d, late
 
         self.cfg, self.node = cfg, node
-        ids = list(dict.fromkeys((cfg.object_id, *cfg.object_ids)))
-        models = [load_object_model(i) for i in ids]
+        models = [load_object_model(i) for i in cfg.registered_ids]
         self.symmetry = {m.object_id: Symmetry.of_model(m) for m in models}
-        self.core = MultiFrontEnd(cfg.core, models)
+        self.core = MultiFrontEnd(cfg.advanced, models, cfg.hardware.hand)
         self.pub = node.publisher("estimator/observations", PoseObservation)
         self.info: CameraInfo | None = None
         self.extrinsics: deque[CameraExtrinsic] = deque(maxlen=50)
-        self.joints = _JointHistory(cfg.joint_state_history)
+        self.joints = _JointHistory(JOINT_STATE_HISTORY)
         self.estimates: dict[str, ObjectEstimate] = {}
         self.last_T_bo: dict[str, np.ndarray] = {}
         self._min_epoch: dict[str, int] = {}  # estimates of older epochs are stale (object moved)
@@ -134,12 +122,12 @@ class _Frontend:
         oid = st.object_id
         if oid not in self.symmetry:
             return
-        if st.state in self.cfg.moving_states and oid not in self._moving:
+        if st.state in MOVING_STATES and oid not in self._moving:
             self._moving.add(oid)
             e = self.estimates.pop(oid, None)
             self._min_epoch[oid] = max(self._min_epoch.get(oid, 0), (e.epoch + 1) if e else 0)
             log.info("%s is being moved (executor %s): not tracking from the estimate", oid, st.state)
-        elif st.state not in self.cfg.moving_states and oid in self._moving:
+        elif st.state not in MOVING_STATES and oid in self._moving:
             self._moving.discard(oid)
 
     # ------------------------------------------------------------ worker
@@ -167,7 +155,7 @@ class _Frontend:
                 "depth %s does not match camera_info %dx%d", d.depth_m.shape, info.width_px, info.height_px
             )
             return
-        js = self.joints.nearest(d.stamp_s, self.cfg.joint_state_max_skew_s)
+        js = self.joints.nearest(d.stamp_s, self.cfg.advanced.joint_state_max_skew_s)
         if js is None:
             self.node.count("frames_without_joint_state")
         arm_q, width = (None, None) if js is None else js
@@ -230,7 +218,6 @@ class _Frontend:
 
 
 def run(cfg: FrontendNodeConfig, node: Node) -> int:
-    log.info("front end config: %s", cfg)
     fe = _Frontend(cfg, node)
     cam = cfg.camera_id
     node.follow_clock()

@@ -1,10 +1,10 @@
 """Robot self filter: drop depth points on the Panda arm, hand and fingers (pure numpy).
 
-Forward kinematics uses Franka's published (Craig / modified) DH parameters,
-``T_{i-1,i} = RotX(alpha) TransX(a) RotZ(theta) TransZ(d)``, which reproduce the link
-frames of pybullet_data's ``franka_panda/panda.urdf`` (checked in the unit test). Each
-link carries an oriented box: the axis-aligned bounds of that URDF's collision mesh in the
-link frame, padded by ``SelfFilterConfig.pad_m``. The faces that look into the gap
+Forward kinematics uses the robot description of :mod:`messages.hardware` (Franka's published
+modified DH parameters, which reproduce the link frames of pybullet_data's
+``franka_panda/panda.urdf``: checked in the unit test). Each link carries an oriented box: the
+axis-aligned bounds of that URDF's collision mesh in the link frame, padded by
+``SelfFilterConfig.pad_m``. The faces that look into the gap
 between the fingers (the fingers' gripping faces and the palm between them) are padded
 only by ``finger_inner_pad_m`` and the gap itself is never filtered, so an object held in
 the gripper survives.
@@ -21,6 +21,18 @@ from dataclasses import dataclass
 import numpy as np
 
 from estimator.frontend.config import SelfFilterConfig
+from messages.hardware import (
+    PANDA_DH,
+    PANDA_FINGER_BOUNDS_M,
+    PANDA_FINGER_Z_M,
+    PANDA_FLANGE_D_M,
+    PANDA_HAND_BOUNDS_M,
+    PANDA_HAND_YAW_RAD,
+    PANDA_LINK_BOUNDS_M,
+    PANDA_READY_Q_RAD,
+    PANDA_TCP_Z_M,
+    HandDescription,
+)
 from messages.se3 import make_T, rot_x, rot_z
 
 __all__ = [
@@ -32,41 +44,8 @@ __all__ = [
     "self_filter_mask",
 ]
 
-PANDA_READY_Q = (0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785)
-FINGER_MAX_M = 0.04  # travel of each finger (m); gripper width = 2 * finger position
-
-# (a_{i-1} m, d_i m, alpha_{i-1} rad) for joints 1..7, then the flange (fixed, theta = 0).
-_DH = (
-    (0.0, 0.333, 0.0),
-    (0.0, 0.0, -np.pi / 2),
-    (0.0, 0.316, np.pi / 2),
-    (0.0825, 0.0, np.pi / 2),
-    (-0.0825, 0.384, -np.pi / 2),
-    (0.0, 0.0, np.pi / 2),
-    (0.088, 0.0, np.pi / 2),
-)
-_FLANGE_D_M = 0.107
-_HAND_YAW_RAD = -np.pi / 4
-_FINGER_Z_M = 0.0584  # finger joint origin in the hand frame
-_TCP_Z_M = 0.105  # panda_grasptarget in the hand frame
-
-# Collision-mesh bounds (min xyz, max xyz) in each link frame, metres, rounded outwards to
-# the millimetre, from pybullet_data franka_panda/meshes/collision/*.obj.
-_LINK_BOUNDS_M = {
-    "link0": ((-0.155, -0.095, -0.001), (0.072, 0.095, 0.141)),
-    "link1": ((-0.055, -0.130, -0.193), (0.056, 0.056, 0.055)),
-    "link2": ((-0.056, -0.195, -0.056), (0.055, 0.056, 0.130)),
-    "link3": ((-0.055, -0.055, -0.122), (0.138, 0.112, 0.056)),
-    "link4": ((-0.138, -0.056, -0.056), (0.056, 0.125, 0.112)),
-    "link5": ((-0.056, -0.056, -0.265), (0.056, 0.130, 0.053)),
-    "link6": ((-0.048, -0.052, -0.045), (0.133, 0.082, 0.057)),
-    "link7": ((-0.045, -0.045, 0.051), (0.082, 0.082, 0.107)),
-}
-# The hand; its z_max face (the palm between the fingers) looks into the gap.
-_HAND_BOUNDS_M = ((-0.032, -0.104, -0.026), (0.032, 0.101, 0.066))
-# Left finger in its link frame; the inner (gripping) face is y_min (mesh: -0.1 mm, within
-# the inner padding). The right finger is the same mesh turned by pi about z (inner y_max).
-_FINGER_BOUNDS_M = ((-0.011, 0.0, 0.0), (0.011, 0.027, 0.054))
+PANDA_READY_Q = PANDA_READY_Q_RAD
+FINGER_MAX_M = HandDescription().finger_travel_m  # default travel of each finger (m)
 
 
 def _mdh(a: float, d: float, alpha: float, theta: float) -> np.ndarray:
@@ -93,16 +72,16 @@ def panda_fk(
         raise ValueError(f"panda_fk needs 7 finite joint angles, got {q_arm!r}")
     T = np.eye(4) if T_b_link0 is None else np.asarray(T_b_link0, dtype=float)
     frames = {"link0": T.copy()}
-    for i, ((a, d, alpha), theta) in enumerate(zip(_DH, q, strict=True), start=1):
+    for i, ((a, d, alpha), theta) in enumerate(zip(PANDA_DH, q, strict=True), start=1):
         T = T @ _mdh(a, d, alpha, theta)
         frames[f"link{i}"] = T
-    T = T @ make_T(t=(0.0, 0.0, _FLANGE_D_M))
+    T = T @ make_T(t=(0.0, 0.0, PANDA_FLANGE_D_M))
     frames["link8"] = T
-    hand = T @ make_T(rot_z(_HAND_YAW_RAD))
+    hand = T @ make_T(rot_z(PANDA_HAND_YAW_RAD))
     frames["hand"] = hand
-    frames["leftfinger"] = hand @ make_T(t=(0.0, finger_m, _FINGER_Z_M))
-    frames["rightfinger"] = hand @ make_T(t=(0.0, -finger_m, _FINGER_Z_M))
-    frames["tcp"] = hand @ make_T(t=(0.0, 0.0, _TCP_Z_M))
+    frames["leftfinger"] = hand @ make_T(t=(0.0, finger_m, PANDA_FINGER_Z_M))
+    frames["rightfinger"] = hand @ make_T(t=(0.0, -finger_m, PANDA_FINGER_Z_M))
+    frames["tcp"] = hand @ make_T(t=(0.0, 0.0, PANDA_TCP_Z_M))
     return frames
 
 
@@ -122,28 +101,34 @@ class RobotBox:
         return np.all((p >= self.lo_m) & (p <= self.hi_m), axis=1)
 
 
-def robot_boxes(q_arm: np.ndarray, gripper_width_m: float | None, cfg: SelfFilterConfig) -> list[RobotBox]:
+def robot_boxes(
+    q_arm: np.ndarray,
+    gripper_width_m: float | None,
+    cfg: SelfFilterConfig,
+    finger_travel_m: float = FINGER_MAX_M,
+) -> list[RobotBox]:
     """Padded robot boxes in the base frame for a joint configuration.
 
     ``gripper_width_m`` None means unknown: each finger box then covers its whole travel,
     so the gap between the fingers is treated as robot (pass the width when holding).
+    ``finger_travel_m``: each finger's travel (the hand's half opening, ``HandDescription``).
     """
     pad = cfg.pad_m
     if gripper_width_m is None:
-        finger_m, travel = 0.0, FINGER_MAX_M
+        finger_m, travel = 0.0, finger_travel_m
     else:
         if not np.isfinite(gripper_width_m) or gripper_width_m < 0:
             raise ValueError(f"gripper_width_m must be finite and >= 0, got {gripper_width_m}")
-        finger_m, travel = min(0.5 * float(gripper_width_m), FINGER_MAX_M), 0.0
+        finger_m, travel = min(0.5 * float(gripper_width_m), finger_travel_m), 0.0
     frames = panda_fk(q_arm, finger_m, _base_pose(cfg))
     inner = cfg.finger_inner_pad_m
     boxes = [
         RobotBox(name, frames[name], np.asarray(lo) - pad, np.asarray(hi) + pad)
-        for name, (lo, hi) in _LINK_BOUNDS_M.items()
+        for name, (lo, hi) in PANDA_LINK_BOUNDS_M.items()
     ]
-    lo, hi = np.asarray(_HAND_BOUNDS_M[0]), np.asarray(_HAND_BOUNDS_M[1])
+    lo, hi = np.asarray(PANDA_HAND_BOUNDS_M[0]), np.asarray(PANDA_HAND_BOUNDS_M[1])
     boxes.append(RobotBox("hand", frames["hand"], lo - pad, hi + [pad, pad, inner]))
-    lo, hi = np.asarray(_FINGER_BOUNDS_M[0]), np.asarray(_FINGER_BOUNDS_M[1])
+    lo, hi = np.asarray(PANDA_FINGER_BOUNDS_M[0]), np.asarray(PANDA_FINGER_BOUNDS_M[1])
     left_lo = np.array([lo[0] - pad, lo[1] - inner, lo[2] - pad])
     left_hi = np.array([hi[0] + pad, hi[1] + travel + pad, hi[2] + pad])
     boxes.append(RobotBox("leftfinger", frames["leftfinger"], left_lo, left_hi))
@@ -157,12 +142,14 @@ _CORNERS = np.array([[i, j, k] for i in (0, 1) for j in (0, 1) for k in (0, 1)],
 
 
 @functools.lru_cache(maxsize=8)
-def _boxes_with_bounds(q_bytes: bytes, gripper_width_m: float | None, cfg: SelfFilterConfig) -> tuple:
+def _boxes_with_bounds(
+    q_bytes: bytes, gripper_width_m: float | None, cfg: SelfFilterConfig, finger_travel_m: float
+) -> tuple:
     """(boxes, their axis-aligned bounds lo Bx3 and hi Bx3 in frame b), cached per configuration:
     a robot at rest (the fixed camera's usual case) costs the forward kinematics once, not every
     frame. ``q_bytes`` are the float64 bytes of the (rounded) 7 joint angles."""
     q = np.frombuffer(q_bytes, dtype=float)
-    boxes = tuple(robot_boxes(q, gripper_width_m, cfg))
+    boxes = tuple(robot_boxes(q, gripper_width_m, cfg, finger_travel_m))
     lo, hi = np.zeros((len(boxes), 3)), np.zeros((len(boxes), 3))
     for k, box in enumerate(boxes):
         local = box.lo_m + _CORNERS * (box.hi_m - box.lo_m)
@@ -176,6 +163,7 @@ def self_filter_mask(
     q_arm: np.ndarray,
     gripper_width_m: float | None,
     cfg: SelfFilterConfig,
+    finger_travel_m: float = FINGER_MAX_M,
 ) -> np.ndarray:
     """Mask (True = keep) of the Nx3 base-frame points that are NOT on the robot.
 
@@ -191,7 +179,7 @@ def self_filter_mask(
     # settled arm's joint states jitter in the last digits
     q = np.round(np.asarray(q_arm, dtype=float).reshape(-1), 5) + 0.0
     w = None if gripper_width_m is None else round(float(gripper_width_m), 5)
-    boxes, lo, hi = _boxes_with_bounds(q.tobytes(), w, cfg)
+    boxes, lo, hi = _boxes_with_bounds(q.tobytes(), w, cfg, float(finger_travel_m))
     cloud_lo, cloud_hi = points_b.min(axis=0), points_b.max(axis=0)
     overlapping = np.flatnonzero(np.all(lo <= cloud_hi, axis=1) & np.all(hi >= cloud_lo, axis=1))
     cols = None

@@ -51,7 +51,7 @@ START_TIMEOUT_S = 30.0  # wall s for a back-end process to import, replay and an
 def backend_process(tmp_path: Path, port: int, log_dir: Path, tag: str) -> Iterator[subprocess.Popen]:
     """The back end as its own process (output in tmp_path/backend-<tag>.out); always killed."""
     cfg = tmp_path / "backend.toml"
-    cfg.write_text("[backend]\nrepublish_period_s = 0.0\n")
+    cfg.write_text("[backend.advanced]\nrepublish_period_s = 0.0\n")
     ep = f"tcp/127.0.0.1:{port}"
     cmd = [sys.executable, "-u", "-m", "tools.cli", "backend", "--config", str(cfg)]
     cmd += ["--obs-log-dir", str(log_dir), "--connect", ep, "--listen", "tcp/127.0.0.1:0"]

@@ -19,6 +19,7 @@ import pytest
 from grasp_executor.node import ExecutionError
 from messages.robot import PANDA_ARM_JOINTS
 from messages.types import CommandStatus, ExecutorStatus, JointState, JointTrajectory, RobotStop
+from tests.support.configs import sim_config
 from tests.support.run_up import run_up
 from tests.support.zenoh_helpers import Collector, open_nodes, wait_for
 
@@ -38,11 +39,10 @@ def sim_and_executor():
     """The real sim node in a thread and an executor core on a second node (no pick loop)."""
     from grasp_executor.config import ExecutorConfig
     from grasp_executor.node import _Executor
+    from messages.camera_model import CameraConfig, DepthNoiseConfig
     from robot_sim import node as sim_node
-    from robot_sim.config import CameraConfig, SimConfig
-    from robot_sim.depth_noise import DepthNoiseConfig
 
-    cfg = SimConfig(cameras=(CameraConfig(rate_hz=1.0, noise=DepthNoiseConfig.perfect()),))
+    cfg = sim_config(cameras=(CameraConfig(rate_hz=1.0, noise=DepthNoiseConfig.perfect()),))
     with open_nodes("sim", "executor") as (n_sim, n_ex):
         t = threading.Thread(target=sim_node.run, args=(cfg, n_sim), daemon=True)
         t.start()

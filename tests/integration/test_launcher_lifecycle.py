@@ -8,6 +8,7 @@ import queue
 import signal
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from pathlib import Path
@@ -40,6 +41,7 @@ class _Up:
 
     def __init__(self, *extra: str):
         self.port = free_port()
+        self.run_dir = tempfile.mkdtemp(prefix="posegrasp-test-run-")
         self.proc = subprocess.Popen(
             [
                 sys.executable,
@@ -50,6 +52,8 @@ class _Up:
                 str(self.port),
                 "--timeout-s",
                 "200",
+                "--run-dir",
+                self.run_dir,
                 *extra,
             ],
             cwd=ROOT,

@@ -94,6 +94,8 @@ def test_up_picks_the_box(tmp_path, scenario):
             "--quiet",
             "--timeout-s",
             str(RUN_TIMEOUT_S - 30),
+            "--run-dir",
+            str(tmp_path / "run"),
         ],
         cwd=ROOT,
         stdout=subprocess.PIPE,

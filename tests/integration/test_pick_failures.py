@@ -32,13 +32,13 @@ from tests.support.run_up import run_up
 pytestmark = pytest.mark.integration
 
 BOX = """
-[sim]
+[sim.advanced]
 %s
-[[sim.objects]]
+[[scenario.objects]]
 object_id = "box_a"
 xyz_m = [0.5, 0.0, 0.055]
 rpy_rad = [0.0, 0.0, 0.4]
-[[sim.cameras]]
+[[scenario.cameras]]
 camera_id = "fixed"
 %s
 [executor]

@@ -17,17 +17,16 @@ from tests.support.run_up import run_up
 pytestmark = pytest.mark.integration
 
 SCENE = """
-[sim]
-[[sim.objects]]
+[[scenario.objects]]
 object_id = "box_a"
 xyz_m = [0.74, 0.15, 0.055]
 rpy_rad = [0.0, 0.0, 0.4]
 
-[[sim.cameras]]
+[[scenario.cameras]]
 camera_id = "fixed"
 extrinsic_sigma_t_m = 0.03
 
-[[sim.cameras]]
+[[scenario.cameras]]
 camera_id = "wrist"
 mount = "panda_hand"
 mount_xyz_m = [0.05, 0.0, 0.04]

@@ -12,7 +12,10 @@ import pytest
 
 from messages import codec, keys
 from messages.attachment import encode_attachment
+from messages.camera_model import CameraConfig, DepthNoiseConfig
+from messages.hardware import PANDA_READY_Q_RAD
 from messages.robot import PANDA_ARM_JOINTS
+from messages.scenario import ScenarioConfig
 from messages.types import (
     Clock,
     CommandStatus,
@@ -23,12 +26,11 @@ from messages.types import (
     ObjectPoses,
     RobotStop,
 )
-from robot_sim.config import CameraConfig, SimConfig
-from robot_sim.depth_noise import DepthNoiseConfig
+from tests.support.configs import sim_config
 from tests.support.zenoh_helpers import Collector, open_nodes, wait_for
 
 pytestmark = pytest.mark.integration
-HOME = np.array(SimConfig().home_q_rad)
+HOME = np.array(PANDA_READY_Q_RAD)
 FINAL = {"rejected", "succeeded", "aborted"}
 
 
@@ -37,7 +39,7 @@ def sim():
     """The real sim node (robot_sim.node.run) in a thread, plus a client node."""
     from robot_sim import node as sim_node
 
-    cfg = SimConfig(
+    cfg = sim_config(
         real_time_factor=2.0, cameras=(CameraConfig(rate_hz=1.0, noise=DepthNoiseConfig.perfect()),)
     )
     with open_nodes("sim", "client") as (n_sim, client):
@@ -201,4 +203,4 @@ def test_joint_states_at_100_hz_sim_time_and_truth_has_every_object(sim):
     assert span > 0 and (len(stamps) - 1) / span >= 99.0
     assert set(js[-1].names) >= set(PANDA_ARM_JOINTS)
     truth = sim["truth"].snapshot()[-1]
-    assert truth.object_ids == tuple(o.name for o in SimConfig().objects)
+    assert truth.object_ids == tuple(o.name for o in ScenarioConfig().objects)

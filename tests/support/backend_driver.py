@@ -9,7 +9,7 @@ from collections.abc import Iterator
 
 import numpy as np
 
-from estimator.backend.config import BackendConfig
+from estimator.backend.config import BackendConfig, BackendNodeConfig, ObsLogConfig
 from estimator.backend.node import run
 from messages import codec, keys
 from messages.attachment import ATTACHMENT_SIZE, decode_attachment
@@ -28,14 +28,16 @@ def status(stamp_s: float, state: str, object_id: str = OBJ) -> ExecutorStatus:
 
 
 @contextlib.contextmanager
-def running_backend(cfg: BackendConfig) -> Iterator[tuple[Node, Node, dict]]:
-    """(backend node, driver node, result) with run(cfg, backend) in a thread; stops and joins."""
+def running_backend(cfg: BackendConfig, obs_log_dir: str = "") -> Iterator[tuple[Node, Node, dict]]:
+    """(backend node, driver node, result) with the back end's run (fusion ``cfg``, observation
+    log in ``obs_log_dir`` or none) in a thread; stops and joins."""
+    node_cfg = BackendNodeConfig(advanced=cfg, obs_log=ObsLogConfig(dir=obs_log_dir))
     with open_nodes("backend", "driver", port=free_port()) as (be, drv):
         result: dict = {}
 
         def target() -> None:
             try:
-                result["rc"] = run(cfg, be)
+                result["rc"] = run(node_cfg, be)
             except BaseException as e:  # surfaced by the test, not swallowed by the thread
                 result["error"] = e
 

@@ -28,6 +28,7 @@ def run_up(tmp_path: Path, toml: str, base: str | None = "default") -> dict:
     port = free_port()
     proc = subprocess.Popen(
         [sys.executable, "-m", "tools.cli", "up", "--config", str(cfg), "--port", str(port), "--quiet"]
+        + ["--run-dir", str(tmp_path / "run")]
         + ["--timeout-s", "150"],
         cwd=ROOT,
         stdout=subprocess.PIPE,

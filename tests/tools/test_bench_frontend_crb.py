@@ -5,9 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from messages.camera_model import DepthNoiseConfig
 from messages.objects import load_object_model
 from messages.se3 import inv
-from robot_sim.depth_noise import DepthNoiseConfig, apply_depth_noise
+from robot_sim.depth_noise import apply_depth_noise
 from tools.bench.frontend_common import render_pose
 from tools.bench.frontend_crb import crb_std, dense_model
 

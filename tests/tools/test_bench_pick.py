@@ -65,9 +65,11 @@ def test_trial_toml_round_trips_through_the_config_loader(mode, tmp_path):
     path.write_text(dumps_toml(trial_config(p, MODES[mode])))
     cfg = validate_config(path)
     sim, ex = cfg["sim"], cfg["executor"]
-    assert sim.seed == p["sim_seed"] and cfg["frontend"].object_id == ex.object_id == p["object_id"]
+    assert sim.scenario.seed == p["sim_seed"]
+    assert cfg["frontend"].registered_ids[0] == ex.object_id == sim.scenario.target == p["object_id"]
+    assert all(c.scenario == sim.scenario for c in cfg.values())  # every node reads the same scenario
     assert ex.max_attempts == (1 if mode == "open_loop" else ExecutorConfig().max_attempts)
-    (cam,) = sim.cameras
+    (cam,) = sim.scenario.cameras
     assert cam.calib_error_xyz_m == tuple(p["calib_error"]["fixed"]["xyz_m"])
     assert cam.calib_error_rpy_rad == tuple(p["calib_error"]["fixed"]["rpy_rad"])
     assert cam.noise.axial_sigma0_m == pytest.approx(0.0012 * p["noise_scale"])
@@ -81,7 +83,7 @@ def test_trial_config_keeps_a_scenario_clutter_and_the_modes_share_the_sim(tmp_p
     base = tomllib.loads(scenario_path("clutter5").read_text())
     p = trial_params(0, 1, TrialSpace(xy_jitter_m=0.03), ["fixed"])
     closed, opened = (trial_config(p, MODES[m], base) for m in ("closed_loop", "open_loop"))
-    assert closed["sim"] == opened["sim"] and closed["frontend"] == opened["frontend"]
+    assert closed["scenario"] == opened["scenario"] and closed.get("sim") == opened.get("sim")
     path = tmp_path / "c.toml"
     path.write_text(dumps_toml(opened))
     placed = place_objects(validate_config(path)["sim"])
@@ -263,8 +265,8 @@ def test_command_error_stats_pool_trials_against_the_prediction():
 def test_calibration_split_explains_a_pure_calibration_error():
     """A command made from an estimate that is off only by the camera's drawn calibration:
     the split attributes all of it to the calibration."""
+    from messages.camera_model import T_from_xyz_rpy
     from messages.se3 import inv, log_se3, look_at, make_T, rot_z
-    from robot_sim.camera import T_from_xyz_rpy
     from tools.bench.pick_stats import calibration_split
 
     T_bc = look_at((1.05, 0.0, 0.55), (0.5, 0.0, 0.05))

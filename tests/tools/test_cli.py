@@ -1,16 +1,28 @@
-"""Every subcommand has --help and --dump-config, and the dumped config loads back."""
+"""The CLI in-process: every subcommand has --help and --dump-config; the dumped TOML is valid,
+complete and loads back to the same config; config errors are clear and exit 2."""
 
 from __future__ import annotations
 
-import subprocess
-import sys
+import re
 import tomllib
+from argparse import Namespace
+from pathlib import Path
 
 import pytest
 
+from runtime.config import SHARED_TABLES, scenario_path
+from runtime.config_report import config_line, flatten, toml_paths, write_effective_config
 from tools.cli import NODES, build_parser, main
+from tools.launcher import Launcher, effective_config
+from tools.nodes import TABLES, load_all, load_node_config
 
 SUBCOMMANDS = [*NODES, "up"]
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def dump(capsys, *argv: str) -> str:
+    assert main([*argv, "--dump-config"]) == 0
+    return capsys.readouterr().out
 
 
 @pytest.mark.parametrize("name", SUBCOMMANDS)
@@ -19,55 +31,105 @@ def test_help(name, capsys):
         main([name, "--help"])
     assert e.value.code == 0
     out = capsys.readouterr().out
-    assert "--dump-config" in out and "--config" in out
+    assert "--dump-config" in out and "--config" in out and "--run-dir" in out
 
 
-@pytest.mark.parametrize("name", list(NODES))
-def test_dump_config_round_trips(name, tmp_path):
-    out = subprocess.run(
-        [sys.executable, "-m", "tools.cli", name, "--dump-config"],
-        capture_output=True,
-        text=True,
-        timeout=120,
-        check=True,
-    ).stdout
+@pytest.mark.parametrize("scenario", ["default", "clutter5", "wrist_and_fixed"])
+@pytest.mark.parametrize("name", SUBCOMMANDS)
+def test_dump_config_is_valid_toml_and_loads_back_to_the_same_config(name, scenario, tmp_path, capsys):
+    out = dump(capsys, name, "--scenario", scenario)
     data = tomllib.loads(out)
-    assert name in data
-    cfg_file = tmp_path / "c.toml"
-    cfg_file.write_text(out)
-    again = subprocess.run(
-        [sys.executable, "-m", "tools.cli", name, "--config", str(cfg_file), "--dump-config"],
-        capture_output=True,
-        text=True,
-        timeout=120,
-        check=True,
-    )
-    assert again.stdout == out
+    expect = set(TABLES) if name == "up" else {*SHARED_TABLES, name}
+    assert set(data) == expect
+    again_file = tmp_path / "again.toml"
+    again_file.write_text(out)
+    assert dump(capsys, name, "--config", str(again_file)) == out
+    names = list(NODES) if name == "up" else [name]
+    for n in names:  # the loaded configs are equal, not only their text
+        assert load_node_config(n, again_file) == load_node_config(n, scenario_path(scenario))
 
 
-def test_unknown_config_key_is_a_clear_error(tmp_path):
-    cfg_file = tmp_path / "c.toml"
-    cfg_file.write_text("[backend]\nno_such_key = 1\n")
-    r = subprocess.run(
-        [sys.executable, "-m", "tools.cli", "backend", "--config", str(cfg_file), "--dump-config"],
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
-    assert r.returncode == 2
-    assert "no_such_key" in r.stderr
+def test_dump_config_holds_every_key_with_its_value(capsys):
+    """Nothing is left out: ``up --dump-config`` holds every leaf of every node's config."""
+    dumped = flatten(tomllib.loads(dump(capsys, "up")))
+    for name, cfg in load_all(None).items():
+        for key, value in toml_paths(cfg, name).items():
+            assert key in dumped and dumped[key] == value, (key, value, dumped.get(key))
 
 
-def test_up_dump_config_merges_seed(tmp_path):
-    r = subprocess.run(
-        [sys.executable, "-m", "tools.cli", "up", "--seed", "7", "--dump-config"],
-        capture_output=True,
-        text=True,
-        timeout=120,
-        check=True,
-    )
-    data = tomllib.loads(r.stdout)
-    assert data["sim"]["seed"] == 7
+def test_up_dump_config_merges_seed_and_real_time_factor(capsys):
+    data = tomllib.loads(dump(capsys, "up", "--seed", "7", "--real-time-factor", "3"))
+    assert data["scenario"]["seed"] == 7 and data["sim"]["real_time_factor"] == 3.0
+    # a seeded run randomises the default objects
+    assert data["scenario"]["objects"][0]["randomize_xy_m"] > 0
+
+
+def test_scenario_flag_resolves_named_scenarios(capsys):
+    ids = [
+        o["object_id"]
+        for o in tomllib.loads(dump(capsys, "sim", "--scenario", "clutter5"))["scenario"]["objects"]
+    ]
+    assert ids[0] == "box_a" and len(ids) >= 5
+    assert main(["sim", "--scenario", "nope", "--dump-config"]) == 2
+    assert "clutter5" in capsys.readouterr().err  # names the known scenarios
+
+
+ALL = tuple(SUBCOMMANDS)
+
+
+@pytest.mark.parametrize(
+    ("text", "match", "who"),
+    [
+        ("[backend]\nno_such_key = 1\n", "no_such_key", ("backend", "up")),
+        ("[simm]\nseed = 1\n", r"unknown table\(s\) \['simm'\]", ALL),
+        ("sim = 3\n", r"\[sim\] must be a table", ALL),
+        ("[sim.hardware]\n", r"\[sim.hardware\] is not a table of \[sim\]", ("sim", "up")),
+        ("[scenario]\nseed = 1.5\n", r"scenario.seed: expected an integer", ALL),
+        (
+            '[frontend]\ncamera_id = "nope"\n',
+            r"camera_id 'nope' is not a scenario camera",
+            ("frontend", "up"),
+        ),
+        ("[hardware.hand]\nmax_width_m = -1\n", "max_width_m must be finite and > 0", ALL),
+        ("[sim\n", "Expected", ALL),
+    ],
+)
+def test_config_errors_name_the_key_and_exit_2(text, match, who, tmp_path, capsys):
+    """A node checks the shared tables, the list of tables and its own table; ``up`` checks all."""
+    bad = tmp_path / "bad.toml"
+    bad.write_text(text)
+    for name in who:
+        assert main([name, "--config", str(bad), "--dump-config"]) == 2, name
+        err = capsys.readouterr().err
+        assert "configuration error" in err and re.search(match, err), (name, err)
+
+
+def test_a_directory_a_binary_file_and_a_missing_file_are_config_errors(tmp_path, capsys):
+    binary = tmp_path / "b.toml"
+    binary.write_bytes(b"\xff\xfe\x00\x01garbage")
+    for path, match in (
+        (tmp_path, "is a directory"),
+        (binary, "not UTF-8"),
+        (tmp_path / "no.toml", "does not exist"),
+    ):
+        assert main(["up", "--config", str(path), "--dump-config"]) == 2
+        assert match in capsys.readouterr().err
+
+
+def test_config_line_counts_the_differences():
+    cfg = load_node_config("sim", scenario_path("clutter5"))
+    line = config_line(cfg, "sim")
+    assert line.startswith("config: ") and " keys differ from defaults: " in line
+    assert "scenario.seed=3" in line and len(line) < 500
+    assert int(line.split(" of ")[1].split()[0]) == len(toml_paths(cfg, "sim")) > 50
+    assert config_line(load_node_config("backend", None), "backend").startswith("config: all ")
+
+
+def test_effective_config_file_loads_back(tmp_path):
+    cfg = load_node_config("executor", scenario_path("wrist_and_fixed"))
+    path = write_effective_config(cfg, "executor", tmp_path)
+    assert path == tmp_path / "config" / "executor.toml"
+    assert load_node_config("executor", path) == cfg
 
 
 def test_topics_table_lists_every_topic(capsys):
@@ -84,44 +146,19 @@ def test_parser_zenoh_defaults():
     assert args.mode == "peer" and args.connect is None and args.listen is None
 
 
-def test_scenario_flag_resolves_named_scenarios():
-    out = subprocess.run(
-        [sys.executable, "-m", "tools.cli", "sim", "--scenario", "clutter5", "--dump-config"],
-        capture_output=True,
-        text=True,
-        timeout=120,
-        check=True,
-    ).stdout
-    ids = [o["object_id"] for o in tomllib.loads(out)["sim"]["objects"]]
-    assert ids[0] == "box_a" and len(ids) >= 5
-    bad = subprocess.run(
-        [sys.executable, "-m", "tools.cli", "sim", "--scenario", "nope", "--dump-config"],
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
-    assert bad.returncode == 2 and "clutter5" in bad.stderr  # names the known scenarios
-
-
-def test_launcher_starts_one_front_end_per_camera(tmp_path):
-    from argparse import Namespace
-
-    from runtime.config import scenario_path
-    from tools.launcher import Launcher, effective_config
-
+def test_launcher_starts_one_front_end_per_camera_and_passes_the_run_folder(tmp_path):
     cfg = effective_config(str(scenario_path("wrist_and_fixed")), None, None, tmp_path)
-    la = Launcher(Namespace(log_level="INFO", quiet=True), cfg, 7447)
+    la = Launcher(Namespace(log_level="INFO", quiet=True), cfg, 7447, tmp_path)
     assert la.names == ["sim", "backend", "frontend_fixed", "frontend_wrist", "executor"]
     cmd = la._cmd("frontend_wrist", dict(la.names_and_cmds)["frontend_wrist"])
     assert cmd[cmd.index("frontend") + 1 : cmd.index("frontend") + 3] == ["--camera", "wrist"]
+    assert cmd[cmd.index("--run-dir") + 1] == str(tmp_path)
 
 
 def test_readme_topic_table_is_generated_from_the_registry():
-    from pathlib import Path
-
     from tools.topics_table import topics_markdown
 
-    readme = (Path(__file__).resolve().parents[2] / "README.md").read_text()
+    readme = (ROOT / "README.md").read_text()
     assert topics_markdown() in readme + "\n", (
         "README topic table is stale: regenerate with `posegrasp topics`"
     )

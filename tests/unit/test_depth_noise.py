@@ -13,13 +13,13 @@ import math
 import numpy as np
 import pytest
 
-from robot_sim.depth_noise import (
+from messages.camera_model import (
     DepthNoiseConfig,
-    apply_depth_noise,
     axial_sigma_m,
     depth_quantisation_step_m,
     depth_sigma_total_m,
 )
+from robot_sim.depth_noise import apply_depth_noise
 
 H, W = 480, 640
 FX_PX = 0.5 * H / math.tan(math.radians(22.5))  # 640x480, vertical FOV 45 deg

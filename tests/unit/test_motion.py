@@ -18,6 +18,7 @@ from grasp_executor.motion import (
     trapezoid_duration_s,
 )
 from grasp_executor.planning_scene import PlanningScene
+from messages.hardware import ArmDescription
 from messages.objects import load_object_model
 from messages.se3 import make_T, rot_x, rot_z, rotation_angle_rad
 
@@ -182,7 +183,7 @@ def test_config_limits_and_validation():
     with pytest.raises(ValueError, match="velocity_fraction"):
         ExecutorConfig(velocity_fraction=1.5)
     with pytest.raises(ValueError, match="home_q_rad"):
-        ExecutorConfig(home_q_rad=(0.0,) * 6)
+        ArmDescription(home_q_rad=(0.0,) * 6)
     with pytest.raises(ValueError, match="trajectory_rate_hz"):
         ExecutorConfig(trajectory_rate_hz=5.0)
 

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import dataclasses
 import itertools
-import tomllib
 from pathlib import Path
 
 import numpy as np
@@ -18,8 +17,9 @@ import pytest
 from scipy.spatial import cKDTree
 
 from messages.objects import load_object_model
+from messages.scenario import ObjectSpawn
 from messages.se3 import R_to_quat, make_T, quat_to_R, rot_z, rotation_angle_rad
-from robot_sim.config import ObjectSpawn, SimConfig
+from robot_sim.config import SimConfig
 from robot_sim.scenario import (
     footprint_xy,
     place_objects,
@@ -31,11 +31,11 @@ from runtime.config import (
     SCENARIOS_DIR,
     ConfigError,
     dump_toml,
-    from_dict,
     list_scenarios,
     load_config,
     scenario_path,
 )
+from tests.support.configs import sim_config, with_scenario
 
 TABLE_X, TABLE_Y = (-0.4, 1.0), (-0.7, 0.7)
 REGION = (0.32, 0.72, -0.25, 0.25)
@@ -64,10 +64,10 @@ def footprints(result, models):
 def test_spawn_name_defaults_to_the_model_id_and_two_instances_are_allowed():
     assert ObjectSpawn().name == "box_a"
     assert ObjectSpawn(object_id="mug", name="mug_2").name == "mug_2"
-    cfg = SimConfig(objects=(ObjectSpawn(), ObjectSpawn(name="box_b", xyz_m=(0.5, 0.3, 0.0))))
-    assert [o.name for o in cfg.objects] == ["box_a", "box_b"]
+    cfg = sim_config(objects=(ObjectSpawn(), ObjectSpawn(name="box_b", xyz_m=(0.5, 0.3, 0.0))))
+    assert [o.name for o in cfg.scenario.objects] == ["box_a", "box_b"]
     with pytest.raises(ValueError, match="instance names must be unique"):
-        SimConfig(objects=(ObjectSpawn(), ObjectSpawn(xyz_m=(0.5, 0.3, 0.0))))
+        sim_config(objects=(ObjectSpawn(), ObjectSpawn(xyz_m=(0.5, 0.3, 0.0))))
 
 
 @pytest.mark.parametrize(
@@ -96,7 +96,7 @@ def test_bad_spawns_are_rejected(kw, match):
 )
 def test_bad_placement_settings_are_rejected(kw, match):
     with pytest.raises(ValueError, match=match):
-        SimConfig(**kw)
+        sim_config(**kw)
 
 
 # ---------------------------------------------------------------- geometry helpers
@@ -248,11 +248,11 @@ def test_impossible_placement_is_a_clear_error(models):
 def test_place_objects_loads_models_and_uses_the_config_seed():
     cfg = load_config(SimConfig, scenario_path("clutter5"), section="sim")
     a, b = place_objects(cfg), place_objects(cfg)
-    assert [x.name for x in a] == [o.name for o in cfg.objects]
-    assert all(x.model.object_id == o.object_id for x, o in zip(a, cfg.objects, strict=True))
+    assert [x.name for x in a] == [o.name for o in cfg.scenario.objects]
+    assert all(x.model.object_id == o.object_id for x, o in zip(a, cfg.scenario.objects, strict=True))
     for x, y in zip(a, b, strict=True):
         np.testing.assert_array_equal(x.T_bo, y.T_bo)
-    c = place_objects(dataclasses.replace(cfg, seed=cfg.seed + 1))
+    c = place_objects(with_scenario(cfg, seed=cfg.scenario.seed + 1))
     assert any(np.abs(x.T_bo - y.T_bo).max() > 1e-3 for x, y in zip(a, c, strict=True))
 
 
@@ -271,10 +271,11 @@ def test_list_and_resolve_scenarios(tmp_path):
 
 
 @pytest.mark.parametrize("path", SCENARIO_FILES, ids=lambda p: p.stem)
-def test_scenario_round_trips_through_toml(path: Path):
+def test_scenario_round_trips_through_toml(path: Path, tmp_path: Path):
     cfg = load_config(SimConfig, path, section="sim")
     text = dump_toml(cfg, prefix="sim.")
-    again = from_dict(SimConfig, tomllib.loads(text)["sim"])
+    (tmp_path / "again.toml").write_text(text)
+    again = load_config(SimConfig, tmp_path / "again.toml", section="sim")
     assert again == cfg
     assert dump_toml(again, prefix="sim.") == text
 
@@ -291,18 +292,18 @@ def test_fast_scenario_is_the_default_at_four_times_real_time():
 
 def test_clutter_scenario_places_box_a_and_at_least_four_others_for_many_seeds():
     cfg = load_config(SimConfig, scenario_path("clutter5"), section="sim")
-    ids = [o.object_id for o in cfg.objects]
+    ids = [o.object_id for o in cfg.scenario.objects]
     assert ids[0] == "box_a" and len(ids) >= 5 and len(set(ids)) == len(ids)
     assert {"mug", "duck", "lego", "jenga"} & set(ids) and {"cyl_a", "hex_a"} & set(ids)
     for seed in range(20):
-        placed = place_objects(dataclasses.replace(cfg, seed=seed))
+        placed = place_objects(with_scenario(cfg, seed=seed))
         box = placed[0].T_bo
         assert abs(box[0, 3] - 0.5) <= 0.03 and abs(box[1, 3]) <= 0.03  # the target stays near home
 
 
 def test_unknown_spawn_key_in_a_scenario_is_an_error(tmp_path):
     bad = tmp_path / "bad.toml"
-    bad.write_text('[sim]\n[[sim.objects]]\nobject_id = "mug"\nrandom_roll = true\n')
+    bad.write_text('[[scenario.objects]]\nobject_id = "mug"\nrandom_roll = true\n')
     with pytest.raises(ConfigError, match="random_roll"):
         load_config(SimConfig, bad, section="sim")
 
@@ -329,8 +330,8 @@ def spawn_body(cid: int, model, T_bo: np.ndarray, cfg: SimConfig) -> int:
         body,
         -1,
         lateralFriction=model.friction,
-        spinningFriction=cfg.object_spinning_friction,
-        rollingFriction=cfg.object_rolling_friction,
+        spinningFriction=cfg.advanced.object_spinning_friction,
+        rollingFriction=cfg.advanced.object_rolling_friction,
         **kw,
     )
     return body
@@ -342,13 +343,13 @@ def bullet():
     cid = p.connect(p.DIRECT)
     kw = {"physicsClientId": cid}
     p.setGravity(0, 0, -9.81, **kw)
-    p.setTimeStep(1.0 / cfg.physics_hz, **kw)
-    p.setPhysicsEngineParameter(numSolverIterations=cfg.solver_iterations, **kw)
-    half = [0.7, 0.7, 0.5 * cfg.table_thickness_m]
+    p.setTimeStep(1.0 / cfg.advanced.physics_hz, **kw)
+    p.setPhysicsEngineParameter(numSolverIterations=cfg.advanced.solver_iterations, **kw)
+    half = [0.7, 0.7, 0.5 * cfg.hardware.table.thickness_m]
     table = p.createMultiBody(
         0.0, p.createCollisionShape(p.GEOM_BOX, halfExtents=half, **kw), -1, [0.3, 0.0, -half[2]], **kw
     )
-    p.changeDynamics(table, -1, lateralFriction=cfg.table_lateral_friction, **kw)
+    p.changeDynamics(table, -1, lateralFriction=cfg.advanced.table_lateral_friction, **kw)
     yield cid, cfg
     p.disconnect(cid)
 
@@ -376,11 +377,11 @@ def test_clutter_scene_settles_in_pybullet(bullet):
         ObjectSpawn(object_id="hex_a", region_xy_m=REGION, random_yaw=True, random_face=True),
         ObjectSpawn(object_id="box_a", name="box_b", region_xy_m=REGION, random_yaw=True, random_face=True),
     )
-    scene = dataclasses.replace(scene, objects=scene.objects + extra, spawn_clearance_m=0.02)
+    scene = with_scenario(scene, objects=scene.scenario.objects + extra, spawn_clearance_m=0.02)
     for seed in (0, 1):
-        placed = place_objects(dataclasses.replace(scene, seed=seed))
+        placed = place_objects(with_scenario(scene, seed=seed))
         bodies = [spawn_body(cid, x.model, x.T_bo, cfg) for x in placed]
-        for _ in range(int(cfg.physics_hz)):  # 1 s
+        for _ in range(int(cfg.advanced.physics_hz)):  # 1 s
             p.stepSimulation(physicsClientId=cid)
         for x, b in zip(placed, bodies, strict=True):
             T = pose(cid, b)

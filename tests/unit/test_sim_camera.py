@@ -7,20 +7,22 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from messages.se3 import inv, rot_x, rot_y, rot_z
-from robot_sim.camera import (
+from messages.camera_model import (
+    CameraConfig,
     T_bc_from_look_at,
     T_from_xyz_rpy,
-    backproject,
     extrinsic_covariance,
+    intrinsics,
+)
+from messages.se3 import inv, rot_x, rot_y, rot_z
+from robot_sim.camera import (
+    backproject,
     gl_depth_to_metric,
     gl_projection_matrix,
     gl_view_matrix,
-    intrinsics,
     metric_to_gl_depth,
     project,
 )
-from robot_sim.config import CameraConfig
 
 CFG = CameraConfig()
 

@@ -9,11 +9,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from messages.camera_model import CameraConfig, DepthNoiseConfig, T_bc_from_look_at
 from messages.se3 import exp_se3, inv, make_T, rot_x, rot_y
 from robot_sim.bullet_world import ARM_JOINTS, SimWorld
-from robot_sim.camera import T_bc_from_look_at, backproject
-from robot_sim.config import CameraConfig, SimConfig
-from robot_sim.depth_noise import DepthNoiseConfig
+from robot_sim.camera import backproject
 from robot_sim.raycast import (
     CameraRays,
     RaycastRenderer,
@@ -22,6 +21,7 @@ from robot_sim.raycast import (
     box_mesh,
     load_mesh_file,
 )
+from tests.support.configs import sim_config
 
 # A non-square, off-centre pinhole so the pixel-centre convention is really exercised.
 K_TEST = np.array([[60.0, 0.0, 31.3], [0.0, 55.0, 24.1], [0.0, 0.0, 1.0]])
@@ -321,7 +321,7 @@ def _robot_pixels(w: SimWorld, depth: np.ndarray, T_bc: np.ndarray, K: np.ndarra
 
 @pytest.mark.parametrize("q_goal", [None, Q_ARM_IN_VIEW], ids=["home", "arm_in_view"])
 def test_raycast_agrees_with_tiny_renderer_and_shows_the_arm(q_goal: np.ndarray | None) -> None:
-    with SimWorld(SimConfig(cameras=(QUIET, QUIET_TINY), settle_s=0.2)) as w:
+    with SimWorld(sim_config(cameras=(QUIET, QUIET_TINY), settle_s=0.2)) as w:
         if q_goal is not None:
             _move_arm(w, q_goal)
         snap = w.snapshot()
@@ -341,7 +341,7 @@ def test_raycast_agrees_with_tiny_renderer_and_shows_the_arm(q_goal: np.ndarray 
 
 
 def test_frame_renders_the_snapshot_not_the_later_state() -> None:
-    with SimWorld(SimConfig(cameras=(QUIET,), settle_s=0.2)) as w:
+    with SimWorld(sim_config(cameras=(QUIET,), settle_s=0.2)) as w:
         snap = w.snapshot()
         before = w.render_depth("fixed", snap)
         robot_before = _robot_pixels(w, before.depth_m, before.T_bc, before.K)
@@ -354,7 +354,7 @@ def test_frame_renders_the_snapshot_not_the_later_state() -> None:
         out = {}
         th = threading.Thread(target=lambda: out.setdefault("f", w.render_depth("fixed", snap)))
         th.start()
-        _move_arm(w, np.asarray(w.cfg.home_q_rad))
+        _move_arm(w, np.asarray(w.cfg.hardware.arm.home_q_rad))
         th.join()
     assert late.stamp_s == before.stamp_s == snap.stamp_s and now.stamp_s > snap.stamp_s
     assert _same(late.depth_m, before.depth_m) and _same(out["f"].depth_m, before.depth_m)
@@ -365,7 +365,7 @@ def test_frame_renders_the_snapshot_not_the_later_state() -> None:
 
 
 def test_scene_shapes_collision_frames_are_in_link_frames() -> None:
-    with SimWorld(SimConfig(cameras=(QUIET,), settle_s=0.0)) as w:
+    with SimWorld(sim_config(cameras=(QUIET,), settle_s=0.0)) as w:
         visual, collision, n_slots = w.scene_shapes()
         snap = w.snapshot()
     assert snap.T_b_links.shape == (n_slots, 4, 4) and not snap.T_b_links.flags.writeable

@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from robot_sim.config import PANDA_READY_Q_RAD
+from messages.hardware import PANDA_READY_Q_RAD
 from robot_sim.trajectory import JointLimits, sample_trajectory, validate_trajectory
 
 NAMES = tuple(f"panda_joint{i}" for i in range(1, 8))

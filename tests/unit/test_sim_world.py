@@ -11,11 +11,19 @@ import pybullet as p
 import pybullet_data
 import pytest
 
+from messages.camera_model import (
+    CameraConfig,
+    DepthNoiseConfig,
+    T_bc_from_look_at,
+    depth_sigma_total_m,
+    intrinsics,
+)
+from messages.hardware import PANDA_READY_Q_RAD
+from messages.scenario import ObjectSpawn
 from messages.se3 import R_to_quat, inv, log_se3, make_T
 from robot_sim.bullet_world import ARM_JOINTS, FINGER_JOINTS, SimWorld
-from robot_sim.camera import T_bc_from_look_at, backproject, intrinsics
-from robot_sim.config import PANDA_READY_Q_RAD, CameraConfig, ObjectSpawn, SimConfig
-from robot_sim.depth_noise import DepthNoiseConfig, depth_sigma_total_m
+from robot_sim.camera import backproject
+from tests.support.configs import sim_config
 
 BOX_HALF_M = np.array([0.025, 0.035, 0.055])
 QUIET_CAM = CameraConfig(noise=DepthNoiseConfig.perfect())
@@ -23,7 +31,7 @@ QUIET_CAM = CameraConfig(noise=DepthNoiseConfig.perfect())
 
 @pytest.fixture
 def world() -> Iterator[SimWorld]:
-    w = SimWorld(SimConfig(cameras=(QUIET_CAM,)))
+    w = SimWorld(sim_config(cameras=(QUIET_CAM,)))
     yield w
     w.close()
 
@@ -64,7 +72,7 @@ def test_spawn_randomisation_is_seeded() -> None:
     spawn = ObjectSpawn(randomize_xy_m=0.05, randomize_yaw_rad=0.5)
     poses = []
     for seed in (3, 3, 4):
-        with SimWorld(SimConfig(seed=seed, objects=(spawn,), settle_s=0.1)) as w:
+        with SimWorld(sim_config(seed=seed, objects=(spawn,), settle_s=0.1)) as w:
             poses.append(w.object_poses()["box_a"])
     np.testing.assert_allclose(poses[0], poses[1], atol=1e-9)
     assert np.linalg.norm(poses[0][:2, 3] - poses[2][:2, 3]) > 1e-3
@@ -75,11 +83,11 @@ def test_spawn_randomisation_is_seeded() -> None:
 
 def test_config_validation() -> None:
     with pytest.raises(ValueError, match="home_q_rad needs 7"):
-        SimConfig(home_q_rad=(0.0,) * 6)
+        sim_config(home_q_rad=(0.0,) * 6)
     with pytest.raises(ValueError, match="camera ids must be unique"):
-        SimConfig(cameras=(CameraConfig(), CameraConfig()))
+        sim_config(cameras=(CameraConfig(), CameraConfig()))
     with pytest.raises(ValueError, match="unknown object model"):
-        SimWorld(SimConfig(objects=(ObjectSpawn(object_id="nope"),)), assets_dir=Path("/nonexist"))
+        SimWorld(sim_config(objects=(ObjectSpawn(object_id="nope"),)), assets_dir=Path("/nonexist"))
 
 
 # --------------------------------------------------------------------- cameras
@@ -117,7 +125,7 @@ def test_table_depth_matches_ray_plane_intersection(world: SimWorld) -> None:
 
 def test_table_depth_with_noise_matches_noise_model() -> None:
     cam = CameraConfig()
-    with SimWorld(SimConfig(cameras=(cam,), seed=5)) as w:
+    with SimWorld(sim_config(cameras=(cam,), seed=5)) as w:
         f1, f2 = w.render_depth("fixed"), w.render_depth("fixed")
     v, u, z = _table_pixels(f1, cam)
     ok = np.isfinite(f1.depth_m[v, u])  # dropouts (grazing, missing returns) are NaN
@@ -136,7 +144,7 @@ def test_no_return_is_nan() -> None:
         target_m=(0.5, 0.0, 2.0),
         up=(1.0, 0.0, 0.0),
     )
-    with SimWorld(SimConfig(cameras=(QUIET_CAM, sky))) as w:
+    with SimWorld(sim_config(cameras=(QUIET_CAM, sky))) as w:
         assert np.all(np.isnan(w.render_depth("sky").depth_m))
         d = w.render_depth("fixed").depth_m
     assert 0.0 < np.mean(np.isnan(d)) < 0.2  # beyond the table end
@@ -159,7 +167,7 @@ def test_frame_metadata_and_calibration(world: SimWorld) -> None:
 
 def test_extrinsic_calibration_error_is_a_fixed_seeded_sample() -> None:
     cam = replace(QUIET_CAM, extrinsic_error_enabled=True)
-    with SimWorld(SimConfig(cameras=(cam,), seed=1, settle_s=0.0)) as w:
+    with SimWorld(sim_config(cameras=(cam,), seed=1, settle_s=0.0)) as w:
         T_true = w.true_camera_poses()["fixed"]
         T_pub = w.render_depth("fixed").T_bc
         np.testing.assert_allclose(w.render_depth("fixed").T_bc, T_pub)
@@ -219,8 +227,8 @@ def test_blocked_trajectory_aborts_and_holds(world: SimWorld) -> None:
     q_goal = np.array([0.8, 1.5, 0.0, -1.0, 0.0, 1.571, 0.785])  # hand below the table
     assert _run(world, q_goal, 2.0, n=1) == "aborted"
     st = world.trajectory_state()
-    assert st.error_rad > world.cfg.trajectory_goal_tolerance_rad
-    assert world.time_s == pytest.approx(2.0 + world.cfg.trajectory_goal_time_tolerance_s, abs=0.01)
+    assert st.error_rad > world.cfg.advanced.trajectory_goal_tolerance_rad
+    assert world.time_s == pytest.approx(2.0 + world.cfg.advanced.trajectory_goal_time_tolerance_s, abs=0.01)
     world.step(60)
     assert np.max(np.abs(world.joint_state().velocities[:7])) < 0.05
 
@@ -319,7 +327,7 @@ class _IK:
 @pytest.mark.parametrize(("yaw_rad", "depth_m"), [(0.4, 0.025), (-0.9, 0.02)])
 def test_top_down_grasp_lifts_box(yaw_rad: float, depth_m: float) -> None:
     spawn = ObjectSpawn(rpy_rad=(0.0, 0.0, yaw_rad))
-    with SimWorld(SimConfig(objects=(spawn,), cameras=(QUIET_CAM,))) as w:
+    with SimWorld(sim_config(objects=(spawn,), cameras=(QUIET_CAM,))) as w:
         ik = _IK(w)
         T_bo = w.object_poses()["box_a"]
         y_g = T_bo[:3, 0] / np.linalg.norm(T_bo[:3, 0])  # close along the 0.05 m side

@@ -11,11 +11,11 @@ import pybullet_data
 import pytest
 from scipy.spatial.transform import Rotation
 
+from messages.camera_model import CameraConfig, DepthNoiseConfig, extrinsic_covariance
 from messages.se3 import R_to_quat, inv, make_T
 from robot_sim.bullet_world import ARM_JOINTS, SimWorld
-from robot_sim.camera import backproject, extrinsic_covariance
-from robot_sim.config import CameraConfig, SimConfig
-from robot_sim.depth_noise import DepthNoiseConfig
+from robot_sim.camera import backproject
+from tests.support.configs import sim_config
 
 PERFECT = DepthNoiseConfig.perfect()
 
@@ -112,10 +112,10 @@ def _over_box(w: SimWorld, kin: _Kin, height_m: float = 0.30) -> None:
 
 # ---------------------------------------------------------------------------
 def test_wrist_extrinsic_follows_hand_forward_kinematics(kin: _Kin) -> None:
-    with SimWorld(SimConfig(cameras=(WRIST, CameraConfig(noise=PERFECT)), settle_s=0.2)) as w:
+    with SimWorld(sim_config(cameras=(WRIST, CameraConfig(noise=PERFECT)), settle_s=0.2)) as w:
         T_fixed = w.camera_calibration("fixed")[1]
         T_hc = _T_xyz_rpy(MOUNT_XYZ_M, MOUNT_RPY_RAD)
-        _start(w, np.asarray(w.cfg.home_q_rad) + [0.8, 0.3, -0.2, 0.3, 0.3, -0.3, 0.5])
+        _start(w, np.asarray(w.cfg.hardware.arm.home_q_rad) + [0.8, 0.3, -0.2, 0.3, 0.3, -0.3, 0.5])
         seen = []
         for _ in range(6):  # while the arm moves
             w.step(50)
@@ -135,7 +135,7 @@ def test_wrist_extrinsic_follows_hand_forward_kinematics(kin: _Kin) -> None:
 
 def test_default_mount_is_beside_the_hand_looking_along_the_approach() -> None:
     cam = CameraConfig(camera_id="wrist", mount="panda_hand", noise=PERFECT)
-    with SimWorld(SimConfig(cameras=(cam,), settle_s=0.1)) as w:
+    with SimWorld(sim_config(cameras=(cam,), settle_s=0.1)) as w:
         T_bc, T_bg = w.camera_calibration("wrist")[1], w.tcp_pose()
         f = w.render_depth("wrist")
     np.testing.assert_allclose(T_bc[:3, 2], T_bg[:3, 2], atol=1e-9)  # optical z = approach
@@ -145,7 +145,7 @@ def test_default_mount_is_beside_the_hand_looking_along_the_approach() -> None:
 
 
 def test_box_seen_from_the_wrist_backprojects_onto_its_surface(kin: _Kin) -> None:
-    with SimWorld(SimConfig(cameras=(WRIST, WRIST_TINY), settle_s=0.2)) as w:
+    with SimWorld(sim_config(cameras=(WRIST, WRIST_TINY), settle_s=0.2)) as w:
         _over_box(w, kin)
         snap = w.snapshot()
         f, tiny = w.render_depth("wrist", snap), w.render_depth("wrist_tiny", snap)
@@ -163,7 +163,7 @@ def test_box_seen_from_the_wrist_backprojects_onto_its_surface(kin: _Kin) -> Non
 
 def test_calibration_error_moves_the_published_extrinsic_not_the_render(kin: _Kin) -> None:
     E = _T_xyz_rpy(ERR_XYZ_M, ERR_RPY_RAD)
-    with SimWorld(SimConfig(cameras=(WRIST, WRIST_ERR, FIXED_ERR), settle_s=0.2)) as w:
+    with SimWorld(sim_config(cameras=(WRIST, WRIST_ERR, FIXED_ERR), settle_s=0.2)) as w:
         for step in range(2):
             if step:
                 _over_box(w, kin)
@@ -181,7 +181,7 @@ def test_calibration_error_moves_the_published_extrinsic_not_the_render(kin: _Ki
 def test_cameras_are_configurable() -> None:
     fixed = CameraConfig(width_px=200, height_px=120, intrinsics_px=(150.0, 140.0, 90.3, 70.8), noise=PERFECT)
     tiny = replace(fixed, camera_id="tiny", renderer="tiny")
-    with SimWorld(SimConfig(cameras=(fixed, tiny), settle_s=0.1)) as w:
+    with SimWorld(sim_config(cameras=(fixed, tiny), settle_s=0.1)) as w:
         f, t = w.render_depth("fixed"), w.render_depth("tiny")
         snap = w.snapshot()
         w.step()
@@ -193,7 +193,7 @@ def test_cameras_are_configurable() -> None:
     assert np.mean(np.isfinite(f.depth_m) != np.isfinite(t.depth_m)) < 0.002
     assert both.mean() > 0.7 and np.median(np.abs(f.depth_m[both] - t.depth_m[both])) < 1e-5
     with pytest.raises(ValueError, match="camera mount 'panda_elbow'"):
-        SimWorld(SimConfig(cameras=(CameraConfig(mount="panda_elbow"),)))
+        SimWorld(sim_config(cameras=(CameraConfig(mount="panda_elbow"),)))
 
 
 @pytest.mark.parametrize(

@@ -22,6 +22,7 @@ from grasp_executor.view_planning import (
 )
 from messages.objects import load_object_model
 from messages.se3 import exp_se3, inv, make_T
+from tests.support.configs import sim_config
 
 BOX = load_object_model("box_a")
 T_BO = make_T(None, [0.5, 0.0, 0.055])  # box_a upright, x_o = x_b
@@ -53,9 +54,13 @@ def _axis_o(T_bc: np.ndarray) -> np.ndarray:
 
 # ------------------------------------------------------------------------- camera convention
 def test_camera_model_matches_the_simulators_defaults() -> None:
-    from robot_sim.camera import T_from_xyz_rpy, intrinsics
-    from robot_sim.config import CameraConfig
-    from robot_sim.depth_noise import DepthNoiseConfig, depth_sigma_total_m
+    from messages.camera_model import (
+        CameraConfig,
+        DepthNoiseConfig,
+        T_from_xyz_rpy,
+        depth_sigma_total_m,
+        intrinsics,
+    )
 
     sim, noise, cam = CameraConfig(), DepthNoiseConfig(), WristCameraModel()
     for name in ("mount_xyz_m", "mount_rpy_rad", "width_px", "height_px", "fov_y_deg", "intrinsics_px"):
@@ -77,14 +82,13 @@ def test_camera_model_matches_the_simulators_defaults() -> None:
 
 def test_camera_pose_and_pixel_count_match_the_simulator(scene: PlanningScene) -> None:
     """Drive the simulated arm to a planned view; render its wrist camera; count the box."""
+    from messages.camera_model import CameraConfig, DepthNoiseConfig
     from robot_sim.bullet_world import ARM_JOINTS, SimWorld
     from robot_sim.camera import backproject
-    from robot_sim.config import CameraConfig, SimConfig
-    from robot_sim.depth_noise import DepthNoiseConfig
 
     cam = CameraConfig(camera_id="wrist", mount="panda_hand", noise=DepthNoiseConfig.perfect())
     exact = ViewPlanner(scene, ViewPlanningConfig(min_incidence_cos=0.0, n_surface_samples=20000, **SMALL))
-    with SimWorld(SimConfig(cameras=(cam,), settle_s=0.2)) as w, PlanningScene(ExecutorConfig()) as sc:
+    with SimWorld(sim_config(cameras=(cam,), settle_s=0.2)) as w, PlanningScene(ExecutorConfig()) as sc:
         T_bo = w.object_poses()["box_a"]
         sc.set_object("box_a", BOX, T_bo)
         vp = ViewPlanner(sc, ViewPlanningConfig(**SMALL))

@@ -31,9 +31,10 @@ import numpy as np
 
 from estimator.frontend.config import FrontendConfig
 from estimator.frontend.core import FrontEnd
+from messages.camera_model import DepthNoiseConfig
 from messages.objects import load_object_model
 from messages.se3 import adjoint, exp_se3, inv, log_se3, pose_error
-from robot_sim.depth_noise import DepthNoiseConfig, apply_depth_noise
+from robot_sim.depth_noise import apply_depth_noise
 from tools.bench.frontend_calib import (
     print_calibration,
     print_targets,

@@ -6,10 +6,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from messages.camera_model import CameraConfig, DepthNoiseConfig
+from messages.scenario import ObjectSpawn, ScenarioConfig
 from messages.se3 import pose_error
 from robot_sim.bullet_world import SimWorld
-from robot_sim.config import CameraConfig, ObjectSpawn, SimConfig
-from robot_sim.depth_noise import DepthNoiseConfig
+from robot_sim.config import SimConfig
 
 __all__ = ["CAMERA_ID", "Pose", "nearest_symmetry", "random_offset", "render_pose"]
 
@@ -34,7 +35,7 @@ def render_pose(object_id: str, seed: int, xy_m: float) -> Pose:
     """A fresh world with one object at a random resting pose (seeded), rendered noise-free."""
     spawn = ObjectSpawn(object_id=object_id, random_yaw=True, random_face=True, randomize_xy_m=xy_m)
     cam = CameraConfig(camera_id=CAMERA_ID, width_px=320, height_px=240, noise=DepthNoiseConfig.perfect())
-    with SimWorld(SimConfig(seed=seed, objects=(spawn,), cameras=(cam,))) as w:
+    with SimWorld(SimConfig(scenario=ScenarioConfig(seed=seed, objects=(spawn,), cameras=(cam,)))) as w:
         snap = w.snapshot()
         f = w.render_depth(CAMERA_ID, snap)
         return Pose(

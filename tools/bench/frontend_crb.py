@@ -30,9 +30,9 @@ from scipy.spatial import cKDTree
 
 from estimator.frontend.registration import tangent_scale
 from estimator.frontend.segmentation import ray_grid
+from messages.camera_model import DepthNoiseConfig, depth_sigma_total_m
 from messages.objects import ObjectModel, sample_surface
 from messages.se3 import inv, point_to_plane_jacobian
-from robot_sim.depth_noise import DepthNoiseConfig, depth_sigma_total_m
 
 __all__ = ["DenseModel", "crb_std", "dense_model"]
 

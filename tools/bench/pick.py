@@ -31,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-from runtime.config import ConfigError, dumps_toml, from_dict, load_config, to_dict
+from runtime.config import ConfigError, dumps_toml, from_dict, to_dict
 from tools.bench.pick_stats import (
     aggregate,
     bar,
@@ -129,10 +129,10 @@ def trial_config(params: dict, executor_overrides: dict, base: dict | None = Non
     at a fixed pose; other objects of the base stay (they avoid the target). Every camera keeps
     its base settings with the axial noise scaled; fixed cameras get the drawn calibration error.
     """
-    from robot_sim.config import ObjectSpawn, SimConfig
+    from messages.scenario import ObjectSpawn, ScenarioConfig
 
     base = dict(base or {})
-    sim_base = from_dict(SimConfig, base.get("sim", {}), "sim")
+    scenario_base = from_dict(ScenarioConfig, base.get("scenario", {}), "scenario")
     target = ObjectSpawn(
         object_id=params["object_id"],
         xyz_m=(params["xy_m"][0], params["xy_m"][1], 0.0),
@@ -141,7 +141,7 @@ def trial_config(params: dict, executor_overrides: dict, base: dict | None = Non
         rest_on_table=True,
     )
     cams = []
-    for c in sim_base.cameras:
+    for c in scenario_base.cameras:
         s = params["noise_scale"]
         noise = dataclasses.replace(
             c.noise, axial_sigma0_m=c.noise.axial_sigma0_m * s, axial_k_per_m2=c.noise.axial_k_per_m2 * s
@@ -152,16 +152,18 @@ def trial_config(params: dict, executor_overrides: dict, base: dict | None = Non
                 c, calib_error_xyz_m=tuple(err["xyz_m"]), calib_error_rpy_rad=tuple(err["rpy_rad"])
             )
         cams.append(to_dict(dataclasses.replace(c, noise=noise)))
-    others = [to_dict(o) for o in sim_base.objects[1:]]
-    sim = {**base.get("sim", {}), "seed": params["sim_seed"], "objects": [to_dict(target), *others]}
+    others = [to_dict(o) for o in scenario_base.objects[1:]]
+    scenario = {
+        **base.get("scenario", {}),
+        "seed": params["sim_seed"],
+        "objects": [to_dict(target), *others],
+        "cameras": cams,
+        "target_object_id": params["object_id"],
+    }
+    out = {**base, "scenario": scenario}
     if "real_time_factor" in params:
-        sim["real_time_factor"] = params["real_time_factor"]
-    sim["cameras"] = cams
-    out = {**base, "sim": sim}
-    out["frontend"] = {**base.get("frontend", {}), "object_id": params["object_id"]}
-    out["executor"] = _merge(
-        _merge(base.get("executor", {}), {"object_id": params["object_id"]}), executor_overrides
-    )
+        out["sim"] = {**base.get("sim", {}), "real_time_factor": params["real_time_factor"]}
+    out["executor"] = _merge(base.get("executor", {}), executor_overrides)
     return out
 
 
@@ -188,13 +190,12 @@ def check_overrides(overrides: dict, cls: type | None = None, where: str = "exec
 def validate_config(path: Path) -> dict:
     """Load every table of a generated TOML with the project's loader; place the objects.
 
-    Returns ``{"sim": SimConfig, "executor": ExecutorConfig, ...}``; raises ConfigError.
+    Returns ``{"sim": SimConfig, "executor": ExecutorConfig, ...}`` (every node); raises ConfigError.
     """
     from robot_sim.scenario import place_objects
-    from tools.nodes import NODES, load_spec
+    from tools.nodes import load_all
 
-    data = tomllib.loads(path.read_text())
-    out = {name: load_config(load_spec(NODES[name][0]), path, section=name) for name in NODES if name in data}
+    out = load_all(path)
     try:
         place_objects(out["sim"])
     except ValueError as e:
@@ -261,7 +262,7 @@ def stop_run(proc: subprocess.Popen, grace_s: float = 25.0) -> None:
 def run_trial(config: Path, timeout_s: float) -> dict:
     """One ``posegrasp up`` run: its summary, or a synthetic "error"/"timeout" summary."""
     cmd = [sys.executable, "-m", "tools.cli", "up", "--config", str(config), "--quiet"]
-    cmd += ["--timeout-s", f"{timeout_s:g}"]
+    cmd += ["--timeout-s", f"{timeout_s:g}", "--run-dir", str(config.with_suffix(".run"))]
     t0, pipe, killed = time.monotonic(), subprocess.PIPE, False
     kw = {"stdin": subprocess.DEVNULL, "stdout": pipe, "stderr": pipe, "start_new_session": True}
     proc = subprocess.Popen(cmd, cwd=ROOT, text=True, **kw)
@@ -299,7 +300,7 @@ def _base(args) -> tuple[dict, str]:
 
 def _space(args, base: dict) -> TrialSpace:
     from messages.objects import load_object_model
-    from robot_sim.config import SimConfig
+    from messages.scenario import ScenarioConfig
 
     objects = tuple(args.objects or ("box_a",))
     for o in objects:
@@ -307,7 +308,11 @@ def _space(args, base: dict) -> TrialSpace:
             load_object_model(o)
         except ValueError as e:
             raise ConfigError(f"--objects: {e}") from None
-    world = [c for c in from_dict(SimConfig, base.get("sim", {}), "sim").cameras if c.mount == "world"]
+    world = [
+        c
+        for c in from_dict(ScenarioConfig, base.get("scenario", {}), "scenario").cameras
+        if c.mount == "world"
+    ]
     published = {(c.extrinsic_sigma_t_m, c.extrinsic_sigma_r_rad) for c in world}
     if len(published) > 1 and (args.calib_sigma_mm is None or args.calib_sigma_deg is None):
         raise ConfigError(
@@ -328,7 +333,7 @@ def _space(args, base: dict) -> TrialSpace:
 
 def _fixed_camera_pose(cams) -> np.ndarray | None:
     """The true T_bc of the fixed camera when there is exactly one (else None)."""
-    from robot_sim.camera import T_bc_from_look_at
+    from messages.camera_model import T_bc_from_look_at
 
     world = [c for c in cams if c.mount == "world"]
     return T_bc_from_look_at(world[0].eye_m, world[0].target_m, world[0].up) if len(world) == 1 else None
@@ -336,7 +341,7 @@ def _fixed_camera_pose(cams) -> np.ndarray | None:
 
 def _setup(args) -> dict:
     """Check the arguments and the mode overrides; the settings recorded in the JSON."""
-    from robot_sim.config import SimConfig
+    from messages.scenario import ScenarioConfig
 
     n = args.trials if args.trials is not None else (2 if args.quick else 200)
     modes = list(args.modes or MODES)
@@ -348,7 +353,7 @@ def _setup(args) -> dict:
         check_overrides(MODES[m])
     base, base_name = _base(args)
     space = _space(args, base)
-    cams = from_dict(SimConfig, base.get("sim", {}), "sim").cameras
+    cams = from_dict(ScenarioConfig, base.get("scenario", {}), "scenario").cameras
     world = [c.camera_id for c in cams if c.mount == "world"]
     return {
         "trials": n,

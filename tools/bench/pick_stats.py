@@ -101,8 +101,8 @@ def calibration_split(records: list[dict], T_bc_true: np.ndarray) -> dict | None
     rest is the front end's and the fusion's error. Per axis [rx ry rz tx ty tz] RMS (mrad, mm);
     None without records that have both.
     """
+    from messages.camera_model import T_from_xyz_rpy
     from messages.se3 import adjoint, exp_se3, inv, log_se3
-    from robot_sim.camera import T_from_xyz_rpy
 
     eps, cal, var = [], [], []
     for r in records:

@@ -59,7 +59,7 @@ def _run_case(
 ) -> dict:
     port = free_port()
     cameras = [dict(c, width_px=width, height_px=height, rate_hz=rate_hz) for c in cams]
-    cfg = {"sim": {"real_time_factor": rtf, "cameras": cameras}}
+    cfg = {"scenario": {"cameras": cameras}, "sim": {"real_time_factor": rtf}}
     with tempfile.TemporaryDirectory(prefix="posegrasp-bench-") as tmp:
         path = Path(tmp) / "bench.toml"
         path.write_text(dumps_toml(cfg))
