@@ -1,19 +1,21 @@
 """Simulator node: steps the PyBullet world and publishes what a real Panda driver would.
 
 Publishes clock, joint states, gripper state, depth + camera info + extrinsic per camera,
-command acknowledgements, and ground truth on ``sim/truth`` only. Executes joint
-trajectories, gripper commands and stop commands it receives; every command is
-acknowledged (accepted / rejected with the reason) and then reported succeeded or
-aborted. PyBullet is touched from the stepping thread only: commands are queued.
+command statuses, and ground truth on ``sim/truth`` only. Commands (joint trajectories,
+gripper commands, stops, and malformed ones) are decoded and handed to the driver's
+command state machine (:mod:`robot_sim.driver`, which states the driver contract); the
+statuses it emits are published on ``robot/command_status``. PyBullet is touched from the
+stepping thread only: commands are queued by the driver and handled before each step.
 """
 
 from __future__ import annotations
 
 import logging
-import queue
 import time
+from collections.abc import Callable
 
 from messages import keys
+from messages.attachment import Attachment
 from messages.types import (
     CameraExtrinsic,
     CameraInfo,
@@ -28,6 +30,7 @@ from messages.types import (
     RobotStop,
 )
 from robot_sim.config import SimConfig
+from robot_sim.driver import Command, CommandDriver, InvalidCommand
 from runtime.node import Node
 
 __all__ = ["run"]
@@ -41,7 +44,6 @@ class _Sim:
 
         self.cfg, self.node = cfg, node
         self.world = SimWorld(cfg)
-        self.cmds: queue.Queue = queue.Queue(maxsize=256)
         P = node.publisher
         self.pub_clock = P("clock", Clock)
         self.pub_js = P("robot/joint_states", JointState)
@@ -58,150 +60,21 @@ class _Sim:
                     ("extrinsic", CameraExtrinsic),
                 )
             )
-        self.traj_active: tuple[int, int] | None = None  # (command seq, world trajectory id)
-        self.grip_active: tuple[int, float] | None = None  # (command seq, start sim time)
-        self.scheduled: list[tuple[float, int, JointTrajectory]] = []  # (start stamp, seq, trajectory)
+        self.driver = CommandDriver(self.world, self.pub_status.put, node.count)
 
     # ------------------------------------------------------------ commands
-    def enqueue(self, kind: str):
-        def _cb(obj, meta) -> None:
-            try:
-                self.cmds.put_nowait((kind, obj, meta.seq))
-            except queue.Full:
-                self.node.count("commands_dropped")
-                log.error("command queue full: %s %d dropped", kind, meta.seq)
+    def submit(self, obj: Command, meta: Attachment) -> None:
+        """Subscriber callback: queue a decoded command for the stepping thread."""
+        self.driver.submit(obj, meta.seq)
 
-        return _cb
-
-    def invalid(self, kind: str):
+    def invalid(self, kind: str) -> Callable[[str, Attachment | None], None]:
         """on_invalid hook: a malformed command is rejected on the status topic with its reason."""
 
-        def _cb(reason: str, meta) -> None:
+        def _cb(reason: str, meta: Attachment | None) -> None:
             if meta is not None:  # without an attachment there is no sequence number to answer
-                self.cmds.put_nowait(("invalid", (kind, reason), meta.seq))
+                self.driver.submit(InvalidCommand(kind, reason), meta.seq)
 
         return _cb
-
-    def _status(self, command: str, seq: int, state: str, reason: str = "") -> None:
-        self.pub_status.put(CommandStatus(self.world.time_s, command, seq, state, reason))
-        lvl = logging.WARNING if state in ("rejected", "aborted") else logging.INFO
-        log.log(lvl, "%s #%d %s%s", command, seq, state, f": {reason}" if reason else "")
-
-    def handle_commands(self) -> None:
-        while True:
-            try:
-                kind, obj, seq = self.cmds.get_nowait()
-            except queue.Empty:
-                return
-            if kind == "invalid":
-                command, reason = obj
-                self._status(command, seq, "rejected", f"malformed message: {reason}")
-            elif kind == "trajectory":
-                self._on_trajectory(obj, seq)
-            elif kind == "gripper":
-                self._on_gripper(obj, seq)
-            elif kind == "stop":
-                self.world.stop()
-                for _, s_seq, _tr in self.scheduled:
-                    self._status("trajectory", s_seq, "aborted", "canceled by a stop command")
-                self.scheduled.clear()
-                if self.traj_active:
-                    self._status("trajectory", self.traj_active[0], "aborted", "stopped by a stop command")
-                    self.traj_active = None
-                self._status("stop", seq, "succeeded", "holding position")
-
-    def _stale(self, stamp_s: float) -> str:
-        """Reason a command stamped ``stamp_s`` is too old to execute ("" if it is not)."""
-        age = self.world.time_s - stamp_s
-        if stamp_s > 0.0 and age > self.cfg.max_command_age_s:
-            return f"stale: stamped {age:.3f} s ago (max_command_age_s {self.cfg.max_command_age_s})"
-        return ""
-
-    def _on_trajectory(self, tr: JointTrajectory, seq: int) -> None:
-        w = self.world
-        why = self._stale(tr.stamp_s)
-        if not why and tr.stamp_s > w.time_s + 0.5 / w.cfg.physics_hz:
-            # scheduled: checked now against the current state, and again when it starts
-            try:
-                w.check_trajectory(tr.joint_names, tr.positions, tr.times_from_start_s)
-            except ValueError as e:
-                why = str(e)
-            else:
-                self.scheduled.append((tr.stamp_s, seq, tr))
-                self.scheduled.sort(key=lambda x: x[0])
-                self._status("trajectory", seq, "accepted", f"scheduled to start at {tr.stamp_s:.3f} s")
-                return
-        if why:
-            self.node.count("trajectories_rejected")
-            self._status("trajectory", seq, "rejected", why)
-            return
-        self._start_trajectory(tr, seq, scheduled=False)
-
-    def _start_trajectory(self, tr: JointTrajectory, seq: int, scheduled: bool) -> None:
-        """Start ``tr`` now. A fresh command that fails is rejected; a scheduled one (already
-        accepted) that cannot start at its stamp is aborted."""
-        try:
-            tid = self.world.start_trajectory(tr.joint_names, tr.positions, tr.times_from_start_s)
-        except ValueError as e:
-            if scheduled:
-                self._status("trajectory", seq, "aborted", f"could not start at its stamp: {e}")
-            else:
-                self.node.count("trajectories_rejected")
-                self._status("trajectory", seq, "rejected", str(e))
-            return
-        if self.traj_active:
-            self._status("trajectory", self.traj_active[0], "aborted", f"replaced by #{seq}")
-        self.traj_active = (seq, tid)
-        if not scheduled:
-            dur = float(tr.times_from_start_s[-1])
-            self._status("trajectory", seq, "accepted", f"{len(tr.positions)} points, {dur:.2f} s")
-
-    def start_scheduled(self) -> None:
-        while self.scheduled and self.scheduled[0][0] <= self.world.time_s:
-            _, seq, tr = self.scheduled.pop(0)
-            self._start_trajectory(tr, seq, scheduled=True)
-
-    def _on_gripper(self, g: GripperCommand, seq: int) -> None:
-        why = self._stale(g.stamp_s)
-        if why:
-            self._status("gripper", seq, "rejected", why)
-            return
-        try:
-            self.world.gripper_command(g.width_m, g.max_force_n)
-        except ValueError as e:
-            self._status("gripper", seq, "rejected", str(e))
-            return
-        if self.grip_active:
-            self._status("gripper", self.grip_active[0], "aborted", f"replaced by #{seq}")
-        self.grip_active = (seq, self.world.time_s)
-        self._status("gripper", seq, "accepted", f"width {g.width_m:.3f} m, force {g.max_force_n:.0f} N")
-
-    def check_progress(self) -> None:
-        w = self.world
-        if self.traj_active:
-            st = w.trajectory_state()
-            seq, tid = self.traj_active
-            if st.trajectory_id == tid and st.state in ("succeeded", "aborted", "canceled"):
-                state = "succeeded" if st.state == "succeeded" else "aborted"
-                self._status("trajectory", seq, state, f"{st.state}, final error {st.error_rad:.4f} rad")
-                self.traj_active = None
-        if self.grip_active:
-            seq, t0 = self.grip_active
-            gs = w.gripper_state()
-            if w.time_s - t0 > 0.05 and not gs.moving:
-                reached = abs(gs.width_m - gs.target_width_m) <= w.cfg.gripper_width_tolerance_m
-                if reached or gs.stalled:
-                    why = "reached" if reached else "stalled (blocked)"
-                    self._status(
-                        "gripper",
-                        seq,
-                        "succeeded",
-                        f"{why} at width {gs.width_m:.4f} m, force {gs.force_n:.1f} N",
-                    )
-                    self.grip_active = None
-            if self.grip_active and w.time_s - t0 > w.cfg.gripper_timeout_s:
-                self._status("gripper", seq, "aborted", f"did not settle in {w.cfg.gripper_timeout_s} s")
-                self.grip_active = None
 
     # ------------------------------------------------------------ publishing
     def publish_robot(self, t: float) -> None:
@@ -228,23 +101,12 @@ class _Sim:
 def run(cfg: SimConfig, node: Node) -> int:
     log.info("sim config: %s", cfg)
     sim = _Sim(cfg, node)
-    node.subscribe(
-        "robot/joint_trajectory",
-        JointTrajectory,
-        sim.enqueue("trajectory"),
-        with_attachment=True,
-        on_invalid=sim.invalid("trajectory"),
-    )
-    node.subscribe(
-        "robot/gripper/command",
-        GripperCommand,
-        sim.enqueue("gripper"),
-        with_attachment=True,
-        on_invalid=sim.invalid("gripper"),
-    )
-    node.subscribe(
-        "robot/stop", RobotStop, sim.enqueue("stop"), with_attachment=True, on_invalid=sim.invalid("stop")
-    )
+    for topic, cls, kind in (
+        ("robot/joint_trajectory", JointTrajectory, "trajectory"),
+        ("robot/gripper/command", GripperCommand, "gripper"),
+        ("robot/stop", RobotStop, "stop"),
+    ):
+        node.subscribe(topic, cls, sim.submit, with_attachment=True, on_invalid=sim.invalid(kind))
     w = sim.world
     periods = {
         "clock": 1.0 / cfg.clock_rate_hz,
@@ -263,11 +125,10 @@ def run(cfg: SimConfig, node: Node) -> int:
         list(cams),
     )
     while not node.stop.is_set():
-        sim.handle_commands()
-        sim.start_scheduled()
+        sim.driver.before_step()
         w.step()
         t = w.time_s
-        sim.check_progress()
+        sim.driver.after_step()
         if t >= next_t["clock"]:
             sim.pub_clock.put(Clock(t))
             next_t["clock"] += periods["clock"]
