@@ -3,9 +3,10 @@ published with its reason (state "halted", last_error, detail).
 
 Constructed cases: an estimate deadline shorter than any estimate's age at planning through
 `posegrasp up` (each attempt aborts "stale_estimate", the budget runs out); with the sim node
-and an executor core on loopback, a trajectory still running past 1.1 x the time the executor
-planned + 0.5 s ("overrun") and joint states that stop arriving while the arm moves
-("stale_joint_state").
+and the executor's robot port (grasp_executor.node.ZenohRobot) on loopback, a trajectory still
+running past 1.1 x the time the executor planned + 0.5 s ("overrun") and joint states that stop
+arriving while the arm moves ("stale_joint_state"). Every halt through the pick sequence on a
+scripted robot: tests/unit/test_pick_safety.py.
 """
 
 from __future__ import annotations
@@ -16,9 +17,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from grasp_executor.node import ExecutionError
-from messages.robot import PANDA_ARM_JOINTS
-from messages.types import CommandStatus, ExecutorStatus, JointState, JointTrajectory, RobotStop
+from grasp_executor.errors import ExecutionError
+from grasp_executor.ports import Command
+from messages.types import CommandStatus, ExecutorStatus, JointState, RobotStop
 from tests.support.run_up import run_up
 from tests.support.zenoh_helpers import Collector, open_nodes, wait_for
 
@@ -35,9 +36,11 @@ def test_stale_estimate_at_planning_aborts_with_reason(tmp_path):
 
 @pytest.fixture(scope="module")
 def sim_and_executor():
-    """The real sim node in a thread and an executor core on a second node (no pick loop)."""
+    """The real sim node in a thread and the executor's Zenoh robot port on a second node, with a
+    pick context over it (no pick loop, no planner)."""
     from grasp_executor.config import ExecutorConfig
-    from grasp_executor.node import _Executor
+    from grasp_executor.context import PickContext
+    from grasp_executor.node import ZenohRobot
     from robot_sim import node as sim_node
     from robot_sim.config import CameraConfig, SimConfig
     from robot_sim.depth_noise import DepthNoiseConfig
@@ -46,37 +49,38 @@ def sim_and_executor():
     with open_nodes("sim", "executor") as (n_sim, n_ex):
         t = threading.Thread(target=sim_node.run, args=(cfg, n_sim), daemon=True)
         t.start()
-        ex = _Executor(ExecutorConfig(), n_ex)
+        robot = ZenohRobot(ExecutorConfig(), n_ex)
+        ex = PickContext(ExecutorConfig(), robot, planner=None)
         n_ex.follow_clock()
-        feed = {"joints": True}  # a test can silence the joint-state input of the core
-        n_ex.subscribe("robot/joint_states", JointState, lambda js: feed["joints"] and ex.on_joints(js))
-        n_ex.subscribe("robot/command_status", CommandStatus, ex.on_command_status)
+        feed = {"joints": True}  # a test can silence the joint-state input of the port
+        n_ex.subscribe("robot/joint_states", JointState, lambda js: feed["joints"] and robot.on_joints(js))
+        n_ex.subscribe("robot/command_status", CommandStatus, robot.on_command_status)
         statuses = Collector()
         n_sim.subscribe("executor/status", ExecutorStatus, statuses)
         stops = Collector()
         n_sim.subscribe("robot/stop", RobotStop, stops)
-        assert wait_for(lambda: ex.joints is not None and n_ex.clock.now() is not None, 60), "no sim"
+        assert wait_for(lambda: robot.joints() is not None and n_ex.clock.now() is not None, 60), "no sim"
         yield ex, statuses, stops, feed
         n_sim.stop.set()
         t.join(30)
 
 
-def _slow_trajectory(ex, duration_s: float):
+def _slow_trajectory(ex, duration_s: float) -> Command:
     q0 = ex.q_now()
     q1 = q0 + np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.3, 0.0])
     t = np.linspace(0.0, duration_s, 50)
     P = q0 + (t / duration_s)[:, None] * (q1 - q0)
-    return ex.pub_traj.put(JointTrajectory(ex.now(), PANDA_ARM_JOINTS, P, t))
+    return ex.robot.send_trajectory(P, t)
 
 
 def test_trajectory_past_its_planned_time_is_halted(sim_and_executor):
     """A 2 s trajectory the executor believes takes 0.5 s: aborted at 1.1 x 0.5 + 0.5 s."""
     ex, statuses, stops, _ = sim_and_executor
     n_stops = len(stops.snapshot())
-    seq = _slow_trajectory(ex, 2.0)
+    cmd = _slow_trajectory(ex, 2.0)
     t0 = ex.now()
     with pytest.raises(ExecutionError) as err:
-        ex._command("trajectory", seq, 0.5)
+        ex.await_command(cmd, 0.5)
     assert err.value.failure_class == "overrun" and "planned 0.50 s, limit 1.05 s" in err.value.reason
     assert 1.05 <= ex.now() - t0 < 1.6
     assert wait_for(lambda: len(stops.snapshot()) > n_stops, 10), "no robot/stop published"
@@ -84,18 +88,16 @@ def test_trajectory_past_its_planned_time_is_halted(sim_and_executor):
         lambda: any(s.state == "halted" and s.last_error == "overrun" for s in statuses.snapshot()), 10
     )
     # the sim cancelled the trajectory: the arm holds well short of its goal
-    assert wait_for(
-        lambda: ex.cmd.get(("trajectory", seq)) and ex.cmd[("trajectory", seq)][-1].state == "aborted", 10
-    )
+    assert wait_for(lambda: (s := ex.robot.outcome(cmd)) is not None and s.state == "aborted", 10)
 
 
 def test_stale_joint_states_halt_a_moving_robot(sim_and_executor):
     ex, statuses, stops, feed = sim_and_executor
-    seq = _slow_trajectory(ex, 2.0)
-    feed["joints"] = False  # the robot keeps moving; its joint states no longer reach the core
+    cmd = _slow_trajectory(ex, 2.0)
+    feed["joints"] = False  # the robot keeps moving; its joint states no longer reach the port
     try:
         with pytest.raises(ExecutionError) as err:
-            ex._command("trajectory", seq, 2.0)
+            ex.await_command(cmd, 2.0)
     finally:
         feed["joints"] = True
     assert err.value.failure_class == "stale_joint_state" and "deadline 0.25 s" in err.value.reason
@@ -127,14 +129,14 @@ def test_stale_estimate_at_rest_waits_for_a_fresh_one_then_halts(sim_and_executo
     ex.cfg = dataclasses.replace(cfg0, estimate_fresh_wait_s=1.5)
     try:
         stale = _estimate(ex, 2.0 * cfg0.estimate_deadline_s)
-        ex.on_estimate(stale)
-        timer = threading.Timer(0.4, lambda: ex.on_estimate(_estimate(ex, 0.1, fused=2)))
+        ex.robot.on_estimate(stale)
+        timer = threading.Timer(0.4, lambda: ex.robot.on_estimate(_estimate(ex, 0.1, fused=2)))
         timer.start()
         got = ex.wait_fresh_estimate(stale, "planning")
         timer.join()
         assert got.observations_fused == 2 and ex.now() - got.stamp_s < cfg0.estimate_deadline_s
         stale = _estimate(ex, 2.0 * cfg0.estimate_deadline_s)
-        ex.on_estimate(stale)
+        ex.robot.on_estimate(stale)
         t0 = ex.now()
         with pytest.raises(ExecutionError) as err:
             ex.wait_fresh_estimate(stale, "planning")

@@ -167,9 +167,9 @@ def test_imports_point_down(mod):
     assert not bad, f"{mod} imports upward or across: {bad}"
 
 
-#: circles being removed: the executor's pick sequence still reaches into its node (issue 12,
-#: "executor core behind a port"); this list only shrinks
-KNOWN_CIRCLES = [["grasp_executor.node", "grasp_executor.pick"]]
+#: circles being removed (none left since the executor's pick went behind a port, issue 12);
+#: this list only shrinks
+KNOWN_CIRCLES: list[list[str]] = []
 
 
 def test_no_import_circles():

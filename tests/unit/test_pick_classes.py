@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from grasp_executor.pick import failure_class_of
+from grasp_executor.planner import failure_class_of
 
 
 def test_paths_failing_beat_uncertainty_beat_kinematics():

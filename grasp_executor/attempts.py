@@ -1,0 +1,139 @@
+"""The executor's run: attempts, retries, recovery and the new wrist view, over the ports.
+
+:func:`run_picks` waits for the robot, then runs up to ``max_attempts`` pick attempts
+(:func:`grasp_executor.pick.attempt`). After a failed attempt: state "attempt_failed" (the class
+and reason); a failure with the object in the hand (``picked``, e.g. ``misplaced``) is final;
+after "too_uncertain" the next selection waits for TOO_UNCERTAIN_MORE_OBSERVATIONS more fused
+observations; before the next attempt :func:`look_again` moves the wrist camera (if there is
+one) to the view that most reduces the covariance along the chosen grasp's critical axes and
+waits for the estimate to absorb it, then :func:`recover` opens the hand and returns home.
+The run ends "succeeded" (detail: the attempt's JSON report) or "failed" (the last class).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+
+import numpy as np
+
+from grasp_executor import pick
+from grasp_executor.config import ExecutorConfig
+from grasp_executor.context import ESTIMATE_TIMEOUT_S, PickContext
+from grasp_executor.errors import ExecutionError
+from grasp_executor.ports import Planner, Robot
+from grasp_executor.uncertainty import grasp_frame_covariance
+
+__all__ = ["TOO_UNCERTAIN_MORE_OBSERVATIONS", "look_again", "recover", "run_picks"]
+
+log = logging.getLogger("grasp_executor.node")
+
+TOO_UNCERTAIN_MORE_OBSERVATIONS = 5  # a refused estimate: re-select after this many more fused
+VIEW_SETTLE_OBSERVATIONS = 3  # wrist-camera observations to wait for at a new view
+VIEW_SETTLE_TIMEOUT_S = 10.0  # sim s for them (the first at a new view may need a global registration)
+
+
+def run_picks(cfg: ExecutorConfig, robot: Robot, planner: Planner) -> int:
+    """The whole run; 0 after a verified pick (and place), 1 when it failed or was stopped."""
+    ex = PickContext(cfg, robot, planner)
+    ex.set_state("starting", detail="waiting for clock and joint states")
+    try:
+        if not robot.wait_for_robot():
+            ex.set_state("failed", last_error="no_robot", detail="no clock/joint states")
+            return 1
+    except ExecutionError as e:  # stopped while waiting
+        log.info("not started: %s", e)
+        return 1
+    t0 = ex.now()
+    last = ("", "")
+    for k in range(1, cfg.max_attempts + 1):
+        try:
+            info = pick.attempt(ex, k)
+        except ExecutionError as e:
+            if e.failure_class == "stopped":
+                return 1
+            last = (e.failure_class, e.reason)
+            log.warning("attempt %d failed: %s", k, e)
+            ex.set_state("attempt_failed", last_error=e.failure_class, detail=e.reason)
+            if ex.picked:  # the place failed with the object in the hand: nothing to retry
+                break
+            est = ex.estimate()
+            if e.failure_class == "too_uncertain" and est is not None:
+                ex.need_fused = est.observations_fused + TOO_UNCERTAIN_MORE_OBSERVATIONS
+            if k < cfg.max_attempts:
+                try:
+                    ex.views.append(look_again(ex))
+                except ExecutionError as ve:
+                    log.warning("new view failed: %s", ve)
+            recover(ex)
+            continue
+        ex.close_stage()
+        info["stage_sim_s"] = {s: round(v, 3) for s, v in ex.stage_s.items()}
+        info["sim_time_to_success_s"] = round(ex.now() - t0, 2)
+        if ex.views:
+            info["views"] = ex.views
+        ex.set_state("succeeded", last_error="", detail=json.dumps(info))
+        return 0
+    ex.set_state("failed", last_error=last[0], detail=f"{k} attempt(s): {last[1]}")
+    return 1
+
+
+def recover(ex: PickContext) -> None:
+    """After a failed attempt: open, back off upward, return home (only with fresh joint
+    states: after a halt for stale ones, wait for them first)."""
+    cfg = ex.cfg
+
+    def fresh() -> bool:
+        js = ex.robot.joints()
+        return js is not None and ex.now() - js.stamp_s <= cfg.joint_state_deadline_s
+
+    try:
+        ex.wait_until(fresh, ESTIMATE_TIMEOUT_S, "fresh joint states before recovering")
+        ex.grip(cfg.gripper_open_width_m, cfg.grasp_force_n)
+        ex.move(np.asarray(cfg.home_q_rad)[None, :], cfg.velocity_fraction)
+    except ExecutionError as e:
+        log.warning("recovery move failed: %s", e)
+    # the object may have been disturbed: the back end opens a new epoch on "lifting";
+    # here we just let it re-observe before the next attempt.
+
+
+def look_again(ex: PickContext) -> dict:
+    """Move the wrist camera to the next-best view for the last chosen grasp (or the best one by
+    quality) and wait for ``VIEW_SETTLE_OBSERVATIONS`` more fused observations; {} without a
+    wrist camera (``executor.wrist_camera_id`` empty) or estimate."""
+    cfg, est = ex.cfg, ex.estimate()
+    if not cfg.wrist_camera_id or est is None or est.cov_bo is None:
+        return {}
+    grasp = ex.last_grasp or ex.planner.best_by_quality()
+    ex.set_state("new_view", detail=f"planning a wrist view for grasp {grasp.grasp_id}")
+    view = ex.planner.view_path(est, grasp, ex.q_now())
+    if view is None:
+        return {"view": "none reachable"}
+    ex.move(view.waypoints_q, cfg.velocity_fraction)
+    t_arrived = ex.now()
+
+    def absorbed():
+        """VIEW_SETTLE_OBSERVATIONS wrist observations since arriving, and an estimate at least as
+        new as the last of them (other cameras' observations do not count: they saw nothing new)."""
+        seen = ex.robot.wrist_observations_since(t_arrived)
+        e = ex.estimate()
+        if len(seen) >= VIEW_SETTLE_OBSERVATIONS and e is not None and e.stamp_s >= seen[-1]:
+            return e
+        return None
+
+    out = {"view_predicted_std_g": [round(float(v), 6) for v in view.std_post_g]}
+    try:
+        e = ex.wait_until(
+            absorbed, VIEW_SETTLE_TIMEOUT_S, f"{VIEW_SETTLE_OBSERVATIONS} observations at the wrist view"
+        )
+    except ExecutionError as err:
+        if err.failure_class != "timeout":
+            raise
+        log.info("the wrist view gave no estimate in time: %s", err.reason)
+        return {**out, "view_absorbed": False}
+    g_std = np.sqrt(np.diag(grasp_frame_covariance(grasp.T_og, e.cov_bo))) if e.cov_bo is not None else None
+    return {
+        **out,
+        "view_absorbed": True,
+        "std_g_after": None if g_std is None else [round(float(v), 6) for v in g_std],
+    }

@@ -1,0 +1,167 @@
+"""The executor's planner (:class:`grasp_executor.ports.Planner`) over its own planning scene.
+
+It holds the object model, the grasp database, the PyBullet planning scene (DIRECT mode, like
+MoveIt's) and OMPL, and answers what the pick sequence asks: a grasp (selection by quality,
+reachability, clearance and P(success) under the estimate's covariance), the closed-loop
+approach controller, the straight lift, the place and the next wrist view. Frame b throughout.
+"""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+
+from grasp_executor.config import ExecutorConfig
+from grasp_executor.errors import ExecutionError
+from grasp_executor.ports import ViewPath
+from messages.objects import load_object_model
+from messages.se3 import inv, make_T
+from messages.types import ObjectEstimate
+
+__all__ = ["ScenePlanner", "failure_class_of"]
+
+log = logging.getLogger("grasp_executor.node")
+
+
+def failure_class_of(rejections: dict[str, int]) -> str:
+    """Why no grasp was left: "no_plan" if some grasp failed only at the paths (they are checked
+    after P(success): that grasp was certain and reachable enough, and more observations would
+    not help it), else "too_uncertain" if some grasp was refused for its P(success), else
+    "unreachable" (kinematics / collisions)."""
+    if any(k.endswith("_path_infeasible") or k == "transit_no_plan" for k in rejections):
+        return "no_plan"
+    if rejections.get("estimate_too_uncertain"):
+        return "too_uncertain"
+    return "unreachable"
+
+
+class ScenePlanner:
+    """Planning for one object ``cfg.object_id`` in the executor's planning scene.
+
+    ``scene`` may be passed in (one PyBullet instance shared by several planners, e.g. in
+    tests); otherwise one is created. The grasp database is loaded, or generated in memory
+    when it is stale for this config (seconds).
+    """
+
+    def __init__(self, cfg: ExecutorConfig, scene=None) -> None:
+        from grasp_executor.grasp_db import StaleDatabaseError, load_database
+
+        self.cfg, self.object_id = cfg, cfg.object_id
+        self.model = load_object_model(cfg.object_id)
+        try:
+            db = load_database(cfg.object_id, cfg)
+        except StaleDatabaseError as e:  # e.g. another gripper config: generate it here (seconds)
+            log.warning("%s; generating the grasp database in memory", e)
+            db = load_database(cfg.object_id, cfg, on_stale="regenerate")
+        self.grasps = list(db.grasps)
+        self.margins = {g.grasp_id: db.margins_of(i) for i, g in enumerate(self.grasps)}
+        if scene is None:
+            from grasp_executor.planning_scene import PlanningScene  # pybullet, late
+
+            scene = PlanningScene(cfg)
+        self.scene = scene
+
+    # ------------------------------------------------------------ grasp
+    def _p_success_fn(self, cov_o: np.ndarray):
+        """P(success) of a grasp under the estimate's covariance, with the refusal reason."""
+        from grasp_executor.uncertainty import check_p_success, tolerance_region
+
+        cfg, ucfg = self.cfg, self.cfg.uncertainty
+
+        def fn(grasp, T_bg):
+            region = tolerance_region(grasp, self.margins[grasp.grasp_id], cfg, ucfg)
+            return check_p_success(grasp.T_og, cov_o, region, ucfg)
+
+        return fn
+
+    def select(self, est: ObjectEstimate, q_rad: np.ndarray):
+        """The best grasp that passes every check (a Selection); ExecutionError with the class
+        of :func:`failure_class_of` and the rejection counts when none does."""
+        from grasp_executor.selection import rank_grasps, select_grasp
+
+        cfg, oid = self.cfg, self.object_id
+        self.scene.set_object(oid, self.model, est.T_bo)
+        p_success = self._p_success_fn(est.cov_bo)
+        sel = select_grasp(self.grasps, est.T_bo, self.scene, q_rad, cfg, object_id=oid, p_success=p_success)
+        if sel is not None:
+            return sel
+        _, rej = rank_grasps(
+            self.grasps,
+            est.T_bo,
+            self.scene,
+            q_rad,
+            cfg,
+            object_id=oid,
+            p_success=p_success,
+            validate_all=True,
+        )
+        counts: dict[str, int] = {}
+        for r in rej:
+            counts[r.reason] = counts.get(r.reason, 0) + 1
+        raise ExecutionError(failure_class_of(counts), f"no feasible grasp of {len(self.grasps)}: {counts}")
+
+    def approach(self, grasp):
+        """The closed-loop approach controller of ``grasp`` (the object's box follows each estimate)."""
+        from grasp_executor.closed_loop import ApproachController
+
+        return ApproachController(self.scene, self.cfg.approach, grasp.T_og, self.object_id, self.model)
+
+    def lift_path(self, q_rad: np.ndarray, width_m: float) -> np.ndarray | None:
+        """Straight up by ``lift_height_m`` from where the hand is at ``q_rad`` (the closed loop moved it)."""
+        from grasp_executor.motion import cartesian_path
+
+        cfg, sc = self.cfg, self.cfg.selection
+        T_now = self.scene.fk(q_rad)
+        T_up = make_T(t=(0.0, 0.0, cfg.lift_height_m)) @ T_now
+        return cartesian_path(
+            self.scene,
+            T_now,
+            T_up,
+            q_rad,
+            sc.cartesian_step_m,
+            max_joint_step_rad=sc.max_joint_step_rad,
+            merge_tol_m=sc.cartesian_merge_tol_m,
+            finger_width_m=min(width_m, cfg.gripper_open_width_m),
+            ignore_object=self.object_id,
+        )
+
+    # ------------------------------------------------------------ place
+    def hold(self, grasp) -> None:
+        """The object is in the hand, at ``inv(T_og)`` from the grasp frame."""
+        self.scene.attach(self.object_id, self.model, inv(grasp.T_og))
+
+    def plan_place(self, T_og: np.ndarray, T_bo_before: np.ndarray, q_rad: np.ndarray, held_width_m: float):
+        """:func:`grasp_executor.place.plan_place` in this scene, with the held object."""
+        from grasp_executor.place import plan_place
+
+        return plan_place(self.scene, self.cfg, T_og, T_bo_before, q_rad, held_width_m)
+
+    def release(self, T_bo: np.ndarray) -> None:
+        """Released where it was set down."""
+        self.scene.detach(self.object_id, T_bo)
+
+    def forget_held(self) -> None:
+        """Failed while holding it: where it is is unknown."""
+        if self.object_id in self.scene.attached:
+            self.scene.remove_object(self.object_id)
+
+    # ------------------------------------------------------------ new view
+    def view_path(self, est: ObjectEstimate, grasp, q_rad: np.ndarray) -> ViewPath | None:
+        """The best-ranked wrist view for ``grasp`` that OMPL finds a path to from ``q_rad``, or None."""
+        from grasp_executor.ompl_planner import plan_joint_path
+        from grasp_executor.view_planning import ViewPlanner
+
+        cfg = self.cfg
+        self.scene.set_object(self.object_id, self.model, est.T_bo)
+        plan = ViewPlanner(self.scene, cfg.view).plan(est.T_bo, est.cov_bo, self.model, grasp.T_og, q_rad)
+        for view in plan.ranked:
+            path = plan_joint_path(self.scene, q_rad, view.q, cfg.gripper_open_width_m, cfg.planner)
+            if path.ok:
+                return ViewPath(path.waypoints_q, np.asarray(view.std_post_g, dtype=float))
+        log.info("no reachable wrist view with a plan (%d ranked)", len(plan.ranked))
+        return None
+
+    def best_by_quality(self):
+        """The database's best grasp by quality (the view's target before any selection)."""
+        return max(self.grasps, key=lambda g: g.quality)

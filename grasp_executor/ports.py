@@ -1,0 +1,180 @@
+"""The ports the pick sequence stands on: the robot (with its perception) and the planner.
+
+:class:`Robot` is what a pick needs of the world, in sim time: the newest inputs (joints,
+gripper, the object's estimate, when the wrist camera saw it), commands (a timed joint
+trajectory, a gripper command, a halt) and their outcomes, the executor status it publishes,
+and one wait. The Zenoh node (:mod:`grasp_executor.node`) implements it over the robot driver's
+topics; ``tests/support/fake_robot.py`` implements it with a scripted world. Nothing here
+knows about Zenoh, message keys or sequence numbers on a wire.
+
+:class:`Planner` is the executor's own planning scene seen from the pick (selection, the
+closed-loop approach, the lift, the place, the next wrist view); :mod:`grasp_executor.planner`
+implements it with PyBullet + OMPL.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import NamedTuple, Protocol, TypeVar
+
+import numpy as np
+
+from messages.types import CommandStatus, ExecutorStatus, GripperState, ObjectEstimate
+
+__all__ = ["Approach", "Command", "JointReading", "Planner", "Robot", "ViewPath"]
+
+T = TypeVar("T")
+
+
+@dataclass(frozen=True, eq=False)
+class JointReading:
+    """The newest arm joint state: ``q_rad`` (7,) the arm joints, ``stamp_s`` its sim-time stamp,
+    ``wall_age_s`` the wall seconds since it arrived (a stalled robot also stops the sim clock,
+    so only the wall clock sees that joint states stopped)."""
+
+    q_rad: np.ndarray
+    stamp_s: float
+    wall_age_s: float
+
+
+class Command(NamedTuple):
+    """A command sent to the robot: ``kind`` "trajectory" or "gripper", ``seq`` its number."""
+
+    kind: str
+    seq: int
+
+
+class Robot(Protocol):
+    """The robot, its gripper and the estimator's output, as one pick uses them (sim time)."""
+
+    def wait_for_robot(self) -> bool:
+        """True once sim time and a joint state are known; False when none came within the
+        startup timeout (measured in wall time: without a robot there is no sim clock)."""
+        ...
+
+    def now(self) -> float:
+        """Sim time (s); 0.0 before the first clock."""
+        ...
+
+    def joints(self) -> JointReading | None:
+        """The newest arm joint state, or None before the first."""
+        ...
+
+    def gripper(self) -> GripperState | None:
+        """The newest gripper state (width m, force N, contact), or None before the first."""
+        ...
+
+    def estimate(self) -> ObjectEstimate | None:
+        """The newest estimate of the executor's object (frame b), or None before the first."""
+        ...
+
+    def wrist_observations_since(self, t_s: float) -> tuple[float, ...]:
+        """Stamps (sim s, oldest first) of the wrist camera's observations of the object since
+        ``t_s``; () without a wrist camera."""
+        ...
+
+    def wait(self, ready: Callable[[], T | None], timeout_s: float) -> T | None:
+        """Wait until ``ready()`` returns a true value (returned), re-evaluated whenever an input
+        arrives and at least every 50 ms; None after ``timeout_s`` of sim time. Raises
+        ExecutionError("stopped") when the process is stopping. ``ready`` may raise."""
+        ...
+
+    def send_trajectory(self, positions_rad: np.ndarray, times_from_start_s: np.ndarray) -> Command:
+        """Command the arm along ``positions_rad`` (N, 7) at ``times_from_start_s`` (N,), now."""
+        ...
+
+    def send_gripper(self, width_m: float, max_force_n: float) -> Command:
+        """Command the fingers to ``width_m`` with at most ``max_force_n``."""
+        ...
+
+    def outcome(self, command: Command) -> CommandStatus | None:
+        """The command's final status (rejected, succeeded or aborted, with the reason), or
+        None while it is pending or running."""
+        ...
+
+    def halt(self, failure_class: str) -> None:
+        """Stop the robot now (it cancels any trajectory and holds position); counted per class."""
+        ...
+
+    def publish(self, status: ExecutorStatus) -> None:
+        """Publish the executor's status (kept and re-sent as a heartbeat by the node)."""
+        ...
+
+
+class Approach(Protocol):
+    """The closed-loop approach of one grasp (:class:`grasp_executor.closed_loop.ApproachController`)."""
+
+    @property
+    def complete(self) -> bool: ...
+
+    def start(
+        self,
+        T_bo_plan: np.ndarray,
+        cov_o_plan: np.ndarray,
+        q_start: np.ndarray,
+        cov_calib_plan: np.ndarray | None = None,
+    ) -> None: ...
+
+    def update(
+        self,
+        T_bo_hat: np.ndarray,
+        cov_o: np.ndarray,
+        q_current: np.ndarray,
+        cov_calib: np.ndarray | None = None,
+    ): ...
+
+    def report(self) -> dict: ...
+
+
+class ViewPath(NamedTuple):
+    """A wrist view and the joint path to it: ``waypoints_q`` (N, 7) rad, ``std_post_g`` (6,)
+    the predicted grasp-frame std there (rad, m)."""
+
+    waypoints_q: np.ndarray
+    std_post_g: np.ndarray
+
+
+class Planner(Protocol):
+    """The executor's own model of the scene (frame b), as the pick sequence uses it.
+
+    ``select`` raises ExecutionError ("no_plan", "too_uncertain" or "unreachable") when no grasp
+    is left; the others return None (or a PlacePlan with a reason) when they find no motion.
+    """
+
+    def select(self, est: ObjectEstimate, q_rad: np.ndarray):
+        """The chosen :class:`grasp_executor.selection.Selection` for estimate ``est`` from ``q_rad``."""
+        ...
+
+    def approach(self, grasp) -> Approach:
+        """A closed-loop approach controller for ``grasp`` (a Grasp of the database)."""
+        ...
+
+    def lift_path(self, q_rad: np.ndarray, width_m: float) -> np.ndarray | None:
+        """Straight up by ``lift_height_m`` from ``q_rad`` with the fingers at ``width_m``."""
+        ...
+
+    def hold(self, grasp) -> None:
+        """The object is in the hand from now on (held at ``grasp``)."""
+        ...
+
+    def plan_place(self, T_og: np.ndarray, T_bo_before: np.ndarray, q_rad: np.ndarray, held_width_m: float):
+        """A :class:`grasp_executor.place.PlacePlan` for the held object (``ok`` or a reason)."""
+        ...
+
+    def release(self, T_bo: np.ndarray) -> None:
+        """The held object was let go at ``T_bo`` (frame b)."""
+        ...
+
+    def forget_held(self) -> None:
+        """If the object is still held in the model, remove it: where it is now is unknown."""
+        ...
+
+    def best_by_quality(self):
+        """The database's best grasp by quality (the wrist view's target before any selection)."""
+        ...
+
+    def view_path(self, est: ObjectEstimate, grasp, q_rad: np.ndarray) -> ViewPath | None:
+        """The best reachable wrist view for ``grasp`` under ``est`` with a planned path from
+        ``q_rad``, or None when none is reachable."""
+        ...

@@ -1,0 +1,179 @@
+"""The real pick sequence (grasp_executor.attempts / pick) on a scripted fake robot.
+
+Each failure class is constructed in the fake world (tests/support/fake_robot.py) and run
+through the real selection, planning scene, OMPL, closed-loop approach and place planning;
+only the robot, the estimator and the clock are scripted. The end-to-end counterparts through
+the real processes are tests/integration/test_pick_failures.py (one per family).
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from messages.se3 import make_T
+from tests.support.fake_robot import Close, Script
+from tests.support.pick_rig import BOX_T_BO, big_cov, fast_cfg, run_pick
+
+PICK_STATES = [
+    "waiting_for_estimate",
+    "planning",
+    "pregrasp",
+    "approach",
+    "closing",
+    "lifting",
+    "checking",
+    "placing",
+    "verifying_place",
+]
+
+
+def _script(**kw) -> Script:
+    return Script(T_bo=BOX_T_BO, **kw)
+
+
+def test_success_publishes_every_state_in_order_and_places_the_box():
+    run = run_pick()
+    assert run.rc == 0, run.final
+    assert run.states == ["starting", *PICK_STATES, "succeeded"]
+    info = json.loads(run.final.detail)
+    assert info["grasp_id"] == run.final.grasp_id and info["rise_mm"] == pytest.approx(150.0)
+    assert info["place_error_mm"] == 0.0 and info["left_fingers_before_release"] == ""
+    assert info["approach"]["closed_loop"] and info["approach"]["approach_steps"] >= 10
+    assert set(info["stage_sim_s"]) == {"starting", *PICK_STATES}
+    assert info["sim_time_to_success_s"] > 0 and "views" not in info
+    assert all(s.attempt == 1 and s.object_id == "box_a" for s in run.robot.statuses[1:])
+    # open before the transit, close at the grasp, open at the place; the arm ends at home
+    assert [w for _, w in run.robot.grips] == [0.08, 0.0, 0.08]
+    assert [s for s, _ in run.robot.grips] == ["pregrasp", "closing", "placing"]
+    np.testing.assert_allclose(run.robot.q, run.robot.cfg.home_q_rad, atol=1e-9)
+    assert run.robot.halts == []
+
+
+def _failed_once(run, failure: str) -> str:
+    assert run.rc == 1, run.final
+    assert run.failures()[0][0] == failure, run.failures()
+    assert run.final.state == "failed" and run.final.last_error == failure
+    return run.failures()[0][1]
+
+
+@pytest.mark.parametrize(
+    ("failure", "close", "in_reason"),
+    [
+        ("blocked", Close(width_m=0.07), "stopped at 70.0 mm"),
+        ("missed", Close(width_m=0.0, contact=False), "closed to 0.0 mm"),
+        ("missed", Close(contact=False), "no finger contact after closing"),
+        ("slipped", Close(rises=False), "object rose 0.0 mm"),
+        ("dropped", Close(lost_in="lifting"), "width fell to 0.0 mm during the lift"),
+    ],
+)
+def test_grasp_failure_class(failure, close, in_reason):
+    run = run_pick(_script(closes=(close,)), fast_cfg(max_attempts=1))
+    assert in_reason in _failed_once(run, failure)
+    assert "placing" not in run.states and run.robot.halts == []
+
+
+def test_unverified_when_not_seen_after_the_lift():
+    run = run_pick(_script(silent_states=("checking",)), fast_cfg(max_attempts=1))
+    assert "not observed after the lift" in _failed_once(run, "unverified")
+
+
+def test_approach_refused_when_the_estimate_jumps():
+    """The estimate moves 5 cm once the approach began: beyond max_error_translation_m (3 cm)."""
+    run = run_pick(
+        _script(estimate_offset=make_T(t=(0.05, 0.0, 0.0)), offset_from_state="approach"),
+        fast_cfg(max_attempts=1),
+    )
+    assert "error_too_large" in _failed_once(run, "approach_refused")
+    assert "closing" not in run.states
+
+
+def test_unreachable_object():
+    run = run_pick(Script(T_bo=make_T(t=(1.3, 0.0, 0.055))), fast_cfg(max_attempts=1))
+    assert "out_of_reach" in _failed_once(run, "unreachable")
+    assert run.robot.trajectories == [] and run.robot.grips == [("attempt_failed", 0.08)]  # recovery opens
+
+
+def test_too_uncertain_estimate():
+    run = run_pick(_script(cov_bo=lambda n: big_cov(0.05)), fast_cfg(max_attempts=1))
+    assert "estimate_too_uncertain" in _failed_once(run, "too_uncertain")
+    assert "pregrasp" not in run.states
+
+
+def test_no_plan_when_ompl_finds_no_transit():
+    from grasp_executor.config import OmplPlannerConfig
+
+    planner = OmplPlannerConfig(time_limit_s=0.0001, try_straight_line=False, max_attempts=1)
+    run = run_pick(_script(), fast_cfg(max_attempts=1, planner=planner))
+    assert "transit_no_plan" in _failed_once(run, "no_plan")
+
+
+def test_too_uncertain_waits_for_five_more_observations_then_succeeds():
+    """Refused at 3 fused observations; the retry selects only once 5 more are fused (the
+    covariance is small from 8 on)."""
+    cov = lambda n: big_cov(0.05) if n < 8 else big_cov(0.001, 0.003)  # noqa: E731
+    run = run_pick(_script(cov_bo=cov), fast_cfg(max_attempts=2))
+    assert run.rc == 0, run.failures()
+    assert [c for c, _ in run.failures()] == ["too_uncertain"]
+    planning = [s.detail for s in run.robot.statuses if s.state == "planning"]
+    assert planning[0].startswith("estimate: 3 fused") and planning[1].startswith("estimate: 8 fused")
+    assert json.loads(run.final.detail)["observations_fused_before_grasp"] == 8
+
+
+def test_a_failed_grasp_is_retried_after_recovering():
+    run = run_pick(_script(closes=(Close(width_m=0.0, contact=False), Close())), fast_cfg(max_attempts=3))
+    assert run.rc == 0, run.failures()
+    assert [c for c, _ in run.failures()] == ["missed"]
+    i = run.states.index("attempt_failed")
+    assert run.states[i + 1 :] == [*PICK_STATES, "succeeded"]
+    assert run.final.attempt == 2
+    # recovery: open the hand, then home, both while "attempt_failed"
+    recovery = [w for s, w in run.robot.grips if s == "attempt_failed"]
+    assert recovery == [0.08]
+    home = [P[-1] for s, P, _ in run.robot.trajectories if s == "attempt_failed"]
+    np.testing.assert_allclose(home[-1], run.robot.cfg.home_q_rad, atol=1e-9)
+
+
+def test_the_budget_runs_out_with_the_same_cause():
+    run = run_pick(_script(closes=(Close(width_m=0.07),)), fast_cfg(max_attempts=2))
+    assert [c for c, _ in run.failures()] == ["blocked", "blocked"]
+    assert run.final.detail.startswith("2 attempt(s): stopped at 70.0 mm")
+
+
+def test_dropped_in_transit_to_the_place_is_retried():
+    run = run_pick(_script(closes=(Close(lost_in="placing"), Close())), fast_cfg(max_attempts=2))
+    assert run.rc == 0, run.failures()
+    ((cls, reason),) = run.failures()
+    assert cls == "dropped" and "the transit to the place" in reason and "contact False" in reason
+
+
+def test_misplaced_is_not_retried():
+    """Set down 5 cm from the place position: the object was picked, so nothing is retried."""
+    run = run_pick(_script(place_offset_m=(0.05, 0.0)), fast_cfg(max_attempts=3))
+    reason = _failed_once(run, "misplaced")
+    assert reason.startswith("object 50.0 mm from the place position > 20 mm")
+    assert run.states.count("attempt_failed") == 1 and run.final.detail.startswith("1 attempt(s)")
+    assert run.states[-3:] == ["verifying_place", "attempt_failed", "failed"]
+
+
+def test_no_place_plan_is_not_retried():
+    run = run_pick(_script(), fast_cfg(max_attempts=3, place_xyz_m=(1.5, 0.0, 0.055)))
+    assert "place pose out of reach" in _failed_once(run, "no_place_plan")
+    assert run.states.count("attempt_failed") == 1
+
+
+def test_too_uncertain_then_a_wrist_view_then_success():
+    """With a wrist camera the retry first moves to the next-best view and waits for its
+    observations to be fused (new_view before any other motion of the second attempt)."""
+    cov = lambda n: big_cov(0.05) if n < 8 else big_cov(0.001, 0.003)  # noqa: E731
+    run = run_pick(_script(cov_bo=cov, wrist_camera=True), fast_cfg(max_attempts=2, wrist_camera_id="wrist"))
+    assert run.rc == 0, run.failures()
+    s = run.states
+    assert s.index("attempt_failed") < s.index("new_view") < s.index("pregrasp"), s
+    view = json.loads(run.final.detail)["views"][0]
+    assert view["view_absorbed"] and len(view["std_g_after"]) == 6, view
+    # to the view, then (recovering) home, before the second attempt's transit
+    moves = [st for st, _, _ in run.robot.trajectories]
+    assert moves[: moves.index("pregrasp")] == ["new_view", "new_view"], moves
