@@ -20,11 +20,19 @@ import pytest
 from grasp_executor.errors import ExecutionError
 from grasp_executor.ports import Command
 from messages.types import CommandStatus, ExecutorStatus, JointState, RobotStop
+from tests.support.pick_rig import assert_implements
 from tests.support.run_up import run_up
 from tests.support.zenoh_helpers import Collector, open_nodes, wait_for
 
 ROOT = Path(__file__).resolve().parents[2]
 pytestmark = pytest.mark.integration
+
+
+def test_the_zenoh_robot_implements_the_port():
+    from grasp_executor.node import ZenohRobot
+    from grasp_executor.ports import Robot
+
+    assert_implements(Robot, ZenohRobot)
 
 
 def test_stale_estimate_at_planning_aborts_with_reason(tmp_path):

@@ -10,12 +10,13 @@ The world behaves like the real processes in the ways a pick depends on:
   none while the executor reports a carrying state, and a new epoch (fused count restarting)
   when it stops carrying; none in ``Script.silent_states``.
 * **Trajectories** (the driver): accepted and finished at their last time from start, the arm
-  at their last point, unless ``Script.trajectories[(state, n)]`` (the n-th trajectory sent while
-  the executor published ``state``) says otherwise: "rejected", "aborted" (half way),
+  at their last point, unless ``Script.trajectories[(state, n)]`` (the n-th trajectory, from 0,
+  sent while the executor's status is ``state``) says otherwise: "rejected", "aborted" (half way),
   "overrun" (runs at half speed), "stale_joints" (joint states keep their stamp from the
   send on: they no longer arrive) or "stall" (the sim clock and the joint states stop; only
   wall time passes). A halt cancels the trajectory and restores the joint states and the clock.
-* **Gripper**: a command finishes after ``GRIP_S``; opening releases the object; each closing
+* **Gripper**: a command finishes after ``GRIP_S`` (``Script.grippers[(state, n)]``: "rejected"
+  or "aborted" instead); opening releases the object; each closing
   takes the next :class:`Close` of ``Script.closes`` (the last one repeats): the width it stops
   at, the contact, whether the object rises with the hand and where it is lost.
 * **Object**: rises by ``lift_height_m`` when held through the lift, lands at the configured
@@ -25,7 +26,7 @@ The world behaves like the real processes in the ways a pick depends on:
 
 from __future__ import annotations
 
-import dataclasses
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -34,7 +35,7 @@ from grasp_executor.config import ExecutorConfig
 from grasp_executor.ports import Command, JointReading
 from messages.types import CARRYING_STATES, CommandStatus, ExecutorStatus, GripperState, ObjectEstimate
 
-__all__ = ["Close", "FakeRobot", "Script", "POLL_S"]
+__all__ = ["Close", "FakeRobot", "POLL_S", "Script"]
 
 POLL_S = 0.05  # sim and wall s per poll of a wait
 GRIP_S = 0.5  # sim s a gripper command takes
@@ -65,7 +66,7 @@ class Script:
     """The scripted world (see the module docstring); ``T_bo`` the object's true start pose (frame b)."""
 
     T_bo: np.ndarray
-    cov_bo: object = _default_cov  # fused count -> 6x6 covariance (GTSAM order, frame o)
+    cov_bo: Callable[[int], np.ndarray] = _default_cov  # fused count -> 6x6 (GTSAM order, frame o)
     estimate_period_s: float = 0.2
     estimate_lag_s: float = 0.0
     estimate_offset: np.ndarray = field(default_factory=lambda: np.eye(4))  # T_bo_est = T_bo @ this
@@ -165,6 +166,7 @@ class FakeRobot:
         P, t = np.asarray(positions_rad, float), np.asarray(times_from_start_s, float)
         assert P.shape == (len(t), 7) and np.all(np.diff(t) > 0), "malformed trajectory"
         assert np.allclose(P[0], self._q_at(self.t), atol=1e-6), "trajectory does not start at the arm"
+        assert self._motion is None, "a trajectory sent while another one runs"
         cmd = self._command("trajectory")
         self.trajectories.append((self._state, P, t))
         outcome = self.script.trajectories.get((self._state, self._nth("trajectory")), "succeeded")
@@ -183,6 +185,7 @@ class FakeRobot:
         return cmd
 
     def send_gripper(self, width_m: float, max_force_n: float) -> Command:
+        assert self._grip is None, "a gripper command sent while another one runs"
         cmd = self._command("gripper")
         self.grips.append((self._state, float(width_m)))
         outcome = self.script.grippers.get((self._state, self._nth("gripper")), "succeeded")
@@ -312,8 +315,3 @@ class FakeRobot:
             epoch=self._epoch,
             observations_fused=self._fused,
         )
-
-
-def replace_script(script: Script, **kw) -> Script:
-    """``script`` with some fields changed."""
-    return dataclasses.replace(script, **kw)

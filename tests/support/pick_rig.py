@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import inspect
 from dataclasses import dataclass
 
 import numpy as np
@@ -20,7 +21,7 @@ from grasp_executor.planner import ScenePlanner
 from messages.se3 import make_T, rot_z
 from tests.support.fake_robot import FakeRobot, Script
 
-__all__ = ["BOX_T_BO", "FAST", "PickRun", "fast_cfg", "run_pick"]
+__all__ = ["BOX_T_BO", "FAST", "PickRun", "assert_implements", "big_cov", "fast_cfg", "run_pick"]
 
 #: the box on the table in front of the robot (as in tests/integration/test_pick_failures.py)
 BOX_T_BO = make_T(rot_z(0.4), (0.5, 0.0, 0.055))
@@ -75,3 +76,14 @@ def run_pick(script: Script | None = None, cfg: ExecutorConfig = FAST) -> PickRu
 def big_cov(std_t_m: float, std_r_rad: float = 0.05) -> np.ndarray:
     """A diagonal covariance (GTSAM order [rot, trans]) with these standard deviations."""
     return np.diag([std_r_rad**2] * 3 + [std_t_m**2] * 3)
+
+
+def assert_implements(proto: type, impl: type) -> None:
+    """``impl`` has every public method of the Protocol ``proto`` with the same parameter names."""
+    methods = {n: f for n, f in vars(proto).items() if not n.startswith("_") and callable(f)}
+    assert methods, f"{proto.__name__} declares no methods"
+    for name, fn in methods.items():
+        got = getattr(impl, name, None)
+        assert callable(got), f"{impl.__name__} lacks {name}"
+        want = list(inspect.signature(fn).parameters)
+        assert list(inspect.signature(got).parameters) == want, f"{impl.__name__}.{name}: parameters {want}"
