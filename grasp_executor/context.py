@@ -205,7 +205,7 @@ class PickContext:
         keep = np.r_[True, np.linalg.norm(np.diff(W, axis=0), axis=1) > 1e-9]  # planned paths start at q0
         W = W[keep]
         P, t = time_parameterize(
-            W, cfg.vmax_rad_s(vel_fraction), cfg.amax_rad_s2(), rate_hz=cfg.trajectory_rate_hz
+            W, cfg.vmax_rad_s(vel_fraction), cfg.amax_rad_s2(), rate_hz=cfg.advanced.trajectory_rate_hz
         )
         if len(P) < 2:
             return

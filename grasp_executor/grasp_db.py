@@ -19,9 +19,9 @@ Generation (frames: o object, g grasp with z_g approach, y_g closing, origin = T
    min_contact_fraction``); quality = ``grasps.grasp_quality_factors`` on the two contacts
    (antipodal friction-cone margin of the line between them x
    gravity torque vs torsional friction x contact x opening slack: the box generator's physics).
-   The gripper body (two fingers at the open width + palm, boxes from ``GripperConfig`` and
-   :class:`HandBodyConfig`, swept back along -z_g by the pre-grasp offset) must contain no
-   surface sample of the mesh (clearances ``finger_clearance_m`` / ``palm_clearance_m``).
+   The gripper body (two fingers at the open width + palm, boxes from the hand's description
+   ``messages.hardware.HandDescription``, swept back along -z_g by the pre-grasp offset) must
+   contain no surface sample of the mesh (clearances ``finger_clearance_m`` / ``palm_clearance_m``).
 4. **Selection.** Lazy greedy by quality, round-robin over 26 approach-direction bins (every
    side of the object keeps its best grasps), skipping poses within ``dedupe_dist_m`` and
    ``dedupe_angle_rad`` of an already kept grasp *or any of its symmetric copies*, and grasps
@@ -170,7 +170,7 @@ class _Symmetry:
 
 def _seed_candidates(ctx: MeshContext, report: Progress) -> tuple[np.ndarray, np.ndarray]:
     """Quality upper bounds (K,) and poses (K,4,4) for every closing line x approach direction."""
-    db, gc, gg = ctx.db, ctx.cfg.gripper, ctx.cfg.grasp_gen
+    db, gc, gg = ctx.db, ctx.cfg.hardware.hand, ctx.cfg.advanced.grasp_gen
     ok = ctx.area2 > 1e-14
     P, N = sample_surface(ctx.V, ctx.F[ok], db.n_seeds, np.random.default_rng(db.seed))
     res = [np.empty(0)] * 4
@@ -285,6 +285,24 @@ def _select(
     return kept
 
 
+_PAD_KEYS = (
+    "max_width_m",
+    "pad_length_m",
+    "pad_width_m",
+    "pad_center_z_m",
+    "tcp_to_fingertip_m",
+    "tcp_to_palm_m",
+)
+_BODY_KEYS = (
+    "finger_width_m",
+    "finger_thickness_m",
+    "finger_base_z_m",
+    "palm_half_x_m",
+    "palm_half_y_m",
+    "palm_depth_m",
+)
+
+
 def _hash(obj) -> str:
     return hashlib.sha256(json.dumps(obj, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
@@ -295,8 +313,13 @@ def _hashes(ctx: MeshContext) -> dict:
     m, cfg, asdict = ctx.model, ctx.cfg, dataclasses.asdict
     axis = None if m.symmetry_axis is None else np.round(m.symmetry_axis, 9).tolist()
     model = _hash([m.mass_kg, m.friction, m.symmetry, [np.round(S, 9).tolist() for S in m.symmetries], axis])
-    conf = [asdict(cfg.gripper), asdict(cfg.grasp_gen), cfg.gripper_open_width_m, cfg.grasp_force_n]
-    conf = _hash([*conf, asdict(ctx.db), m.friction, ctx.pregrasp])
+    hand = asdict(cfg.hardware.hand)
+    # the hash of the configuration as it was split before [hardware.hand] held the whole hand
+    # (the pads/TCP offsets and the collision boxes): the same numbers give the same hash
+    pads = {k: hand[k] for k in _PAD_KEYS}
+    body = {k: hand[k] for k in _BODY_KEYS}
+    conf = [pads, asdict(cfg.advanced.grasp_gen), cfg.gripper_open_width_m, cfg.grasp_force_n]
+    conf = _hash([*conf, {**asdict(ctx.db), "hand": body}, m.friction, ctx.pregrasp])
     return {"mesh_hash": mesh, "model_hash": model, "config_hash": conf}
 
 

@@ -98,7 +98,7 @@ def grasp_quality_factors(
     ``contacts_o`` (2,3) contact points (m, frame o) on the closing line, ``normals_o`` (2,3)
     outward face normals there, ``closing_o`` closing-line direction. Centre of mass = origin.
     """
-    g, gc = cfg.grasp_gen, cfg.gripper
+    g, gc = cfg.advanced.grasp_gen, cfg.hardware.hand
     mu, F = float(model.friction), float(cfg.grasp_force_n)
     u = closing_o / np.linalg.norm(closing_o)
     # Friction cone: each contact pushes along +-u; the inward normal is -n.
@@ -129,7 +129,7 @@ def _overlap(lo: float, hi: float, a: float, b: float) -> float:
 
 
 def _base_grasps(model: ObjectModel, cfg: ExecutorConfig) -> list[Grasp]:
-    g, gc = cfg.grasp_gen, cfg.gripper
+    g, gc = cfg.advanced.grasp_gen, cfg.hardware.hand
     h = np.asarray(model.extent_m, dtype=float) / 2.0
     E = np.eye(3)
     max_depth = gc.tcp_to_palm_m - g.palm_clearance_m

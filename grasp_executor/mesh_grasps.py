@@ -142,10 +142,10 @@ def oriented_normal(ctx: MeshContext, tri: int, d: np.ndarray, sign: float) -> n
 
 def body_collides(ctx: MeshContext, T: np.ndarray) -> bool:
     """Any mesh sample inside the open fingers or palm, swept back along -z_g by the pre-grasp."""
-    gc, h, db = ctx.cfg.gripper, ctx.db.hand, ctx.db
+    gc, h, db = ctx.cfg.hardware.hand, ctx.cfg.hardware.hand, ctx.db
     q = (ctx.body_pts - T[:3, 3]) @ T[:3, :3]
     x, y, z = np.abs(q[:, 0]), np.abs(q[:, 1]), q[:, 2]
-    c, cp = db.finger_clearance_m, ctx.cfg.grasp_gen.palm_clearance_m
+    c, cp = db.finger_clearance_m, ctx.cfg.advanced.grasp_gen.palm_clearance_m
     half_w = ctx.cfg.gripper_open_width_m / 2
     finger = (x <= h.finger_width_m / 2 + c) & (y >= half_w - c) & (y <= half_w + h.finger_thickness_m + c)
     finger &= (z >= h.finger_base_z_m - ctx.pregrasp - c) & (z <= gc.tcp_to_fingertip_m + c)
@@ -156,7 +156,7 @@ def body_collides(ctx: MeshContext, T: np.ndarray) -> bool:
 
 def evaluate_pose(ctx: MeshContext, T: np.ndarray) -> PoseEval | str:
     """Evaluate the grasp pose ``T`` (TCP anywhere on its closing line): result or reason."""
-    gc, gg, db = ctx.cfg.gripper, ctx.cfg.grasp_gen, ctx.db
+    gc, gg, db = ctx.cfg.hardware.hand, ctx.cfg.advanced.grasp_gen, ctx.db
     R, t = T[:3, :3], T[:3, 3]
     x, y, z = R[:, 0], R[:, 1], R[:, 2]
     t_lo, t_hi, i_lo, i_hi = (
@@ -245,9 +245,9 @@ def contact_patch(ctx: MeshContext, T: np.ndarray, width: float, side: int, axis
 
 def eval_margins(ctx: MeshContext, ev: PoseEval) -> GraspMargins:
     """:class:`GraspMargins` of an evaluated grasp (see uncertainty.py for their use)."""
-    gc, h, T, w = ctx.cfg.gripper, ctx.db.hand, ev.T, ev.width
+    gc, h, T, w = ctx.cfg.hardware.hand, ctx.cfg.hardware.hand, ev.T, ev.width
     R, t = T[:3, :3], T[:3, 3]
-    m = math.sqrt(ctx.cfg.grasp_gen.min_contact_fraction)  # per axis: the product keeps the minimum
+    m = math.sqrt(ctx.cfg.advanced.grasp_gen.min_contact_fraction)  # per axis: the product keeps the minimum
     windows = {
         0: (-gc.pad_width_m / 2, gc.pad_width_m / 2),
         2: (gc.pad_center_z_m - gc.pad_length_m / 2, gc.pad_center_z_m + gc.pad_length_m / 2),

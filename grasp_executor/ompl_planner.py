@@ -288,8 +288,8 @@ def plan_joint_path(
     q_start, q_goal = _check_q("q_start", q_start), _check_q("q_goal", q_goal)
     width = float(finger_width_m)
     _check(
-        math.isfinite(width) and 0.0 <= width <= scene.cfg.gripper.max_width_m,
-        f"finger_width_m {finger_width_m} outside [0, {scene.cfg.gripper.max_width_m}] m",
+        math.isfinite(width) and 0.0 <= width <= scene.cfg.hardware.hand.max_width_m,
+        f"finger_width_m {finger_width_m} outside [0, {scene.cfg.hardware.hand.max_width_m}] m",
     )
     _check(
         ignore_object is None or ignore_object in scene.object_ids,
@@ -374,7 +374,7 @@ def plan_and_time(
 
     Limits default to ``scene.cfg.vmax_rad_s()`` (rad/s) and ``scene.cfg.amax_rad_s2()``
     (rad/s^2) -- the configured fractions of the Panda datasheet limits -- and the sampling
-    rate to ``scene.cfg.trajectory_rate_hz``. Every joint stays within its limits; the arm
+    rate to ``scene.cfg.advanced.trajectory_rate_hz``. Every joint stays within its limits; the arm
     comes to rest at every waypoint.
     """
     plan = plan_joint_path(scene, q_start, q_goal, finger_width_m, cfg, ignore_object)
@@ -382,6 +382,6 @@ def plan_and_time(
         return TimedPlan(plan, np.empty((0, _DOF)), np.empty(0))
     vmax = scene.cfg.vmax_rad_s() if vmax_rad_s is None else np.asarray(vmax_rad_s, float)
     amax = scene.cfg.amax_rad_s2() if amax_rad_s2 is None else np.asarray(amax_rad_s2, float)
-    rate = scene.cfg.trajectory_rate_hz if rate_hz is None else float(rate_hz)
+    rate = scene.cfg.advanced.trajectory_rate_hz if rate_hz is None else float(rate_hz)
     pos, t = time_parameterize(plan.waypoints_q, vmax, amax, rate)
     return TimedPlan(plan, pos, t)

@@ -47,7 +47,7 @@ def _approach(ex: PickContext, c, est: ObjectEstimate) -> dict:
     (each a short trajectory), else the straight path planned at selection."""
     from grasp_executor.closed_loop import final_command
 
-    cfg, ac = ex.cfg, ex.cfg.approach
+    cfg, ac = ex.cfg, ex.cfg.advanced.approach
     if not ac.closed_loop:
         path = c.approach_path_q if c.approach_path_q is not None else c.q_grasp[None, :]
         ex.move(path, cfg.cartesian_velocity_fraction)

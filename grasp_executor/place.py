@@ -67,7 +67,7 @@ def plan_place(
     T_bo = place_pose(T_bo_before, cfg)
     T_bg = T_bo @ np.asarray(T_og, dtype=float)
     T_pre = make_T(t=(0.0, 0.0, cfg.lift_height_m)) @ T_bg
-    sc = cfg.selection
+    sc = cfg.advanced.selection
     width = min(held_width_m, cfg.gripper_open_width_m)
 
     def fail(reason: str) -> PlacePlan:
@@ -80,7 +80,7 @@ def plan_place(
     q_pre = scene.ik(T_pre, q_lift, accept=free)
     if q_pre is None:
         return fail("no collision-free IK for the pre-place pose")
-    plan = plan_joint_path(scene, q_lift, q_pre, width, cfg.planner)
+    plan = plan_joint_path(scene, q_lift, q_pre, width, cfg.advanced.planner)
     if not plan.ok:
         return fail(f"no transit to the pre-place: {plan.status}: {plan.reason}")
     with contextlib.ExitStack() as stack:  # setting it down: the held object meets the table

@@ -67,7 +67,7 @@ class ScenePlanner:
         """P(success) of a grasp under the estimate's covariance, with the refusal reason."""
         from grasp_executor.uncertainty import check_p_success, tolerance_region
 
-        cfg, ucfg = self.cfg, self.cfg.uncertainty
+        cfg, ucfg = self.cfg, self.cfg.advanced.uncertainty
 
         def fn(grasp, T_bg):
             region = tolerance_region(grasp, self.margins[grasp.grasp_id], cfg, ucfg)
@@ -105,13 +105,15 @@ class ScenePlanner:
         """The closed-loop approach controller of ``grasp`` (the object's box follows each estimate)."""
         from grasp_executor.closed_loop import ApproachController
 
-        return ApproachController(self.scene, self.cfg.approach, grasp.T_og, self.object_id, self.model)
+        return ApproachController(
+            self.scene, self.cfg.advanced.approach, grasp.T_og, self.object_id, self.model
+        )
 
     def lift_path(self, q_rad: np.ndarray, width_m: float) -> np.ndarray | None:
         """Straight up by ``lift_height_m`` from where the hand is at ``q_rad`` (the closed loop moved it)."""
         from grasp_executor.motion import cartesian_path
 
-        cfg, sc = self.cfg, self.cfg.selection
+        cfg, sc = self.cfg, self.cfg.advanced.selection
         T_now = self.scene.fk(q_rad)
         T_up = make_T(t=(0.0, 0.0, cfg.lift_height_m)) @ T_now
         return cartesian_path(
@@ -154,9 +156,12 @@ class ScenePlanner:
 
         cfg = self.cfg
         self.scene.set_object(self.object_id, self.model, est.T_bo)
-        plan = ViewPlanner(self.scene, cfg.view).plan(est.T_bo, est.cov_bo, self.model, grasp.T_og, q_rad)
+        camera = cfg.scenario.camera(cfg.wrist_camera_id) if cfg.wrist_camera_id else None
+        plan = ViewPlanner(self.scene, cfg.advanced.view, camera).plan(
+            est.T_bo, est.cov_bo, self.model, grasp.T_og, q_rad
+        )
         for view in plan.ranked:
-            path = plan_joint_path(self.scene, q_rad, view.q, cfg.gripper_open_width_m, cfg.planner)
+            path = plan_joint_path(self.scene, q_rad, view.q, cfg.gripper_open_width_m, cfg.advanced.planner)
             if path.ok:
                 return ViewPath(path.waypoints_q, np.asarray(view.std_post_g, dtype=float))
         log.info("no reachable wrist view with a plan (%d ranked)", len(plan.ranked))

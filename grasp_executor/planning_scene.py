@@ -23,6 +23,7 @@ import pybullet as p
 import pybullet_data
 
 from grasp_executor.config import ExecutorConfig
+from messages.hardware import PANDA_URDF
 from messages.objects import ObjectModel
 from messages.se3 import R_to_quat, exp_so3, inv, log_so3, make_T, quat_to_R, rotation_angle_rad
 
@@ -52,7 +53,7 @@ class PlanningScene:
         self._client = p.connect(p.DIRECT)
         c = self._client
         self._robot = p.loadURDF(
-            pybullet_data.getDataPath() + "/franka_panda/panda.urdf",
+            pybullet_data.getDataPath() + "/" + PANDA_URDF,
             [0.0, 0.0, 0.0],
             [0.0, 0.0, 0.0, 1.0],
             useFixedBase=True,
@@ -68,9 +69,10 @@ class PlanningScene:
                 for j in range(p.getNumJoints(self._robot, physicsClientId=c))
             },
         }
-        self.tcp_link = self.cfg.tcp.link_index
+        self.tcp_link = self.cfg.hardware.hand.tcp_link_index
         self.T_link_g = make_T(
-            exp_so3(np.asarray(self.cfg.tcp.rotvec_rad)), np.asarray(self.cfg.tcp.offset_xyz_m)
+            exp_so3(np.asarray(self.cfg.hardware.hand.tcp_rotvec_rad)),
+            np.asarray(self.cfg.hardware.hand.tcp_offset_xyz_m),
         )
         self._T_g_link = inv(self.T_link_g)
         # Reach bound: joint 2's origin (the shoulder) is fixed in b, and consecutive link-frame
@@ -81,10 +83,7 @@ class PlanningScene:
         origins.append((self._link_T(self.tcp_link) @ self.T_link_g)[:3, 3])
         self.shoulder_b = origins[0].copy()
         self.max_reach_m = float(sum(np.linalg.norm(b - a) for a, b in itertools.pairwise(origins)))
-        lo, hi = (
-            np.asarray(self.cfg.scene.table_min_xyz_m),
-            np.asarray(self.cfg.scene.table_max_xyz_m),
-        )
+        lo, hi = self.cfg.table_box_m()
         shape = p.createCollisionShape(p.GEOM_BOX, halfExtents=((hi - lo) / 2).tolist(), physicsClientId=c)
         self._table = p.createMultiBody(0.0, shape, -1, ((hi + lo) / 2).tolist(), physicsClientId=c)
         self._objects: dict[str, tuple[int, tuple[float, float, float]]] = {}
@@ -226,11 +225,11 @@ class PlanningScene:
         """Joint angles (7,) putting the grasp frame at ``T_bg``, or None.
 
         For each seed: PyBullet's damped-least-squares IK (``maxNumIterations`` /
-        ``residualThreshold`` from ``cfg.ik``), clipped into the joint limits, then at most
+        ``residualThreshold`` from ``cfg.advanced.ik``), clipped into the joint limits, then at most
         ``refine_iterations`` damped Gauss-Newton steps on the full 6-D pose error with
         PyBullet's Jacobian, each step clipped into the limits (PyBullet alone stops 0.1-1 mm
         short on ~70% of poses away from home). Seeds: ``q_seed``, ``restarts`` more (seed +
-        uniform perturbation from ``default_rng(cfg.ik.seed)``, the last one home), then
+        uniform perturbation from ``default_rng(cfg.advanced.ik.seed)``, the last one home), then
         ``random_restarts`` uniform seeds within the limits (other IK branches). An answer is
         returned only if it is within the joint limits, FK reproduces ``T_bg`` to
         ``position_tol_m`` / ``rotation_tol_rad`` and ``accept(q)`` (if given, e.g.
@@ -241,7 +240,7 @@ class PlanningScene:
         if T_bg.shape != (4, 4) or not np.all(np.isfinite(T_bg)):
             raise ValueError("ik: T_bg must be a finite 4x4 array")
         q_seed = self._check_q(q_seed)
-        ikc = self.cfg.ik
+        ikc = self.cfg.advanced.ik
         T_blink = T_bg @ self._T_g_link
         pos = T_blink[:3, 3].tolist()
         orn = R_to_quat(T_blink[:3, :3]).tolist()
@@ -281,7 +280,7 @@ class PlanningScene:
 
     def _ik_seeds(self, q_seed: np.ndarray) -> Iterator[np.ndarray]:
         """Seeds in order (lazily: most IK calls succeed on the first)."""
-        ikc = self.cfg.ik
+        ikc = self.cfg.advanced.ik
         lo, hi = self.joint_lower_rad, self.joint_upper_rad
         rng = np.random.default_rng(ikc.seed)
         yield np.clip(q_seed, lo, hi)
@@ -296,7 +295,7 @@ class PlanningScene:
 
     def _refine(self, T_blink: np.ndarray, q: np.ndarray) -> np.ndarray:
         """Damped Gauss-Newton on the link pose error, projected onto the joint limits."""
-        ikc = self.cfg.ik
+        ikc = self.cfg.advanced.ik
         lo, hi = self.joint_lower_rad, self.joint_upper_rad
         lam2 = ikc.refine_damping**2
         zeros = [0.0] * 9
@@ -343,7 +342,7 @@ class PlanningScene:
     ) -> list[tuple[str, str, float]]:
         """All violating pairs ``(robot link, other, distance m)`` at ``q7`` / ``finger_width_m``.
 
-        Robot links vs the table and every object use ``cfg.collision.env_margin_m`` (a pair
+        Robot links vs the table and every object use ``cfg.advanced.collision.env_margin_m`` (a pair
         is reported if closer than the margin); non-adjacent robot link pairs use
         ``self_margin_m``. ``ignore_object`` skips finger-vs-that-object pairs (the object
         being grasped, at the grasp pose); the hand and arm are still checked against it.
@@ -353,11 +352,11 @@ class PlanningScene:
         ``(object id, other, distance)``.
         """
         q = self._check_q(q7)
-        if not 0.0 <= finger_width_m <= self.cfg.gripper.max_width_m + 1e-9:
+        if not 0.0 <= finger_width_m <= self.cfg.hardware.hand.max_width_m + 1e-9:
             raise ValueError(f"finger_width_m {finger_width_m} outside [0, max_width_m]")
         if ignore_object is not None and ignore_object not in self._objects:
             raise ValueError(f"ignore_object: unknown object {ignore_object!r}")
-        cc, c, r = self.cfg.collision, self._client, self._robot
+        cc, c, r = self.cfg.advanced.collision, self._client, self._robot
         hits: list[tuple[str, str, float]] = []
         saved = self._get_joints()
         try:

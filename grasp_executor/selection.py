@@ -22,7 +22,7 @@ Survivors are scored
 Then, best first, the expensive checks run until one candidate passes: the straight-line
 approach (pre-grasp -> grasp) and lift Cartesian paths and the collision-free joint-space
 transit ``q_current -> q_pregrasp`` (the straight segment if it is free, else planned with
-OMPL: :func:`grasp_executor.ompl_planner.plan_joint_path`, ``cfg.planner``). Every
+OMPL: :func:`grasp_executor.ompl_planner.plan_joint_path`, ``cfg.advanced.planner``). Every
 discarded grasp gets a :class:`Rejection`.
 """
 
@@ -120,14 +120,14 @@ def _cheap_stage(
     object_id: str | None,
     p_success: PSuccessFn | None,
 ) -> Candidate | Rejection:
-    sc = cfg.selection
+    sc = cfg.advanced.selection
     gid = grasp.grasp_id
     T_bg = T_bo_hat @ grasp.T_og
     z_up = float(T_bg[2, 2])
     if z_up > sc.max_approach_up_cos:
         return Rejection(gid, "approach_from_below", f"z_g . z_b = {z_up:.2f}")
     T_pre = T_bg @ make_T(t=(0.0, 0.0, -cfg.pregrasp_offset_m))
-    table_z = cfg.scene.table_max_xyz_m[2]
+    table_z = float(cfg.table_box_m()[1][2])
     if T_pre[2, 3] < table_z + sc.min_pregrasp_height_m:
         return Rejection(gid, "pregrasp_below_table", f"pre-grasp TCP z = {T_pre[2, 3]:.3f} m")
     T_lift = make_T(t=(0.0, 0.0, cfg.lift_height_m)) @ T_bg
@@ -203,7 +203,7 @@ def _path_stage(
     cfg: ExecutorConfig,
     object_id: str | None,
 ) -> Candidate | Rejection:
-    sc, gid = cfg.selection, cand.grasp.grasp_id
+    sc, gid = cfg.advanced.selection, cand.grasp.grasp_id
     approach = cartesian_path(
         scene,
         cand.T_bg_pregrasp,
@@ -235,7 +235,7 @@ def _path_stage(
             return Rejection(gid, "lift_path_infeasible", "straight-line lift failed")
     from grasp_executor.ompl_planner import plan_joint_path  # OMPL: imported when first planning
 
-    plan = plan_joint_path(scene, q_current, cand.q_pregrasp, cfg.gripper_open_width_m, cfg.planner)
+    plan = plan_joint_path(scene, q_current, cand.q_pregrasp, cfg.gripper_open_width_m, cfg.advanced.planner)
     if not plan.ok:
         return Rejection(gid, "transit_no_plan", f"{plan.status}: {plan.reason}")
     return Candidate(
@@ -260,7 +260,7 @@ def _best_by_quality(
     """The ``selection.max_ik_candidates`` best grasps by quality among those whose approach
     is not from below at this object pose (IK is the expensive part); the others get a
     "below_ik_budget" rejection."""
-    sc = cfg.selection
+    sc = cfg.advanced.selection
     from_below = {id(g) for g in grasps if float((T_bo_hat @ g.T_og)[2, 2]) > sc.max_approach_up_cos}
     up = [g for g in grasps if id(g) not in from_below]
     if len(up) <= sc.max_ik_candidates:
@@ -301,7 +301,7 @@ def rank_grasps(
         r = _cheap_stage(g, T_bo_hat, scene, q_current, cfg, object_id, p_success)
         (cands if isinstance(r, Candidate) else rejections).append(r)  # type: ignore[arg-type]
     cands.sort(key=lambda c: (-c.score, c.grasp.grasp_id))
-    if validate_all and cfg.selection.check_paths:
+    if validate_all and cfg.advanced.selection.check_paths:
         done: list[Candidate] = []
         for c in cands:
             r = _path_stage(c, scene, q_current, cfg, object_id)
@@ -329,7 +329,7 @@ def select_grasp(
         grasps, T_bo_hat, scene, q_current, cfg, object_id=object_id, p_success=p_success
     )
     for i, c in enumerate(cands):
-        r = _path_stage(c, scene, q_current, cfg, object_id) if cfg.selection.check_paths else c
+        r = _path_stage(c, scene, q_current, cfg, object_id) if cfg.advanced.selection.check_paths else c
         if isinstance(r, Candidate):
             return Selection(r, tuple(cands[i + 1 :]), tuple(rejections))
         rejections.append(r)

@@ -54,14 +54,13 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.stats import multivariate_normal, norm
 
-from grasp_executor.config import ExecutorConfig, HandBodyConfig, UncertaintyConfig
+from grasp_executor.config import ExecutorConfig, UncertaintyConfig
 from messages.se3 import adjoint, inv
 from messages.validate import check_psd, check_spd, check_transform
 
 __all__ = [
     "AXES",
     "GraspMargins",
-    "HandBodyConfig",
     "REFUSAL_REASON",
     "ToleranceRegion",
     "UncertaintyConfig",
@@ -209,7 +208,7 @@ def tolerance_region(
 ) -> ToleranceRegion:
     """The inscribed-box tolerance region of ``grasp`` (needs ``.width_m``; module docstring)."""
     cfg, ucfg = cfg or ExecutorConfig(), ucfg or UncertaintyConfig()
-    gc, hand, mg = cfg.gripper, ucfg.hand, margins
+    gc, hand, mg = cfg.hardware.hand, cfg.hardware.hand, margins
     w, W = float(grasp.width_m), float(cfg.gripper_open_width_m)
     L, Wp, pc = gc.pad_length_m, gc.pad_width_m, gc.pad_center_z_m
     s = (W - w) / 2.0 - ucfg.finger_clearance_m

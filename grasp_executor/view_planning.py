@@ -25,8 +25,9 @@ perturbation ``T_bo = T_bo_hat @ exp_se3(xi)`` (body frame of o).
 4. **Reachability** in score order: a grasp-frame target ``T_bg = T_bc @ inv(T_gc)``, IK
    verified by FK, collision-free with the fingers open (no contact with the object allowed).
 
-The camera model copies the simulator's convention and default numbers (robot_sim must not be
-imported here; ``tests/unit/test_view_planning.py`` checks they agree).
+The camera is the scenario's wrist camera (:class:`messages.camera_model.CameraConfig`: mount,
+intrinsics, depth range and noise model), the one model the simulator renders with
+(:class:`ViewCamera`); the depth std is ``depth_sigma_total_m`` of its noise model.
 """
 
 from __future__ import annotations
@@ -38,8 +39,15 @@ from typing import TYPE_CHECKING
 import numpy as np
 from scipy.spatial import ConvexHull
 
-from grasp_executor.config import ViewPlanningConfig, WristCameraModel
+from grasp_executor.config import ViewPlanningConfig
 from grasp_executor.uncertainty import grasp_frame_covariance
+from messages.camera_model import (
+    CameraConfig,
+    DepthNoiseConfig,
+    T_from_xyz_rpy,
+    depth_sigma_total_m,
+    intrinsics,
+)
 from messages.objects import ObjectModel, sample_surface
 from messages.se3 import exp_so3, inv, make_T, point_to_plane_jacobian, spin_towards
 from messages.validate import check_transform
@@ -53,7 +61,8 @@ __all__ = [
     "ViewPlan",
     "ViewPlanner",
     "ViewPlanningConfig",
-    "WristCameraModel",
+    "DEFAULT_WRIST_CAMERA",
+    "ViewCamera",
     "candidate_camera_poses",
     "information_matrix",
     "mesh_is_convex",
@@ -90,12 +99,55 @@ def _rays(T_co: np.ndarray, x_o: np.ndarray, n_o: np.ndarray) -> tuple[np.ndarra
     return x_c, d, -np.einsum("ij,ij->i", n_o @ T_co[:3, :3].T, d)
 
 
+#: the wrist camera view planning assumes when none is given: the simulator's default mount
+DEFAULT_WRIST_CAMERA = CameraConfig(camera_id="wrist", mount="panda_hand")
+#: a depth std below this (m) is taken as this (a noiseless camera would give infinite information)
+SIGMA_Z_FLOOR_M = 1e-4
+
+
+@dataclass(frozen=True, eq=False)
+class ViewCamera:
+    """A :class:`~messages.camera_model.CameraConfig` as view planning uses it: its mount link, the
+    optical frame in that link (4x4), K (px), the image size, the depth range it returns
+    (``max(near, min_range)`` .. ``min(far, max_range)``, m) and its depth-noise model."""
+
+    mount_link: str
+    T_link_c: np.ndarray
+    K: np.ndarray
+    width_px: int
+    height_px: int
+    min_depth_m: float
+    max_depth_m: float
+    noise: DepthNoiseConfig
+
+    @classmethod
+    def of(cls, cam: CameraConfig) -> ViewCamera:
+        if cam.mount == "world":
+            raise ValueError(f"camera {cam.camera_id!r} is fixed in the world, not a wrist camera")
+        n = cam.noise
+        return cls(
+            mount_link=cam.mount,
+            T_link_c=T_from_xyz_rpy(cam.mount_xyz_m, cam.mount_rpy_rad),
+            K=intrinsics(cam),
+            width_px=cam.width_px,
+            height_px=cam.height_px,
+            min_depth_m=max(cam.near_m, n.min_range_m),
+            max_depth_m=min(cam.far_m, n.max_range_m),
+            noise=n,
+        )
+
+    def sigma_z_m(self, z: np.ndarray) -> np.ndarray:
+        """Std (m) of a depth measurement at z depth ``z`` (m): axial noise and quantisation."""
+        return np.maximum(depth_sigma_total_m(z, self.noise, float(self.K[0, 0])), SIGMA_Z_FLOOR_M)
+
+
 def visible_samples(
     T_co: np.ndarray,
     x_o: np.ndarray,
     n_o: np.ndarray,
     area_per_sample_m2: float,
     cfg: ViewPlanningConfig,
+    cam: ViewCamera,
     T_bo: np.ndarray | None = None,
     convex: bool = True,
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -105,7 +157,6 @@ def visible_samples(
     range, above the table (with ``T_bo``), and for a non-convex mesh not behind another
     sample of the same cell of a coarse z-buffer (cell ~ 2 sample spacings).
     """
-    cam = cfg.camera
     K = cam.K
     x_c, d, cos = _rays(T_co, x_o, n_o)
     z = x_c[:, 2]
@@ -190,16 +241,24 @@ class ViewPlan:
 
 
 class ViewPlanner:
-    """Ranks wrist-camera views by the predicted reduction of a grasp's critical uncertainty."""
+    """Ranks wrist-camera views by the predicted reduction of a grasp's critical uncertainty.
 
-    def __init__(self, scene: PlanningScene, cfg: ViewPlanningConfig | None = None) -> None:
+    ``camera``: the wrist camera (the scenario's; default :data:`DEFAULT_WRIST_CAMERA`)."""
+
+    def __init__(
+        self,
+        scene: PlanningScene,
+        cfg: ViewPlanningConfig | None = None,
+        camera: CameraConfig | None = None,
+    ) -> None:
         self.scene, self.cfg = scene, cfg or ViewPlanningConfig()
+        self.camera = ViewCamera.of(camera or DEFAULT_WRIST_CAMERA)
         q = np.asarray(scene.cfg.home_q_rad, dtype=float)
         link = scene.link_poses(q, scene.cfg.gripper_open_width_m)
-        if self.cfg.camera.mount_link not in link:
-            raise ValueError(f"camera mount link {self.cfg.camera.mount_link!r} not in the robot model")
-        T_g_link = inv(scene.fk(q)) @ link[self.cfg.camera.mount_link]  # rigid: same at any q
-        self.T_gc = T_g_link @ self.cfg.camera.T_link_c
+        if self.camera.mount_link not in link:
+            raise ValueError(f"camera mount link {self.camera.mount_link!r} not in the robot model")
+        T_g_link = inv(scene.fk(q)) @ link[self.camera.mount_link]  # rigid: same at any q
+        self.T_gc = T_g_link @ self.camera.T_link_c
         self._samples: dict[str, tuple[np.ndarray, np.ndarray, float, bool]] = {}
 
     def camera_pose(self, q7: np.ndarray) -> np.ndarray:
@@ -221,10 +280,10 @@ class ViewPlanner:
         self, T_bc: np.ndarray, T_bo: np.ndarray, model: ObjectModel
     ) -> tuple[np.ndarray, int, float]:
         """(H 6x6 body frame of o, visible samples, predicted object pixels) of one frame."""
-        cam, cfg = self.cfg.camera, self.cfg
+        cam, cfg = self.camera, self.cfg
         x, n, a, convex = self.samples(model)
         T_co = inv(T_bc) @ T_bo
-        ok, pix = visible_samples(T_co, x, n, a, cfg, T_bo=T_bo, convex=convex)
+        ok, pix = visible_samples(T_co, x, n, a, cfg, cam, T_bo=T_bo, convex=convex)
         if not ok.any():
             return np.zeros((6, 6)), 0, 0.0
         x_c, d, cos = _rays(T_co, x[ok], n[ok])
@@ -289,7 +348,7 @@ class ViewPlanner:
 
     def _geometric_reason(self, v: View, radius_m: float) -> str:
         """Why a view is refused before any IK ("" if it is not): range, height, visibility, reach."""
-        cfg, cam, sc = self.cfg, self.cfg.camera, self.scene
+        cfg, cam, sc = self.cfg, self.camera, self.scene
         near = v.params["distance_m"] - radius_m
         if near < cam.min_depth_m:
             return (

@@ -5,7 +5,7 @@ run through the real pick sequence on a scripted robot in tests/unit/test_pick_s
   the closure must fall in is 1 um, so the fingers stopping on the real box (whose faces the
   pads squeeze by a millimetre or two) count as stopped on something wider than planned;
 * a planning failure: ``unreachable``: the executor's planning scene believes the table top is
-  25 cm higher, so every grasp collides with it (no motion at all);
+  25 cm higher (its table box padded by 0.25 m), so every grasp collides with it (no motion);
 * a place failure, not retried (the object was picked): ``misplaced``: the place tolerance is
   1 um, so the box, carried to the place, set down, released and re-perceived, is never close
   enough.
@@ -35,7 +35,7 @@ max_attempts = 2
     ("failure", "executor", "attempts"),
     [
         ("blocked", "success_width_band_m = 0.000001\n", 2),
-        ("unreachable", "[executor.scene]\ntable_max_xyz_m = [1.0, 0.7, 0.25]\n", 2),
+        ("unreachable", "[executor.advanced]\ntable_padding_m = 0.25\n", 2),
         ("misplaced", "place_tolerance_m = 0.000001\n", 1),
     ],
 )

@@ -39,9 +39,6 @@ rate_hz = 5.0
 [executor]
 wrist_camera_id = "wrist"
 max_attempts = 2
-
-[executor.view.camera]
-fov_y_deg = 58.0
 """
 
 

@@ -9,7 +9,7 @@ from messages.hardware import ArmDescription, HandDescription, HardwareConfig
 from messages.scenario import ScenarioConfig
 from robot_sim.config import SimAdvanced, SimConfig
 
-__all__ = ["sim_config", "with_scenario"]
+__all__ = ["sim_config", "with_advanced", "with_scenario"]
 
 _SCENARIO = {f.name for f in dataclasses.fields(ScenarioConfig)}
 _SIM_ADVANCED = {f.name for f in dataclasses.fields(SimAdvanced)}
@@ -46,3 +46,8 @@ def sim_config(**kw) -> SimConfig:
 def with_scenario(cfg, **kw):
     """``cfg`` (any node config) with the scenario fields ``kw`` replaced."""
     return dataclasses.replace(cfg, scenario=dataclasses.replace(cfg.scenario, **kw))
+
+
+def with_advanced(cfg, **kw):
+    """``cfg`` (any node config) with the fields ``kw`` of its ``advanced`` table replaced."""
+    return dataclasses.replace(cfg, advanced=dataclasses.replace(cfg.advanced, **kw))

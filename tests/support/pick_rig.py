@@ -19,6 +19,7 @@ from grasp_executor.attempts import run_picks
 from grasp_executor.config import ExecutorConfig
 from grasp_executor.planner import ScenePlanner
 from messages.se3 import make_T, rot_z
+from tests.support.configs import with_advanced
 from tests.support.fake_robot import FakeRobot, Script
 
 __all__ = ["BOX_T_BO", "FAST", "PickRun", "assert_implements", "big_cov", "fast_cfg", "run_pick"]
@@ -26,7 +27,9 @@ __all__ = ["BOX_T_BO", "FAST", "PickRun", "assert_implements", "big_cov", "fast_
 #: the box on the table in front of the robot (as in tests/integration/test_pick_failures.py)
 BOX_T_BO = make_T(rot_z(0.4), (0.5, 0.0, 0.055))
 _DEFAULT = ExecutorConfig()
-FAST = dataclasses.replace(_DEFAULT, selection=dataclasses.replace(_DEFAULT.selection, max_ik_candidates=12))
+FAST = with_advanced(
+    _DEFAULT, selection=dataclasses.replace(_DEFAULT.advanced.selection, max_ik_candidates=12)
+)
 
 
 def fast_cfg(**kw) -> ExecutorConfig:

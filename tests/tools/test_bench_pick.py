@@ -93,11 +93,11 @@ def test_trial_config_keeps_a_scenario_clutter_and_the_modes_share_the_sim(tmp_p
 
 def test_check_overrides_names_unknown_keys():
     check_overrides(OPEN_LOOP_OVERRIDES)
-    check_overrides({"planner": {"max_attempts": 1}, "max_attempts": 1})
+    check_overrides({"advanced": {"planner": {"max_attempts": 1}}, "max_attempts": 1})
     with pytest.raises(ConfigError, match="'approach_gain'"):
         check_overrides({"approach_gain": 0.5, "max_attempts": 1})
-    with pytest.raises(ConfigError, match="executor.planner.*'closed_loop'"):
-        check_overrides({"planner": {"closed_loop": False}})
+    with pytest.raises(ConfigError, match="executor.advanced.planner.*'closed_loop'"):
+        check_overrides({"advanced": {"planner": {"closed_loop": False}}})
     with pytest.raises(ConfigError, match="not a table"):
         check_overrides({"max_attempts": {"x": 1}})
 

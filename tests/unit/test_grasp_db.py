@@ -82,7 +82,9 @@ def test_committed_databases_are_fresh_and_small(dbs):
 
 def test_every_grasp_is_antipodal_and_fits(dbs, models):
     cfg, dbc = ExecutorConfig(), gdb.GraspDBConfig()
-    w_max = min(cfg.gripper.max_width_m - cfg.grasp_gen.width_margin_m, cfg.gripper_open_width_m)
+    w_max = min(
+        cfg.hardware.hand.max_width_m - cfg.advanced.grasp_gen.width_margin_m, cfg.gripper_open_width_m
+    )
     for oid, db in dbs.items():
         mu = db.header["mu"]
         assert mu == pytest.approx(models[oid].friction)
@@ -185,7 +187,10 @@ def test_box_database_consistent_with_box_grasps(dbs, models):
     # margins measured on the mesh match the box geometry (grasp 34 mm deep from the +y face)
     g = next(g for g in ref if g.grasp_id == "cx+_ay+_d34_o+0")
     mg = gdb.grasp_margins(model, g)
-    gc, m = ExecutorConfig().gripper, math.sqrt(ExecutorConfig().grasp_gen.min_contact_fraction)
+    gc, m = (
+        ExecutorConfig().hardware.hand,
+        math.sqrt(ExecutorConfig().advanced.grasp_gen.min_contact_fraction),
+    )
     assert mg.deep_clearance_m == pytest.approx(gc.tcp_to_palm_m - 0.034, abs=1e-6)
     z_lo = -0.034 - (gc.pad_center_z_m + gc.pad_length_m / 2) + m * gc.pad_length_m
     assert mg.z_shift_lo_m == pytest.approx(z_lo, abs=3e-4)

@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from grasp_executor.config import ExecutorConfig, GraspGenConfig
+from grasp_executor.config import ExecutorAdvanced, ExecutorConfig, GraspGenConfig
 from grasp_executor.grasps import Grasp, box_grasps, grasp_quality_factors, symmetry_group
 from messages.objects import load_object_model
 from messages.se3 import make_T, rot_z
@@ -42,7 +42,7 @@ def test_grasps_are_antipodal_and_fit(model, grasps):
         assert abs(abs(y[c]) - 1.0) < 1e-12
         assert abs(np.max(np.abs(z)) - 1.0) < 1e-12 and abs(z[c]) < 1e-12
         assert g.width_m == pytest.approx(2 * h[c])
-        assert g.width_m < cfg.gripper.max_width_m - cfg.grasp_gen.width_margin_m
+        assert g.width_m < cfg.hardware.hand.max_width_m - cfg.advanced.grasp_gen.width_margin_m
         assert 0.0 < g.quality <= 1.0
         assert np.allclose(g.approach_axis_o, z)
         # TCP inside the box; the closing line hits the two faces at +-h_c
@@ -53,7 +53,7 @@ def test_grasps_are_antipodal_and_fit(model, grasps):
     # the 0.11 m axis never fits between the fingers
     assert all(abs(g.T_og[2, 1]) < 0.5 for g in grasps)
     # depth below the entry face keeps the palm off the object
-    max_depth = cfg.gripper.tcp_to_palm_m - cfg.grasp_gen.palm_clearance_m
+    max_depth = cfg.hardware.hand.tcp_to_palm_m - cfg.advanced.grasp_gen.palm_clearance_m
     for g in grasps:
         a = int(np.argmax(np.abs(g.approach_axis_o)))
         depth = h[a] + float(g.T_og[a, 3] * np.sign(g.approach_axis_o[a]))
@@ -126,14 +126,14 @@ def test_symmetry_closure_dedup_and_classes(model, grasps):
         for m in members:
             assert any(np.allclose(S @ ref @ F, m.T_og, atol=1e-9) for S in group for F in (np.eye(4), flip))
     # expected count: 4 (closing, approach) axis pairs x 3 depths x {centred, +-15 mm}
-    cfg = ExecutorConfig().grasp_gen
+    cfg = ExecutorConfig().advanced.grasp_gen
     n_off = len({abs(o) for o in cfg.lateral_offsets_m})
     assert len(classes) == 4 * len(cfg.depths_m) * n_off
 
 
 def test_symmetry_expansion_adds_missing_grasps(model):
     # one-sided lateral offsets: the generator alone is not closed under the box's symmetries
-    cfg = ExecutorConfig(grasp_gen=GraspGenConfig(lateral_offsets_m=(0.0, 0.01)))
+    cfg = ExecutorConfig(advanced=ExecutorAdvanced(grasp_gen=GraspGenConfig(lateral_offsets_m=(0.0, 0.01))))
     sym = box_grasps(model, cfg)
     plain = box_grasps(dataclasses.replace(model, symmetry="none", symmetries=()), cfg)
     added = [g for g in sym if "@S" in g.grasp_id]

@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from grasp_executor.config import ExecutorConfig
+from grasp_executor.config import ExecutorAdvanced, ExecutorConfig
 from grasp_executor.motion import (
     cartesian_path,
     interpolate_pose,
@@ -156,7 +156,7 @@ def test_cartesian_path_failures(scene):
 
 def test_joint_path_collision_free(scene):
     q0 = np.asarray(CFG.home_q_rad)
-    res = CFG.collision.joint_path_resolution_rad
+    res = CFG.advanced.collision.joint_path_resolution_rad
     q1 = q0 + np.array([0.8, 0.3, 0.0, 0.3, 0.0, -0.2, 0.5])
     assert joint_path_collision_free(scene, q0, q1, res)
     q_table = q0.copy()
@@ -177,15 +177,15 @@ def test_joint_path_collision_free(scene):
 
 
 def test_config_limits_and_validation():
-    assert np.allclose(CFG.vmax_rad_s(), 0.5 * np.asarray(CFG.joint_vmax_rad_s))
-    assert np.allclose(CFG.vmax_rad_s(0.2), 0.2 * np.asarray(CFG.joint_vmax_rad_s))
-    assert np.allclose(CFG.amax_rad_s2(), 0.5 * np.asarray(CFG.joint_amax_rad_s2))
+    assert np.allclose(CFG.vmax_rad_s(), 0.5 * np.asarray(CFG.hardware.arm.joint_vmax_rad_s))
+    assert np.allclose(CFG.vmax_rad_s(0.2), 0.2 * np.asarray(CFG.hardware.arm.joint_vmax_rad_s))
+    assert np.allclose(CFG.amax_rad_s2(), 0.5 * np.asarray(CFG.hardware.arm.joint_amax_rad_s2))
     with pytest.raises(ValueError, match="velocity_fraction"):
         ExecutorConfig(velocity_fraction=1.5)
     with pytest.raises(ValueError, match="home_q_rad"):
         ArmDescription(home_q_rad=(0.0,) * 6)
     with pytest.raises(ValueError, match="trajectory_rate_hz"):
-        ExecutorConfig(trajectory_rate_hz=5.0)
+        ExecutorAdvanced(trajectory_rate_hz=5.0)
 
 
 def test_merged_cartesian_path_stays_on_the_line_and_stops_less(scene):

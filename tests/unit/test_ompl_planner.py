@@ -13,7 +13,7 @@ import math
 import numpy as np
 import pytest
 
-from grasp_executor.config import PANDA_AMAX_RAD_S2, PANDA_VMAX_RAD_S, ExecutorConfig
+from grasp_executor.config import ExecutorConfig
 from grasp_executor.motion import joint_path_collision_free
 from grasp_executor.ompl_planner import (
     PLAN_STATUSES,
@@ -24,6 +24,7 @@ from grasp_executor.ompl_planner import (
     plan_joint_path,
 )
 from grasp_executor.planning_scene import PlanningScene
+from messages.hardware import PANDA_AMAX_RAD_S2, PANDA_VMAX_RAD_S
 from messages.objects import load_object_model
 from messages.se3 import make_T, rot_x
 
@@ -248,7 +249,7 @@ def test_plan_and_time_respects_limits(pick):
     assert np.allclose(vmax, CFG.velocity_fraction * np.asarray(PANDA_VMAX_RAD_S))
     assert np.allclose(amax, CFG.acceleration_fraction * np.asarray(PANDA_AMAX_RAD_S2))
     assert t[0] == 0.0 and np.all(np.diff(t) > 0) and tp.duration_s == t[-1]
-    assert np.max(np.diff(t)) <= 1.0 / CFG.trajectory_rate_hz + 1e-12
+    assert np.max(np.diff(t)) <= 1.0 / CFG.advanced.trajectory_rate_hz + 1e-12
     assert np.array_equal(pos[0], HOME) and np.array_equal(pos[-1], q_pre)
     v = np.diff(pos, axis=0) / np.diff(t)[:, None]
     a = 2.0 * (v[1:] - v[:-1]) / (t[2:] - t[:-2])[:, None]  # 2 f[t0,t1,t2] <= max |f''|

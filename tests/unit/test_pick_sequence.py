@@ -13,8 +13,10 @@ import json
 import numpy as np
 import pytest
 
+from messages.camera_model import CameraConfig
+from messages.scenario import ScenarioConfig
 from messages.se3 import make_T
-from tests.support.configs import with_scenario
+from tests.support.configs import with_advanced, with_scenario
 from tests.support.fake_robot import Close, Script
 from tests.support.pick_rig import BOX_T_BO, big_cov, fast_cfg, run_pick
 
@@ -29,6 +31,10 @@ PICK_STATES = [
     "placing",
     "verifying_place",
 ]
+
+
+#: the default scene seen by the fixed camera and a wrist camera (for the new-view cases)
+WRIST_SCENARIO = ScenarioConfig(cameras=(CameraConfig(), CameraConfig(camera_id="wrist", mount="panda_hand")))
 
 
 def _script(**kw) -> Script:
@@ -107,7 +113,7 @@ def test_no_plan_when_ompl_finds_no_transit():
     from grasp_executor.config import OmplPlannerConfig
 
     planner = OmplPlannerConfig(time_limit_s=0.0001, try_straight_line=False, max_attempts=1)
-    run = run_pick(_script(), fast_cfg(max_attempts=1, planner=planner))
+    run = run_pick(_script(), with_advanced(fast_cfg(max_attempts=1), planner=planner))
     assert "transit_no_plan" in _failed_once(run, "no_plan")
 
 
@@ -169,7 +175,10 @@ def test_too_uncertain_then_a_wrist_view_then_success():
     """With a wrist camera the retry first moves to the next-best view and waits for its
     observations to be fused (new_view before any other motion of the second attempt)."""
     cov = lambda n: big_cov(0.05) if n < 8 else big_cov(0.001, 0.003)  # noqa: E731
-    run = run_pick(_script(cov_bo=cov, wrist_camera=True), fast_cfg(max_attempts=2, wrist_camera_id="wrist"))
+    run = run_pick(
+        _script(cov_bo=cov, wrist_camera=True),
+        fast_cfg(max_attempts=2, scenario=WRIST_SCENARIO, wrist_camera_id="wrist"),
+    )
     assert run.rc == 0, run.failures()
     s = run.states
     assert s.index("attempt_failed") < s.index("new_view") < s.index("pregrasp"), s

@@ -15,10 +15,11 @@ from grasp_executor.planning_scene import PlanningScene
 from grasp_executor.selection import REJECTION_REASONS, rank_grasps, select_grasp
 from messages.objects import load_object_model
 from messages.se3 import make_T, rot_x, rot_z
+from tests.support.configs import with_advanced
 
 CFG = ExecutorConfig()
-POS_TOL_M = CFG.ik.position_tol_m
-ROT_TOL_RAD = CFG.ik.rotation_tol_rad
+POS_TOL_M = CFG.advanced.ik.position_tol_m
+ROT_TOL_RAD = CFG.advanced.ik.rotation_tol_rad
 
 
 @pytest.fixture(scope="module")
@@ -54,12 +55,12 @@ def _assert_valid_selection(scene, sel, T_bo):
     # pre-grasp backed off along -z_g; lift straight up
     assert np.allclose(c.T_bg_pregrasp[:3, 3], c.T_bg[:3, 3] - CFG.pregrasp_offset_m * c.T_bg[:3, 2])
     assert np.allclose(c.T_bg_lift[:3, 3], c.T_bg[:3, 3] + [0, 0, CFG.lift_height_m])
-    assert c.T_bg[2, 2] <= CFG.selection.max_approach_up_cos  # never from below
+    assert c.T_bg[2, 2] <= CFG.advanced.selection.max_approach_up_cos  # never from below
     assert not scene.in_collision(c.q_pregrasp, CFG.gripper_open_width_m)
     assert not scene.in_collision(c.q_grasp, CFG.gripper_open_width_m, ignore_object="box_a")
     P = c.transit_path_q  # planned transit: from the current configuration to the pre-grasp
     assert P is not None and np.array_equal(P[0], q0) and np.array_equal(P[-1], c.q_pregrasp)
-    res = CFG.collision.joint_path_resolution_rad
+    res = CFG.advanced.collision.joint_path_resolution_rad
     assert all(joint_path_collision_free(scene, a, b, res) for a, b in zip(P[:-1], P[1:], strict=True))
     assert c.approach_path_q is not None and np.array_equal(c.approach_path_q[-1], c.q_grasp)
     assert np.array_equal(c.approach_path_q[0], c.q_pregrasp)
@@ -81,7 +82,9 @@ def test_selects_reachable_collision_free_grasp(scene, model, grasps, yaw):
     assert sel.chosen.T_bg[2, 2] < -0.99
     reasons = {r.reason for r in sel.rejections}
     assert "approach_from_below" in reasons
-    n_from_below = sum(1 for g in grasps if (T_bo @ g.T_og)[2, 2] > CFG.selection.max_approach_up_cos)
+    n_from_below = sum(
+        1 for g in grasps if (T_bo @ g.T_og)[2, 2] > CFG.advanced.selection.max_approach_up_cos
+    )
     assert sum(r.reason == "approach_from_below" for r in sel.rejections) == n_from_below
 
 
@@ -149,7 +152,7 @@ def test_obstacle_above_forces_side_grasp_or_nothing(scene, model, grasps):
         assert all("plate" in r.detail for r in top)
         assert "lift_path_infeasible" in side  # side grasps would lift the box into the plate
         # without the lift requirement a side grasp is chosen, passing under the plate
-        cfg = dataclasses.replace(CFG, selection=SelectionConfig(check_lift=False))
+        cfg = with_advanced(CFG, selection=SelectionConfig(check_lift=False))
         sel = select_grasp(grasps, T_bo, scene, q0, cfg, object_id="box_a")
         assert sel is not None and abs(sel.chosen.T_bg[2, 2]) < 1e-6
         assert sel.chosen.lift_path_q is None
@@ -174,7 +177,7 @@ def test_blocked_transit_is_planned_around_the_obstacle(scene, model, grasps):
         sel = select_grasp(grasps, T_bo, scene, q0, CFG, object_id="box_a")
         assert sel is not None
         c = sel.chosen
-        res = CFG.collision.joint_path_resolution_rad
+        res = CFG.advanced.collision.joint_path_resolution_rad
         P = c.transit_path_q
         assert all(joint_path_collision_free(scene, a, b, res) for a, b in zip(P[:-1], P[1:], strict=True))
         assert not joint_path_collision_free(scene, q0, c.q_pregrasp, res)  # the straight line collides

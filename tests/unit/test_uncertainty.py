@@ -13,6 +13,7 @@ from grasp_executor import uncertainty as unc
 from grasp_executor.config import ExecutorConfig
 from grasp_executor.grasp_db import grasp_margins, load_database
 from grasp_executor.grasps import box_grasps
+from messages.hardware import HandDescription
 from messages.objects import load_object_model
 from messages.se3 import adjoint, exp_se3, exp_so3, inv, log_se3, make_T
 
@@ -108,7 +109,7 @@ def test_p_success_decreases_with_covariance_scale(box_case):
 def test_region_lies_inside_the_first_order_constraints(box_case):
     """Every error in the box satisfies the constraints of the module docstring (first order)."""
     cfg = ExecutorConfig()
-    gc, ucfg = cfg.gripper, unc.UncertaintyConfig()
+    gc, ucfg = cfg.hardware.hand, unc.UncertaintyConfig()
     db = load_database("mug")
     cases = [box_case, *((db.grasps[i], db.margins_of(i)) for i in range(0, len(db), 37))]
     rng = np.random.default_rng(5)
@@ -128,7 +129,7 @@ def test_region_lies_inside_the_first_order_constraints(box_case):
         assert np.all(e[:, 3] - rx >= mg.x_shift_lo_m - 1e-12) and np.all(
             e[:, 3] + rx <= mg.x_shift_hi_m + 1e-12
         )
-        rz = wx * cfg.gripper_open_width_m / 2 + wy * max(gc.pad_width_m / 2, ucfg.hand.palm_half_x_m)
+        rz = wx * cfg.gripper_open_width_m / 2 + wy * max(gc.pad_width_m / 2, gc.palm_half_x_m)
         hi = min(mg.z_shift_hi_m, mg.deep_clearance_m)
         assert np.all(e[:, 5] - rz >= mg.z_shift_lo_m - 1e-12) and np.all(e[:, 5] + rz <= hi + 1e-12)
         assert np.all(np.hypot(wx, wz) <= math.atan(mg.mu) - mg.friction_angle_rad + 1e-12)
@@ -205,4 +206,4 @@ def test_bad_transform_and_config_raise():
         with pytest.raises(ValueError):
             unc.UncertaintyConfig(**kwargs)
     with pytest.raises(ValueError, match="hand"):
-        unc.HandBodyConfig(palm_half_x_m=0.0)
+        HandDescription(palm_half_x_m=0.0)

@@ -11,9 +11,10 @@ import pytest
 from grasp_executor.config import ExecutorConfig
 from grasp_executor.planning_scene import PlanningScene
 from grasp_executor.view_planning import (
+    DEFAULT_WRIST_CAMERA,
+    ViewCamera,
     ViewPlanner,
     ViewPlanningConfig,
-    WristCameraModel,
     candidate_camera_poses,
     information_matrix,
     mesh_is_convex,
@@ -53,31 +54,23 @@ def _axis_o(T_bc: np.ndarray) -> np.ndarray:
 
 
 # ------------------------------------------------------------------------- camera convention
-def test_camera_model_matches_the_simulators_defaults() -> None:
-    from messages.camera_model import (
-        CameraConfig,
-        DepthNoiseConfig,
-        T_from_xyz_rpy,
-        depth_sigma_total_m,
-        intrinsics,
-    )
+def test_view_camera_is_the_scenario_camera_model() -> None:
+    """View planning predicts with the simulator's own camera model (messages.camera_model): the
+    same intrinsics, mount, depth range and depth std as the scenario's wrist camera."""
+    from messages.camera_model import CameraConfig, T_from_xyz_rpy, depth_sigma_total_m, intrinsics
 
-    sim, noise, cam = CameraConfig(), DepthNoiseConfig(), WristCameraModel()
-    for name in ("mount_xyz_m", "mount_rpy_rad", "width_px", "height_px", "fov_y_deg", "intrinsics_px"):
-        assert getattr(cam, name) == getattr(sim, name), name
-    assert (cam.near_m, cam.far_m) == (sim.near_m, sim.far_m)
-    for name in ("axial_sigma0_m", "axial_k_per_m2", "axial_z0_m", "baseline_m", "disparity_subpixel_px"):
-        assert getattr(cam, name) == getattr(noise, name), name
-    assert (cam.min_range_m, cam.max_range_m) == (noise.min_range_m, noise.max_range_m)
-    assert cam.grazing_start_deg == noise.grazing_start_deg
-    assert noise.quantisation_mode == "disparity" and cam.quantisation and not noise.angle_terms_enabled
+    sim = CameraConfig(camera_id="wrist", mount="panda_hand", fov_y_deg=58.0, mount_rpy_rad=(0.05, -0.1, 0.2))
+    cam = ViewCamera.of(sim)
+    assert cam.mount_link == "panda_hand" and (cam.width_px, cam.height_px) == (sim.width_px, sim.height_px)
     np.testing.assert_allclose(cam.K, intrinsics(sim), atol=1e-12)
+    np.testing.assert_allclose(cam.T_link_c, T_from_xyz_rpy(sim.mount_xyz_m, sim.mount_rpy_rad), atol=1e-12)
+    assert cam.min_depth_m == max(sim.near_m, sim.noise.min_range_m)
+    assert cam.max_depth_m == min(sim.far_m, sim.noise.max_range_m)
     z = np.linspace(0.2, 1.5, 14)
-    np.testing.assert_allclose(cam.sigma_z_m(z), depth_sigma_total_m(z, noise, cam.K[0, 0]), rtol=1e-12)
-    rpy = (0.05, -0.1, 0.2)
-    np.testing.assert_allclose(
-        dataclasses.replace(cam, mount_rpy_rad=rpy).T_link_c, T_from_xyz_rpy(cam.mount_xyz_m, rpy), atol=1e-12
-    )
+    np.testing.assert_allclose(cam.sigma_z_m(z), depth_sigma_total_m(z, sim.noise, cam.K[0, 0]), rtol=1e-12)
+    assert DEFAULT_WRIST_CAMERA.mount == "panda_hand"
+    with pytest.raises(ValueError, match="fixed in the world"):
+        ViewCamera.of(CameraConfig())
 
 
 def test_camera_pose_and_pixel_count_match_the_simulator(scene: PlanningScene) -> None:
@@ -134,14 +127,14 @@ def test_information_is_psd_and_grows_with_the_visible_samples(scene: PlanningSc
         for T, p in candidate_camera_poses(T_BO[:3, 3], np.eye(3), ViewPlanningConfig(**SMALL))
         if p["elevation_rad"] < 0.8 and abs(p["azimuth_rad"] - 3.0 * np.pi / 4.0) < 1e-9
     )
-    K = cfg.camera.K
+    K = vp.camera.K
     prev_H, prev_n = None, None
     for width in (320, 70, 40, 20):  # crop the image around its centre: fewer samples seen
-        off = (cfg.camera.width_px - width) / 2.0
+        off = (vp.camera.width_px - width) / 2.0
         cam = dataclasses.replace(
-            cfg.camera, width_px=width, intrinsics_px=(K[0, 0], K[1, 1], K[0, 2] - off, K[1, 2])
+            DEFAULT_WRIST_CAMERA, width_px=width, intrinsics_px=(K[0, 0], K[1, 1], K[0, 2] - off, K[1, 2])
         )
-        sub = ViewPlanner(scene, dataclasses.replace(cfg, camera=cam))
+        sub = ViewPlanner(scene, cfg, cam)
         H, n_vis, _ = sub.view_information(T_bc, T_BO, BOX)
         assert np.min(np.linalg.eigvalsh(H)) >= -1e-9 * np.max(np.abs(H))
         if prev_H is not None:
@@ -164,8 +157,8 @@ def test_self_occlusion_only_for_non_convex_meshes(scene: PlanningScene) -> None
     T_co = inv(
         make_T(np.column_stack([[0.0, -1.0, 0.0], [0.0, 0.0, -1.0], [1.0, 0.0, 0.0]]), [-0.35, 0.0, 0.0])
     )
-    seen, _ = visible_samples(T_co, x, n, a, vp.cfg, convex=False)
-    culled, _ = visible_samples(T_co, x, n, a, vp.cfg, convex=True)
+    seen, _ = visible_samples(T_co, x, n, a, vp.cfg, vp.camera, convex=False)
+    culled, _ = visible_samples(T_co, x, n, a, vp.cfg, vp.camera, convex=True)
     assert seen.sum() < culled.sum() and not np.any(seen & ~culled)  # the z-buffer only removes
 
 
@@ -186,7 +179,9 @@ def test_the_chosen_view_sees_the_face_that_constrains_the_uncertain_axis(
     assert abs(d[axis]) > 0.4 and abs(d[axis]) >= abs(d[1 - axis]) - 1e-9, d
     vp = ViewPlanner(scene, cfg)
     x, n, a, _ = vp.samples(BOX)
-    seen, _ = visible_samples(inv(best.T_bc) @ T_BO, x, n, a, cfg, T_bo=T_BO)
+    seen, _ = visible_samples(
+        inv(best.T_bc) @ T_BO, x, n, a, cfg, ViewCamera.of(DEFAULT_WRIST_CAMERA), T_bo=T_BO
+    )
     assert np.mean(np.abs(n[seen, axis]) > 0.99) > 0.25  # a good part of what it sees is that face
     assert best.std_post_g[4] < 0.5 * best.std_prior_g[4]  # y_g = the uncertain axis of o
     blind = [v for v in plan.ranked if abs(_axis_o(v.T_bc)[axis]) < 0.05]
@@ -249,7 +244,7 @@ def test_bad_input_is_refused(scene: PlanningScene, q_home: np.ndarray) -> None:
         ViewPlanningConfig(elevations_deg=(90.0,))
     with pytest.raises(ValueError, match="axis_weights"):
         ViewPlanningConfig(axis_weights=(0.0,) * 6)
-    with pytest.raises(ValueError, match="max\\(near, min_range\\)"):
-        WristCameraModel(near_m=5.0)
     with pytest.raises(ValueError, match="mount link"):
-        ViewPlanner(scene, ViewPlanningConfig(camera=WristCameraModel(mount_link="panda_elbow")))
+        ViewPlanner(
+            scene, ViewPlanningConfig(), dataclasses.replace(DEFAULT_WRIST_CAMERA, mount="panda_elbow")
+        )

@@ -44,12 +44,13 @@ __all__ = ["OPEN_LOOP_OVERRIDES", "MODES", "TrialSpace", "trial_params", "trial_
 ROOT = Path(__file__).resolve().parents[2]
 
 # The open-loop baseline: a single-shot estimate (the first one fused), no correction during
-# the approach, no retry. Nested tables are nested dicts ({"approach": {...}} =
-# [executor.approach]); the bench checks every key against ExecutorConfig before the first run.
+# the approach, no retry. Nested tables are nested dicts ({"advanced": {"approach": {...}}} =
+# [executor.advanced.approach]); the bench checks every key against ExecutorConfig before the
+# first run.
 OPEN_LOOP_OVERRIDES: dict = {
     "max_attempts": 1,
     "min_estimate_observations": 1,
-    "approach": {"closed_loop": False},
+    "advanced": {"approach": {"closed_loop": False}},
 }
 
 #: mode name -> overrides of the [executor] table

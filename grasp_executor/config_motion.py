@@ -1,0 +1,132 @@
+"""Motion tuning of the grasp executor (``[executor.advanced]`` tables ``ik``, ``collision``,
+``selection``, ``planner``): IK, collision margins, grasp selection and OMPL planning.
+Units are in the field names (m, rad, s)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from messages.validate import require as _check
+
+__all__ = ["PLANNER_NAMES", "CollisionConfig", "IKConfig", "OmplPlannerConfig", "SelectionConfig"]
+
+# OMPL geometric planners grasp_executor.ompl_planner maps these names to (see its table of
+# what each solved on the pick scene).
+PLANNER_NAMES = (
+    "rrtconnect",
+    "rrt",
+    "rrtstar",
+    "informedrrtstar",
+    "prm",
+    "prmstar",
+    "kpiece",
+    "bkpiece",
+    "lbkpiece",
+    "bitstar",
+)
+
+
+@dataclass(frozen=True)
+class IKConfig:
+    """PyBullet IK settings; every solution is verified by FK against the tolerances."""
+
+    max_iterations: int = 100
+    residual_threshold: float = 1e-5
+    refine_iterations: int = 30  # damped Gauss-Newton steps after PyBullet's answer
+    refine_damping: float = 1e-3
+    refine_max_step_rad: float = 0.2
+    restarts: int = 3  # extra seeds: seed + uniform perturbation, the last one is home
+    restart_perturbation_rad: float = 0.4
+    random_restarts: int = 6  # then uniform seeds within the joint limits (other IK branches)
+    position_tol_m: float = 1e-4  # 0.1 mm
+    rotation_tol_rad: float = math.radians(0.1)
+    seed: int = 0  # restarts draw from numpy.random.default_rng(seed): deterministic
+
+    def __post_init__(self) -> None:
+        _check(self.max_iterations > 0, "ik.max_iterations must be > 0")
+        _check(self.refine_iterations >= 0, "ik.refine_iterations must be >= 0")
+        _check(self.refine_damping > 0 and self.refine_max_step_rad > 0, "ik refine params > 0")
+        _check(self.restarts >= 0 and self.random_restarts >= 0, "ik restarts must be >= 0")
+        _check(self.position_tol_m > 0 and self.rotation_tol_rad > 0, "ik tolerances must be > 0")
+
+
+@dataclass(frozen=True)
+class CollisionConfig:
+    env_margin_m: float = 0.003  # robot vs table/objects: collision if distance < margin
+    self_margin_m: float = 0.0  # robot vs itself (non-adjacent links)
+    joint_path_resolution_rad: float = 0.02  # max joint step between checked configs
+
+    def __post_init__(self) -> None:
+        _check(self.env_margin_m >= 0 and self.self_margin_m >= 0, "margins must be >= 0")
+        _check(self.joint_path_resolution_rad > 0, "joint_path_resolution_rad must be > 0")
+
+
+@dataclass(frozen=True)
+class SelectionConfig:
+    """Grasp candidate filtering and ranking (selection.py)."""
+
+    max_approach_up_cos: float = 0.1  # reject if z_g . z_b > this (approach from below)
+    min_pregrasp_height_m: float = 0.02  # pre-grasp TCP height above the table top
+    joint_margin_ref: float = 0.15  # normalised joint-limit margin scale of the score
+    travel_ref_rad: float = 6.0  # sum |dq| scale of the travel factor
+    check_lift: bool = True
+    check_paths: bool = True  # approach / lift Cartesian paths and transit joint path
+    cartesian_step_m: float = 0.01
+    # straight TCP paths keep only the waypoints a joint-space segment cannot skip within this
+    # (m; 0.5 deg in rotation): the trajectory stops at every waypoint (0 = keep them all)
+    cartesian_merge_tol_m: float = 0.001
+    max_joint_step_rad: float = 0.2  # per Cartesian step; larger = IK branch flip
+    follow_up_ik_seeds: int = 3  # grasp / lift IK: seeds tried near the previous solution
+    # IK is tried for at most this many grasps (the best by quality that do not approach from
+    # below); a database holds ~500 per object and each IK check costs ~8 ms.
+    max_ik_candidates: int = 120
+
+    def __post_init__(self) -> None:
+        _check(-1.0 <= self.max_approach_up_cos <= 1.0, "max_approach_up_cos in [-1, 1]")
+        _check(self.joint_margin_ref > 0 and self.travel_ref_rad > 0, "score refs must be > 0")
+        _check(self.cartesian_step_m > 0, "cartesian_step_m must be > 0")
+        _check(self.cartesian_merge_tol_m >= 0, "cartesian_merge_tol_m must be >= 0")
+        _check(self.max_joint_step_rad > 0, "max_joint_step_rad must be > 0")
+        _check(self.follow_up_ik_seeds >= 1, "follow_up_ik_seeds must be >= 1")
+        _check(self.max_ik_candidates >= 1, "max_ik_candidates must be >= 1")
+
+
+@dataclass(frozen=True)
+class OmplPlannerConfig:
+    """OMPL joint-space planning settings (rad, s). Defaults run with no file."""
+
+    planner: str = "rrtconnect"  # one of PLANNER_NAMES (OMPL geometric planners)
+    time_limit_s: float = 2.0  # per attempt (anytime planners use all of it)
+    max_attempts: int = 3  # solve + simplify + dense check, repeated on failure
+    validity_resolution_rad: float = 0.02  # Euclidean joint distance between checked states
+    range_rad: float = 0.0  # planner extension step (RRT, KPIECE families); 0: per-planner default
+    try_straight_line: bool = True  # accept the straight segment if it passes the dense check
+    simplify: bool = True
+    simplify_time_s: float = 1.0  # bound on the simplification rounds of one attempt
+    simplify_max_rounds: int = 20
+    simplify_min_gain: float = 0.01  # stop when a round shortens the path by less (fraction)
+    smooth_bspline: bool = False  # many short segments: slow with a stop-at-waypoint profile
+    final_check_resolution_rad: float = 0.01  # max joint step of the dense re-check
+    seed: int = 1  # >= 1: OMPL RNG seed set before each plan; 0: leave OMPL unseeded
+
+    def __post_init__(self) -> None:
+        _check(self.planner in PLANNER_NAMES, f"planner {self.planner!r} not in {sorted(PLANNER_NAMES)}")
+        _check(math.isfinite(self.time_limit_s) and self.time_limit_s > 0, "time_limit_s must be > 0")
+        _check(self.max_attempts >= 1, "max_attempts must be >= 1")
+        _check(
+            math.isfinite(self.validity_resolution_rad) and 0 < self.validity_resolution_rad <= 0.5,
+            "validity_resolution_rad must be in (0, 0.5] rad",
+        )
+        _check(math.isfinite(self.range_rad) and self.range_rad >= 0, "range_rad must be >= 0")
+        _check(
+            math.isfinite(self.simplify_time_s) and self.simplify_time_s >= 0,
+            "simplify_time_s must be >= 0",
+        )
+        _check(self.simplify_max_rounds >= 1, "simplify_max_rounds must be >= 1")
+        _check(0 <= self.simplify_min_gain < 1, "simplify_min_gain must be in [0, 1)")
+        _check(
+            math.isfinite(self.final_check_resolution_rad) and 0 < self.final_check_resolution_rad <= 0.5,
+            "final_check_resolution_rad must be in (0, 0.5] rad",
+        )
+        _check(0 <= self.seed < 2**32, "seed must be in [0, 2**32) (0 = unseeded)")
