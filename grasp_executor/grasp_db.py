@@ -36,8 +36,10 @@ Generation (frames: o object, g grasp with z_g approach, y_g closing, origin = T
 
 Per grasp the database also holds the contacts and outward normals, the quality factors and
 :class:`~grasp_executor.uncertainty.GraspMargins` (pad/face overlap, depth clearance) for the
-pose-uncertainty model. Files: ``assets/grasps/<id>.npz`` + ``<id>.json`` (generator version,
-config/mesh/model hashes, count); :func:`load_database` refuses (or regenerates) a stale one.
+pose-uncertainty model. Files: ``<id>.npz`` + ``<id>.json`` (generator version, config/mesh/model
+hashes, count) beside the object (:func:`grasp_dir_for`: ``assets/grasps/`` for the models in
+``assets/objects/``, ``DIR/grasps/`` for one found in another directory ``DIR`` of the object
+search path); :func:`load_database` refuses (or regenerates) a stale one.
 
 The mesh geometry (the ray casting of steps 1 and 3, the pose evaluation of step 3, the margins)
 lives in :mod:`grasp_executor.mesh_grasps`; its public functions are re-exported here.
@@ -74,7 +76,7 @@ from grasp_executor.mesh_grasps import (
     oriented_normal,
 )
 from grasp_executor.uncertainty import GraspMargins
-from messages.objects import ASSETS_DIR, ObjectModel, load_object_model, sample_surface
+from messages.objects import ASSETS_DIR, ObjectDirs, ObjectModel, load_object_model, sample_surface
 from messages.se3 import exp_so3, make_T, rot_z
 
 __all__ = [
@@ -85,6 +87,7 @@ __all__ = [
     "StaleDatabaseError",
     "evaluate_grasp",
     "generate_database",
+    "grasp_dir_for",
     "grasp_margins",
     "load_database",
     "save_database",
@@ -388,6 +391,15 @@ def save_database(database: GraspDatabase, grasp_dir: Path = GRASP_DIR) -> tuple
     return npz, js
 
 
+def grasp_dir_for(model: ObjectModel) -> Path:
+    """Where the database of ``model`` lives: ``assets/grasps/`` for a model of
+    ``assets/objects/`` (or one not loaded from a file), else ``<its directory>/grasps/``."""
+    src = model.source_dir
+    if src is None or Path(src).resolve() == ASSETS_DIR.resolve():
+        return GRASP_DIR
+    return Path(src) / "grasps"
+
+
 def _stale(header: dict, ctx: MeshContext) -> list[str]:
     want = {"generator_version": GENERATOR_VERSION, **_hashes(ctx)}
     return [k for k, v in want.items() if header.get(k) != v]
@@ -398,19 +410,21 @@ def load_database(
     cfg: ExecutorConfig | None = None,
     *,
     db: GraspDBConfig | None = None,
-    grasp_dir: Path = GRASP_DIR,
-    assets_dir: Path = ASSETS_DIR,
+    grasp_dir: Path | None = None,
+    assets_dir: ObjectDirs = None,
     on_stale: str = "error",
 ) -> GraspDatabase:
     """Load the stored database of ``object_id`` after checking it against the current mesh,
     model and config. Missing or stale: ``on_stale="error"`` raises :class:`StaleDatabaseError`
-    naming what changed; ``"regenerate"`` generates it in memory (no file is written)."""
+    naming what changed; ``"regenerate"`` generates it in memory (no file is written).
+    The model comes from ``assets_dir`` (None: the object search path), the database from
+    ``grasp_dir`` (None: beside the model, :func:`grasp_dir_for`)."""
     if on_stale not in ("error", "regenerate"):
         raise ValueError(f"on_stale must be 'error' or 'regenerate', got {on_stale!r}")
     cfg = cfg or ExecutorConfig()
     model = load_object_model(object_id, assets_dir)
     ctx = mesh_context(model, cfg, db_config(cfg, db))
-    npz = Path(grasp_dir) / f"{object_id}.npz"
+    npz = Path(grasp_dir if grasp_dir is not None else grasp_dir_for(model)) / f"{object_id}.npz"
     problem = ""
     if not npz.is_file():
         problem = f"no grasp database {npz}"

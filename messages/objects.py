@@ -12,13 +12,22 @@ body's centre of mass is taken at the origin of o.
 
 ``mesh = "pybullet_data:objects/mug.obj"`` names a file in the ``pybullet_data`` package
 (imported only for its path); any other value is relative to the TOML file.
+
+**Search path.** Models are looked up, first match wins, in: the directories a caller names
+(``--objects-dir DIR``, repeatable), then the entries of the environment variable
+``POSEGRASP_OBJECTS_PATH`` (``os.pathsep``-separated, so processes started by the launcher
+inherit it), then ``assets/objects/`` (:func:`object_search_path`). A model remembers the
+directory it was found in (``ObjectModel.source_dir``); its grasp database lives beside it
+(``grasp_executor.grasp_db.grasp_dir_for``).
 Pure numpy; no engine imports.
 """
 
 from __future__ import annotations
 
 import functools
+import os
 import tomllib
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -27,17 +36,25 @@ import numpy as np
 from messages.se3 import exp_so3, make_T
 
 ASSETS_DIR = Path(__file__).resolve().parents[1] / "assets" / "objects"
+OBJECTS_PATH_ENV = "POSEGRASP_OBJECTS_PATH"
 PYBULLET_DATA_PREFIX = "pybullet_data:"
 SYMMETRY_KINDS = ("none", "discrete", "continuous")
+#: where to look: one directory (only that one), several (in order), or None (the search path)
+ObjectDirs = Path | str | Sequence[Path | str] | None
 
 __all__ = [
     "ASSETS_DIR",
+    "OBJECTS_PATH_ENV",
     "PYBULLET_DATA_PREFIX",
     "SYMMETRY_KINDS",
+    "ObjectDirs",
     "ObjectModel",
+    "UnknownObjectError",
+    "find_object_models",
     "list_object_models",
     "load_object_model",
     "load_obj_mesh",
+    "object_search_path",
     "resolve_mesh_path",
     "sample_surface",
 ]
@@ -82,6 +99,7 @@ class ObjectModel:
     mesh_scale: tuple[float, float, float] = (1.0, 1.0, 1.0)  # per-axis, file units -> m
     origin_offset_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
     origin_rotvec_rad: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    source_dir: Path | None = None  # the directory of the TOML it was loaded from
 
     @property
     def half_diagonal_m(self) -> float:
@@ -194,9 +212,46 @@ def sample_surface(
     return pts, normals[tri]
 
 
-def list_object_models(assets_dir: Path = ASSETS_DIR) -> list[str]:
-    """Ids of the models in ``assets_dir`` (one ``<id>.toml`` each), sorted."""
-    return sorted(p.stem for p in Path(assets_dir).glob("*.toml"))
+class UnknownObjectError(ValueError):
+    """An object id found in none of the directories searched."""
+
+
+def object_search_path(objects_dirs: Sequence[Path | str] = ()) -> tuple[Path, ...]:
+    """The directories searched for object models, first match wins: ``objects_dirs``, then
+    the entries of ``$POSEGRASP_OBJECTS_PATH`` (os.pathsep-separated; empty entries ignored),
+    then ``assets/objects/``. Resolved, duplicates dropped; a directory need not exist."""
+    env = [e for e in os.environ.get(OBJECTS_PATH_ENV, "").split(os.pathsep) if e.strip()]
+    out: list[Path] = []
+    for d in (*objects_dirs, *env, ASSETS_DIR):
+        p = Path(d).expanduser().resolve()
+        if p not in out:
+            out.append(p)
+    return tuple(out)
+
+
+def _dirs(assets_dir: ObjectDirs) -> tuple[Path, ...]:
+    if assets_dir is None:
+        return object_search_path()
+    if isinstance(assets_dir, (str, Path)):
+        return (Path(assets_dir),)
+    return tuple(Path(d) for d in assets_dir)
+
+
+def find_object_models(assets_dir: ObjectDirs = None) -> dict[str, Path]:
+    """``{id: TOML path}`` of every model on the path (first directory that has the id wins),
+    sorted by id. ``assets_dir``: None = :func:`object_search_path`, one directory = only it,
+    a sequence = those directories in order."""
+    found: dict[str, Path] = {}
+    for d in _dirs(assets_dir):
+        for p in sorted(Path(d).glob("*.toml")):
+            found.setdefault(p.stem, p)
+    return dict(sorted(found.items()))
+
+
+def list_object_models(assets_dir: ObjectDirs = None) -> list[str]:
+    """Ids of the models on the path (one ``<id>.toml`` each), sorted (see
+    :func:`find_object_models` for ``assets_dir``)."""
+    return list(find_object_models(assets_dir))
 
 
 def _vec3(d: dict, key: str, path: Path, default: tuple[float, float, float]) -> tuple[float, ...]:
@@ -244,11 +299,19 @@ def _symmetry(d: dict, path: Path) -> tuple[str, tuple[np.ndarray, ...], np.ndar
     return sym, syms, axis
 
 
-def load_object_model(object_id: str, assets_dir: Path = ASSETS_DIR) -> ObjectModel:
-    """Load ``<assets_dir>/<object_id>.toml``; raises ValueError on a bad file."""
-    path = Path(assets_dir) / f"{object_id}.toml"
-    if not path.is_file():
-        raise ValueError(f"unknown object model {object_id!r}: no {path}")
+def load_object_model(object_id: str, assets_dir: ObjectDirs = None) -> ObjectModel:
+    """Load ``<dir>/<object_id>.toml`` from the first directory that has it; ``assets_dir``:
+    None = the search path (:func:`object_search_path`), one directory = only it, a
+    sequence = those in order. An id found nowhere raises :class:`UnknownObjectError` naming
+    the known ids and the directories searched; a bad file raises ValueError."""
+    dirs = _dirs(assets_dir)
+    path = next((p for p in (Path(d) / f"{object_id}.toml" for d in dirs) if p.is_file()), None)
+    if path is None:
+        known = ", ".join(list_object_models(dirs)) or "none"
+        raise UnknownObjectError(
+            f"unknown object model {object_id!r}: no {object_id}.toml in {', '.join(map(str, dirs))} "
+            f"(known ids: {known}; add one with `posegrasp objects add MESH --id {object_id}`)"
+        )
     d = tomllib.loads(path.read_text())
     extra = set(d) - _KNOWN_KEYS
     if extra:
@@ -281,4 +344,5 @@ def load_object_model(object_id: str, assets_dir: Path = ASSETS_DIR) -> ObjectMo
         mesh_scale=_mesh_scale(d, path),
         origin_offset_m=_vec3(d, "origin_offset_m", path, (0.0, 0.0, 0.0)),  # type: ignore[arg-type]
         origin_rotvec_rad=_vec3(d, "origin_rotvec_rad", path, (0.0, 0.0, 0.0)),  # type: ignore[arg-type]
+        source_dir=path.parent.resolve(),
     )

@@ -26,7 +26,7 @@ from messages.camera_model import (
     intrinsics,
 )
 from messages.hardware import PANDA_URDF
-from messages.objects import ASSETS_DIR
+from messages.objects import ObjectDirs
 from messages.robot import PANDA_ARM_JOINTS, PANDA_FINGER_JOINTS
 from messages.se3 import R_to_quat, exp_se3, inv, make_T, quat_to_R
 from robot_sim.camera import DepthFrame, gl_depth_to_metric, gl_projection_matrix, gl_view_matrix
@@ -126,7 +126,7 @@ def _poses_to_T(pos: np.ndarray, quat_xyzw: np.ndarray) -> np.ndarray:
 class SimWorld:
     """A PyBullet DIRECT world stepped explicitly by :meth:`step`."""
 
-    def __init__(self, cfg: SimConfig | None = None, assets_dir: Path = ASSETS_DIR) -> None:
+    def __init__(self, cfg: SimConfig | None = None, assets_dir: ObjectDirs = None) -> None:
         self.cfg = cfg = cfg or SimConfig()
         self._cid = p.connect(p.DIRECT)
         self._kw = kw = {"physicsClientId": self._cid}
@@ -225,7 +225,7 @@ class SimWorld:
         self._kp = [c.advanced.arm_position_gain] * 7
         self._kd = [c.advanced.arm_velocity_gain] * 7
 
-    def _spawn_objects(self, assets_dir: Path) -> dict[str, int]:
+    def _spawn_objects(self, assets_dir: ObjectDirs) -> dict[str, int]:
         """Spawn the scenario's objects (placed by :func:`robot_sim.scenario.place_objects`:
         fixed or seeded-random, resting on the table, not overlapping); keyed by instance name."""
         c, kw = self.cfg, self._kw

@@ -15,12 +15,11 @@ table plane; the body's centre of mass is the origin of o (as in the simulator).
 from __future__ import annotations
 
 from collections.abc import Sequence
-from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
 
-from messages.objects import ASSETS_DIR, ObjectModel, load_object_model
+from messages.objects import ObjectDirs, ObjectModel, load_object_model
 from messages.scenario import ObjectSpawn
 from messages.se3 import make_T, rot_x, rot_y, rot_z
 from robot_sim.config import SimConfig
@@ -278,8 +277,9 @@ def _draw(
     return make_T(Rz @ p0.R_tilt, [xy[0], xy[1], z]), p0.hull_xy @ Rz[:2, :2].T + xy
 
 
-def place_objects(cfg: SimConfig, assets_dir: Path = ASSETS_DIR) -> list[PlacedObject]:
-    """The objects of a simulator config with their poses (seeded by ``cfg.scenario.seed``).
+def place_objects(cfg: SimConfig, assets_dir: ObjectDirs = None) -> list[PlacedObject]:
+    """The objects of a simulator config with their poses (seeded by ``cfg.scenario.seed``); models
+    from ``assets_dir`` (None: the object search path, see ``messages.objects``).
 
     What ``SimWorld`` spawns: load each model once, resolve the spawns on the table with
     the config's clearance, keep-out and drop height.

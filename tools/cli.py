@@ -186,6 +186,12 @@ def build_parser() -> argparse.ArgumentParser:
     gsub = grasps.add_subparsers(dest="grasps", required=True)
     # tools.grasps_cli.main parses the options (--objects, --check, ...): see main()
     gsub.add_parser("generate", help="(re)generate and store the grasp database of each object mesh")
+    # tools.objects_cli.main parses the options (add MESH --id ..., list, check ID): see main()
+    sub.add_parser(
+        "objects",
+        help="bring a mesh: objects add MESH --id ID | objects list | objects check ID",
+        add_help=False,
+    )
     topics = sub.add_parser("topics", help="print the topic table (key, type, rate, pub, subs)")
     topics.add_argument("--domain", type=int, default=0)
     return ap
@@ -197,6 +203,10 @@ def main(argv: list[str] | None = None) -> int:
         from tools.grasps_cli import main as grasps_main
 
         return grasps_main(argv[2:])
+    if argv[:1] == ["objects"]:
+        from tools.objects_cli import main as objects_main
+
+        return objects_main(argv[1:])
     args = build_parser().parse_args(argv)
     try:
         if args.command in NODES:

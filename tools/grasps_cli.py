@@ -11,9 +11,9 @@ import numpy as np
 
 from grasp_executor.config import ExecutorConfig
 from grasp_executor.grasp_db import (
-    GRASP_DIR,
     StaleDatabaseError,
     generate_database,
+    grasp_dir_for,
     load_database,
     save_database,
 )
@@ -28,7 +28,12 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="posegrasp grasps generate", description=__doc__.splitlines()[0])
     ap.add_argument("--objects", nargs="*", default=None, help="object ids (default: the whole catalog)")
     ap.add_argument("--config", default=None, metavar="FILE", help="TOML with an [executor] table")
-    ap.add_argument("--out-dir", default=str(GRASP_DIR), help="where to write <id>.npz / <id>.json")
+    ap.add_argument(
+        "--out-dir",
+        default=None,
+        help="where to write <id>.npz / <id>.json (default: beside the object, assets/grasps/ "
+        "for assets/objects/, DIR/grasps/ for an object in DIR)",
+    )
     ap.add_argument("--check", action="store_true", help="only check the stored files; exit 1 if stale")
     ap.add_argument("--quiet", action="store_true", help="no progress bar")
     args = ap.parse_args(argv)
@@ -40,19 +45,21 @@ def main(argv: list[str] | None = None) -> int:
         if not args.check:
             print("object   grasps classes best q median q  time s     KB")
         bad = 0
+        out_dir = Path(args.out_dir) if args.out_dir else None
         for oid in ids:
             if args.check:
                 try:
-                    load_database(oid, cfg, grasp_dir=Path(args.out_dir))
+                    load_database(oid, cfg, grasp_dir=out_dir)
                     print(f"{oid:<8} up to date")
                 except StaleDatabaseError as e:
                     print(f"{oid:<8} {e}")
                     bad += 1
                 continue
             t0 = time.perf_counter()
-            database = generate_database(load_object_model(oid), cfg, progress=not args.quiet)
+            model = load_object_model(oid)
+            database = generate_database(model, cfg, progress=not args.quiet)
             dt = time.perf_counter() - t0
-            npz, _ = save_database(database, Path(args.out_dir))
+            npz, _ = save_database(database, out_dir or grasp_dir_for(model))
             q = [g.quality for g in database.grasps] or [0.0]
             print(
                 f"{oid:<8} {len(database):>6} {database.header['n_classes']:>7} {max(q):>6.3f} "
