@@ -31,6 +31,8 @@ ENGINES = {
     "open3d": {"estimator.frontend.o3d_engine", "robot_sim.raycast"},
     "pybullet": {"robot_sim.bullet_world", "grasp_executor.planning_scene"},
     "ompl": {"grasp_executor.ompl_planner"},
+    "trimesh": {"tools.objects.mesh_repair"},
+    "coacd": {"tools.objects.decompose"},
 }
 
 

@@ -1,12 +1,13 @@
 """Convex decomposition for collision: the parts physics, the planning scene and grasp generation
 share. The only module of the project that imports coacd.
 
-A mesh whose volume is within ``convex_volume_tol`` of its convex hull's is one part, its hull.
-Any other is decomposed by CoACD (collision-aware approximate convex decomposition, seeded,
-hulls decimated to at most ``max_hull_vertices``); each part is then replaced by its own convex
-hull, so every part is convex by construction. The parts are written as one OBJ with an ``o``
-line per part (:func:`parts_obj_text`), which PyBullet turns into one convex collision shape per
-part (as ``pybullet_data``'s ``mug_col.obj``). Frame o, metres.
+Each closed piece of the mesh is handled on its own (a model built from overlapping primitives
+stays a set of primitives): a piece whose volume is within ``convex_volume_tol`` of its convex
+hull's is one part, its hull; any other is decomposed by CoACD (collision-aware approximate
+convex decomposition, seeded, hulls decimated to at most ``max_hull_vertices``); each part is
+then replaced by its own convex hull, so every part is convex by construction. The parts are
+written as one OBJ with an ``o`` line per part (:func:`parts_obj_text`), which PyBullet turns
+into one convex collision shape per part (as ``pybullet_data``'s ``mug_col.obj``). Frame o, m.
 """
 
 from __future__ import annotations
@@ -16,6 +17,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
 from scipy.spatial import ConvexHull
 
 __all__ = ["DecompositionConfig", "convex_decomposition", "hull_part", "is_convex", "parts_obj_text"]
@@ -72,14 +75,39 @@ def is_convex(V: np.ndarray, F: np.ndarray, tol_m: float = 1e-6) -> bool:
     return bool(np.all(V @ n.T <= d + tol_m))
 
 
+def _pieces(V: np.ndarray, F: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
+    """The connected closed pieces of (V, F), each with its own vertices."""
+    n = len(V)
+    rows = np.concatenate([F[:, 0], F[:, 1], F[:, 2]])
+    cols = np.concatenate([F[:, 1], F[:, 2], F[:, 0]])
+    adj = coo_matrix((np.ones(len(rows)), (rows, cols)), shape=(n, n))
+    _, label = connected_components(adj, directed=False)
+    out = []
+    for k in np.unique(label[F[:, 0]]):
+        Fk = F[label[F[:, 0]] == k]
+        used = np.unique(Fk)
+        out.append((V[used], np.searchsorted(used, Fk)))
+    return out
+
+
 def convex_decomposition(V: np.ndarray, F: np.ndarray, cfg: DecompositionConfig | None = None) -> list[Part]:
-    """Convex parts (module docstring) of the closed, outward-wound mesh (V, F)."""
+    """Convex parts (module docstring) of the closed, outward-wound mesh (V, F); each closed
+    piece of it (e.g. overlapping primitives) is decomposed on its own."""
     cfg = cfg or DecompositionConfig()
-    V, F = np.asarray(V, float), np.asarray(F, np.int64)
-    hull = hull_part(V)
-    if _signed_volume(V, F) >= (1.0 - cfg.convex_volume_tol) * _signed_volume(*hull):
-        return [hull]
-    import coacd  # heavy native module: only when a mesh is concave
+    parts: list[Part] = []
+    for Vk, Fk in _pieces(np.asarray(V, float), np.asarray(F, np.int64)):
+        hull = hull_part(Vk)
+        if _signed_volume(Vk, Fk) >= (1.0 - cfg.convex_volume_tol) * _signed_volume(*hull):
+            parts.append(hull)
+        else:
+            parts += _coacd(Vk, Fk, cfg)
+    parts.sort(key=lambda p: tuple(np.round(p[0].mean(axis=0), 6)))  # a stable order
+    log.info("convex decomposition: %d convex parts", len(parts))
+    return parts
+
+
+def _coacd(V: np.ndarray, F: np.ndarray, cfg: DecompositionConfig) -> list[Part]:
+    import coacd  # heavy native module: only when a piece is concave
 
     coacd.set_log_level("error")
     raw = coacd.run_coacd(
@@ -94,10 +122,7 @@ def convex_decomposition(V: np.ndarray, F: np.ndarray, cfg: DecompositionConfig 
         max_ch_vertex=cfg.max_hull_vertices,
         seed=cfg.seed,
     )
-    parts = [hull_part(np.asarray(pv, float)) for pv, _ in raw if len(pv) >= 4]
-    parts.sort(key=lambda p: tuple(np.round(p[0].mean(axis=0), 6)))  # a stable order
-    log.info("CoACD: %d convex parts", len(parts))
-    return parts
+    return [hull_part(np.asarray(pv, float)) for pv, _ in raw if len(pv) >= 4]
 
 
 def parts_obj_text(parts: Sequence[Part], header: str) -> str:

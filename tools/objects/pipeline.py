@@ -188,7 +188,7 @@ def write_object(
         write_obj(tmp / f"{oid}.obj", prep.V_o, prep.F_o, f"{oid}: repaired mesh in the object frame o (m)")
         header = f"{oid}: {len(prep.parts)} convex collision parts in the object frame o (m)"
         (tmp / f"{oid}_collision.obj").write_text(parts_obj_text(prep.parts, header))
-        (tmp / f"{oid}.toml").write_text(model_toml(prep, opts))
+        (tmp / f"{oid}.toml").write_text(model_toml(prep, opts, out))
         model = load_object_model(oid, tmp)
         progress(0.3, "grasp database")
         database = generate_database(
@@ -204,6 +204,8 @@ def write_object(
             for k, (p, u) in enumerate(zip(prep.resting, usable, strict=True))
             if u.usable < opts.min_usable_grasps
         ]
+        if not database.grasps:
+            warnings.insert(0, "the grasp database is empty: no antipodal grasp fits the hand")
         progress(0.98, "writing")
         grasp_dir = grasp_dir_for(dataclasses.replace(model, source_dir=out))
         made_grasp_dir = not grasp_dir.exists()

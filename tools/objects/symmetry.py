@@ -18,8 +18,9 @@ Method (frame o, origin = centre of mass; units m, rad):
    end-over-end flip; with a continuous axis every perpendicular half turn is then one too).
 5. **Discrete group**: the turns 2 pi / n (n = 2 ... 12) that pass about each axis generate a
    group (closure, duplicates within 1e-6 merged); every element is checked again. If the
-   closure does not stay a finite, checked group (inexact axes), the largest cyclic group of
-   one axis is kept.
+   closure does not stay a finite, checked group (inexact axes of a mesh with rounded
+   coordinates), the highest-order turn and a half turn about an axis made exactly
+   perpendicular to it are tried (a dihedral group), then that turn alone (a cyclic group).
 """
 
 from __future__ import annotations
@@ -188,13 +189,27 @@ def detect_symmetry(
     if not found:
         return SymmetryResult("none")
     found.sort(key=lambda f: -f[1])
-    group = _closure([exp_so3(a * 2.0 * math.pi / n) for a, n, _ in found], cfg.max_group)
-    checked = group is not None and all(surf.passes(G)[0] for G in group[1:])
-    if not checked:
-        a, n, _ = found[0]
-        group = [exp_so3(a * 2.0 * math.pi * k / n) for k in range(n)]
-        found = found[:1]
-    assert group is not None
+    group, found = _checked_group(surf, found, cfg.max_group)
     worst = max(surf.residual(G) for G in group[1:])
     rotvecs = tuple(log_so3(G) for G in group[1:])
     return SymmetryResult("discrete", None, rotvecs, worst, tuple((a, n) for a, n, _ in found))
+
+
+def _checked_group(
+    surf: _Surface, found: list[tuple[np.ndarray, int, float]], max_size: int
+) -> tuple[list[np.ndarray], list[tuple[np.ndarray, int, float]]]:
+    """The largest group, exactly closed and every element checked, of: all turns found; else
+    the highest-order turn with one half turn about an axis made exactly perpendicular to it (a
+    dihedral group: the axes of a mesh with rounded coordinates are a little off, and the
+    closure of inexact axes does not end); else the cyclic group of the highest-order turn."""
+    a, n, _ = found[0]
+    tries = [found]
+    perp = [f for f in found[1:] if f[1] == 2 and abs(float(f[0] @ a)) < 0.01]
+    if perp:
+        b = perp[0][0] - float(perp[0][0] @ a) * a
+        tries.append([found[0], (b / np.linalg.norm(b), 2, perp[0][2])])
+    for gens in tries:
+        group = _closure([exp_so3(g * 2.0 * math.pi / m) for g, m, _ in gens], max_size)
+        if group is not None and all(surf.passes(G)[0] for G in group[1:]):
+            return group, gens
+    return [exp_so3(a * 2.0 * math.pi * k / n) for k in range(n)], found[:1]

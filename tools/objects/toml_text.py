@@ -8,13 +8,15 @@ in comments, so a person can check and edit the proposal.
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 
+from messages.objects import PYBULLET_DATA_PREFIX
 from messages.se3 import log_so3
 from tools.objects.types import AddOptions, PreparedObject
 
-__all__ = ["model_toml"]
+__all__ = ["model_toml", "source_label"]
 
 
 def _vec(v, digits: int = 6) -> str:
@@ -28,8 +30,22 @@ def _rotvecs(rotvecs) -> str:
     return "[\n" + rows + ",\n]"
 
 
-def model_toml(prep: PreparedObject, opts: AddOptions) -> str:
-    """The TOML text of a prepared object (see :mod:`tools.objects.pipeline`)."""
+def source_label(source: Path, objects_dir: Path) -> str:
+    """How the TOML names the mesh file it was made from: ``pybullet_data:<path>`` for a file
+    of that package, a path relative to ``objects_dir`` for a file below it, else absolute."""
+    import pybullet_data  # a plain data package: only its directory is used
+
+    src = Path(source).resolve()
+    for base, prefix in ((Path(pybullet_data.getDataPath()).resolve(), PYBULLET_DATA_PREFIX),
+                         (Path(objects_dir).resolve(), "")):  # fmt: skip
+        if src.is_relative_to(base):
+            return prefix + src.relative_to(base).as_posix()
+    return str(src)
+
+
+def model_toml(prep: PreparedObject, opts: AddOptions, objects_dir: Path) -> str:
+    """The TOML text of a prepared object (see :mod:`tools.objects.pipeline`) that will live in
+    ``objects_dir``."""
     p, oid = prep, prep.object_id
     R, t = p.T_o_file[:3, :3], p.T_o_file[:3, 3]
     I_kgm2 = p.mass.inertia_per_density_m5 * p.mass_kg / p.mass.volume_m3
@@ -39,7 +55,7 @@ def model_toml(prep: PreparedObject, opts: AddOptions) -> str:
         else f"given; {p.mass_kg / p.mass.volume_m3:.0f} kg/m^3 on average"
     )
     lines = [
-        f"# Object model written by `posegrasp objects add` from {p.source}",
+        f"# Object model written by `posegrasp objects add` from {source_label(p.source, objects_dir)}",
         f"# (sha256 {p.source_sha256[:16]}), scale {p.scale:g} (file units -> m). Units: metres, kilograms.",
         f"# Repairs: {p.repair.summary()}.",
         "# Object frame o: origin at the centre of mass (uniform density); z_o up when the object",
