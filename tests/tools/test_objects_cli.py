@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import contextlib
 import io
-import math
 from pathlib import Path
 
 import numpy as np
@@ -14,6 +13,7 @@ import pytest
 
 from grasp_executor.grasp_db import load_database
 from messages.objects import OBJECTS_PATH_ENV, load_object_model
+from tests.support.meshes import ball
 from tools.cli import main as posegrasp
 from tools.objects import shapes as S
 
@@ -85,11 +85,6 @@ def test_existing_id_is_refused_without_force(added, capsys):
     assert "already exists" in capsys.readouterr().err and not (root / "x").exists()  # in assets/objects
 
 
-def _ball(r: float):
-    a = np.linspace(0.0, math.pi, 25)[1:-1]
-    return S.revolve([(0.0, -r), *zip(r * np.sin(a), -r * np.cos(a), strict=True), (0.0, r)], 48)
-
-
 BAD = {
     "open": (lambda: (S.box((0.05, 0.05, 0.05))[0], S.box((0.05, 0.05, 0.05))[1][1:]), "not closed"),
     "zero_volume": (
@@ -99,7 +94,7 @@ BAD = {
     "too_large": (lambda: S.box((0.1, 0.12, 0.2)), "too large for the hand"),
     "tiny": (lambda: S.box((0.002, 0.003, 0.004)), "unknown units"),
     "huge": (lambda: S.box((3.0, 0.05, 0.05)), "unknown units"),
-    "unstable": (lambda: _ball(0.025), "no stable resting pose"),
+    "unstable": (lambda: ball(0.025), "no stable resting pose"),
 }
 
 

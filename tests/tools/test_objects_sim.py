@@ -17,26 +17,17 @@ from robot_sim.bullet_world import SimWorld
 from robot_sim.config import CameraConfig, ObjectSpawn, SimConfig
 from robot_sim.depth_noise import DepthNoiseConfig
 from tests.support.asserts import assert_pose_close
+from tests.support.meshes import U_XY
 from tests.support.synthetic_scene import TABLE, camera, render
 from tools.objects import AddOptions, add_object
 from tools.objects import shapes as S
 
-# a U-bracket (concave: several convex parts), 60 x 50 x 30 mm, the slot 30 mm wide
-U_XY = [
-    [0, 0],
-    [0.06, 0],
-    [0.06, 0.05],
-    [0.045, 0.05],
-    [0.045, 0.012],
-    [0.015, 0.012],
-    [0.015, 0.05],
-    [0, 0.05],
-]
 FAST = AddOptions(executor=ExecutorConfig(grasp_db=GraspDBConfig(n_seeds=200, max_grasps=64)))
 
 
 @pytest.fixture(scope="module")
 def ubracket(tmp_path_factory):
+    """A U-bracket (concave: several convex parts), 60 x 50 x 30 mm, added into a temporary dir."""
     root = tmp_path_factory.mktemp("objects_sim")
     S.write_obj(root / "u.obj", *S.extrude_polygon(U_XY, 0.03))
     result = add_object(root / "u.obj", "ubracket", root / "objs", FAST)

@@ -14,26 +14,10 @@ from scipy.spatial import ConvexHull
 
 from grasp_executor.grasps import symmetry_group
 from messages.se3 import exp_so3, make_T
+from tests.support.meshes import U_XY, ball
 from tools.objects import AddOptions, ObjectInputError, prepare_object
 from tools.objects import shapes as S
 from tools.objects.decompose import is_convex
-
-U_XY = [
-    [0, 0],
-    [0.06, 0],
-    [0.06, 0.05],
-    [0.045, 0.05],
-    [0.045, 0.012],
-    [0.015, 0.012],
-    [0.015, 0.05],
-    [0, 0.05],
-]  # a U in the xy-plane (m), open towards +y: the slot x in [15, 45] mm, y > 12 mm
-L_XY = [[0, 0], [0.06, 0], [0.06, 0.015], [0.015, 0.015], [0.015, 0.05], [0, 0.05]]
-
-
-def _ball(r: float) -> tuple[np.ndarray, np.ndarray]:
-    a = np.linspace(0.0, math.pi, 25)[1:-1]
-    return S.revolve([(0.0, -r), *zip(r * np.sin(a), -r * np.cos(a), strict=True), (0.0, r)], 48)
 
 
 def _write(tmp_path: Path, name: str, V: np.ndarray, F: np.ndarray) -> Path:
@@ -169,7 +153,7 @@ def test_inside_out_mesh_and_stl_ply_files(tmp_path):
         (lambda: S.box((0.2, 0.2, 0.2)), "too large for the hand: the narrowest width is 200.0 mm"),
         (lambda: S.box((0.003, 0.003, 0.004)), "unknown units"),
         (lambda: S.box((50.0, 70.0, 110.0)), r"unknown units.*millimetres, pass --scale 0.001"),
-        (lambda: _ball(0.03), "no stable resting pose"),
+        (lambda: ball(0.03), "no stable resting pose"),
     ],
     ids=["open", "zero_volume", "too_large", "tiny", "millimetres", "ball"],
 )

@@ -11,6 +11,7 @@ import pytest
 
 from grasp_executor.config import ExecutorConfig
 from messages.se3 import make_T, rot_x, rot_y
+from tests.support.meshes import ball
 from tools.objects import shapes as S
 from tools.objects.stability import resting_poses, support_faces, usable_grasps
 from tools.objects.symmetry import SymmetryConfig, detect_symmetry
@@ -35,11 +36,7 @@ def test_a_lying_cylinder_rolls_and_a_ball_has_no_resting_pose():
     assert len(resting_poses(V)) == 2  # on its ends only
     lying = [p for p in support_faces(V) if abs(p.normal_o[2]) < 1e-6]
     assert lying and max(p.tip_angle_rad for p in lying) == pytest.approx(math.pi / 48, abs=1e-6)
-    a = np.linspace(0.0, math.pi, 25)[1:-1]
-    ball, _ = S.revolve(
-        [(0.0, -0.03), *zip(0.03 * np.sin(a), -0.03 * np.cos(a), strict=True), (0.0, 0.03)], 48
-    )
-    assert resting_poses(ball) == []
+    assert resting_poses(ball(0.03)[0]) == []
 
 
 def test_usable_grasps_from_a_resting_pose():
