@@ -11,12 +11,13 @@ from scipy.spatial import ConvexHull
 from estimator.frontend.config import FrontendConfig
 from estimator.frontend.core import FrontEnd
 from grasp_executor.config import ExecutorConfig, GraspDBConfig
+from messages.camera_model import CameraConfig, DepthNoiseConfig
 from messages.objects import load_obj_mesh, load_object_model
+from messages.scenario import ObjectSpawn
 from messages.se3 import inv, log_se3
 from robot_sim.bullet_world import SimWorld
-from robot_sim.config import CameraConfig, ObjectSpawn, SimConfig
-from robot_sim.depth_noise import DepthNoiseConfig
 from tests.support.asserts import assert_pose_close
+from tests.support.configs import sim_config
 from tests.support.meshes import U_XY
 from tests.support.synthetic_scene import TABLE, camera, render
 from tools.objects import AddOptions, add_object
@@ -65,7 +66,7 @@ def test_spawns_in_the_simulator_and_rests(ubracket):
     rest = result.prepared.resting[0]
     cam = CameraConfig(noise=DepthNoiseConfig.perfect())
     spawn = ObjectSpawn(object_id="ubracket", xyz_m=(0.5, 0.05, 0.0), rpy_rad=(0.0, 0.0, 0.3))
-    with SimWorld(SimConfig(objects=(spawn,), cameras=(cam,)), assets_dir=objs) as world:
+    with SimWorld(sim_config(objects=(spawn,), cameras=(cam,)), assets_dir=objs) as world:
         _, collision, _ = world.scene_shapes()
         slot = max(s.slot for s in collision)  # the object: the body spawned last
         shapes = [s for s in collision if s.slot == slot]
