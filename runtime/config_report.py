@@ -5,6 +5,7 @@ the whole effective config written into the run folder (as kiss-icp writes its r
 from __future__ import annotations
 
 import math
+import re
 from pathlib import Path
 from typing import Any
 
@@ -13,6 +14,8 @@ from runtime.config import SHARED_TABLES, dump_toml, to_dict
 __all__ = ["config_differences", "config_line", "flatten", "toml_paths", "write_effective_config"]
 
 _MISSING = object()
+#: a key inside an entry of an array of tables: (array path, index)
+_ARRAY_ITEM = re.compile(r"^(.*)\[(\d+)\]\.")
 
 
 def flatten(obj: Any, prefix: str = "") -> dict[str, Any]:
@@ -59,14 +62,29 @@ def _short(v: Any, limit: int = 40) -> str:
 
 
 def config_line(cfg: Any, section: str = "", max_items: int = 8) -> str:
-    """One readable line: ``config: 3 of 212 keys differ from defaults: scenario.seed=3, ...``."""
+    """One readable line: ``config: 3 of 212 keys differ from defaults: scenario.seed=3, ...``.
+
+    Entries of an array of tables that the defaults do not have are shown once, as
+    ``scenario.objects: +5 entries`` (their keys still count as differing)."""
     n = len(toml_paths(cfg, section))
     diff = config_differences(cfg, section=section)
     if not diff:
         return f"config: all {n} keys at their defaults"
-    items = ", ".join(f"{k}={_short(v)}" for k, v in diff[:max_items])
-    more = f", and {len(diff) - max_items} more" if len(diff) > max_items else ""
-    return f"config: {len(diff)} of {n} keys differ from defaults: {items}{more}"
+    base = toml_paths(type(cfg)(), section)
+    items: list[str] = []
+    added: dict[str, set[str]] = {}
+    for k, v in diff:
+        m = _ARRAY_ITEM.match(k)
+        if m and k not in base:
+            if m.group(1) not in added:
+                added[m.group(1)] = set()
+                items.append(m.group(1))
+            added[m.group(1)].add(m.group(2))
+        else:
+            items.append(f"{k}={_short(v)}")
+    shown = [f"{i}: +{len(added[i])} entries" if i in added else i for i in items]
+    more = f", and {len(shown) - max_items} more" if len(shown) > max_items else ""
+    return f"config: {len(diff)} of {n} keys differ from defaults: {', '.join(shown[:max_items])}{more}"
 
 
 def write_effective_config(cfg: Any, section: str, run_dir: str | Path, name: str | None = None) -> Path:

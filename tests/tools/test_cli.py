@@ -120,7 +120,7 @@ def test_config_line_counts_the_differences():
     cfg = load_node_config("sim", scenario_path("clutter5"))
     line = config_line(cfg, "sim")
     assert line.startswith("config: ") and " keys differ from defaults: " in line
-    assert "scenario.seed=3" in line and len(line) < 500
+    assert "scenario.seed=3" in line and "scenario.objects: +5 entries" in line and len(line) < 500
     assert int(line.split(" of ")[1].split()[0]) == len(toml_paths(cfg, "sim")) > 50
     assert config_line(load_node_config("backend", None), "backend").startswith("config: all ")
 
