@@ -100,6 +100,9 @@ class ExecutorConfig:
     min_estimate_observations: int = 3  # fused observations before planning a grasp
     success_width_band_m: float = 0.008  # |measured - expected width| tolerated at closure
     min_rise_fraction: float = 0.5  # object must rise >= this x lift_height
+    # after the lift: fail "unverified" when no estimate shows the object risen (True), or accept
+    # the gripper's evidence (width still in the band, contact) when the hand hides it (False)
+    lift_check_needs_estimate: bool = False
     max_attempts: int = 3
     joint_state_deadline_s: float = 0.25
     estimate_deadline_s: float = 3.0

@@ -151,6 +151,7 @@ def attempt(ex: PickContext, k: int) -> dict:
         cfg.lift_height_m,
         width_after_lift_m=g2.width_m,
         min_rise_fraction=cfg.min_rise_fraction,
+        require_observation=cfg.lift_check_needs_estimate,
     )
     if not out.success:
         raise ExecutionError(out.failure_class, out.reason)
@@ -164,7 +165,7 @@ def attempt(ex: PickContext, k: int) -> dict:
         "factors": {n: round(v, 4) for n, v in c.factors},
         "width_mm": round(1e3 * g2.width_m, 2),
         "force_n": round(g2.force_n, 1),
-        "rise_mm": round(1e3 * (z_after - z_before), 1),
+        "rise_mm": None if z_after is None else round(1e3 * (z_after - z_before), 1),
         "plan_wall_s": round(plan_wall_s, 3),
         "observations_fused_before_grasp": est.observations_fused,
         "estimate_std_t_mm": round(sd_mm, 3),

@@ -16,8 +16,11 @@ Classes (``failure_class``):
   the object slipped out of the fingers during the lift.
 * ``"slipped"``    -- width right, but the object did not rise enough (it slid in the fingers
   or stayed on the table while the fingers squeezed it).
-* ``"unverified"`` -- width right but no valid height after the lift (object not observed):
-  the grasp cannot be confirmed, so it is not declared a success.
+* ``"unverified"`` -- width right but no valid height after the lift (object not observed),
+  with ``require_observation``: the grasp cannot be confirmed by perception. Without it (the
+  executor's default: a small object in the hand is hidden by it), a width still in the band
+  after the lift is the evidence that the object is held (a slipped object leaves the fingers
+  free to close: "dropped"), and the place check re-perceives the object afterwards.
 """
 
 from __future__ import annotations
@@ -76,6 +79,7 @@ def assess_grasp(
     *,
     width_after_lift_m: float | None = None,
     min_rise_fraction: float = 0.5,
+    require_observation: bool = True,
 ) -> GraspOutcome:
     """Classify a finished grasp-and-lift (see the module docstring for the classes).
 
@@ -94,7 +98,13 @@ def assess_grasp(
         if w1 < expected_width_m - band_m:
             return GraspOutcome(False, "dropped", f"width fell to {w1 * 1e3:.1f} mm during the lift")
     if object_z_after_m is None or not math.isfinite(float(object_z_after_m)):
-        return GraspOutcome(False, "unverified", "object not observed after the lift")
+        if require_observation or width_after_lift_m is None:
+            return GraspOutcome(False, "unverified", "object not observed after the lift")
+        return GraspOutcome(
+            True,
+            "ok",
+            f"held at {w1 * 1e3:.1f} mm after the lift; not re-perceived (hidden by the hand)",
+        )
     rise = float(object_z_after_m) - z0
     need = min_rise_fraction * lift
     if rise < need:

@@ -7,7 +7,7 @@ Units are in the field names (m, rad, deg, counts).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -332,11 +332,24 @@ class GateConfig:
     # The registered model may not sink into the table further than this (m): a pose half
     # below the support plane is physically impossible, however well its visible part fits.
     max_table_penetration_m: float = 0.01
+    # Tracking (a prior estimate seeds the registration): a partly occluded object (the hand
+    # approaching it) still gives an observation from fewer points; its covariance, from the
+    # points it has, says how much less it knows. Without a prior, min_points / _correspondences.
+    tracking_min_points: int = 60
+    tracking_min_correspondences: int = 50
+
+    def for_tracking(self) -> GateConfig:
+        """These gates with the point and correspondence minimums of tracking."""
+        return replace(
+            self, min_points=self.tracking_min_points, min_correspondences=self.tracking_min_correspondences
+        )
 
     def __post_init__(self) -> None:
         _positive("gate.max_table_penetration_m", self.max_table_penetration_m)
-        if self.min_points < 7 or self.min_correspondences < 7:
+        if min(self.min_points, self.min_correspondences) < 7:
             raise ValueError("gate.min_points and min_correspondences must be >= 7")
+        if min(self.tracking_min_points, self.tracking_min_correspondences) < 7:
+            raise ValueError("gate.tracking_min_points and tracking_min_correspondences must be >= 7")
         _fraction("gate.min_fitness", self.min_fitness)
         _positive("gate.max_rmse_m", self.max_rmse_m)
         if not 0 <= self.max_weak_directions <= 6:

@@ -19,7 +19,7 @@ import numpy as np
 
 from estimator.frontend import registration as reg
 from estimator.frontend import segmentation as seg
-from estimator.frontend.config import FrontendConfig
+from estimator.frontend.config import FrontendConfig, GateConfig
 from estimator.frontend.self_filter import self_filter_mask
 from messages.hardware import HandDescription
 from messages.objects import ObjectModel
@@ -182,9 +182,10 @@ class FrontEnd:
         then the PCA candidates) is tried and the best after ICP kept.
         """
         cfg = self.cfg
-        if len(cluster_c) < cfg.gate.min_points:
+        gate = self._gate(T_bo_ref)
+        if len(cluster_c) < gate.min_points:
             n = len(cluster_c)
-            return f"{REASON_TOO_FEW_POINTS}: object cluster has {n} < {cfg.gate.min_points} points"
+            return f"{REASON_TOO_FEW_POINTS}: object cluster has {n} < {gate.min_points} points"
         depth_np, K_np = np.asarray(depth_m), np.asarray(K, dtype=float)
         supports: dict[int, tuple[int, int]] = {}  # view support of each refined result
 
@@ -212,7 +213,7 @@ class FrontEnd:
             below = None
             if plane is not None:
                 below = reg.table_penetration_m(T_bc @ result.T_co, self.target, plane.coefficients)
-            return reg.gate_registration(result, fit, cfg.gate, support, below), fit, support, result
+            return reg.gate_registration(result, fit, gate, support, below), fit, support, result
 
         seed = self._seed(cluster_c, T_bc, T_bo_ref)
         lap("init", 1)
@@ -236,6 +237,11 @@ class FrontEnd:
         reason, fit, support, result = judged(result)
         lap("covariance")
         return reason or (result, fit, support)
+
+    def _gate(self, T_bo_ref) -> GateConfig:
+        """The gates of this registration: tracking's point minimums when a prior seeds it."""
+        tracking = T_bo_ref is not None and self.cfg.init.use_prior
+        return self.cfg.gate.for_tracking() if tracking else self.cfg.gate
 
     def _prior_near(self, cluster_c, T_bc, T_bo_ref) -> np.ndarray | None:
         """T_co seed from the prior, if there is one and it lies near this cluster (another
@@ -456,7 +462,7 @@ class FrontEnd:
             else:
                 d = pts_b - roi[4]
                 near = np.einsum("ij,ij->i", d, d) <= r_near * r_near
-            if np.count_nonzero(near) >= cfg.gate.min_points:
+            if np.count_nonzero(near) >= self._gate(T_init_ref).min_points:
                 r = self._register_cluster(
                     pts_c[near], depth_m, K, T_bc, plane, lap, T_init_ref, fast_only=True
                 )

@@ -12,7 +12,7 @@ from __future__ import annotations
 import bisect
 import logging
 import threading
-from collections import deque
+from collections import Counter, deque
 
 import numpy as np
 
@@ -44,6 +44,49 @@ log = logging.getLogger(__name__)
 MOVING_STATES = CARRYING_STATES
 #: joint states kept for pairing with depth stamps (3 s at the driver's 100 Hz)
 JOINT_STATE_HISTORY = 300
+
+
+#: frames in a row without an observation of an object before the log says tracking is lost
+LOST_AFTER_FRAMES = 3
+
+
+class TrackingLog:
+    """Says in the run log when an object stops being observed and why (which gates rejected the
+    frames), and when it is observed again: one line each, not one per frame."""
+
+    def __init__(self, after_frames: int) -> None:
+        self.after = after_frames
+        self._runs: dict[str, tuple[float, Counter, str]] = {}  # oid -> (since s, reasons, last)
+
+    def miss(self, oid: str, stamp_s: float, code: str, reason: str) -> None:
+        since, reasons, _ = self._runs.get(oid, (stamp_s, Counter(), ""))
+        reasons[code] += 1
+        self._runs[oid] = (since, reasons, reason)
+        if sum(reasons.values()) == self.after:
+            log.warning(
+                "%s: no observation in the last %d frames (since %.2f s): %s; last: %s",
+                oid,
+                self.after,
+                since,
+                _histogram(reasons),
+                reason,
+            )
+
+    def seen(self, oid: str, stamp_s: float) -> None:
+        run = self._runs.pop(oid, None)
+        if run is not None and sum(run[1].values()) >= self.after:
+            log.info(
+                "%s observed again at %.2f s after %d frames without (since %.2f s): %s",
+                oid,
+                stamp_s,
+                sum(run[1].values()),
+                run[0],
+                _histogram(run[1]),
+            )
+
+
+def _histogram(reasons: Counter) -> str:
+    return ", ".join(f"{k} x{n}" for k, n in reasons.most_common())
 
 
 class _JointHistory:
@@ -97,6 +140,7 @@ class _Frontend:
         self.n_ok = 0
         self.n_frames = 0
         self.stage_sum_s: dict[str, float] = {}
+        self.lost = TrackingLog(LOST_AFTER_FRAMES)
 
     # ------------------------------------------------------------ callbacks
     def on_depth(self, d: DepthImage) -> None:
@@ -176,7 +220,9 @@ class _Frontend:
             n = self.node.count(f"frames_rejected/{r.reason_code}")
             if n <= 5 or n % 20 == 0:
                 log.info("frame %.2f s, %s: no observation (#%d): %s", d.stamp_s, oid, n, r.reason)
+            self.lost.miss(oid, d.stamp_s, r.reason_code, r.reason)
             return
+        self.lost.seen(oid, d.stamp_s)
         o = r.observation
         self.last_T_bo[oid] = o.T_bo
         self.pub.put(

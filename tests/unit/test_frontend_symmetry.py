@@ -28,17 +28,32 @@ def _random_R(rng):
     return exp_so3(rng.normal(size=3))
 
 
+def _angles_over_spins(A: np.ndarray, a: np.ndarray, g: np.ndarray) -> np.ndarray:
+    """rotation_angle_rad(A @ exp_so3(g_i a)) for every g_i, vectorised (Rodrigues: the trace of
+    A exp(g K) is tr A + sin g tr(A K) + (1 - cos g) tr(A K^2))."""
+    K = np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
+    tr = np.trace(A) + np.sin(g) * np.trace(A @ K) + (1.0 - np.cos(g)) * np.trace(A @ K @ K)
+    return np.arccos(np.clip((tr - 1.0) / 2.0, -1.0, 1.0))
+
+
 def test_spin_towards_is_the_brute_force_minimum():
     rng = np.random.default_rng(0)
-    grid = np.linspace(-np.pi, np.pi, 20001)
-    for _ in range(20):
+    grid = np.linspace(-np.pi, np.pi, 200001)
+    for _ in range(50):
         R, R_ref = _random_R(rng), _random_R(rng)
         a = rng.normal(size=3)
         a /= np.linalg.norm(a)
         phi = spin_towards(R, a, R_ref)
-        best = min(grid, key=lambda g: rotation_angle_rad(R_ref.T @ R @ exp_so3(g * a)))
-        err = rotation_angle_rad(R_ref.T @ R @ exp_so3(phi * a))
-        assert err <= rotation_angle_rad(R_ref.T @ R @ exp_so3(best * a)) + 1e-6
+        A = R_ref.T @ R
+        brute = _angles_over_spins(A, a, grid)
+        # the vectorised angle is the library's one (checked at a few spins)
+        for g in grid[:: len(grid) // 7]:
+            assert (
+                abs(_angles_over_spins(A, a, np.array([g]))[0] - rotation_angle_rad(A @ exp_so3(g * a)))
+                < 1e-9
+            )
+        err = rotation_angle_rad(A @ exp_so3(phi * a))
+        assert err <= float(brute.min()) + 1e-6
 
 
 @pytest.fixture(scope="module")

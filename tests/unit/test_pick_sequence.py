@@ -82,9 +82,18 @@ def test_grasp_failure_class(failure, close, in_reason):
     assert "placing" not in run.states and run.robot.halts == []
 
 
-def test_unverified_when_not_seen_after_the_lift():
-    run = run_pick(_script(silent_states=("checking",)), fast_cfg(max_attempts=1))
+def test_unverified_when_not_seen_after_the_lift_and_an_estimate_is_required():
+    cfg = fast_cfg(max_attempts=1, lift_check_needs_estimate=True)
+    run = run_pick(_script(silent_states=("checking",)), cfg)
     assert "not observed after the lift" in _failed_once(run, "unverified")
+
+
+def test_not_seen_after_the_lift_is_held_by_the_gripper_and_placed():
+    """A small object hidden by the hand after the lift: the width and contact say it is held;
+    the place check re-perceives it on the table."""
+    run = run_pick(_script(silent_states=("checking",)), fast_cfg(max_attempts=1))
+    assert run.rc == 0, run.failures()
+    assert "verifying_place" in run.states
 
 
 def test_approach_refused_when_the_estimate_jumps():

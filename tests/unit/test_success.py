@@ -92,3 +92,19 @@ def test_classes_are_exhaustive_and_consistent(width, rise, after):
     assert out.success == (out.failure_class == "ok")
     if out.success:
         assert abs(width - W) <= BAND and rise >= 0.5 * LIFT - 1e-12
+
+
+def test_unobserved_after_the_lift_is_held_by_the_gripper_evidence_unless_observation_is_required():
+    args = dict(width_after_lift_m=0.0498, min_rise_fraction=0.5)
+    strict = assess_grasp(0.05, 0.05, 0.008, 0.05, None, 0.15, **args)
+    assert (strict.success, strict.failure_class) == (False, "unverified")
+    held = assess_grasp(0.05, 0.05, 0.008, 0.05, None, 0.15, require_observation=False, **args)
+    assert held.success and "not re-perceived" in held.reason
+    # the width still decides: fingers that closed further dropped it, observed or not
+    gone = assess_grasp(
+        0.05, 0.05, 0.008, 0.05, None, 0.15, require_observation=False, width_after_lift_m=0.01
+    )
+    assert (gone.success, gone.failure_class) == (False, "dropped")
+    # without a width after the lift there is no evidence at all
+    blind = assess_grasp(0.05, 0.05, 0.008, 0.05, None, 0.15, require_observation=False)
+    assert blind.failure_class == "unverified"
