@@ -2,9 +2,13 @@
 
 Like MoveIt's planning scene: a private PyBullet client in DIRECT mode holding pybullet_data's
 ``franka_panda/panda.urdf`` fixed at the origin of the base frame ``b``, the table as a box
-(top at z = 0) and each estimated object as a collision box of its ``ObjectModel.extent_m``
-at the *estimated* pose. It never sees the simulator's world. An object the hand holds is
-*attached* (:meth:`PlanningScene.attach`): its box follows the grasp frame in every collision
+(top at z = 0) and each estimated object at its *estimated* pose with the collision model the
+simulator gives it (``robot_sim.bullet_world``): the file ``model.collision_path`` scaled by
+``model.mesh_scale`` and placed by ``model.T_o_mesh`` in frame o, which PyBullet builds as one
+convex hull per ``o`` part of a multi-part OBJ (a single-part mesh: its convex hull), with
+PyBullet's 1 mm mesh margin. Shapes are built once per model and shared by every body using
+them. :meth:`PlanningScene.set_box` adds a plain box obstacle. An object the hand holds is
+*attached* (:meth:`PlanningScene.attach`): it follows the grasp frame in every collision
 query and is checked against the table, the other objects and the arm (not the hand and
 fingers holding it), so a transit that would drag the carried object through something fails.
 
@@ -16,6 +20,7 @@ from __future__ import annotations
 
 import contextlib
 import itertools
+import math
 from collections.abc import Callable, Iterator
 
 import numpy as np
@@ -86,7 +91,8 @@ class PlanningScene:
         lo, hi = self.cfg.table_box_m()
         shape = p.createCollisionShape(p.GEOM_BOX, halfExtents=((hi - lo) / 2).tolist(), physicsClientId=c)
         self._table = p.createMultiBody(0.0, shape, -1, ((hi + lo) / 2).tolist(), physicsClientId=c)
-        self._objects: dict[str, tuple[int, tuple[float, float, float]]] = {}
+        self._objects: dict[str, tuple[int, tuple]] = {}  # object id -> (body, shape key)
+        self._shapes: dict[tuple, int] = {}  # shape key -> PyBullet collision shape (per model)
         self._attached: dict[str, np.ndarray] = {}  # object id -> T_go (object in grasp frame)
         self._table_contact: set[str] = set()  # attached objects allowed to touch the table
         self._set_joints(np.asarray(self.cfg.home_q_rad, float), self.cfg.gripper_open_width_m)
@@ -106,21 +112,53 @@ class PlanningScene:
 
     # -- world ---------------------------------------------------------------------------------
     def set_object(self, object_id: str, model: ObjectModel, T_bo: np.ndarray) -> None:
-        """Add or move object ``object_id`` as a box of ``model.extent_m`` at pose ``T_bo``."""
+        """Add or move object ``object_id`` (model ``model``'s collision mesh) at pose ``T_bo``."""
+        T = model.T_o_mesh
+        key = ("mesh", str(model.collision_path), tuple(model.mesh_scale), tuple(np.round(T, 12).ravel()))
+        self._place(object_id, key, T_bo)
+
+    def set_box(self, object_id: str, extent_m: tuple[float, float, float], T_bo: np.ndarray) -> None:
+        """Add or move a box obstacle of size ``extent_m`` (m, along its x/y/z) centred at ``T_bo``."""
+        ext = tuple(float(e) for e in extent_m)
+        if len(ext) != 3 or not all(math.isfinite(e) and e > 0 for e in ext):
+            raise ValueError(f"set_box({object_id!r}): extent_m must be 3 positive lengths, got {extent_m}")
+        self._place(object_id, ("box", ext), T_bo)
+
+    def _place(self, object_id: str, key: tuple, T_bo: np.ndarray) -> None:
         T_bo = np.asarray(T_bo, dtype=float)
         if T_bo.shape != (4, 4) or not np.all(np.isfinite(T_bo)):
             raise ValueError(f"set_object({object_id!r}): T_bo must be a finite 4x4 array")
-        ext = tuple(float(e) for e in model.extent_m)
-        pos, orn = T_bo[:3, 3].tolist(), R_to_quat(T_bo[:3, :3]).tolist()
-        c = self._client
-        if object_id in self._objects and self._objects[object_id][1] != ext:
+        if object_id in self._objects and self._objects[object_id][1] != key:
             self.remove_object(object_id)
         if object_id not in self._objects:
-            shape = p.createCollisionShape(p.GEOM_BOX, halfExtents=[e / 2 for e in ext], physicsClientId=c)
-            body = p.createMultiBody(0.0, shape, -1, pos, orn, physicsClientId=c)
-            self._objects[object_id] = (body, ext)
+            pos, orn = T_bo[:3, 3].tolist(), R_to_quat(T_bo[:3, :3]).tolist()
+            body = p.createMultiBody(0.0, self._shape(key), -1, pos, orn, physicsClientId=self._client)
+            self._objects[object_id] = (body, key)
         else:
             self._move_body(object_id, T_bo)
+
+    def _shape(self, key: tuple) -> int:
+        """The collision shape of ``key`` (built once): a box, or a mesh as the simulator builds it."""
+        if key not in self._shapes:
+            c = self._client
+            if key[0] == "box":
+                shape = p.createCollisionShape(
+                    p.GEOM_BOX, halfExtents=[e / 2 for e in key[1]], physicsClientId=c
+                )
+            else:
+                T = np.asarray(key[3]).reshape(4, 4)
+                shape = p.createCollisionShape(
+                    p.GEOM_MESH,
+                    fileName=key[1],
+                    meshScale=list(key[2]),
+                    collisionFramePosition=T[:3, 3].tolist(),
+                    collisionFrameOrientation=R_to_quat(T[:3, :3]).tolist(),
+                    physicsClientId=c,
+                )
+            if shape < 0:
+                raise ValueError(f"PyBullet could not build the collision shape of {key[1]!r}")
+            self._shapes[key] = shape
+        return self._shapes[key]
 
     def _move_body(self, object_id: str, T_bo: np.ndarray) -> None:
         p.resetBasePositionAndOrientation(
@@ -139,7 +177,7 @@ class PlanningScene:
         p.removeBody(self._objects.pop(object_id)[0], physicsClientId=self._client)
 
     def attach(self, object_id: str, model: ObjectModel, T_go: np.ndarray) -> None:
-        """The hand holds ``object_id``: from now on its box is at ``FK(q) @ T_go`` in every
+        """The hand holds ``object_id``: from now on it is at ``FK(q) @ T_go`` in every
         collision query (``T_go``: the object in the grasp frame, e.g. ``inv(T_og)``)."""
         T_go = np.asarray(T_go, dtype=float)
         if T_go.shape != (4, 4) or not np.all(np.isfinite(T_go)):
@@ -148,7 +186,7 @@ class PlanningScene:
         self._attached[object_id] = T_go.copy()
 
     def detach(self, object_id: str, T_bo: np.ndarray | None = None) -> None:
-        """The hand let go: the object stays a static box (at ``T_bo`` if given)."""
+        """The hand let go: the object stays a static obstacle (at ``T_bo`` if given)."""
         if object_id not in self._attached:
             raise ValueError(f"detach: {object_id!r} is not attached")
         del self._attached[object_id]

@@ -7,7 +7,6 @@ Pick scene: box_a on the table at (0.5, -0.3), a 0.30 m tall 5 x 5 cm box ("tall
 
 from __future__ import annotations
 
-import dataclasses
 import math
 
 import numpy as np
@@ -44,8 +43,7 @@ def pick(model):
     """(scene, q_pregrasp) for the pick scene described in the module docstring."""
     sc = PlanningScene(CFG)
     sc.set_object("box_a", model, make_T(t=(0.5, -0.3, 0.055)))
-    tall = dataclasses.replace(model, object_id="tall", extent_m=(0.05, 0.05, 0.30))
-    sc.set_object("tall", tall, make_T(t=(0.5, -0.15, 0.15)))
+    sc.set_box("tall", (0.05, 0.05, 0.30), make_T(t=(0.5, -0.15, 0.15)))
     T_pre = make_T(rot_x(math.pi), (0.5, -0.3, 0.11 - 0.025 + CFG.pregrasp_offset_m))
     q_pre = sc.ik(T_pre, HOME, accept=lambda q: not sc.in_collision(q, W_OPEN))
     assert q_pre is not None
@@ -54,13 +52,12 @@ def pick(model):
 
 
 @pytest.fixture(scope="module")
-def fenced(model):
+def fenced():
     """A scene where the arm must squeeze past tall fences (a hard, slow problem)."""
     sc = PlanningScene(CFG)
     length = 1.5
     for name, x in (("fence_front", 0.15 + length / 2), ("fence_back", -0.2 - length / 2)):
-        fence = dataclasses.replace(model, object_id=name, extent_m=(length, 0.02, 2.0))
-        sc.set_object(name, fence, make_T(t=(x, 0.0, 1.0)))
+        sc.set_box(name, (length, 0.02, 2.0), make_T(t=(x, 0.0, 1.0)))
     yield sc
     sc.close()
 

@@ -1,16 +1,20 @@
-"""PlanningScene: FK/IK (verified), TCP convention, collisions, state restoration."""
+"""PlanningScene: FK/IK (verified), TCP convention, collisions (the objects' collision meshes, as the
+simulator builds them), attached objects, state restoration."""
 
 from __future__ import annotations
 
 import math
 
 import numpy as np
+import pybullet as p
 import pytest
 
 from grasp_executor.config import ExecutorConfig
 from grasp_executor.planning_scene import PlanningScene
-from messages.objects import load_object_model
+from messages.objects import ObjectModel, load_object_model
+from messages.scenario import ObjectSpawn
 from messages.se3 import make_T, rot_x, rot_z
+from tools.objects import shapes as S
 
 POS_TOL_M = 1e-4
 ROT_TOL_RAD = math.radians(0.1)
@@ -214,3 +218,107 @@ def test_attached_object_follows_the_hand_and_is_checked(scene, box_model):
     finally:
         scene.remove_object("box_a")
     assert scene.object_ids == () and scene.attached == ()
+
+
+# ------------------------------------------------------------------ the object's collision mesh
+def _boxes_obj(path, boxes) -> None:
+    """A multi-part OBJ: one ``o`` part per (centre, size) box (m), as a convex decomposition."""
+    lines, base = [], 1
+    for k, (centre, size) in enumerate(boxes):
+        V, F = S.box(size)
+        lines.append(f"o part_{k}")
+        lines += [f"v {x:.6f} {y:.6f} {z:.6f}" for x, y, z in V + np.asarray(centre)]
+        lines += [f"f {a + base} {b + base} {c + base}" for a, b, c in F]
+        base += len(V)
+    path.write_text("\n".join(lines) + "\n")
+
+
+@pytest.fixture(scope="module")
+def u_model(tmp_path_factory):
+    """A U open towards -z_o, 80 mm long along x_o: two walls (inner faces at |y_o| = 50 mm) on a
+    base slab at z_o in [20, 30] mm; o is the centre of its bounding box. Placed at the grasp
+    frame, the fingers (29 mm along x_g, tips ~10 mm past the TCP along z_g) hang inside the
+    U, and the palm (35 mm behind the TCP) is 15 mm above the walls."""
+    d = tmp_path_factory.mktemp("u_shape")
+    walls = [((0.0, s * 0.055, 0.005), (0.08, 0.01, 0.05)) for s in (-1, 1)]
+    _boxes_obj(d / "u.obj", [((0.0, 0.0, 0.025), (0.08, 0.12, 0.01)), *walls])
+    return ObjectModel("u_shape", d / "u.obj", (0.08, 0.12, 0.05), 0.1, 0.8, "none", ())
+
+
+def test_finger_inside_a_concave_object_is_free_and_walls_still_collide(scene, u_model):
+    """The object collides as its convex parts, not as its bounding box: fingers inside the U are
+    free (the extent box would hold them), fingers on a wall hit it, and only fingers may touch
+    the target when it is ignored."""
+    home = np.asarray(scene.cfg.home_q_rad)
+    T_bg = scene.fk(home)
+    scene.set_object("u", u_model, T_bg)
+    try:
+        assert not scene.in_collision(home, 0.04)  # fingers (outer faces ~30 mm out) in the slot
+        scene.set_box("u_box", u_model.extent_m, T_bg)  # the old model: a box of extent_m
+        assert {"panda_leftfinger", "panda_rightfinger"} <= {a for a, b, _ in scene.collisions(home, 0.04)}
+        scene.remove_object("u_box")
+        hits = scene.collisions(home, 0.08)  # fully open: the finger's outer faces reach the walls
+        assert hits and {b for _, b, _ in hits} == {"u"}
+        assert {a for a, _, _ in hits} <= {"panda_leftfinger", "panda_rightfinger"}
+        assert not scene.in_collision(home, 0.08, ignore_object="u")  # finger contacts allowed
+        # raised by 2 cm the walls reach the palm: the hand is never exempt
+        scene.set_object("u", u_model, T_bg @ make_T(t=(0.0, 0.0, -0.02)))
+        hand = scene.collisions(home, 0.04, ignore_object="u")
+        assert hand and {a for a, _, _ in hand} == {"panda_hand"}
+    finally:
+        scene.remove_object("u")
+
+
+def test_object_attached_to_the_hand_keeps_its_mesh(scene, u_model):
+    """Held, the U follows the hand with its parts: a post inside the U, beside the fingers, is
+    clear (the extent box would hold it); a wider one reaches the walls."""
+    home = np.asarray(scene.cfg.home_q_rad)
+    T_bg = scene.fk(home)
+    scene.attach("u", u_model, np.eye(4))
+    try:
+        T_obs = T_bg @ make_T(t=(0.03, 0.0, 0.0))  # 10 mm from the fingers, slab and walls further
+        scene.set_box("post", (0.01, 0.02, 0.02), T_obs)
+        assert not scene.in_collision(home, 0.04)
+        scene.set_box("post", (0.01, 0.11, 0.02), T_obs)  # wider: it reaches into the walls
+        assert ("u", "post") in {(a, b) for a, b, _ in scene.collisions(home, 0.04)}
+    finally:
+        scene.remove_object("post")
+        scene.remove_object("u")
+    assert scene.object_ids == ()
+
+
+@pytest.mark.parametrize("object_id", ["mug", "duck"])
+def test_collision_shape_is_the_simulators(scene, object_id):
+    """Same file, scale and T_o_mesh as robot_sim.bullet_world: part for part the same vertices."""
+    from robot_sim.bullet_world import SimWorld
+    from tests.support.configs import sim_config
+
+    cfg = sim_config(objects=(ObjectSpawn(object_id=object_id),), cameras=(), settle_s=0.0)
+    with SimWorld(cfg) as world:
+        sim_body, sim_c = world._objects[object_id], world._cid
+        scene.set_object(object_id, load_object_model(object_id), np.eye(4))
+        try:
+            body, c = scene._objects[object_id][0], scene._client
+            n = len(p.getCollisionShapeData(body, -1, physicsClientId=c))
+            assert n == len(p.getCollisionShapeData(sim_body, -1, physicsClientId=sim_c)) > 1
+            for i in range(n):
+                V = p.getMeshData(body, -1, collisionShapeIndex=i, physicsClientId=c)[1]
+                V_sim = p.getMeshData(sim_body, -1, collisionShapeIndex=i, physicsClientId=sim_c)[1]
+                np.testing.assert_allclose(V, V_sim, atol=1e-9)
+        finally:
+            scene.remove_object(object_id)
+
+
+def test_shapes_are_built_once_per_model(scene, box_model):
+    scene.set_object("a", box_model, make_T(t=(0.5, 0.3, 0.1)))
+    scene.set_object("b", box_model, make_T(t=(0.5, -0.3, 0.1)))
+    try:
+        assert len({scene._objects[k][1] for k in ("a", "b")}) == 1
+        n_shapes = len(scene._shapes)
+        scene.set_object("a", box_model, make_T(t=(0.4, 0.3, 0.1)))  # moved: same body, same shape
+        assert len(scene._shapes) == n_shapes
+    finally:
+        scene.remove_object("a")
+        scene.remove_object("b")
+    with pytest.raises(ValueError, match="extent_m"):
+        scene.set_box("bad", (0.1, 0.0, 0.1), np.eye(4))

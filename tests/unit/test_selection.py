@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 import math
 
 import numpy as np
@@ -137,8 +136,7 @@ def test_p_success_factor_changes_the_choice(scene, model, grasps):
 def test_obstacle_above_forces_side_grasp_or_nothing(scene, model, grasps):
     """A plate 7 cm above the box: no pre-grasp from above, and no straight lift at all."""
     T_bo = _place(scene, model, make_T(rot_z(0.0), (0.5, 0.0, 0.055)))
-    plate = dataclasses.replace(model, object_id="plate", extent_m=(0.1, 0.1, 0.02))
-    scene.set_object("plate", plate, make_T(t=(0.5, 0.0, 0.15)))
+    scene.set_box("plate", (0.1, 0.1, 0.02), make_T(t=(0.5, 0.0, 0.15)))
     q0 = np.asarray(CFG.home_q_rad)
     try:
         assert select_grasp(grasps, T_bo, scene, q0, CFG, object_id="box_a") is None
