@@ -64,7 +64,17 @@ class CollisionConfig:
 
 @dataclass(frozen=True)
 class SelectionConfig:
-    """Grasp candidate filtering and ranking (selection.py)."""
+    """Grasp candidate filtering and ranking (selection.py).
+
+    IK runs lazily: the candidates that pass the free checks (approach from below, pre-grasp
+    height, reach) are ordered by quality x P(success) and taken round-robin across bins of
+    their approach direction z_g in b (polar bands of ``approach_bin_deg`` from straight down,
+    the first a single cap, the others split into azimuth sectors of the same width), until
+    ``ik_feasible_target`` candidates have verified IK or ``max_ik_calls`` IK solves (or
+    ``max_ik_wall_s``) are spent (a bin that failed ``demote_bin_after_failures`` times in a row
+    waits until only such bins are left); then the paths are checked best first, and the search goes on
+    if none passes. With ``max_ik_wall_s = 0`` the result depends only on the inputs.
+    """
 
     max_approach_up_cos: float = 0.1  # reject if z_g . z_b > this (approach from below)
     min_pregrasp_height_m: float = 0.02  # pre-grasp TCP height above the table top
@@ -78,9 +88,14 @@ class SelectionConfig:
     cartesian_merge_tol_m: float = 0.001
     max_joint_step_rad: float = 0.2  # per Cartesian step; larger = IK branch flip
     follow_up_ik_seeds: int = 3  # grasp / lift IK: seeds tried near the previous solution
-    # IK is tried for at most this many grasps (the best by quality that do not approach from
-    # below); a database holds ~500 per object and each IK check costs ~8 ms.
-    max_ik_candidates: int = 120
+    approach_bin_deg: float = 45.0  # width of the approach-direction bins of the round robin
+    # a bin whose last this many IK stages failed leaves the rotation until only such bins are
+    # left (0: never): a direction the arm cannot take stops costing IK
+    demote_bin_after_failures: int = 3
+    ik_feasible_target: int = 24  # candidates with verified IK to find before checking paths
+    # IK solves per selection (pre-grasp, grasp and lift each count one; a solve costs ~3-30 ms)
+    max_ik_calls: int = 400
+    max_ik_wall_s: float = 0.0  # wall-time budget of the IK search, s (0: none)
 
     def __post_init__(self) -> None:
         _check(-1.0 <= self.max_approach_up_cos <= 1.0, "max_approach_up_cos in [-1, 1]")
@@ -89,7 +104,14 @@ class SelectionConfig:
         _check(self.cartesian_merge_tol_m >= 0, "cartesian_merge_tol_m must be >= 0")
         _check(self.max_joint_step_rad > 0, "max_joint_step_rad must be > 0")
         _check(self.follow_up_ik_seeds >= 1, "follow_up_ik_seeds must be >= 1")
-        _check(self.max_ik_candidates >= 1, "max_ik_candidates must be >= 1")
+        _check(0.0 < self.approach_bin_deg <= 180.0, "approach_bin_deg must be in (0, 180]")
+        _check(self.ik_feasible_target >= 1, "ik_feasible_target must be >= 1")
+        _check(self.demote_bin_after_failures >= 0, "demote_bin_after_failures must be >= 0")
+        _check(self.max_ik_calls >= 1, "max_ik_calls must be >= 1")
+        _check(
+            math.isfinite(self.max_ik_wall_s) and self.max_ik_wall_s >= 0.0,
+            "max_ik_wall_s must be >= 0 (0: no wall-time budget)",
+        )
 
 
 @dataclass(frozen=True)

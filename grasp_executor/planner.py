@@ -9,6 +9,8 @@ approach controller, the straight lift, the place and the next wrist view. Frame
 from __future__ import annotations
 
 import logging
+import math
+import time
 
 import numpy as np
 
@@ -16,12 +18,16 @@ from grasp_executor.config import ExecutorConfig
 from grasp_executor.errors import ExecutionError
 from grasp_executor.ports import ViewPath
 from messages.objects import load_object_model
-from messages.se3 import inv, make_T
+from messages.se3 import adjoint, inv, make_T
 from messages.types import ObjectEstimate
+from messages.validate import check_spd
 
-__all__ = ["ScenePlanner", "failure_class_of"]
+__all__ = ["NoFeasibleGrasp", "ScenePlanner", "failure_class_of", "format_best_rejections"]
 
 log = logging.getLogger("grasp_executor.node")
+
+BEST_REJECTED_PER_REASON = 3  # rejected candidates reported per reason when nothing is feasible
+REPORT_MAX_CHARS = 2400  # of that report in the error message (an ExecutorStatus detail: <= 4096)
 
 
 def failure_class_of(rejections: dict[str, int]) -> str:
@@ -34,6 +40,39 @@ def failure_class_of(rejections: dict[str, int]) -> str:
     if rejections.get("estimate_too_uncertain"):
         return "too_uncertain"
     return "unreachable"
+
+
+class NoFeasibleGrasp(ExecutionError):
+    """No grasp passed selection. ``counts``: rejections per reason; ``best``: the best-scored
+    rejected candidates of each reason (``selection.best_rejections``), both in the message."""
+
+    def __init__(self, n_grasps: int, result, n_best: int = BEST_REJECTED_PER_REASON) -> None:
+        from grasp_executor.selection import best_rejections
+
+        self.counts: dict[str, int] = dict(result.counts)
+        self.best = best_rejections(result.rejections, n_best)
+        self.ik_calls, self.stopped = result.ik_calls, result.stopped
+        super().__init__(
+            failure_class_of(self.counts),
+            f"no feasible grasp of {n_grasps} ({self.ik_calls} IK solves, search {self.stopped}): "
+            f"{self.counts}; best rejected: {format_best_rejections(self.best)}",
+        )
+
+
+def _cut(text: str, n: int) -> str:
+    return text if len(text) <= n else text[: n - 3] + "..."
+
+
+def format_best_rejections(best: dict, detail_chars: int = 70, max_chars: int = REPORT_MAX_CHARS) -> str:
+    """``reason: id (score s): detail, ...; reason: ...``, each detail cut to ``detail_chars`` and
+    the whole to ``max_chars`` (the executor status that carries it holds at most 4096)."""
+    parts = []
+    for k, v in best.items():
+        parts.append(
+            f"{k}: "
+            + ", ".join(f"{r.grasp_id} (score {r.score:.3f}): {_cut(r.detail, detail_chars)}" for r in v)
+        )
+    return _cut("; ".join(parts), max_chars)
 
 
 class ScenePlanner:
@@ -56,6 +95,8 @@ class ScenePlanner:
             db = load_database(cfg.object_id, cfg, on_stale="regenerate")
         self.grasps = list(db.grasps)
         self.margins = {g.grasp_id: db.margins_of(i) for i, g in enumerate(self.grasps)}
+        self._regions: dict = {}  # grasp id -> its tolerance region (depends on the grasp and cfg)
+        self._adjoints: dict = {}  # grasp id -> Ad(T_og^-1) (6x6)
         if scene is None:
             from grasp_executor.planning_scene import PlanningScene  # pybullet, late
 
@@ -63,30 +104,53 @@ class ScenePlanner:
         self.scene = scene
 
     # ------------------------------------------------------------ grasp
-    def _p_success_fn(self, cov_o: np.ndarray):
-        """P(success) of a grasp under the estimate's covariance, with the refusal reason."""
-        from grasp_executor.uncertainty import check_p_success, tolerance_region
+    def _region(self, grasp):
+        """The grasp's tolerance region (:func:`grasp_executor.uncertainty.tolerance_region`), cached."""
+        from grasp_executor.uncertainty import tolerance_region
 
-        cfg, ucfg = self.cfg, self.cfg.advanced.uncertainty
+        r = self._regions.get(grasp.grasp_id)
+        if r is None:
+            cfg = self.cfg
+            r = tolerance_region(grasp, self.margins[grasp.grasp_id], cfg, cfg.advanced.uncertainty)
+            self._regions[grasp.grasp_id] = r
+        return r
 
-        def fn(grasp, T_bg):
-            region = tolerance_region(grasp, self.margins[grasp.grasp_id], cfg, ucfg)
-            return check_p_success(grasp.T_og, cov_o, region, ucfg)
+    def _p_success_fns(self, cov_o: np.ndarray):
+        """(P(success) with the refusal reason, its cheap upper bound) under the estimate's
+        covariance: the bound is the smallest per-axis probability of the grasp-frame error
+        (P of all axes inside <= P of each), from the diagonal of Ad(T_og^-1) cov_o Ad(T_og^-1)^T."""
+        from grasp_executor.uncertainty import check_p_success
 
-        return fn
+        ucfg = self.cfg.advanced.uncertainty
+        C = check_spd("cov_bo", cov_o, rel_tol=0.0)
+
+        def p_success(grasp, T_bg):
+            return check_p_success(grasp.T_og, cov_o, self._region(grasp), ucfg)
+
+        def p_bound(grasp, T_bg):
+            region = self._region(grasp)
+            if region.empty:
+                return 0.0
+            A = self._adjoints.get(grasp.grasp_id)
+            if A is None:
+                A = self._adjoints[grasp.grasp_id] = adjoint(inv(grasp.T_og))
+            sd = np.sqrt(np.maximum(np.sum((A @ C) * A, axis=1), 1e-300))
+            lo, hi = region.lower / (sd * math.sqrt(2.0)), region.upper / (sd * math.sqrt(2.0))
+            return float(min(0.5 * (math.erf(u) - math.erf(v)) for u, v in zip(hi, lo, strict=True)))
+
+        return p_success, p_bound
 
     def select(self, est: ObjectEstimate, q_rad: np.ndarray):
-        """The best grasp that passes every check (a Selection); ExecutionError with the class
-        of :func:`failure_class_of` and the rejection counts when none does."""
-        from grasp_executor.selection import rank_grasps, select_grasp
+        """The best grasp that passes every check (a Selection); :class:`NoFeasibleGrasp` (an
+        ExecutionError with the class of :func:`failure_class_of`, the rejection counts and the best
+        rejected candidates per reason) when none does."""
+        from grasp_executor.selection import search_grasps
 
         cfg, oid = self.cfg, self.object_id
         self.scene.set_object(oid, self.model, est.T_bo)
-        p_success = self._p_success_fn(est.cov_bo)
-        sel = select_grasp(self.grasps, est.T_bo, self.scene, q_rad, cfg, object_id=oid, p_success=p_success)
-        if sel is not None:
-            return sel
-        _, rej = rank_grasps(
+        p_success, p_bound = self._p_success_fns(est.cov_bo)
+        clock = time.monotonic if cfg.advanced.selection.max_ik_wall_s > 0 else None
+        res = search_grasps(
             self.grasps,
             est.T_bo,
             self.scene,
@@ -94,12 +158,13 @@ class ScenePlanner:
             cfg,
             object_id=oid,
             p_success=p_success,
-            validate_all=True,
+            p_bound=p_bound,
+            clock=clock,
         )
-        counts: dict[str, int] = {}
-        for r in rej:
-            counts[r.reason] = counts.get(r.reason, 0) + 1
-        raise ExecutionError(failure_class_of(counts), f"no feasible grasp of {len(self.grasps)}: {counts}")
+        log.info("selection: %d IK solves, search stopped: %s; %s", res.ik_calls, res.stopped, res.counts)
+        if res.selection is not None:
+            return res.selection
+        raise NoFeasibleGrasp(len(self.grasps), res)
 
     def approach(self, grasp):
         """The closed-loop approach controller of ``grasp`` (the object's box follows each estimate)."""

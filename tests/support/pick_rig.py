@@ -2,8 +2,8 @@
 
 One planning scene is shared by every pick in the test process (building it takes ~0.3 s);
 each pick gets its own :class:`ScenePlanner` on it. :data:`FAST` is the default executor config
-with a smaller IK budget for the selection (12 candidates instead of 120: the best by quality
-still picks the box, in a fraction of the time).
+with a smaller IK search for the selection (4 feasible candidates instead of 24 before the paths
+are checked: it still picks the box, in a fraction of the time).
 """
 
 from __future__ import annotations
@@ -28,7 +28,7 @@ __all__ = ["BOX_T_BO", "FAST", "PickRun", "assert_implements", "big_cov", "fast_
 BOX_T_BO = make_T(rot_z(0.4), (0.5, 0.0, 0.055))
 _DEFAULT = ExecutorConfig()
 FAST = with_advanced(
-    _DEFAULT, selection=dataclasses.replace(_DEFAULT.advanced.selection, max_ik_candidates=12)
+    _DEFAULT, selection=dataclasses.replace(_DEFAULT.advanced.selection, ik_feasible_target=4)
 )
 
 
