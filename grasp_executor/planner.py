@@ -43,13 +43,15 @@ def failure_class_of(rejections: dict[str, int]) -> str:
 
 
 class NoFeasibleGrasp(ExecutionError):
-    """No grasp passed selection. ``counts``: rejections per reason; ``best``: the best-scored
-    rejected candidates of each reason (``selection.best_rejections``), both in the message."""
+    """No grasp passed selection. ``rejections``: every one; ``counts``: per reason; ``best``: the
+    best-scored rejected candidates of each reason (``selection.best_rejections``); the counts
+    and the best (grasp id, score, detail) are in the message."""
 
     def __init__(self, n_grasps: int, result, n_best: int = BEST_REJECTED_PER_REASON) -> None:
         from grasp_executor.selection import best_rejections
 
         self.counts: dict[str, int] = dict(result.counts)
+        self.rejections = result.rejections
         self.best = best_rejections(result.rejections, n_best)
         self.ik_calls, self.stopped = result.ik_calls, result.stopped
         super().__init__(
@@ -97,6 +99,7 @@ class ScenePlanner:
         self.margins = {g.grasp_id: db.margins_of(i) for i, g in enumerate(self.grasps)}
         self._regions: dict = {}  # grasp id -> its tolerance region (depends on the grasp and cfg)
         self._adjoints: dict = {}  # grasp id -> Ad(T_og^-1) (6x6)
+        self.last_search = None  # the SearchResult of the last select (diagnostics)
         if scene is None:
             from grasp_executor.planning_scene import PlanningScene  # pybullet, late
 
@@ -162,6 +165,7 @@ class ScenePlanner:
             clock=clock,
         )
         log.info("selection: %d IK solves, search stopped: %s; %s", res.ik_calls, res.stopped, res.counts)
+        self.last_search = res
         if res.selection is not None:
             return res.selection
         raise NoFeasibleGrasp(len(self.grasps), res)

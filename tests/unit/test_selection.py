@@ -11,7 +11,7 @@ from grasp_executor.config import ExecutorConfig, SelectionConfig
 from grasp_executor.grasps import box_grasps
 from grasp_executor.motion import joint_path_collision_free
 from grasp_executor.planning_scene import PlanningScene
-from grasp_executor.selection import REJECTION_REASONS, rank_grasps, select_grasp
+from grasp_executor.selection import REJECTION_REASONS, rank_grasps, search_grasps, select_grasp
 from messages.objects import load_object_model
 from messages.se3 import make_T, rot_x, rot_z
 from tests.support.configs import with_advanced
@@ -182,3 +182,70 @@ def test_blocked_transit_is_planned_around_the_obstacle(scene, model, grasps):
         assert len(P) > 2  # so the transit is a planned detour
     finally:
         scene.remove_object("wall")
+
+
+# ------------------------------------------------------------------ the lazy IK search
+@pytest.fixture
+def walled(scene, model):
+    """The upright box between two 14 cm walls 11 cm to either side (along y_b): every side
+    approach (the grasps of highest quality) is blocked, only those from above are left."""
+    T_bo = _place(scene, model, make_T(rot_z(0.0), (0.5, 0.0, 0.055)))
+    for s in (-1, 1):
+        scene.set_box(f"wall{s}", (0.3, 0.02, 0.14), make_T(t=(0.5, s * 0.11, 0.07)))
+    yield T_bo
+    for s in (-1, 1):
+        scene.remove_object(f"wall{s}")
+
+
+def test_round_robin_finds_a_grasp_the_old_quality_cut_excluded(scene, grasps, walled):
+    """With the budget the old selection spent (IK for the best N by quality), the old cut finds
+    nothing; the round robin spends N IK solves across approach directions and finds a grasp
+    from above, outside the best N."""
+    T_bo, q0, n = walled, np.asarray(CFG.home_q_rad), 24
+    up = [g for g in grasps if (T_bo @ g.T_og)[2, 2] <= CFG.advanced.selection.max_approach_up_cos]
+    best_n = sorted(up, key=lambda g: (-g.quality, g.grasp_id))[:n]
+    assert select_grasp(best_n, T_bo, scene, q0, CFG, object_id="box_a") is None  # the old cut
+    cfg = with_advanced(CFG, selection=SelectionConfig(max_ik_calls=n))
+    res = search_grasps(grasps, T_bo, scene, q0, cfg, object_id="box_a")
+    assert res.selection is not None and res.ik_calls <= n + 2
+    _assert_valid_selection(scene, res.selection, T_bo)
+    chosen = res.selection.chosen
+    assert chosen.T_bg[2, 2] < -0.99 and all(g is not chosen.grasp for g in best_n)
+    assert {"pregrasp_in_collision", "not_reached"} <= set(res.counts)
+
+
+def test_ik_budget_is_respected_and_every_grasp_is_accounted_for(scene, grasps, walled):
+    T_bo, q0 = walled, np.asarray(CFG.home_q_rad)
+    cfg = with_advanced(CFG, selection=SelectionConfig(max_ik_calls=2))  # the two best sides only
+    res = search_grasps(grasps, T_bo, scene, q0, cfg, object_id="box_a")
+    assert res.selection is None and res.stopped == "calls"
+    assert 2 <= res.ik_calls <= 2 + 2  # a candidate once started is finished (<= 3 solves)
+    assert len(res.rejections) == len(grasps) == len({r.grasp_id for r in res.rejections})
+    spent = [r for r in res.rejections if r.reason == "ik_budget_spent"]
+    assert spent and all(f"{res.ik_calls} of 2 solves" in r.detail for r in spent)
+    assert res.counts == {k: sum(r.reason == k for r in res.rejections) for k in res.counts}
+    assert {r.reason for r in res.rejections} <= set(REJECTION_REASONS)
+    # a selection that succeeds accounts for every grasp too: chosen, alternative or rejected
+    sel = select_grasp(grasps, T_bo, scene, q0, CFG, object_id="box_a")
+    assert sel is not None
+    assert 1 + len(sel.alternatives) + len(sel.rejections) == len(grasps)
+
+
+def test_the_search_is_deterministic(scene, model, grasps, walled):
+    T_bo, q0 = walled, np.asarray(CFG.home_q_rad)
+
+    def run(sc):
+        res = search_grasps(grasps, T_bo, sc, q0, CFG, object_id="box_a")
+        rej = [(r.grasp_id, r.reason, r.score) for r in res.rejections]
+        return res.selection.chosen.grasp.grasp_id, res.ik_calls, rej, res.selection.chosen.transit_path_q
+
+    first = run(scene)
+    again = run(scene)
+    with PlanningScene(CFG) as fresh:  # a second scene built the same way: the same answer
+        fresh.set_object("box_a", model, T_bo)
+        for s in (-1, 1):
+            fresh.set_box(f"wall{s}", (0.3, 0.02, 0.14), make_T(t=(0.5, s * 0.11, 0.07)))
+        other = run(fresh)
+    for r in (again, other):
+        assert r[:3] == first[:3]
+        np.testing.assert_array_equal(r[3], first[3])

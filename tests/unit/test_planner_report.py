@@ -1,0 +1,91 @@
+"""When no grasp is feasible the planner says why: counts and the best rejected candidates per reason."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from grasp_executor.config import ExecutorConfig
+from grasp_executor.errors import ExecutionError
+from grasp_executor.planner import REPORT_MAX_CHARS, NoFeasibleGrasp, ScenePlanner, format_best_rejections
+from grasp_executor.selection import Rejection
+from messages.codec import MAX_STRING
+from messages.se3 import make_T, rot_z
+from messages.types import ObjectEstimate
+from tests.support.configs import with_advanced
+
+CFG = ExecutorConfig()  # target: box_a
+COV = np.diag([0.01**2] * 3 + [0.001**2] * 3)  # GTSAM order [rot, trans]: 0.6 deg, 1 mm
+
+
+@pytest.fixture(scope="module")
+def planner():
+    pl = ScenePlanner(CFG)
+    yield pl
+    pl.scene.close()
+
+
+def _estimate(T_bo: np.ndarray) -> ObjectEstimate:
+    return ObjectEstimate(stamp_s=1.0, object_id="box_a", T_bo=T_bo, cov_bo=COV, observations_fused=5)
+
+
+def _no_grasp(planner, T_bo) -> NoFeasibleGrasp:
+    with pytest.raises(NoFeasibleGrasp) as info:
+        planner.select(_estimate(T_bo), np.asarray(CFG.home_q_rad))
+    return info.value
+
+
+def _check_best(e: NoFeasibleGrasp, n: int = 3) -> None:
+    """``best`` holds, per reason, the n best-scored rejections of that reason, in the message."""
+    assert set(e.best) == set(e.counts) and sum(e.counts.values()) == len(e.rejections)
+    for reason, best in e.best.items():
+        scores = sorted((r.score for r in e.rejections if r.reason == reason), reverse=True)
+        assert [r.score for r in best] == scores[:n]
+        assert all(f"{r.grasp_id} (score {r.score:.3f})" in e.reason for r in best)
+    assert isinstance(e, ExecutionError) and len(e.reason) < MAX_STRING - 200
+
+
+def test_out_of_reach_reports_the_best_rejected_per_reason(planner):
+    e = _no_grasp(planner, make_T(rot_z(0.4), (1.5, 0.0, 0.055)))
+    assert e.failure_class == "unreachable"
+    assert set(e.counts) <= {"out_of_reach", "approach_from_below", "pregrasp_below_table"}
+    assert "out_of_reach" in e.counts
+    assert e.ik_calls == 0 and e.stopped == "exhausted"  # nothing reached IK
+    _check_best(e)
+    top = max((r for r in e.rejections if r.reason == "out_of_reach"), key=lambda r: r.score)
+    assert e.best["out_of_reach"][0] == top and "from shoulder" in top.detail
+    assert top.score == pytest.approx(next(g.quality for g in planner.grasps if g.grasp_id == top.grasp_id))
+
+
+def test_ik_failures_and_the_spent_budget_are_reported_with_prior_scores(planner):
+    """The box between walls with a tiny IK budget: what IK tried failed on collisions, the rest
+    was never reached; each rejection has its quality x P(success) bound."""
+    T_bo = make_T(rot_z(0.0), (0.5, 0.0, 0.055))
+    sel = dataclasses.replace(CFG.advanced.selection, max_ik_calls=3)
+    planner.cfg = with_advanced(CFG, selection=sel)
+    for s in (-1, 1):
+        planner.scene.set_box(f"wall{s}", (0.3, 0.02, 0.14), make_T(t=(0.5, s * 0.11, 0.07)))
+    try:
+        e = _no_grasp(planner, T_bo)
+    finally:
+        planner.cfg = CFG
+        for s in (-1, 1):
+            planner.scene.remove_object(f"wall{s}")
+    assert e.failure_class == "unreachable" and e.stopped == "calls" and 3 <= e.ik_calls <= 5
+    assert "ik_budget_spent" in e.counts and "pregrasp_in_collision" in e.counts
+    assert "wall" in e.best["pregrasp_in_collision"][0].detail
+    assert all(0.0 < r.score <= 1.0 for v in e.best.values() for r in v)
+    _check_best(e)
+    assert f"({e.ik_calls} IK solves, search calls)" in e.reason
+
+
+def test_the_report_is_bounded():
+    best = {
+        f"reason_{k}": [Rejection(f"g{k}.{i}", f"reason_{k}", "x" * 500, 0.5) for i in range(3)]
+        for k in range(20)
+    }
+    text = format_best_rejections(best)
+    assert len(text) == REPORT_MAX_CHARS and text.endswith("...")
+    assert "g0.0 (score 0.500): " + "x" * 67 + "..." in text  # details cut to 70 characters
