@@ -485,7 +485,71 @@ def _enc_observation(o: m.PoseObservation):
         weak_directions=_weak_directions(o.T_co, o.weak_directions),
         info_eig_ratio=_diag_fraction("info_eig_ratio", o.info_eig_ratio),
         view_support=_diag_fraction("view_support", o.view_support),
+        score=_score("score", o.score),
+        alternative_poses=[_pose(a.T_co) for a in _bounded("alternatives", o.alternatives)],
+        alternative_scores=np.array([_score("alternative score", a.score) for a in o.alternatives], float),
     )
+
+
+def _bounded(name: str, items):
+    if len(items) > m.MAX_HYPOTHESES:
+        raise MessageError(f"{name}: {len(items)} > {m.MAX_HYPOTHESES}")
+    return items
+
+
+def _score(name: str, x) -> float:
+    x = float(x)
+    if not math.isfinite(x):
+        raise MessageError(f"{name} must be finite, got {x}")
+    return x
+
+
+def _probability(name: str, x) -> float:
+    x = float(x)
+    if not 0.0 <= x <= 1.0:  # NaN fails too
+        raise MessageError(f"{name} must be in [0, 1], got {x}")
+    return x
+
+
+def _paired(what: str, poses, values) -> None:
+    if len(poses) != len(values) or len(poses) > m.MAX_HYPOTHESES:
+        raise MessageError(
+            f"{what}: {len(poses)} poses and {len(values)} values (need equal counts <= {m.MAX_HYPOTHESES})"
+        )
+
+
+def _unalternatives(r) -> tuple[m.AlternativePose, ...]:
+    _paired("alternatives", r.alternative_poses, r.alternative_scores)
+    return tuple(
+        m.AlternativePose(_unpose(f"alternative_poses[{k}]", p), _score(f"alternative_scores[{k}]", s))
+        for k, (p, s) in enumerate(zip(r.alternative_poses, r.alternative_scores, strict=True))
+    )
+
+
+def _hypotheses(o: m.ObjectEstimate) -> tuple[float, list, np.ndarray]:
+    p0 = _probability("probability", o.probability)
+    probs = [
+        _probability("hypothesis probability", h.probability) for h in _bounded("hypotheses", o.hypotheses)
+    ]
+    if p0 + sum(probs) > 1.0 + 1e-6:
+        raise MessageError(f"estimate: probabilities sum to {p0 + sum(probs):.6f} > 1")
+    return p0, [_pose(h.T_bo) for h in o.hypotheses], np.array(probs, dtype=float)
+
+
+def _unhypotheses(r) -> tuple[float, tuple[m.PoseHypothesis, ...]]:
+    """(the pose's probability, the other hypotheses): paired, bounded, in [0, 1], sum <= 1."""
+    _paired("hypotheses", r.hypothesis_poses, r.hypothesis_probabilities)
+    p0 = _probability("probability", r.probability)
+    hyps = tuple(
+        m.PoseHypothesis(
+            _unpose(f"hypothesis_poses[{k}]", p), _probability(f"hypothesis_probabilities[{k}]", q)
+        )
+        for k, (p, q) in enumerate(zip(r.hypothesis_poses, r.hypothesis_probabilities, strict=True))
+    )
+    total = p0 + sum(h.probability for h in hyps)
+    if total > 1.0 + 1e-6:
+        raise MessageError(f"estimate: probabilities sum to {total:.6f} > 1")
+    return p0, hyps
 
 
 def _dec_observation(r) -> m.PoseObservation:
@@ -516,10 +580,13 @@ def _dec_observation(r) -> m.PoseObservation:
         weak_directions=_unweak_directions(T_co, r.weak_directions),
         info_eig_ratio=_diag_fraction("info_eig_ratio", r.info_eig_ratio),
         view_support=_diag_fraction("view_support", r.view_support),
+        score=_score("score", r.score),
+        alternatives=_unalternatives(r),
     )
 
 
 def _enc_estimate(o: m.ObjectEstimate):
+    p0, poses, probs = _hypotheses(o)
     return _T("posegrasp_msgs/msg/ObjectEstimate")(
         header=_header(o.stamp_s, FRAME_BASE),
         object_id=o.object_id,
@@ -531,6 +598,9 @@ def _enc_estimate(o: m.ObjectEstimate):
         observations_rejected=_uint("observations_rejected", o.observations_rejected, 32),
         symmetry=_symmetry(o.symmetry),
         calibration_covariance=_calibration_cov(o),
+        probability=p0,
+        hypothesis_poses=poses,
+        hypothesis_probabilities=probs,
     )
 
 
@@ -570,6 +640,7 @@ def _dec_estimate(r) -> m.ObjectEstimate:
     T, C = _unpose_cov("pose", r.pose, allow_unavailable=unavailable)
     if unavailable and C is not None:
         raise MessageError("estimate: covariance_status UNAVAILABLE but a covariance is set")
+    p0, hyps = _unhypotheses(r)
     return m.ObjectEstimate(
         stamp_s=_stamp(r.header.stamp),
         object_id=r.object_id,
@@ -581,6 +652,8 @@ def _dec_estimate(r) -> m.ObjectEstimate:
         observations_rejected=int(r.observations_rejected),
         symmetry=_unsymmetry(r.symmetry),
         cov_calib=_uncalibration_cov(T, C, r.calibration_covariance),
+        probability=p0,
+        hypotheses=hyps,
     )
 
 

@@ -26,6 +26,9 @@ __all__ = [
     "ExecutorStatus",
     "ObjectPoses",
     "Symmetry",
+    "AlternativePose",
+    "PoseHypothesis",
+    "MAX_HYPOTHESES",
     "SYMMETRY_KINDS",
     "CARRYING_STATES",
     "COV_OK",
@@ -40,6 +43,8 @@ CARRYING_STATES = ("lifting", "placing")
 #: Symmetry.kind values, in the order of the wire constants NONE = 0, DISCRETE = 1, CONTINUOUS = 2
 SYMMETRY_KINDS = ("none", "discrete", "continuous")
 MAX_SYMMETRY_TRANSFORMS = 64
+#: at most this many alternatives per PoseObservation and hypotheses per ObjectEstimate
+MAX_HYPOTHESES = 16
 
 
 @dataclass(frozen=True)
@@ -63,6 +68,25 @@ class Symmetry:
     @property
     def is_symmetric(self) -> bool:
         return self.kind != "none"
+
+
+@dataclass(frozen=True)
+class AlternativePose:
+    """A near-symmetric alternative of a :class:`PoseObservation`: ``T_co`` (4x4, camera optical
+    frame) and its ``score`` (nats; ``score - PoseObservation.score`` is its log-likelihood ratio
+    against the observation's pose, see ``messages/msg/PoseObservation.msg``)."""
+
+    T_co: np.ndarray
+    score: float
+
+
+@dataclass(frozen=True)
+class PoseHypothesis:
+    """A live hypothesis of an :class:`ObjectEstimate`: ``T_bo`` (4x4, frame "base") and its
+    ``probability`` in [0, 1]."""
+
+    T_bo: np.ndarray
+    probability: float
 
 
 @dataclass(frozen=True)
@@ -162,6 +186,9 @@ class PoseObservation:
     weak_directions: np.ndarray = field(default_factory=lambda: np.zeros((0, 6)))
     info_eig_ratio: float = float("nan")  # unit-free, see estimator.frontend.registration.censi_covariance
     view_support: float = float("nan")  # fraction [0, 1], see estimator.frontend.registration.view_support
+    # near-symmetric alternatives and the score (nats) of T_co (0 without alternatives)
+    score: float = 0.0
+    alternatives: tuple[AlternativePose, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -177,6 +204,9 @@ class ObjectEstimate:
     symmetry: Symmetry = field(default_factory=Symmetry)
     # The calibration part of cov_bo (GTSAM convention, 6x6 PSD), None if not separated
     cov_calib: np.ndarray | None = None
+    # The probability of T_bo and the other live near-symmetric hypotheses (sum <= 1)
+    probability: float = 1.0
+    hypotheses: tuple[PoseHypothesis, ...] = ()
 
     @property
     def covariance_status(self) -> int:

@@ -11,11 +11,13 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from estimator.frontend.hypothesis_config import HypothesisConfig
 from messages.hardware import HardwareConfig
 from messages.scenario import ScenarioConfig
 
 __all__ = [
     "ClusterConfig",
+    "HypothesisConfig",
     "CovarianceConfig",
     "FrontendConfig",
     "FrontendNodeConfig",
@@ -533,6 +535,7 @@ class FrontendConfig:
     gate: GateConfig = field(default_factory=GateConfig)
     covariance: CovarianceConfig = field(default_factory=CovarianceConfig)
     global_registration: GlobalRegConfig = field(default_factory=GlobalRegConfig)
+    hypotheses: HypothesisConfig = field(default_factory=HypothesisConfig)
 
     def __post_init__(self) -> None:
         d_last = self.icp.max_corr_dist_m[-1]

@@ -7,7 +7,8 @@ GTSAM's Pose3 tangent ``[omega (rad), v (m)]`` with ``T_co = T_co_hat @ exp_se3(
 
 Pipeline per frame: back-project -> base frame -> workspace crop -> robot self filter
 -> table plane removal -> DBSCAN -> choose the cluster that fits the model -> coarse
-initial poses from PCA -> point-to-plane ICP -> gates -> Censi covariance -> symmetry.
+initial poses from PCA -> point-to-plane ICP -> gates -> Censi covariance -> near-symmetric
+alternatives refined and scored (the best becomes the primary) -> symmetry.
 """
 
 from __future__ import annotations
@@ -17,11 +18,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from estimator.frontend import hypotheses as hyp
 from estimator.frontend import registration as reg
 from estimator.frontend import segmentation as seg
 from estimator.frontend.config import FrontendConfig, GateConfig
 from estimator.frontend.self_filter import self_filter_mask
 from messages.hardware import HandDescription
+from messages.near_symmetry import near_symmetries
 from messages.objects import ObjectModel
 from messages.se3 import adjoint, inv
 from messages.validate import check_transform
@@ -88,6 +91,15 @@ class Observation:
     # (covariance.systematic_fraction), as a right perturbation of T_bc (GTSAM order, camera
     # frame): what the node adds to the extrinsic covariance it publishes
     cov_systematic_c: np.ndarray = field(default_factory=lambda: np.zeros((6, 6)))
+    # near-symmetric hypotheses (estimator.frontend.hypotheses): this pose's score (nats; 0 when
+    # the model has no near-symmetry) and the alternatives with theirs
+    score: float = 0.0
+    alternatives: tuple[hyp.Alternative, ...] = ()
+
+    @property
+    def close_alternatives(self) -> tuple[hyp.Alternative, ...]:
+        """The alternatives whose score is within the noise of this pose's (hypotheses.close_margin_nats)."""
+        return tuple(a for a in self.alternatives if a.close)
 
 
 @dataclass(frozen=True)
@@ -135,6 +147,10 @@ class FrontEnd:
         self.model = model
         self.hand = hand or HandDescription()  # the robot self filter's hand (finger travel)
         self.target = reg.prepare_model_target(model, cfg.icp)
+        # the model's near-symmetries N (frame o, messages.near_symmetry; cached per model)
+        self.near_symmetries: tuple[np.ndarray, ...] = ()
+        if cfg.hypotheses.enabled:
+            self.near_symmetries = tuple(n.N for n in near_symmetries(model, cfg.hypotheses.near_symmetry))
         self._global_model = None  # FPFH features of the model, on first global registration
         self._n_global = 0
         self._obs_seed: int | None = None  # RANSAC seed behind this frame's observation (if any)
@@ -191,14 +207,7 @@ class FrontEnd:
 
         def support_of(r: reg.Registration) -> tuple[int, int]:
             if id(r) not in supports:
-                supports[id(r)] = reg.view_support(
-                    r.T_co,
-                    self.target,
-                    depth_np,
-                    K_np,
-                    cfg.gate.view_support_tol_m,
-                    cfg.gate.view_support_min_cos,
-                )
+                supports[id(r)] = self._support(r, depth_np, K_np)
             return supports[id(r)]
 
         def rank(r: reg.Registration) -> tuple:  # free-space consistent first, then the fit
@@ -207,13 +216,7 @@ class FrontEnd:
             return (consistent, r.fitness, -r.inlier_rmse_m)
 
         def judged(result: reg.Registration):
-            edges = self._edge_mask(depth_np, K_np, result.source_points_c)
-            fit = reg.censi_covariance(result, self.target, cfg.covariance, *edges)
-            support = support_of(result)
-            below = None
-            if plane is not None:
-                below = reg.table_penetration_m(T_bc @ result.T_co, self.target, plane.coefficients)
-            return reg.gate_registration(result, fit, gate, support, below), fit, support, result
+            return self._judge(result, depth_np, K_np, T_bc, plane, gate, support_of(result))
 
         seed = self._seed(cluster_c, T_bc, T_bo_ref)
         lap("init", 1)
@@ -242,6 +245,22 @@ class FrontEnd:
         """The gates of this registration: tracking's point minimums when a prior seeds it."""
         tracking = T_bo_ref is not None and self.cfg.init.use_prior
         return self.cfg.gate.for_tracking() if tracking else self.cfg.gate
+
+    def _support(self, r: reg.Registration, depth_np: np.ndarray, K_np: np.ndarray) -> tuple[int, int]:
+        g = self.cfg.gate
+        return reg.view_support(
+            r.T_co, self.target, depth_np, K_np, g.view_support_tol_m, g.view_support_min_cos
+        )
+
+    def _judge(self, result, depth_np, K_np, T_bc, plane, gate: GateConfig, support=None):
+        """(gate reason or "", fit, view support, result) of one refined registration."""
+        edges = self._edge_mask(depth_np, K_np, result.source_points_c)
+        fit = reg.censi_covariance(result, self.target, self.cfg.covariance, *edges)
+        support = support if support is not None else self._support(result, depth_np, K_np)
+        below = None
+        if plane is not None:
+            below = reg.table_penetration_m(T_bc @ result.T_co, self.target, plane.coefficients)
+        return reg.gate_registration(result, fit, gate, support, below), fit, support, result
 
     def _prior_near(self, cluster_c, T_bc, T_bo_ref) -> np.ndarray | None:
         """T_co seed from the prior, if there is one and it lies near this cluster (another
@@ -467,7 +486,8 @@ class FrontEnd:
                     pts_c[near], depth_m, K, T_bc, plane, lap, T_init_ref, fast_only=True
                 )
                 if not isinstance(r, str):
-                    return self._observation(r, T_bc, T_bo_ref, lap), "", plane, True, pts_c[near]
+                    view = (pts_c[near], depth_m, K, plane, T_init_ref)
+                    return self._observation(r, T_bc, T_bo_ref, lap, view), "", plane, True, pts_c[near]
         # 5. clustering (shared with the other models of this frame) and the object's cluster
         labels = seg.cluster_points(pts_b, cfg.cluster)
         if roi is None and shared is not None:
@@ -519,14 +539,58 @@ class FrontEnd:
                 break
         if best is None:
             return fail(first_reason, plane)
-        return self._observation(best, T_bc, T_bo_ref, lap), "", plane, roi is not None, pts_c[best_idx]
+        view = (pts_c[best_idx], depth_m, K, plane, T_init_ref)
+        obs = self._observation(best, T_bc, T_bo_ref, lap, view)
+        return obs, "", plane, roi is not None, pts_c[best_idx]
 
-    def _observation(self, best, T_bc, T_bo_ref, lap) -> Observation:
-        """Step 10: the accepted (registration, fit, support) at its symmetry representative."""
+    def _hypotheses(self, best, T_bc, lap, view) -> tuple[tuple, list[tuple[np.ndarray, float]], float]:
+        """((registration, fit, support) of the primary, [(T_co, score) of each alternative], the
+        primary's score): the accepted registration and its near-symmetric alternatives, refined and
+        scored (:mod:`estimator.frontend.hypotheses`); an alternative that scores better and passes
+        the gates becomes the primary. No near-symmetries: ``(best, [], 0.0)`` at no cost."""
+        hc = self.cfg.hypotheses
+        if not self.near_symmetries or not hc.enabled or hc.max_alternatives == 0:
+            return best, [], 0.0
+        cluster_c, depth_m, K, plane, T_init_ref = view
+        depth_np, K_np = np.asarray(depth_m), np.asarray(K, dtype=float)
+        regs = [
+            best[0],
+            *hyp.refined_alternatives(best[0], self.near_symmetries, self.target, self.cfg.icp, hc),
+        ]
+        lap("hypotheses_icp", len(regs) - 1)
+        scores = hyp.score_poses(
+            regs, cluster_c, self.target, depth_np, K_np, T_bc, plane, hc, self.cfg.pixel_stride
+        )
+        primary = 0
+        for k in np.argsort(-scores, kind="stable"):
+            if k == 0 or scores[k] <= scores[0]:
+                break
+            reason, fit, support, r = self._judge(
+                regs[k], depth_np, K_np, T_bc, plane, self._gate(T_init_ref)
+            )
+            if not reason:  # the better-scoring alternative passes every gate: it is the primary
+                best, primary = (r, fit, support), int(k)
+                break
+        lap("hypotheses_score")
+        alts = [(r.T_co, float(scores[k])) for k, r in enumerate(regs) if k != primary]
+        return best, alts, float(scores[primary])
+
+    def _observation(self, best, T_bc, T_bo_ref, lap, view) -> Observation:
+        """Step 10: the accepted (registration, fit, support), its near-symmetric alternatives, at
+        its symmetry representative (the alternatives at the representative nearest it)."""
+        best, alts, score = self._hypotheses(best, T_bc, lap, view)
         result, fit, support = best
         T_co, cov, S = reg.resolve_symmetry(
             result.T_co, fit.cov, T_bc, self.target.symmetries, T_bo_ref, self.target.symmetry_axis
         )
+        alternatives = []
+        for T_alt, s in alts:
+            T_rep = reg.resolve_symmetry(
+                T_alt, cov, T_bc, self.target.symmetries, T_bc @ T_co, self.target.symmetry_axis
+            )[0]
+            alternatives.append(
+                hyp.Alternative(T_rep, s, abs(s - score) < self.cfg.hypotheses.close_margin_nats)
+            )
         lap("symmetry")
         weak = _moved_directions(fit.weak_directions, S)
         b = self.cfg.covariance.systematic_fraction
@@ -548,4 +612,6 @@ class FrontEnd:
             view_support=support[0] / max(support[0] + support[1], 1),
             weak_directions=weak,
             cov_systematic_c=sys_c,
+            score=score,
+            alternatives=tuple(alternatives),
         )

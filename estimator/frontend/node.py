@@ -22,6 +22,7 @@ from messages.objects import load_object_model
 from messages.robot import arm_and_gripper
 from messages.types import (
     CARRYING_STATES,
+    AlternativePose,
     CameraExtrinsic,
     CameraInfo,
     DepthImage,
@@ -242,8 +243,23 @@ class _Frontend:
                 weak_directions=o.weak_directions,
                 info_eig_ratio=o.info_eig_ratio,
                 view_support=o.view_support,
+                score=o.score,
+                alternatives=tuple(AlternativePose(a.T_co, a.score) for a in o.alternatives),
             )
         )
+        if o.close_alternatives:
+            n = self.node.count(f"ambiguous_observations/{oid}")
+            if n <= 3 or n % 50 == 0:
+                log.info(
+                    "%s at %.2f s: %d of %d near-symmetric alternatives score within the noise of the pose "
+                    "(%s nats; #%d)",
+                    oid,
+                    d.stamp_s,
+                    len(o.close_alternatives),
+                    len(o.alternatives),
+                    ", ".join(f"{a.score - o.score:+.1f}" for a in o.close_alternatives),
+                    n,
+                )
         self.n_ok += 1
         if self.n_ok <= 3 or self.n_ok % 25 == 0:
             t = r.timings_s

@@ -30,3 +30,13 @@ float64[] weak_directions
 # model's half-diagonal) and the fraction [0, 1] of the model's visible surface the depth confirms.
 float64 info_eig_ratio
 float64 view_support
+# Near-symmetric alternatives (messages/near_symmetry.py: a lego brick upside down, a mug spun
+# about its axis): other poses T_co of the object in this camera frame, each refined on this
+# frame's points and scored like pose. score (nats): the log-likelihood of the depth image in the
+# pose's pixel window under the camera's ray error model (estimator/frontend/hypotheses.py), so the
+# difference between alternative_scores[k] and score is the log-likelihood ratio of
+# alternative_poses[k] against pose. Every alternative is reported, however poorly it scores.
+# score 0 and both arrays empty when the model has no near-symmetry; at most 16 alternatives.
+float64 score
+geometry_msgs/Pose[] alternative_poses
+float64[] alternative_scores

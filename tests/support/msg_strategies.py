@@ -199,6 +199,7 @@ def replace(obj, **kw):
 
 # ---------------------------------------------------------------- valid samples
 FLIP_Z = np.diag([-1.0, -1.0, 1.0, 1.0])  # half turn about z
+FLIP_X = np.diag([1.0, -1.0, -1.0, 1.0])  # half turn about x
 K_DEFAULT = np.array([[289.7, 0.0, 160.0], [0.0, 289.7, 120.0], [0.0, 0.0, 1.0]])
 
 
@@ -242,9 +243,21 @@ def sample_objects() -> dict[str, object]:
             weak_directions=np.array([[0.0, 0.0, 0.6, 0.8, 0.0, 0.0]]),
             info_eig_ratio=0.01,
             view_support=0.95,
+            score=-12.5,
+            alternatives=(m.AlternativePose(T @ FLIP_X, -15.25),),
         ),
         "ObjectEstimate": m.ObjectEstimate(
-            1.0, "box_a", T.copy(), C.copy(), "", 1, 2, 3, m.Symmetry("continuous", (), np.array([0.0, 0, 1]))
+            1.0,
+            "box_a",
+            T.copy(),
+            C.copy(),
+            "",
+            1,
+            2,
+            3,
+            m.Symmetry("continuous", (), np.array([0.0, 0, 1])),
+            probability=0.7,
+            hypotheses=(m.PoseHypothesis(T @ FLIP_X, 0.25),),
         ),
         "ExecutorStatus": m.ExecutorStatus(1.0, "planning", 1, "box_a", "g0", T.copy()),
         "ObjectPoses": m.ObjectPoses(1.0, ("box_a", "box_b"), (T.copy(), np.eye(4))),

@@ -30,8 +30,8 @@ from tests.support.msg_strategies import FAST, THOROUGH, decode_like, replace, s
 S = sample_objects()
 POSE_CARRIERS = {  # type -> attribute path(s) of the geometry_msgs/Pose on the wire
     "CameraExtrinsic": [("pose", "pose")],
-    "PoseObservation": [("pose", "pose"), ("camera_pose", "pose")],
-    "ObjectEstimate": [("pose", "pose")],
+    "PoseObservation": [("pose", "pose"), ("camera_pose", "pose"), ("alternative_poses", 0)],
+    "ObjectEstimate": [("pose", "pose"), ("hypothesis_poses", 0)],
     "ExecutorStatus": [("grasp_pose",)],
     "ObjectPoses": [("poses", 0)],
 }

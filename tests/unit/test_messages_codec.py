@@ -48,13 +48,13 @@ def roundtrip(obj, camera_id: str | None = None):
 
 # ---------------------------------------------------------------- registry
 def test_every_domain_type_has_a_codec_and_a_topic():
-    nested = {m.Symmetry}  # a field of other messages, never sent alone
+    nested = {m.Symmetry, m.AlternativePose, m.PoseHypothesis}  # fields of other messages, never sent alone
     classes = [
         c
         for _, c in inspect.getmembers(m, inspect.isclass)
         if dataclasses.is_dataclass(c) and c not in nested
     ]
-    constants = {"COV_OK", "COV_UNAVAILABLE", "SYMMETRY_KINDS", "CARRYING_STATES"}
+    constants = {"COV_OK", "COV_UNAVAILABLE", "SYMMETRY_KINDS", "CARRYING_STATES", "MAX_HYPOTHESES"}
     assert {c.__name__ for c in classes} == set(m.__all__) - constants - {c.__name__ for c in nested}
     topic_types = {t.msgtype for t in TOPICS}
     for c in classes:
@@ -386,6 +386,10 @@ def assert_fields_equal(out, o) -> None:
         a, b = getattr(out, f.name), getattr(o, f.name)
         if dataclasses.is_dataclass(b):
             assert_fields_equal(a, b)
+        elif isinstance(b, tuple) and b and dataclasses.is_dataclass(b[0]):
+            assert len(a) == len(b), f.name
+            for x, y in zip(a, b, strict=True):
+                assert_fields_equal(x, y)
         elif isinstance(b, tuple) and b and isinstance(b[0], np.ndarray):
             for x, y in zip(a, b, strict=True):
                 np.testing.assert_allclose(x, y, rtol=1e-12, atol=1e-12)
