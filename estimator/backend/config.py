@@ -8,6 +8,7 @@ from pathlib import Path
 
 from scipy.stats import chi2
 
+from estimator.backend.hypotheses import HypothesisConfig
 from messages.hardware import HardwareConfig
 from messages.scenario import ScenarioConfig
 from messages.types import CARRYING_STATES
@@ -84,6 +85,8 @@ class BackendConfig:
     calibration_model: str = "common"
     # How often (sim s) the estimate of every object is republished without new data (0 = never).
     republish_period_s: float = 1.0
+    # Near-symmetric hypotheses: kept apart, weighed, published (estimator/backend/hypotheses.py)
+    hypotheses: HypothesisConfig = field(default_factory=HypothesisConfig)
 
     def __post_init__(self) -> None:
         if self.robust_kernel not in ROBUST_KERNELS:

@@ -57,6 +57,7 @@ silently loses the weak directions of a badly conditioned covariance).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -75,7 +76,9 @@ from estimator.backend.graph import (
     information,
     log_map,
     mahalanobis_d2,
+    map_factor,
 )
+from estimator.backend.hypotheses import Hypotheses
 from messages.se3 import adjoint, exp_so3, inv, make_T, spin_angle
 from messages.types import Symmetry
 
@@ -96,6 +99,10 @@ class ObservationInput:
     # The camera (PoseObservation.camera_id): its calibration is one offset shared by all its
     # observations (calibration_model "common"); "" = folded in as independent per frame.
     camera_id: str = ""
+    # Near-symmetric alternatives (PoseObservation.alternatives): (T_co 4x4, score nats) each, and
+    # the score of T_co; score differences are log-likelihood ratios (estimator.backend.hypotheses)
+    score: float = 0.0
+    alternatives: tuple[tuple[np.ndarray, float], ...] = ()
 
 
 @dataclass(frozen=True)
@@ -112,6 +119,9 @@ class Estimate:
     # The calibration part of cov_bo (a camera's shared offset, calibration model "common");
     # None when the epoch has no such term or cov_bo is None
     cov_calib: np.ndarray | None = None
+    # The probability of T_bo and the live near-symmetric alternatives: (T_bo, probability) each
+    probability: float = 1.0
+    hypotheses: tuple[tuple[np.ndarray, float], ...] = ()
 
 
 @dataclass(frozen=True)
@@ -121,6 +131,8 @@ class AddResult:
     mahalanobis2: float  # innovation d^2 (nan when untested: first of an epoch, no marginal)
     new_epoch: bool
     estimate: Estimate | None  # None only when the object has no estimate yet
+    # the estimate switched to a near-symmetric alternative (the epoch was incremented with it)
+    switched: bool = False
 
 
 # ---------------------------------------------------------------------- numerics
@@ -131,6 +143,22 @@ def _check_input(obs: ObservationInput) -> None:
         a = getattr(obs, name)
         if not isinstance(a, np.ndarray) or a.shape != shape or not math.isfinite(a.sum()):
             raise ValueError(f"observation of {obs.object_id!r}: {name} must be a finite {shape} array")
+    scores = [obs.score, *(s for _, s in obs.alternatives)]
+    if not all(math.isfinite(float(x)) for x in scores):
+        raise ValueError(f"observation of {obs.object_id!r}: scores must be finite, got {scores}")
+    for k, (T, _) in enumerate(obs.alternatives):
+        if not isinstance(T, np.ndarray) or T.shape != (4, 4) or not math.isfinite(T.sum()):
+            raise ValueError(f"observation of {obs.object_id!r}: alternative {k} must be a finite 4x4 pose")
+
+
+def _mapped(obs: ObservationInput, N: np.ndarray, sym: Symmetry, R_ref: np.ndarray) -> ObservationInput:
+    """The observation as a measurement of the estimate: its primary is alternative N's pose
+    (nearest ``R_ref`` = the rotation of T_hat @ N modulo the declared symmetry G), so it is
+    ``T_co G N^-1``, its covariance moved by Ad(N G^-1) (T_co Exp(xi) G N^-1 = T_co' Exp(Ad(N G^-1) xi))."""
+    G = _representative((obs.T_bc @ obs.T_co)[:3, :3], sym, R_ref)
+    M = N @ (np.eye(4) if G is None else inv(G))
+    A = adjoint(M)
+    return dataclasses.replace(obs, T_co=obs.T_co @ inv(M), cov_co=A @ obs.cov_co @ A.T)
 
 
 def _representative(R_m: np.ndarray, sym: Symmetry, R_ref: np.ndarray | None) -> np.ndarray | None:
@@ -202,6 +230,7 @@ class _Track:
     next_prior: Factor | None = None  # prior of the epoch opened but not yet observed
     next_prior_terms: tuple | None = None  # its consider terms (meat, {camera: info_J})
     cal_cov: dict = field(default_factory=dict)  # camera id -> its latest Sigma_bc (6x6)
+    hyps: Hypotheses | None = None  # near-symmetric alternatives of this epoch (None: none seen)
 
     @property
     def started(self) -> bool:
@@ -282,10 +311,12 @@ class FusionCore:
             raise KeyError(f"no estimate for {object_id!r}")
         g = tr.graph
         cov, cal, _ = self._covariance(tr)
+        T_hat = g.T_hat.matrix()
+        p0, hyps = tr.hyps.live(T_hat) if tr.hyps else (1.0, ())
         return Estimate(
             object_id=object_id,
             stamp_s=tr.stamp_s,
-            T_bo=g.T_hat.matrix(),
+            T_bo=T_hat,
             cov_bo=cov,
             cov_calib=cal,
             reason=g.reason,
@@ -293,6 +324,8 @@ class FusionCore:
             fused=tr.fused,
             rejected=tr.rejected,
             symmetry=tr.symmetry,
+            probability=p0,
+            hypotheses=hyps,
         )
 
     @staticmethod
@@ -314,18 +347,57 @@ class FusionCore:
         return noise + cal, cal, S
 
     def add_observation(self, obs: ObservationInput) -> AddResult:
-        """Gate, fuse and re-estimate one observation. Raises ValueError for malformed input
-        (shapes, non-finite numbers, a covariance that is not positive definite)."""
+        """Gate, fuse and re-estimate one observation; weigh its near-symmetric alternatives
+        (:mod:`estimator.backend.hypotheses`). Raises ValueError for malformed input (shapes,
+        non-finite numbers, a covariance that is not positive definite)."""
         _check_input(obs)
         self.timing = {}
         tr = self._track(obs.object_id)
         tr.symmetry = self._symmetry_of(obs)
+        r = self._add(tr, obs)
+        if not (r.accepted and obs.alternatives and self.cfg.hypotheses.enabled):
+            return r
+        T_hat = tr.graph.T_hat.matrix()
+        if tr.hyps is None:
+            tr.hyps = Hypotheses(self.cfg.hypotheses)
+        poses = [obs.T_bc @ T for T in (obs.T_co, *(T for T, _ in obs.alternatives))]
+        scores = [obs.score, *(s for _, s in obs.alternatives)]
+
+        def representative(R_m, R_ref):
+            return _representative(R_m, tr.symmetry, R_ref)
+
+        tr.hyps.observe(T_hat, obs.camera_id, obs.T_bc, poses, scores, tr.symmetry, representative)
+        h = tr.hyps.winner()
+        if h is not None:
+            self._switch(tr, h)
+        return dataclasses.replace(r, estimate=self.estimate(obs.object_id), switched=h is not None)
+
+    def _switch(self, tr: _Track, h: int) -> None:
+        """Alternative ``h`` becomes the estimate: the epoch's graph moved by its N (the same
+        information about T_hat @ N, covariance Ad(N^-1) P Ad(N^-1)^T) in a new epoch."""
+        N = tr.hyps.rebase(h)
+        tr.epoch += 1
+        tr.graph = tr.graph.mapped(N, epoch_key(tr.epoch))
+        tr.reject_run = [map_factor(f, N) for f in tr.reject_run]
+
+    def _add(self, tr: _Track, obs: ObservationInput) -> AddResult:
+        """Gate, fuse and re-estimate one observation (mapped by a near-symmetry when its primary
+        is an alternative of the estimate)."""
         if tr.moving:
             return self._reject(tr, obs, "object is being moved", float("nan"))
         if obs.stamp_s < tr.min_stamp_s:
             why = f"stamped {obs.stamp_s:.3f} s, before the current epoch ({tr.min_stamp_s:.3f} s)"
             return self._reject(tr, obs, why, float("nan"))
         T_ref = tr.graph.T_hat.matrix() if tr.started else None  # also across a pending epoch
+        if tr.pending_epoch:
+            tr.hyps = None  # the object may have been turned over too
+        N = (
+            tr.hyps.mapping(T_ref, obs.T_bc @ obs.T_co, tr.symmetry)
+            if tr.hyps and T_ref is not None
+            else None
+        )
+        if N is not None:
+            obs = _mapped(obs, N, tr.symmetry, (T_ref @ N)[:3, :3])
         f = _measurement(obs, tr.symmetry, T_ref, self.cfg.calibration_model == "common")
         if f.camera_id:
             tr.cal_cov[f.camera_id] = 0.5 * (obs.cov_bc + obs.cov_bc.T)
@@ -385,6 +457,7 @@ class FusionCore:
                 terms = (L @ (0.5 * (noise + noise.T)) @ L, {c: L @ Sc for c, Sc in S.items()})
         tr.epoch += 1
         tr.fused = 0
+        tr.hyps = None  # a new epoch starts without near-symmetric hypotheses
         tr.pending_epoch = False
         tr.bootstrapped = False
         tr.reject_run = []

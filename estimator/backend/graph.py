@@ -39,6 +39,8 @@ __all__ = [
     "information",
     "log_map",
     "mahalanobis_d2",
+    "map_factor",
+    "map_terms",
     "one_line",
 ]
 
@@ -225,6 +227,38 @@ class EpochGraph:
 
     def n_factors(self) -> int:
         return len(self.raw) + (self.prior is not None)
+
+    def mapped(self, N: np.ndarray, key: int) -> EpochGraph:
+        """This epoch's factors (prior, raw window, consider terms) moved by the object-frame
+        transform N (every measured T_bo -> T_bo @ N: the same information about the pose T_hat @ N),
+        in a new iSAM2 on ``key``."""
+        terms = None if self.cond_meat is None else (self.cond_meat, self.cond_B)
+        prior = None if self.prior is None else map_factor(self.prior, N)
+        out = EpochGraph(self.cfg, key, prior, self.timer, map_terms(terms, N) if terms else None)
+        if self.T_hat is not None:
+            out.reset([map_factor(f, N) for f in self.raw], self.T_hat.compose(gtsam.Pose3(N)))
+        return out
+
+
+def map_factor(f: Factor, N: np.ndarray) -> Factor:
+    """Factor ``f`` on T_bo moved to T_bo @ N (N 4x4 in frame o). With A = Ad(N^-1) the error
+    xi of T_bo becomes A xi: covariance A C A^T, information A^-T L A^-1, consider terms likewise."""
+    A_inv = gtsam.Pose3(N).AdjointMap()  # Ad(N) = Ad(N^-1)^-1
+    A = np.linalg.inv(A_inv)
+    cov = A @ f.cov @ A.T
+    out = Factor(f.T.compose(gtsam.Pose3(N)), 0.5 * (cov + cov.T), A_inv.T @ f.info @ A_inv, robust=f.robust)
+    out.info = 0.5 * (out.info + out.info.T)
+    out.camera_id = f.camera_id
+    out.meat = None if f.meat is None else A_inv.T @ f.meat @ A_inv
+    out.info_J = None if f.info_J is None else A_inv.T @ f.info_J
+    return out
+
+
+def map_terms(terms: tuple[np.ndarray, dict], N: np.ndarray) -> tuple[np.ndarray, dict]:
+    """Consider terms (M, {camera: B_c}) moved like :func:`map_factor`'s."""
+    A_inv = gtsam.Pose3(N).AdjointMap()
+    M, B = terms
+    return A_inv.T @ M @ A_inv, {c: A_inv.T @ Bc for c, Bc in B.items()}
 
 
 def one_line(e: BaseException) -> str:

@@ -25,7 +25,7 @@ from estimator.backend.core import AddResult, Estimate, FusionCore
 from estimator.backend.obs_log import LoggedCore, ObsLogError, open_log
 from messages import codec, keys
 from messages.attachment import encode_attachment
-from messages.types import ExecutorStatus, ObjectEstimate, PoseObservation, Symmetry
+from messages.types import ExecutorStatus, ObjectEstimate, PoseHypothesis, PoseObservation, Symmetry
 from runtime.node import Node
 
 __all__ = ["run", "to_message", "same_symmetry"]
@@ -46,6 +46,8 @@ def to_message(e: Estimate) -> ObjectEstimate:
         observations_rejected=e.rejected,
         symmetry=e.symmetry,
         cov_calib=e.cov_calib,
+        probability=e.probability,
+        hypotheses=tuple(PoseHypothesis(T, p) for T, p in e.hypotheses),
     )
 
 
@@ -125,7 +127,16 @@ class _Backend:
                 )
         else:
             self.node.count("observations_fused")
-        if r.new_epoch:
+        if r.switched:
+            e = r.estimate
+            log.info(
+                "%s: switched to a near-symmetric hypothesis (epoch %d, p = %.3f; %d others live)",
+                obs.object_id,
+                e.epoch,
+                e.probability,
+                len(e.hypotheses),
+            )
+        elif r.new_epoch:
             log.info("%s: new pose epoch %d", obs.object_id, r.estimate.epoch)
         if msg is not None:
             self.pub.put(msg)

@@ -406,6 +406,8 @@ def observation_input(obs: PoseObservation) -> ObservationInput:
         cov_co=obs.cov_co,
         symmetry=obs.symmetry,
         camera_id=obs.camera_id,
+        score=obs.score,
+        alternatives=tuple((a.T_co, a.score) for a in obs.alternatives),
     )
 
 

@@ -21,7 +21,7 @@ import numpy as np
 from estimator.backend.core import ObservationInput
 from messages.se3 import adjoint, exp_se3, exp_so3, inv, look_at, make_T, rot_z
 
-__all__ = ["Stream", "make_stream"]
+__all__ = ["Stream", "make_near_symmetric_stream", "make_stream"]
 
 
 def _cameras(target) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -91,3 +91,53 @@ def make_stream(
         T_meas.append(T_bc @ T_co)
         cov_meas.append(cov_co + A @ cov_bc @ A.T)
     return Stream(T_bo, obs, T_meas, cov_meas, inlier)
+
+
+def make_near_symmetric_stream(
+    rng: np.random.Generator,
+    n: int,
+    N: np.ndarray,
+    d_mean: float,
+    d_std: float = 0.5,
+    first_d: float | None = None,
+    cameras: tuple[int, ...] = (0,),
+) -> Stream:
+    """``n`` observations of one static pose of a near-symmetric object whose alternative is
+    ``T_bo @ N`` (N 4x4, frame o), as the front end reports them: both poses observed with noise
+    (the same draw of the cameras' extrinsic error per observation), scored, the better-scoring one
+    the primary and the other its alternative. ``d = score(T_bo @ N) - score(T_bo)`` is drawn per
+    observation from N(``d_mean``, ``d_std``) (nats; negative: the truth fits better), the first
+    one ``first_d`` if given; the observations come from the given cameras (indices of
+    :func:`_cameras`) in turn. ``inlier`` marks the observations whose primary is the truth."""
+    T_bo = make_T(rot_z(rng.uniform(-np.pi, np.pi)), (rng.uniform(0.4, 0.6), rng.uniform(-0.1, 0.1), 0.055))
+    cams = _cameras(T_bo[:3, 3])
+    obs, T_meas, cov_meas, truth_first = [], [], [], np.ones(n, dtype=bool)
+    for k in range(n):
+        ci = cameras[k % len(cameras)]
+        T_bc, cov_bc = cams[ci]
+        cov_co = _cov_co(rng)
+        eta = np.linalg.cholesky(cov_bc) @ rng.standard_normal(6)
+        L = np.linalg.cholesky(cov_co)
+        T_true = inv(T_bc @ exp_se3(eta)) @ T_bo @ exp_se3(L @ rng.standard_normal(6))
+        T_alt = inv(T_bc @ exp_se3(eta)) @ T_bo @ N @ exp_se3(L @ rng.standard_normal(6))
+        d = float(first_d) if (k == 0 and first_d is not None) else float(rng.normal(d_mean, d_std))
+        s_true = float(rng.uniform(-50.0, -10.0))  # the frame's own level: only differences count
+        (T_co, s), (T_other, s_other) = sorted(((T_true, s_true), (T_alt, s_true + d)), key=lambda x: -x[1])
+        truth_first[k] = T_co is T_true
+        A = adjoint(inv(T_co))
+        obs.append(
+            ObservationInput(
+                "obj",
+                0.1 * k,
+                T_bc,
+                cov_bc,
+                T_co,
+                cov_co,
+                camera_id=f"cam{ci}",
+                score=s,
+                alternatives=((T_other, s_other),),
+            )
+        )
+        T_meas.append(T_bc @ T_co)
+        cov_meas.append(cov_co + A @ cov_bc @ A.T)
+    return Stream(T_bo, obs, T_meas, cov_meas, truth_first)
