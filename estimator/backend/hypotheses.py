@@ -135,15 +135,15 @@ class Hypotheses:
         return out
 
     def mapping(self, T_hat: np.ndarray, P0_b: np.ndarray, sym: Symmetry) -> np.ndarray | None:
-        """N_k when the observation's primary ``P0_b`` (T_bo) is nearer alternative k than the
-        estimate (it is then fused as ``P0 @ N_k^-1``), else None."""
+        """N_k when the observation's primary ``P0_b`` (T_bo) is within match_rad of alternative k
+        and nearer it than the estimate (it is then fused as ``P0 @ N_k^-1``), else None."""
         if not self.alts:
             return None
         d0 = _near_rotation(P0_b[:3, :3], T_hat[:3, :3], sym)
-        dk, N = min(
-            ((_near_rotation(P0_b[:3, :3], (T_hat @ a.N)[:3, :3], sym), h) for h, a in self.alts.items()),
+        dk, h = min(
+            (_near_rotation(P0_b[:3, :3], (T_hat @ a.N)[:3, :3], sym), h) for h, a in self.alts.items()
         )
-        return self.alts[N].N.copy() if dk < d0 else None
+        return self.alts[h].N.copy() if dk < min(d0, self.cfg.match_rad) else None
 
     # ------------------------------------------------------------ evidence
     def observe(

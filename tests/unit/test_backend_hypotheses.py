@@ -174,3 +174,32 @@ def test_probabilities_floor_and_llr_clipping():
     (new_id,) = h.alts
     assert h.llr() == {new_id: pytest.approx(6.0)}
     np.testing.assert_allclose(h.alts[new_id].N, inv(FLIP), atol=1e-12)
+
+
+def test_logged_core_replays_the_hypotheses_and_the_message_carries_them(tmp_path):
+    """Through the observation log (CDR) and back: the same probabilities; the estimate's wire
+    form holds the live hypothesis."""
+    from estimator.backend.config import ObsLogConfig
+    from estimator.backend.node import to_message
+    from estimator.backend.obs_log import LoggedCore, open_log, read_log
+    from messages import codec
+    from messages.types import ObjectEstimate
+    from tests.support.observation_stream import LEGO, observation_with_flip
+
+    rng = np.random.default_rng(7)
+    cfg = ObsLogConfig(dir=str(tmp_path / "log"))
+    writer, _ = open_log(cfg)
+    live = LoggedCore(FusionCore(BackendConfig()), writer)
+    for k in range(8):
+        live.add_observation(observation_with_flip(rng, 0.1 * (k + 1), d=float(rng.normal(-0.5, 0.5))))
+    writer.close()
+    replayed = LoggedCore(FusionCore(BackendConfig()))
+    replayed.replay(read_log(cfg.path).records)
+    a, b = live.core.estimate(LEGO), replayed.core.estimate(LEGO)
+    assert a.probability == b.probability and len(a.hypotheses) == len(b.hypotheses) == 1
+    np.testing.assert_array_equal(a.hypotheses[0][0], b.hypotheses[0][0])
+    assert 0.4 < a.probability < 0.9
+    msg = codec.decode(ObjectEstimate, codec.encode(to_message(a)))
+    assert msg.probability == pytest.approx(a.probability)
+    assert msg.hypotheses[0].probability == pytest.approx(a.hypotheses[0][1])
+    np.testing.assert_allclose(msg.hypotheses[0].T_bo, a.hypotheses[0][0], atol=1e-9)
