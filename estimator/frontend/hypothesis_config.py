@@ -23,6 +23,19 @@ class HypothesisConfig:
     ``distinct_t_m`` of the primary or of an earlier alternative fell back into its basin: not
     reported. Two poses whose scores differ by less than ``close_margin_nats`` are within the noise
     of each other (:attr:`Alternative.close`).
+
+    Measured (simulator renderer, 320x240, default depth noise, tracking from the true pose, 20
+    noise draws of each view): the spread (std) of the score difference between a pose and a
+    near-symmetric alternative that the view barely separates is 0.65-0.70 nats for a 40 x 41.5 mm
+    prism's quarter turn (mean -1.1 to -2.1 at three yaws) and 0.66-2.2 for the mug's +-45/+-90 deg
+    spins seen from the side with the handle behind it (mean -0.9 to -3.1), with
+    ``pixels_per_sample`` 30; views that separate the hypotheses give -8 to -27 (mug, handle in
+    view, std 0.4-1.7) and -25 / -51 (lego from the fixed camera / from above, std 1.3-3.0). 30
+    pixels per sample puts the spread of the barely separated pairs near one nat (at 1 the
+    pixel-sum would call a 1.5 mm difference of widths decisive: in the simulator it is, but
+    disparity quantisation, lateral edge noise and the model's own error are shared by
+    neighbouring pixels on a real camera), so the difference reads as a conservative
+    log-likelihood ratio; ``close_margin_nats`` 3 is three such spreads.
     """
 
     enabled: bool = True
