@@ -94,6 +94,9 @@ class ViewPlanningConfig:
     max_reachable: int = 0
     occlusion_depth_tol_m: float = 0.01
     near_best_fraction: float = 0.05  # views within this of the best score: least joint travel first
+    # with near-symmetric hypotheses: views predicted to separate them by this expected
+    # log-likelihood ratio (nats, view_separation.py; the front end's noise margin is 3) all decide
+    separation_target_nats: float = 10.0
 
     def __post_init__(self) -> None:
         if not self.distances_m or min(self.distances_m) <= 0:
@@ -104,6 +107,8 @@ class ViewPlanningConfig:
             raise ValueError("view needs n_azimuths >= 1, n_surface_samples >= 10, a roll offset")
         if len(self.axis_weights) != 6 or min(self.axis_weights) < 0 or max(self.axis_weights) <= 0:
             raise ValueError("view.axis_weights needs 6 values >= 0, not all 0")
+        if not self.separation_target_nats > 0.0:
+            raise ValueError("view.separation_target_nats must be > 0")
         if not 0.0 <= self.near_best_fraction < 1.0:
             raise ValueError("view.near_best_fraction must be in [0, 1)")
         if not 0.0 <= self.min_incidence_cos < 1.0 or self.info_scale <= 0 or self.max_reachable < 0:

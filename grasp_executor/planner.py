@@ -16,6 +16,7 @@ import numpy as np
 
 from grasp_executor.config import ExecutorConfig
 from grasp_executor.errors import ExecutionError
+from grasp_executor.hypotheses import HypothesisGrasps
 from grasp_executor.ports import ViewPath
 from messages.objects import load_object_model
 from messages.se3 import adjoint, inv, make_T
@@ -100,6 +101,7 @@ class ScenePlanner:
         self._regions: dict = {}  # grasp id -> its tolerance region (depends on the grasp and cfg)
         self._adjoints: dict = {}  # grasp id -> Ad(T_og^-1) (6x6)
         self.last_search = None  # the SearchResult of the last select (diagnostics)
+        self._hypotheses = HypothesisGrasps(self.model, cfg)
         if scene is None:
             from grasp_executor.planning_scene import PlanningScene  # pybullet, late
 
@@ -152,6 +154,8 @@ class ScenePlanner:
         cfg, oid = self.cfg, self.object_id
         self.scene.set_object(oid, self.model, est.T_bo)
         p_success, p_bound = self._p_success_fns(est.cov_bo)
+        if est.hypotheses:  # near-symmetric: the grasp must work under every live hypothesis
+            p_success, p_bound = self._hypotheses.p_success_fns(est, p_success, p_bound)
         clock = time.monotonic if cfg.advanced.selection.max_ik_wall_s > 0 else None
         res = search_grasps(
             self.grasps,
@@ -227,7 +231,7 @@ class ScenePlanner:
         self.scene.set_object(self.object_id, self.model, est.T_bo)
         camera = cfg.scenario.camera(cfg.wrist_camera_id) if cfg.wrist_camera_id else None
         plan = ViewPlanner(self.scene, cfg.advanced.view, camera).plan(
-            est.T_bo, est.cov_bo, self.model, grasp.T_og, q_rad
+            est.T_bo, est.cov_bo, self.model, grasp.T_og, q_rad, tuple(h.T_bo for h in est.hypotheses)
         )
         for view in plan.ranked:
             path = plan_joint_path(self.scene, q_rad, view.q, cfg.gripper_open_width_m, cfg.advanced.planner)

@@ -223,6 +223,7 @@ class View:
     std_prior_g: np.ndarray
     std_post_g: np.ndarray
     score: float
+    separation_nats: float = float("nan")  # with hypotheses: the least expected LLR between them
     q: np.ndarray | None = None
     travel_rad: float = float("nan")  # max |q - q_current| over the joints
     reason: str = ""  # why it was rejected ("" when reachable)
@@ -293,6 +294,14 @@ class ViewPlanner:
         H = cfg.info_scale * information_matrix(x[ok], n[ok], w)
         return H, int(ok.sum()), float(p.sum())
 
+    def visible_points_c(self, T_bc: np.ndarray, T_bo: np.ndarray, model: ObjectModel) -> np.ndarray:
+        """The model samples (Nx3, camera frame, m) the camera at ``T_bc`` measures of the object
+        at ``T_bo`` (self-occlusion by the coarse z-buffer even for a convex mesh: cheap here)."""
+        x, n, a, _ = self.samples(model)
+        T_co = inv(T_bc) @ T_bo
+        ok, _ = visible_samples(T_co, x, n, a, self.cfg, self.camera, T_bo=T_bo, convex=False)
+        return x[ok] @ T_co[:3, :3].T + T_co[:3, 3]
+
     def plan(
         self,
         T_bo_hat: np.ndarray,
@@ -300,9 +309,17 @@ class ViewPlanner:
         model: ObjectModel,
         T_og: np.ndarray,
         q_current: np.ndarray,
+        alternatives_bo: tuple[np.ndarray, ...] = (),
     ) -> ViewPlan:
         """Rank the candidate views for the estimate ``T_bo_hat`` (4x4) with covariance
-        ``cov_o`` (6x6, body frame of o) and the chosen grasp ``T_og``; IK seeded at ``q_current``."""
+        ``cov_o`` (6x6, body frame of o) and the chosen grasp ``T_og``; IK seeded at ``q_current``.
+
+        With ``alternatives_bo`` (the estimate's near-symmetric hypotheses, frame b) views rank
+        first by how well they separate the estimate from its nearest-looking hypothesis
+        (:func:`~grasp_executor.view_separation.separation_nats`, capped at
+        ``separation_target_nats``: beyond it every view decides), then by the score."""
+        from grasp_executor.view_separation import separation_nats
+
         cfg = self.cfg
         T_bo_hat = check_transform("plan: T_bo_hat", T_bo_hat)
         Sg0 = grasp_frame_covariance(T_og, cov_o)  # validates cov_o and T_og
@@ -321,15 +338,26 @@ class ViewPlanner:
             cov_post = 0.5 * (cov_post + cov_post.T)
             Sg = grasp_frame_covariance(T_og, cov_post)
             score = float(w @ (np.diag(Sg0) - np.diag(Sg)))
-            v = View(
-                T_bc, T_bg, prm, n_vis, n_pix, H, cov_post, np.sqrt(np.diag(Sg0)), np.sqrt(np.diag(Sg)), score
-            )
+            sep = float("nan")
+            if alternatives_bo and n_vis:
+                x_hat = self.visible_points_c(T_bc, T_bo_hat, model)
+                a = self.samples(model)[2]
+                sep = min(
+                    separation_nats(x_hat, self.visible_points_c(T_bc, T, model), a, self.camera)
+                    for T in alternatives_bo
+                )
+            sd0, sd = np.sqrt(np.diag(Sg0)), np.sqrt(np.diag(Sg))
+            v = View(T_bc, T_bg, prm, n_vis, n_pix, H, cov_post, sd0, sd, score, sep)
             reason = self._geometric_reason(v, radius)
             if reason:
                 rejected.append(replace(v, reason=reason))
             else:
                 views.append(v)
-        views.sort(key=lambda v: -v.score)  # stable: ties keep the candidate order
+        if alternatives_bo:
+            cap = cfg.separation_target_nats
+            views.sort(key=lambda v: (-min(np.nan_to_num(v.separation_nats), cap), -v.score))
+        else:
+            views.sort(key=lambda v: -v.score)  # stable: ties keep the candidate order
         ranked = []
         for v in views:
             if cfg.max_reachable and len(ranked) >= cfg.max_reachable:
@@ -341,7 +369,7 @@ class ViewPlanner:
             else:
                 ranked.append(replace(v, q=q, travel_rad=float(np.max(np.abs(q - q_current)))))
         # Views scoring within near_best_fraction of the best are equally good: least travel first.
-        if ranked:  # in score order, so the near-best views are a prefix
+        if ranked and not alternatives_bo:  # in score order, so the near-best views are a prefix
             n_near = sum(v.score >= (1.0 - cfg.near_best_fraction) * ranked[0].score for v in ranked)
             ranked = sorted(ranked[:n_near], key=lambda v: v.travel_rad) + ranked[n_near:]
         return ViewPlan(ranked, rejected)
