@@ -97,7 +97,10 @@ class ScenarioConfig:
     cameras' sampled extrinsic errors. ``spawn_clearance_m``: randomised footprints (the convex
     hulls of the collision meshes on the table) stay this far apart, so fingers fit between
     objects. ``place_xyz_m`` / ``place_yaw_rad``: where the executor sets the picked object down
-    (its centre in b; the height is its rest height).
+    (its centre in b; the height is its rest height). ``objects_dirs``: directories of object
+    models searched before ``$POSEGRASP_OBJECTS_PATH`` and ``assets/objects/`` (after a
+    command's ``--objects-dir``); a relative entry is relative to the directory of the TOML file
+    that names it (see ``messages.objects`` for the search path).
     """
 
     seed: int = 0
@@ -107,8 +110,13 @@ class ScenarioConfig:
     spawn_clearance_m: float = 0.02
     place_xyz_m: tuple[float, float, float] = (0.45, -0.30, 0.055)
     place_yaw_rad: float = 0.0
+    objects_dirs: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
+        _check(
+            all(isinstance(d, str) and d.strip() for d in self.objects_dirs),
+            f"objects_dirs entries must be non-empty paths, got {list(self.objects_dirs)}",
+        )
         names = [o.name for o in self.objects]
         _check(len(set(names)) == len(names), f"object instance names must be unique: {names}")
         cams = [c.camera_id for c in self.cameras]

@@ -11,10 +11,19 @@ import logging
 import sys
 import threading
 
-from runtime.cli_args import add_config_args, add_zenoh_args, config_path, zenoh_settings
+from runtime.cli_args import (
+    add_config_args,
+    add_objects_dir_arg,
+    add_zenoh_args,
+    apply_objects_dirs,
+    check_object_ids,
+    config_path,
+    objects_dirs,
+    zenoh_settings,
+)
 from runtime.config import ConfigError, dump_toml
 from runtime.config_report import config_line, write_effective_config
-from tools.nodes import NODES, load_node_config, load_spec
+from tools.nodes import NODES, check_config_objects, load_node_config, load_spec
 
 
 def _node_config(name: str, args):
@@ -30,17 +39,28 @@ def _node_config(name: str, args):
     return cfg
 
 
+def _apply_search_path(name: str, cfg, args) -> None:
+    """The node's object search path: ``--objects-dir``, then ``[scenario] objects_dirs``, then
+    $POSEGRASP_OBJECTS_PATH and assets/objects/; ConfigError for an object id found on none."""
+    dirs = objects_dirs(args.objects_dir, cfg.scenario.objects_dirs, config_path(args))
+    check_config_objects({name: cfg}, dirs)
+    apply_objects_dirs(dirs)
+
+
 def _run_node(name: str, args) -> int:
+    from messages.objects import object_search_path
     from runtime.node import Node, install_stop_handlers, setup_logging
 
     cfg = _node_config(name, args)
     if args.dump_config:
         sys.stdout.write(dump_toml(cfg, prefix=f"{name}."))
         return 0
+    _apply_search_path(name, cfg, args)
     node_name = f"frontend_{cfg.camera_id}" if name == "frontend" else name  # one front end per camera
     setup_logging(node_name, args.log_level)
     log = logging.getLogger(node_name)
     log.info("%s", config_line(cfg, name))
+    log.info("object search path: %s", ", ".join(map(str, object_search_path())))
     if args.run_dir:
         log.info("effective config: %s", write_effective_config(cfg, name, args.run_dir, node_name))
     stop = threading.Event()
@@ -51,6 +71,19 @@ def _run_node(name: str, args) -> int:
         return int(run(cfg, node) or 0)
     finally:
         node.close()
+
+
+def _bench_frontend_objects(args) -> None:
+    """``bench frontend --objects-dir``: search those first; without ``--objects`` run their models."""
+    from messages.objects import list_object_models
+
+    dirs = objects_dirs(args.objects_dir, (), None)
+    if dirs and args.objects is None:
+        args.objects = list_object_models(dirs)
+        if not args.objects:
+            raise ConfigError(f"--objects-dir: no object models (<id>.toml) in {', '.join(map(str, dirs))}")
+    check_object_ids(args.objects or (), dirs, where="--objects")
+    apply_objects_dirs(dirs)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -131,7 +164,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="calibration: noise draws per pose (default 20, quick 4)",
     )
     bf.add_argument("--trials", type=int, default=None, help="random poses per object (default 50, quick 2)")
-    bf.add_argument("--objects", nargs="*", default=None, help="object models (default box_a duck)")
+    bf.add_argument(
+        "--objects",
+        nargs="*",
+        default=None,
+        help="object models (default box_a duck; with --objects-dir its models)",
+    )
+    add_objects_dir_arg(bf)
     bf.add_argument("--seed", type=int, default=0, help="seed of the poses, noise and prior offsets")
     bf.add_argument("--quick", action="store_true", help="smallest run (2 poses per object)")
     bb = bsub.add_parser(
@@ -152,16 +191,25 @@ def build_parser() -> argparse.ArgumentParser:
     bp = bsub.add_parser(
         "pick",
         help="randomized picks through the real processes: closed loop vs an open-loop baseline",
-        description="N randomized trials (object, pose, depth noise, camera calibration error), each "
-        "run by `posegrasp up` in every mode (closed_loop, open_loop) with the same parameters: success "
-        "rate with a Wilson 95%% interval, attempts, time to grasp, failure classes.",
+        description="N randomized trials spread evenly over the object models (resting face, pose, "
+        "depth noise, camera calibration error), each run by `posegrasp up` in every mode (closed_loop, "
+        "open_loop) with the same parameters: per object and in total, success rate with a Wilson 95%% "
+        "interval, attempts, sim time to place, failure classes, estimate error at grasp time.",
     )
     bp.add_argument("--json", default=None, metavar="FILE", help="write the results as JSON here")
     bp.add_argument("--png", default=None, metavar="FILE", help="plot success rate and time to grasp here")
-    bp.add_argument("--trials", type=int, default=None, help="trials per mode (default 200, quick 2)")
+    bp.add_argument(
+        "--trials", type=int, default=None, help="trials per mode over all objects (default 200, quick 2)"
+    )
     bp.add_argument("--quick", action="store_true", help="smallest run (2 trials per mode)")
     bp.add_argument("--seed", type=int, default=0, help="seed of the trial parameters")
-    bp.add_argument("--objects", nargs="*", default=None, help="object models drawn from (default box_a)")
+    bp.add_argument(
+        "--objects",
+        nargs="*",
+        default=None,
+        help="only these object models (default: every model on the search path, or in --objects-dir)",
+    )
+    add_objects_dir_arg(bp)
     bp.add_argument("--modes", nargs="*", default=None, help="modes to run (default closed_loop open_loop)")
     bp.add_argument("--scenario", default=None, metavar="NAME", help="base scenario (default: built-in)")
     bp.add_argument("--timeout-s", type=float, default=90.0, help="`up --timeout-s` of each run (wall s)")
@@ -180,7 +228,17 @@ def build_parser() -> argparse.ArgumentParser:
         help="fixed-camera rotation error std per axis (default: the camera's published sigma)",
     )
     bp.add_argument("--real-time-factor", type=float, default=1.0, help="[sim] real_time_factor of every run")
-    bp.add_argument("--random-face", action="store_true", help="also draw the resting face")
+    face = bp.add_mutually_exclusive_group()
+    face.add_argument(
+        "--random-face",
+        dest="random_face",
+        action="store_true",
+        default=True,
+        help="draw the resting face (the default)",
+    )
+    face.add_argument(
+        "--upright", dest="random_face", action="store_false", help="every object on its default face"
+    )
     bp.add_argument("--keep-configs", action="store_true", help="keep each run's TOML beside --json")
     grasps = sub.add_parser("grasps", help="the offline grasp databases (assets/grasps/)")
     gsub = grasps.add_subparsers(dest="grasps", required=True)
@@ -219,6 +277,7 @@ def main(argv: list[str] | None = None) -> int:
             if args.bench == "frontend":
                 from tools.bench.frontend import run_bench_frontend
 
+                _bench_frontend_objects(args)
                 return run_bench_frontend(args)
             if args.bench == "backend":
                 from tools.bench.backend import run_bench_backend

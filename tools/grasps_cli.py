@@ -18,6 +18,7 @@ from grasp_executor.grasp_db import (
     save_database,
 )
 from messages.objects import list_object_models, load_object_model
+from runtime.cli_args import add_objects_dir_arg, apply_objects_dirs, check_object_ids, objects_dirs
 from runtime.config import load_config
 
 __all__ = ["main"]
@@ -26,7 +27,13 @@ __all__ = ["main"]
 def main(argv: list[str] | None = None) -> int:
     """``posegrasp grasps generate [--objects ...]``: (re)generate and store grasp databases."""
     ap = argparse.ArgumentParser(prog="posegrasp grasps generate", description=__doc__.splitlines()[0])
-    ap.add_argument("--objects", nargs="*", default=None, help="object ids (default: the whole catalog)")
+    ap.add_argument(
+        "--objects",
+        nargs="*",
+        default=None,
+        help="object ids (default: every model on the search path, or in --objects-dir)",
+    )
+    add_objects_dir_arg(ap)
     ap.add_argument("--config", default=None, metavar="FILE", help="TOML with an [executor] table")
     ap.add_argument(
         "--out-dir",
@@ -41,7 +48,10 @@ def main(argv: list[str] | None = None) -> int:
         cfg = ExecutorConfig()
         if args.config:
             cfg = load_config(ExecutorConfig, args.config, section="executor")
-        ids = args.objects or list_object_models()
+        cli_dirs = objects_dirs(args.objects_dir, (), None)
+        ids = args.objects or list_object_models(cli_dirs or None)
+        check_object_ids(ids, cli_dirs, where="--objects")
+        apply_objects_dirs(cli_dirs)  # load_database finds each model (and its database) on the path
         if not args.check:
             print("object   grasps classes best q median q  time s     KB")
         bad = 0

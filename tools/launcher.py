@@ -22,13 +22,13 @@ from pathlib import Path
 import numpy as np
 
 from messages.types import ExecutorStatus, ObjectEstimate, ObjectPoses
-from runtime.cli_args import config_path
+from runtime.cli_args import apply_objects_dirs, config_path, objects_dirs
 from runtime.config import check_tables, dumps_toml, read_toml, to_dict
 from runtime.node import Node, setup_logging
 from runtime.ports import free_port
 from runtime.zenoh_io import ZenohSettings
 from tools.evaluation import approach_error, final_error
-from tools.nodes import TABLES, dump_all, load_all, load_node_config
+from tools.nodes import TABLES, check_config_objects, dump_all, load_all, load_node_config
 
 __all__ = ["up", "Launcher"]
 
@@ -50,12 +50,28 @@ SEED_RANDOMIZE_XY_M = 0.06
 SEED_RANDOMIZE_YAW_RAD = 0.8
 
 
-def effective_config(user_path: str | None, seed: int | None, rtf: float | None, out_dir: Path) -> Path:
-    """The user's TOML with the launcher's overrides (seed, real-time factor) merged in, written to
-    ``out_dir/posegrasp.toml`` (what every node of the run reads); ConfigError if it is not valid."""
+def effective_config(
+    user_path: str | None,
+    seed: int | None,
+    rtf: float | None,
+    out_dir: Path,
+    cli_objects_dirs: tuple[str, ...] | list[str] = (),
+) -> Path:
+    """The user's TOML with the launcher's overrides (seed, real-time factor, ``--objects-dir``)
+    merged in, written to ``out_dir/posegrasp.toml`` (what every node of the run reads);
+    ConfigError if it is not valid or names an object model on no directory of the search path.
+
+    ``[scenario] objects_dirs`` of the written file is ``cli_objects_dirs`` then the user's
+    entries, all absolute (the nodes read the file from another directory)."""
     data = read_toml(user_path) if user_path else {}
     check_tables(data, TABLES, str(user_path))
     scenario = dict(data.get("scenario", {}))
+    raw = scenario.get("objects_dirs", [])
+    if isinstance(raw, list) and all(isinstance(d, str) for d in raw):  # else load_all names the type
+        dirs = objects_dirs(cli_objects_dirs, raw, user_path)
+        if dirs:
+            scenario["objects_dirs"] = [str(d) for d in dirs]
+            data["scenario"] = scenario
     if seed is not None:
         scenario["seed"] = seed
         if "objects" not in scenario:  # a seeded run randomises the default objects' poses
@@ -68,7 +84,8 @@ def effective_config(user_path: str | None, seed: int | None, rtf: float | None,
         data["sim"] = {**data.get("sim", {}), "real_time_factor": rtf}
     p = out_dir / "posegrasp.toml"
     p.write_text(dumps_toml(data))
-    load_all(p)  # fail here, with the key named, not in four processes
+    cfgs = load_all(p)  # fail here, with the key named, not in four processes
+    check_config_objects(cfgs, [Path(d) for d in cfgs["sim"].scenario.objects_dirs])
     return p
 
 
@@ -116,7 +133,8 @@ class Launcher:
     # ------------------------------------------------------------ processes
     def plan(self) -> list[tuple[str, list[str]]]:
         """(process name = its liveliness name, subcommand + arguments), one front end per camera."""
-        cams = load_node_config("sim", self.config_path).scenario.camera_ids
+        self.scenario = load_node_config("sim", self.config_path).scenario
+        cams = self.scenario.camera_ids
         out = [("sim", ["sim"]), ("backend", ["backend"])]
         out += [(f"frontend_{c}", ["frontend", "--camera", c]) for c in cams]
         out.append(("executor", ["executor"]))
@@ -275,12 +293,16 @@ def up(args) -> int:
     port = args.port or free_port()
     if args.dump_config:  # the whole effective config of every node, nothing written
         with tempfile.TemporaryDirectory(prefix="posegrasp-up-") as tmp:
-            cfg = effective_config(config_path(args), args.seed, args.real_time_factor, Path(tmp))
+            cfg = effective_config(
+                config_path(args), args.seed, args.real_time_factor, Path(tmp), args.objects_dir
+            )
             sys.stdout.write(dump_all(load_all(cfg)))
         return 0
     run_dir = make_run_dir(args.run_dir)
-    cfg = effective_config(config_path(args), args.seed, args.real_time_factor, run_dir)
+    cfg = effective_config(config_path(args), args.seed, args.real_time_factor, run_dir, args.objects_dir)
     la = Launcher(args, cfg, port, run_dir)
+    # the launcher's own report loads the models too (their symmetries); its nodes read the file
+    apply_objects_dirs([Path(d) for d in la.scenario.objects_dirs])
     stop = threading.Event()
     interrupted = threading.Event()
 

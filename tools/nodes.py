@@ -11,7 +11,16 @@ from pathlib import Path
 
 from runtime.config import SHARED_TABLES, dumps_toml, load_config, to_dict
 
-__all__ = ["NODES", "TABLES", "dump_all", "load_all", "load_node_config", "load_spec"]
+__all__ = [
+    "NODES",
+    "TABLES",
+    "check_config_objects",
+    "config_object_ids",
+    "dump_all",
+    "load_all",
+    "load_node_config",
+    "load_spec",
+]
 
 #: name -> (config class "module:Class", run function "module:func", description)
 NODES = {
@@ -66,3 +75,28 @@ def dump_all(cfgs: dict) -> str:
             d.pop(k, None)
         data[name] = d
     return dumps_toml(data)
+
+
+def config_object_ids(name: str, cfg) -> dict[str, str]:
+    """``{config key: object id}`` of every object model node ``name``'s config names: the
+    scenario's objects and target, and a node's own ``object_ids`` (the front end's extra models)."""
+    sc = cfg.scenario
+    out = {f"scenario.objects[{i}].object_id": o.object_id for i, o in enumerate(sc.objects)}
+    if sc.target_object_id:
+        out["scenario.target_object_id"] = sc.target_object_id
+    out.update({f"{name}.object_ids[{i}]": oid for i, oid in enumerate(getattr(cfg, "object_ids", ()))})
+    return out
+
+
+def check_config_objects(cfgs: dict, dirs=()) -> None:
+    """ConfigError naming the key, the known ids and the directories searched for an object id of
+    any node config (``{node name: config}``) that is on no directory of the search path with
+    ``dirs`` (absolute paths) in front."""
+    from runtime.cli_args import check_object_ids
+
+    seen: set[str] = set()
+    for name, cfg in cfgs.items():
+        for key, oid in config_object_ids(name, cfg).items():
+            if oid not in seen:
+                check_object_ids([oid], dirs, where=key)
+                seen.add(oid)

@@ -21,7 +21,11 @@ def test_bench_pick_one_trial_per_mode(tmp_path):
         "1",
         "--seed",
         "0",
-        # near the default spot of the default scenario (the executor's tested range)
+        # the box upright near the default spot of the default scenario (the executor's tested
+        # range; by default the bench spreads its trials over every object, on a drawn face)
+        "--objects",
+        "box_a",
+        "--upright",
         "--xy-jitter-m",
         "0.03",
         "--yaw-range-rad",
@@ -56,4 +60,7 @@ def test_bench_pick_one_trial_per_mode(tmp_path):
     assert closed["object_start_xy_yaw"][:2] == pytest.approx(p0["xy_m"], abs=0.01)
     assert agg["closed_loop"]["succeeded"] == 1 and agg["closed_loop"]["time_to_grasp_median_s"] > 0
     assert agg["paired"]["pairs"] == 1
+    assert list(data["per_object"]) == ["box_a"]  # one row per object, the same numbers here
+    assert data["per_object"]["box_a"]["closed_loop"]["succeeded"] == 1
+    assert "box_a" in r.stdout and "total" in r.stdout
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

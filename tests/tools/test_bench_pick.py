@@ -60,7 +60,8 @@ def test_trial_space_rejects_bad_ranges():
 
 @pytest.mark.parametrize("mode", list(MODES))
 def test_trial_toml_round_trips_through_the_config_loader(mode, tmp_path):
-    p = trial_params(3, 0, TrialSpace(), ["fixed"])
+    assert TrialSpace().random_face  # the default: the sim draws the resting face
+    p = trial_params(3, 0, TrialSpace(random_face=False), ["fixed"])  # upright: the yaw is the drawn one
     path = tmp_path / "t.toml"
     path.write_text(dumps_toml(trial_config(p, MODES[mode])))
     cfg = validate_config(path)

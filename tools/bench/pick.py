@@ -1,13 +1,17 @@
 """``posegrasp bench pick``: randomized picks through the real processes, closed loop vs open loop.
 
-Each trial draws (seeded by ``--seed`` and the trial index) an object, its resting pose on the
-table (x, y jitter around the default spot in the robot base frame b, yaw about z_b), a depth
-noise level (the axial sigma terms of every camera scaled by U(0.5, 2)) and a calibration error
-of every fixed camera (the error the simulator right-multiplies onto the published T_bc, in the
-camera frame: N(0, 2 mm) per axis and N(0, 0.2 deg) per roll/pitch/yaw). The same trial is run
-in every mode (paired comparison), the mode order alternating trial by trial so slow drifts of
-the machine load hit both modes alike. One run = ``python -m tools.cli up --config <trial TOML>
---quiet`` in its own session; its last stdout line is the JSON summary.
+The trials are spread evenly over the object models (:func:`trial_object`: by default every model
+on the object search path, with ``--objects-dir DIR`` only those in DIR, with ``--objects`` those
+named). Each trial draws (seeded by ``--seed`` and the trial index) the object's pose on the
+table (x, y jitter around the default spot in the robot base frame b, yaw about z_b; its resting
+face is drawn by the simulator unless ``--upright``), a depth noise level (the axial sigma terms
+of every camera scaled by U(0.5, 2)) and a calibration error of every fixed camera (the error the
+simulator right-multiplies onto the published T_bc, in the camera frame: N(0, 2 mm) per axis and
+N(0, 0.2 deg) per roll/pitch/yaw). The same trial is run in every mode (paired comparison), the
+mode order alternating trial by trial so slow drifts of the machine load hit both modes alike.
+One run = ``python -m tools.cli up --config <trial TOML> --quiet`` (:mod:`tools.bench.pick_run`).
+Statistics per object and in total: :mod:`tools.bench.pick_stats`; table and plot:
+:mod:`tools.bench.pick_report`.
 
 Modes are TOML overrides of the ``[executor]`` table: ``closed_loop`` keeps the executor's
 defaults, ``open_loop`` applies :data:`OPEN_LOOP_OVERRIDES`. Units: m, rad, s (wall unless
@@ -19,29 +23,34 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-import os
 import signal
-import subprocess
 import sys
 import tempfile
-import time
-import tomllib
 import typing
 from pathlib import Path
 
 import numpy as np
 
 from runtime.config import ConfigError, dumps_toml, from_dict, to_dict
-from tools.bench.pick_stats import (
-    aggregate,
-    bar,
-    print_table,
-    write_png,
-)
+from tools.bench.pick_report import bar, print_table, write_png
+from tools.bench.pick_run import parse_summary, run_trial, stop_run
+from tools.bench.pick_stats import aggregate, aggregate_per_object
 
-__all__ = ["OPEN_LOOP_OVERRIDES", "MODES", "TrialSpace", "trial_params", "trial_config", "run_bench_pick"]
-
-ROOT = Path(__file__).resolve().parents[2]
+__all__ = [
+    "MODES",
+    "OPEN_LOOP_OVERRIDES",
+    "TrialSpace",
+    "check_overrides",
+    "parse_summary",
+    "run_bench_pick",
+    "run_trial",
+    "select_objects",
+    "stop_run",
+    "trial_config",
+    "trial_object",
+    "trial_params",
+    "validate_config",
+]
 
 # The open-loop baseline: a single-shot estimate (the first one fused), no correction during
 # the approach, no retry. Nested tables are nested dicts ({"advanced": {"approach": {...}}} =
@@ -56,14 +65,11 @@ OPEN_LOOP_OVERRIDES: dict = {
 #: mode name -> overrides of the [executor] table
 MODES: dict[str, dict] = {"closed_loop": {}, "open_loop": OPEN_LOOP_OVERRIDES}
 
-#: extra wall seconds the bench waits beyond ``up --timeout-s`` (start-up, clean stop) before killing
-KILL_MARGIN_S = 45.0
-STDERR_TAIL_CHARS = 4000
-
 
 @dataclasses.dataclass(frozen=True)
 class TrialSpace:
-    """Ranges the trial parameters are drawn from (m, rad; base frame b)."""
+    """Ranges the trial parameters are drawn from (m, rad; base frame b); ``objects``: the object
+    models the trials are spread over (:func:`trial_object`)."""
 
     objects: tuple[str, ...] = ("box_a",)
     center_xy_m: tuple[float, float] = (0.5, 0.0)  # the default spot: in reach and in view
@@ -72,13 +78,14 @@ class TrialSpace:
     noise_scale_range: tuple[float, float] = (0.5, 2.0)  # axial sigma factor ~ U(lo, hi)
     calib_sigma_t_m: float = 0.002  # per axis, camera frame (the sim's published extrinsic sigma)
     calib_sigma_r_rad: float = 0.002  # per roll/pitch/yaw
-    random_face: bool = False  # let the sim draw a stable resting face (seeded by sim_seed)
+    random_face: bool = True  # let the sim draw a stable resting face (seeded by sim_seed)
     real_time_factor: float = 1.0  # [sim] real_time_factor of every run (sim s per wall s)
 
     def __post_init__(self) -> None:
         lo, hi = self.noise_scale_range
         for ok, why in [
             (bool(self.objects), "--objects needs at least one object model"),
+            (len(set(self.objects)) == len(self.objects), f"objects named twice: {list(self.objects)}"),
             (self.xy_jitter_m >= 0.0, "xy jitter must be >= 0"),
             (0.0 <= self.yaw_range_rad <= math.pi, "yaw range must be in [0, pi]"),
             (0.0 < lo <= hi, "noise scale range needs 0 < lo <= hi"),
@@ -89,8 +96,20 @@ class TrialSpace:
                 raise ConfigError(f"bench pick: {why}")
 
 
+def trial_object(index: int, seed: int, objects: typing.Sequence[str]) -> str:
+    """The object of trial ``index``: the trials go round the K objects in blocks of K, each block
+    in its own seeded order, so the first N trials (any N) hold every object floor(N/K) or
+    ceil(N/K) times, and which get the extra ones is seeded. Independent of the number of trials."""
+    if not objects:
+        raise ConfigError("bench pick: no object models to spread the trials over")
+    block, pos = divmod(int(index), len(objects))
+    order = np.random.default_rng([int(seed), block, len(objects)]).permutation(len(objects))
+    return str(objects[int(order[pos])])
+
+
 def trial_params(index: int, seed: int, space: TrialSpace, world_cameras: typing.Sequence[str]) -> dict:
-    """The randomized parameters of trial ``index`` (independent of the number of trials).
+    """The randomized parameters of trial ``index`` (independent of the number of trials): its
+    object (:func:`trial_object`), pose, noise level and calibration errors.
 
     ``world_cameras``: ids of the fixed cameras that get a calibration error.
     """
@@ -99,7 +118,7 @@ def trial_params(index: int, seed: int, space: TrialSpace, world_cameras: typing
     j = space.xy_jitter_m
     return {
         "trial": int(index),
-        "object_id": str(space.objects[int(rng.integers(len(space.objects)))]),
+        "object_id": trial_object(index, seed, space.objects),
         "xy_m": [round(float(cx + rng.uniform(-j, j)), 5), round(float(cy + rng.uniform(-j, j)), 5)],
         "yaw_rad": round(float(rng.uniform(-space.yaw_range_rad, space.yaw_range_rad)), 5),
         "random_face": space.random_face,
@@ -127,7 +146,8 @@ def trial_config(params: dict, executor_overrides: dict, base: dict | None = Non
     """TOML data of one run: ``base`` (a scenario's tables) with the trial and the mode applied.
 
     The target (the base's first object, or the default one) is replaced by the trial's object
-    at a fixed pose; other objects of the base stay (they avoid the target). Every camera keeps
+    at a fixed pose; other objects of the base stay (they avoid the target), except instances of
+    the trial object's model. ``[scenario] objects_dirs`` is the base's. Every camera keeps
     its base settings with the axial noise scaled; fixed cameras get the drawn calibration error.
     """
     from messages.scenario import ObjectSpawn, ScenarioConfig
@@ -153,7 +173,8 @@ def trial_config(params: dict, executor_overrides: dict, base: dict | None = Non
                 c, calib_error_xyz_m=tuple(err["xyz_m"]), calib_error_rpy_rad=tuple(err["rpy_rad"])
             )
         cams.append(to_dict(dataclasses.replace(c, noise=noise)))
-    others = [to_dict(o) for o in scenario_base.objects[1:]]
+    # the front end tells objects apart by model: another instance of the target's model goes
+    others = [to_dict(o) for o in scenario_base.objects[1:] if o.object_id != params["object_id"]]
     scenario = {
         **base.get("scenario", {}),
         "seed": params["sim_seed"],
@@ -189,131 +210,62 @@ def check_overrides(overrides: dict, cls: type | None = None, where: str = "exec
 
 
 def validate_config(path: Path) -> dict:
-    """Load every table of a generated TOML with the project's loader; place the objects.
+    """Load every table of a generated TOML with the project's loader; place the objects (models
+    from the file's ``[scenario] objects_dirs``, then the usual search path).
 
     Returns ``{"sim": SimConfig, "executor": ExecutorConfig, ...}`` (every node); raises ConfigError.
     """
+    from messages.objects import object_search_path
     from robot_sim.scenario import place_objects
+    from runtime.cli_args import objects_dirs
     from tools.nodes import load_all
 
     out = load_all(path)
+    dirs = objects_dirs((), out["sim"].scenario.objects_dirs, path)
     try:
-        place_objects(out["sim"])
+        place_objects(out["sim"], object_search_path(dirs))
     except ValueError as e:
         raise ConfigError(f"{path.name}: {e}") from None
     return out
 
 
-# ------------------------------------------------------------------ one run
-def parse_summary(stdout: str) -> dict | None:
-    """The last stdout line that is a JSON object with a "result" (``up`` prints it last)."""
-    for line in reversed(stdout.strip().splitlines()):
-        line = line.strip()
-        if line.startswith("{"):
-            try:
-                d = json.loads(line)
-            except ValueError:
-                continue
-            if isinstance(d, dict) and "result" in d:
-                return d
-    return None
-
-
-def _descendants(pid: int) -> list[int]:
-    """Pids of all descendants of ``pid`` (Linux /proc; the launcher's nodes run in own sessions)."""
-    children: dict[int, list[int]] = {}
-    for d in Path("/proc").iterdir():
-        if not d.name.isdigit():
-            continue
-        try:
-            ppid = int((d / "stat").read_text().rsplit(")", 1)[1].split()[1])
-        except (OSError, IndexError, ValueError):
-            continue
-        children.setdefault(ppid, []).append(int(d.name))
-    out, todo = [], [pid]
-    while todo:
-        for c in children.get(todo.pop(), []):
-            out.append(c)
-            todo.append(c)
-    return out
-
-
-def _signal(pid: int, sig: int, group: bool) -> None:
-    try:
-        os.killpg(pid, sig) if group else os.kill(pid, sig)
-    except (ProcessLookupError, PermissionError):
-        pass
-
-
-def stop_run(proc: subprocess.Popen, grace_s: float = 25.0) -> None:
-    """SIGINT the ``up`` process group (it stops its nodes cleanly), then SIGKILL what is left."""
-    kids = _descendants(proc.pid)
-    if proc.poll() is None:
-        _signal(proc.pid, signal.SIGINT, True)
-        try:
-            proc.wait(grace_s)
-        except subprocess.TimeoutExpired:
-            _signal(proc.pid, signal.SIGKILL, True)
-            proc.wait(10)
-    for pid in kids:  # nodes in their own sessions that outlived the launcher
-        _signal(pid, signal.SIGKILL, True)
-        _signal(pid, signal.SIGKILL, False)
-
-
-def run_trial(config: Path, timeout_s: float) -> dict:
-    """One ``posegrasp up`` run: its summary, or a synthetic "error"/"timeout" summary."""
-    cmd = [sys.executable, "-m", "tools.cli", "up", "--config", str(config), "--quiet"]
-    cmd += ["--timeout-s", f"{timeout_s:g}", "--run-dir", str(config.with_suffix(".run"))]
-    t0, pipe, killed = time.monotonic(), subprocess.PIPE, False
-    kw = {"stdin": subprocess.DEVNULL, "stdout": pipe, "stderr": pipe, "start_new_session": True}
-    proc = subprocess.Popen(cmd, cwd=ROOT, text=True, **kw)
-    try:
-        out, err = proc.communicate(timeout=timeout_s + KILL_MARGIN_S)
-    except subprocess.TimeoutExpired:
-        killed = True
-        stop_run(proc)
-        out, err = proc.communicate()
-    except BaseException:  # Ctrl-C / SIGTERM of the bench: never leave the nodes behind
-        stop_run(proc)
-        raise
-    wall = round(time.monotonic() - t0, 2)
-    summary = parse_summary(out)
-    if summary is None or killed:
-        why = f"bench killed the run after {wall:.0f} s" if killed else "no JSON summary from `up`"
-        synthetic = {"result": "timeout" if killed else "error", "reason": f"{why} (exit {proc.returncode})"}
-        synthetic.update(attempts=0, duration_s=wall, stderr_tail=err[-STDERR_TAIL_CHARS:])
-        summary = {**synthetic, "up_summary": summary} if summary is not None else synthetic
-    return {"summary": summary, "exit_code": proc.returncode, "wall_s": wall}
-
-
 # ------------------------------------------------------------------ main
-def _base(args) -> tuple[dict, str]:
+def _base(args) -> tuple[dict, str, Path | None]:
+    """The base scenario's tables, its name for the report and its file (None: built-in)."""
     if not getattr(args, "scenario", None):
-        return {}, "built-in defaults"
-    from runtime.config import scenario_path
+        return {}, "built-in defaults", None
+    from runtime.config import read_toml, scenario_path
 
     try:
         p = scenario_path(args.scenario)
     except ValueError as e:
         raise ConfigError(str(e)) from None
-    return tomllib.loads(p.read_text()), str(p)
+    return read_toml(p), str(p), p
 
 
-def _space(args, base: dict) -> TrialSpace:
-    from messages.objects import load_object_model
-    from messages.scenario import ScenarioConfig
+def select_objects(
+    names: typing.Sequence[str] | None, cli_dirs: typing.Sequence[Path], dirs: typing.Sequence[Path]
+) -> tuple[str, ...]:
+    """The object models a bench spreads its trials over: ``names`` (``--objects``, from the
+    search path with ``dirs`` in front) if given, else every model in ``cli_dirs``
+    (``--objects-dir``: a held-out set) if any, else every model on the search path. Sorted by id
+    unless named; ConfigError for an unknown id or an empty selection."""
+    from messages.objects import list_object_models, object_search_path
+    from runtime.cli_args import check_object_ids
 
-    objects = tuple(args.objects or ("box_a",))
-    for o in objects:
-        try:
-            load_object_model(o)
-        except ValueError as e:
-            raise ConfigError(f"--objects: {e}") from None
-    world = [
-        c
-        for c in from_dict(ScenarioConfig, base.get("scenario", {}), "scenario").cameras
-        if c.mount == "world"
-    ]
+    if names:
+        ids = tuple(dict.fromkeys(names))
+    else:
+        where = list(cli_dirs) if cli_dirs else object_search_path(dirs)
+        ids = tuple(list_object_models(where))
+        if not ids:
+            raise ConfigError(f"bench pick: no object models (<id>.toml) in {', '.join(map(str, where))}")
+    check_object_ids(ids, dirs, where="--objects" if names else "bench pick")
+    return ids
+
+
+def _space(args, scenario, objects: tuple[str, ...]) -> TrialSpace:
+    world = [c for c in scenario.cameras if c.mount == "world"]
     published = {(c.extrinsic_sigma_t_m, c.extrinsic_sigma_r_rad) for c in world}
     if len(published) > 1 and (args.calib_sigma_mm is None or args.calib_sigma_deg is None):
         raise ConfigError(
@@ -327,7 +279,7 @@ def _space(args, base: dict) -> TrialSpace:
         yaw_range_rad=args.yaw_range_rad,
         calib_sigma_t_m=pub_t if args.calib_sigma_mm is None else 1e-3 * args.calib_sigma_mm,
         calib_sigma_r_rad=pub_r if args.calib_sigma_deg is None else math.radians(args.calib_sigma_deg),
-        random_face=args.random_face,
+        random_face=getattr(args, "random_face", True),
         real_time_factor=getattr(args, "real_time_factor", 1.0),
     )
 
@@ -341,8 +293,12 @@ def _fixed_camera_pose(cams) -> np.ndarray | None:
 
 
 def _setup(args) -> dict:
-    """Check the arguments and the mode overrides; the settings recorded in the JSON."""
+    """Check the arguments and the mode overrides; the settings recorded in the JSON.
+
+    The base's ``[scenario] objects_dirs`` becomes ``--objects-dir`` then the base's entries, all
+    absolute (every run's TOML lives in a temporary directory)."""
     from messages.scenario import ScenarioConfig
+    from runtime.cli_args import objects_dirs
 
     n = args.trials if args.trials is not None else (2 if args.quick else 200)
     modes = list(args.modes or MODES)
@@ -352,10 +308,14 @@ def _setup(args) -> dict:
         raise ConfigError("bench pick: --keep-configs keeps the TOMLs beside the --json file; give --json")
     for m in modes:
         check_overrides(MODES[m])
-    base, base_name = _base(args)
-    space = _space(args, base)
-    cams = from_dict(ScenarioConfig, base.get("scenario", {}), "scenario").cameras
-    world = [c.camera_id for c in cams if c.mount == "world"]
+    base, base_name, base_path = _base(args)
+    scenario = from_dict(ScenarioConfig, base.get("scenario", {}), "scenario")
+    cli_dirs = objects_dirs(getattr(args, "objects_dir", None) or (), (), None)
+    dirs = objects_dirs(cli_dirs, scenario.objects_dirs, base_path)
+    if dirs:
+        base = {**base, "scenario": {**base.get("scenario", {}), "objects_dirs": [str(d) for d in dirs]}}
+    space = _space(args, scenario, select_objects(args.objects, cli_dirs, dirs))
+    world = [c.camera_id for c in scenario.cameras if c.mount == "world"]
     return {
         "trials": n,
         "modes": modes,
@@ -364,14 +324,16 @@ def _setup(args) -> dict:
         "timeout_s": args.timeout_s,
         "base": base_name,
         "base_tables": base,
+        "objects_dirs": [str(d) for d in dirs],
         "space": space,
         "world_cameras_with_calib_error": world,
-        "T_bc_true": _fixed_camera_pose(cams),
+        "T_bc_true": _fixed_camera_pose(scenario.cameras),
     }
 
 
 def _run_trials(st: dict, cfg_dir: Path, records: list[dict], on_pair) -> None:
-    """Every trial in every mode (order alternating per trial), appending to ``records``."""
+    """Every trial in every mode (order alternating per trial), appending to ``records``; a
+    progress line on stderr before each run."""
     modes, n = st["modes"], st["trials"]
     ok = dict.fromkeys(modes, 0)
     for i in range(n):
@@ -380,7 +342,7 @@ def _run_trials(st: dict, cfg_dir: Path, records: list[dict], on_pair) -> None:
             path = cfg_dir / f"trial_{i:04d}_{m}.toml"
             path.write_text(dumps_toml(trial_config(params, MODES[m], st["base_tables"])))
             validate_config(path)  # every table loads and the objects can be placed
-            sys.stderr.write(bar(len(records), n * len(modes), m, ok))
+            sys.stderr.write(bar(len(records), n * len(modes), f"{m} {params['object_id']}", ok))
             sys.stderr.flush()
             r = run_trial(path, st["timeout_s"])
             ok[m] += r["summary"].get("result") == "succeeded"
@@ -395,21 +357,29 @@ def run_bench_pick(args) -> int:
     st = _setup(args)
     modes, space = st["modes"], st["space"]
     machine = machine_info()
+    per = -(-st["trials"] // len(space.objects))
     print(f"posegrasp bench pick — {machine['cpus']} cpus, {machine['cpu']}")
     print(
         f"{st['trials']} trials x {len(modes)} modes ({', '.join(modes)}), seed {args.seed}, base "
-        f"{st['base']}; objects {list(space.objects)}, xy +-{space.xy_jitter_m} m, yaw "
+        f"{st['base']}; {len(space.objects)} objects {list(space.objects)} (up to {per} trials each), "
+        f"{'random resting face' if space.random_face else 'upright'}, xy +-{space.xy_jitter_m} m, yaw "
         f"+-{space.yaw_range_rad:.2f} rad, axial noise x U{space.noise_scale_range}, calibration "
         f"{1e3 * space.calib_sigma_t_m:g} mm / {1e3 * space.calib_sigma_r_rad:g} mrad std, real-time "
         f"factor {space.real_time_factor:g}; `up --timeout-s {args.timeout_s:g}`"
     )
+    if st["objects_dirs"]:
+        print(f"objects searched first in {', '.join(st['objects_dirs'])}")
     sys.stdout.flush()
     settings = {k: to_dict(v) for k, v in st.items() if k not in ("base_tables", "T_bc_true")}
     records: list[dict] = []
     out: dict = {"bench": "pick", "machine": machine, "settings": settings, "complete": False}
 
     def dump() -> None:
-        out.update(trials=records, aggregates=aggregate(records, modes, st["T_bc_true"]))
+        out.update(
+            trials=records,
+            aggregates=aggregate(records, modes, st["T_bc_true"]),
+            per_object=aggregate_per_object(records, modes, space.objects, st["T_bc_true"]),
+        )
         if args.json:
             Path(args.json).write_text(json.dumps(out, indent=1) + "\n")
 
@@ -428,10 +398,10 @@ def run_bench_pick(args) -> int:
         signal.signal(signal.SIGTERM, old_term)
         tmp.cleanup()
     dump()
-    print_table(out["aggregates"], modes)
+    print_table(out["aggregates"], modes, out["per_object"])
     if args.json:
         print(f"wrote {args.json}" + (f" (configs in {cfg_dir})" if args.keep_configs else ""))
     if args.png:
-        write_png(args.png, out["aggregates"], modes)
+        write_png(args.png, out["aggregates"], modes, out["per_object"])
         print(f"wrote {args.png}")
     return 0 if out["complete"] else 130

@@ -1,10 +1,11 @@
 """Statistics and output of ``posegrasp bench pick`` (:mod:`tools.bench.pick` runs the trials).
 
-Per mode: success rate with a Wilson 95 % interval, attempts, time to grasp, failure classes,
-the closed-loop approach's measured vs predicted error std, and, across trials, the final grasp
-command's true error against the executor's predicted covariance of it (with the part the drawn
-calibration error explains split off); a printed table and a PNG. Units: mrad / mm in reports,
-rad / m inside.
+Per mode, in total and per object: success rate with a Wilson 95 % interval, attempts, time to
+the verified place, failure classes, the estimate's error at grasp time, the closed-loop
+approach's measured vs predicted error std, and, across trials, the final grasp command's true
+error against the executor's predicted covariance of it (with the part the drawn calibration
+error explains split off). The table and the PNG: :mod:`tools.bench.pick_report`. Units: mrad /
+mm in reports, rad / m inside.
 """
 
 from __future__ import annotations
@@ -17,14 +18,13 @@ import numpy as np
 
 __all__ = [
     "aggregate",
-    "bar",
+    "aggregate_per_object",
     "calibration_split",
     "command_error_stats",
     "failure_class",
-    "print_table",
+    "grasp_estimate_errors",
     "time_to_grasp",
     "wilson_interval",
-    "write_png",
 ]
 
 
@@ -143,6 +143,15 @@ def _q(xs: list[float], q: float) -> float | None:
     return round(float(np.quantile(xs, q)), 3) if xs else None
 
 
+def grasp_estimate_errors(summaries: list[dict]) -> tuple[list[float], list[float]]:
+    """The estimate's error against truth when the executor committed to a grasp (``up``'s
+    ``grasp_estimate.error_mm`` / ``error_deg``, modulo symmetry), of the runs that got there."""
+    ge = [s["grasp_estimate"] for s in summaries if isinstance(s.get("grasp_estimate"), dict)]
+    mm = [float(g["error_mm"]) for g in ge if isinstance(g.get("error_mm"), (int, float))]
+    deg = [float(g["error_deg"]) for g in ge if isinstance(g.get("error_deg"), (int, float))]
+    return mm, deg
+
+
 def aggregate(trials: list[dict], modes: typing.Sequence[str], T_bc_true: np.ndarray | None = None) -> dict:
     """Per-mode aggregates of trial records ``{"mode", "summary", ...}`` (+ paired counts);
     ``T_bc_true``: the true pose of the one fixed camera (for :func:`calibration_split`)."""
@@ -161,11 +170,7 @@ def aggregate(trials: list[dict], modes: typing.Sequence[str], T_bc_true: np.nda
                 times.append(v)
                 sources.add(src)
         att = [s["attempts"] for s in rs if isinstance(s.get("attempts"), int)]
-        errs = [
-            s["grasp_estimate"]["error_mm"]
-            for s in rs
-            if isinstance(s.get("grasp_estimate"), dict) and s["grasp_estimate"].get("error_mm") is not None
-        ]
+        err_mm, err_deg = grasp_estimate_errors(rs)
         fails = Counter(c for c in (failure_class(s) for s in rs) if c is not None)
         # failed attempts of trials that went on to succeed (the retry recovered them)
         recovered = Counter(
@@ -201,7 +206,12 @@ def aggregate(trials: list[dict], modes: typing.Sequence[str], T_bc_true: np.nda
             "time_to_grasp_p90_s": _q(times, 0.9),
             "time_to_grasp_source": sorted(sources),
             "time_to_grasp_s": times,
-            "grasp_estimate_error_mm_median": _q(errs, 0.5),
+            "grasp_estimate_error_mm_median": _q(err_mm, 0.5),
+            "grasp_estimate_error_deg_median": _q(err_deg, 0.5),
+            "grasp_estimate_error_mm_max": max(err_mm) if err_mm else None,
+            "grasp_estimate_error_deg_max": max(err_deg) if err_deg else None,
+            "grasp_estimate_error_mm": err_mm,
+            "grasp_estimate_error_deg": err_deg,
             "failure_classes": dict(fails.most_common()),
             "recovered_attempt_failures": dict(recovered.most_common()),
         }
@@ -219,92 +229,17 @@ def aggregate(trials: list[dict], modes: typing.Sequence[str], T_bc_true: np.nda
     return out
 
 
-# ------------------------------------------------------------------ output
-def bar(done: int, total: int, mode: str, ok: dict, width: int = 30) -> str:
-    n = int(width * done / max(total, 1))
-    oks = ", ".join(f"{m}: {k} ok" for m, k in ok.items())
-    return f"\r[{'#' * n}{'.' * (width - n)}] {done}/{total} {mode} — {oks}"
-
-
-def _fmt(v, spec: str) -> str:
-    return "—" if v is None else format(v, spec)
-
-
-def print_table(agg: dict, modes: typing.Sequence[str]) -> None:
-    hdr = (
-        f"{'mode':12s} {'trials':>6s} {'success':>8s} {'Wilson 95%':>15s} {'attempts':>8s} "
-        f"{'t med s':>8s} {'t p90 s':>8s} {'err mm':>7s}  failures"
-    )
-    print(hdr)
-    print("-" * len(hdr))
-    for m in modes:
-        a = agg[m]
-        rate = "—" if a["success_rate"] is None else f"{100 * a['success_rate']:.1f}%"
-        ci = f"[{100 * a['wilson95'][0]:.1f}, {100 * a['wilson95'][1]:.1f}]%"
-        fails = ", ".join(f"{k} x{v}" for k, v in a["failure_classes"].items()) or "none"
-        print(
-            f"{m:12s} {a['trials']:6d} {rate:>8s} {ci:>15s} {_fmt(a['attempts_mean'], '8.2f')} "
-            f"{_fmt(a['time_to_grasp_median_s'], '8.1f')} {_fmt(a['time_to_grasp_p90_s'], '8.1f')} "
-            f"{_fmt(a['grasp_estimate_error_mm_median'], '7.2f')}  {fails}"
-        )
-    if "paired" in agg:
-        print("paired: " + ", ".join(f"{k} {v}" for k, v in agg["paired"].items()))
-    src = sorted({s for m in modes for s in agg[m]["time_to_grasp_source"]})
-    print(f"time to grasp: successful trials, from {', '.join(src) or 'n/a'}; err = grasp-time estimate")
-    for m in modes:
-        rec = agg[m].get("recovered_attempt_failures")
-        if rec:
-            print(
-                f"{m}: failed attempts the retry recovered: " + ", ".join(f"{k} x{v}" for k, v in rec.items())
-            )
-        r = agg[m].get("approach_measured_over_predicted_std")
-        if r:
-            print(f"{m}: approach error std measured / predicted [rx ry rz tx ty tz]: {r}")
-        ce = agg[m].get("command_error_vs_truth")
-        if ce:
-            print(
-                f"{m}: grasp command vs truth over {ce['n']} trials, std measured / predicted "
-                f"[rx ry rz tx ty tz]: {ce['ratio']} (measured {ce['measured_std_mrad_mm']} mrad/mm), "
-                f"ANEES/6 {ce['anees_over_6']}"
-            )
-        sp = agg[m].get("command_error_calibration_split")
-        if sp:
-            print(
-                f"{m}: of it (rms mrad/mm), the drawn calibration error explains "
-                f"{sp['calibration_part_rms_mrad_mm']}, the rest (front end + fusion) is "
-                f"{sp['rest_rms_mrad_mm']}"
-            )
-
-
-def write_png(path: str, agg: dict, modes: typing.Sequence[str]) -> None:
-    """Success rate per mode with Wilson 95% error bars, and a histogram of time to grasp."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, (ax0, ax1) = plt.subplots(1, 2, figsize=(10, 4.2))
-    rates = [100 * (agg[m]["success_rate"] or 0.0) for m in modes]
-    lo = [r - 100 * agg[m]["wilson95"][0] for r, m in zip(rates, modes, strict=True)]
-    hi = [100 * agg[m]["wilson95"][1] - r for r, m in zip(rates, modes, strict=True)]
-    colours = ["tab:blue", "tab:orange", "tab:green", "tab:red"]
-    ax0.bar(modes, rates, yerr=[lo, hi], capsize=6, color=colours[: len(modes)])
-    for i, m in enumerate(modes):
-        ax0.text(i, 2, f"{agg[m]['succeeded']}/{agg[m]['trials']}", ha="center")
-    ax0.set_ylim(0, 105)
-    ax0.set_ylabel("success rate (%), Wilson 95% interval")
-    ax0.set_title("pick success per mode")
-    allt = [t for m in modes for t in agg[m]["time_to_grasp_s"]]
-    bins = np.linspace(min(allt), max(allt) + 1e-6, 21) if allt else 10
-    for m, c in zip(modes, colours, strict=False):
-        if agg[m]["time_to_grasp_s"]:
-            ax1.hist(agg[m]["time_to_grasp_s"], bins=bins, alpha=0.55, color=c, label=m)
-    ax1.set_xlabel("time to grasp (s; executor sim time where reported), successful trials")
-    ax1.set_ylabel("trials")
-    ax1.set_title("time to grasp")
-    if allt:
-        ax1.legend()
-    fig.suptitle("posegrasp bench pick")
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
+def aggregate_per_object(
+    trials: list[dict],
+    modes: typing.Sequence[str],
+    objects: typing.Sequence[str] = (),
+    T_bc_true: np.ndarray | None = None,
+) -> dict:
+    """``{object id: aggregate(its trials)}`` (:func:`aggregate`, the object from each record's
+    ``params["object_id"]``): ``objects`` first in their order (those without trials yet too),
+    then any other object the records hold, sorted."""
+    oid = [str((t.get("params") or {}).get("object_id", "?")) for t in trials]
+    ids = list(dict.fromkeys([*objects, *sorted(set(oid) - set(objects))]))
+    return {
+        o: aggregate([t for t, k in zip(trials, oid, strict=True) if k == o], modes, T_bc_true) for o in ids
+    }
