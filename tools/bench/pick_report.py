@@ -115,6 +115,10 @@ def print_table(agg: dict, modes: typing.Sequence[str], per_object: dict | None 
     out.write("\n".join([*format_table(agg, modes, per_object), *_detail_lines(agg, modes)]) + "\n")
 
 
+def _all_sim(agg: dict, modes: typing.Sequence[str]) -> bool:
+    return all(src.startswith("executor") for m in modes for src in agg[m]["time_to_grasp_source"])
+
+
 def write_png(path: str, agg: dict, modes: typing.Sequence[str], per_object: dict | None = None) -> None:
     """Success rate per object and in total, per mode, with Wilson 95% error bars; and a histogram
     of the time to the verified place."""
@@ -148,7 +152,7 @@ def write_png(path: str, agg: dict, modes: typing.Sequence[str], per_object: dic
     for m, c in zip(modes, colours, strict=False):
         if agg[m]["time_to_grasp_s"]:
             ax1.hist(agg[m]["time_to_grasp_s"], bins=bins, alpha=0.55, color=c, label=m)
-    ax1.set_xlabel("time to the verified place (s; executor sim time where reported)")
+    ax1.set_xlabel("time to the verified place (sim s)" if _all_sim(agg, modes) else "time to place (s)")
     ax1.set_ylabel("successful trials")
     ax1.set_title("time to place, all objects")
     if allt:
