@@ -1,9 +1,12 @@
 """Shared test configuration.
 
 Layers (README, "Tests"): ``tests/unit`` the pure cores, in-process, no subprocess and no
-benchmark code; ``tests/tools`` the tools layer in-process (CLI, launcher pieces, benchmark
-statistics) and repository checks (layers, lint); ``tests/integration`` real processes over
-loopback Zenoh, marked ``integration``. Helpers live in ``tests/support`` and are imported as
+benchmark code (the quick loop while editing); ``tests/validation`` the same rules, for the
+slower statistical and real-geometry checks (Monte-Carlo spreads against predicted covariances,
+global-registration success rates, near-symmetry detection and rendered hypothesis frames, the
+shipped models' symmetries), marked ``validation``; ``tests/tools`` the tools layer in-process
+(CLI, launcher pieces, benchmark statistics, the object pipeline) and repository checks (layers,
+lint); ``tests/integration`` real processes over loopback Zenoh, marked ``integration``. Helpers live in ``tests/support`` and are imported as
 ``tests.support.<module>``.
 """
 
@@ -14,14 +17,18 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-INTEGRATION_DIR = Path(__file__).resolve().parent / "integration"
+TESTS_DIR = Path(__file__).resolve().parent
+TIER_MARKERS = {TESTS_DIR / "integration": "integration", TESTS_DIR / "validation": "validation"}
 
 
 def pytest_collection_modifyitems(config, items):
-    """Every test under tests/integration carries the ``integration`` marker."""
+    """Every test under tests/integration carries the ``integration`` marker, under
+    tests/validation the ``validation`` marker."""
     for item in items:
-        if INTEGRATION_DIR in Path(str(item.fspath)).resolve().parents:
-            item.add_marker(pytest.mark.integration)
+        parents = Path(str(item.fspath)).resolve().parents
+        for d, mark in TIER_MARKERS.items():
+            if d in parents:
+                item.add_marker(getattr(pytest.mark, mark))
 
 
 @pytest.fixture

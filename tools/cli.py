@@ -240,6 +240,16 @@ def build_parser() -> argparse.ArgumentParser:
         "--upright", dest="random_face", action="store_false", help="every object on its default face"
     )
     bp.add_argument("--keep-configs", action="store_true", help="keep each run's TOML beside --json")
+    bsel = bsub.add_parser(
+        "select",
+        help="grasp selection per object at seeded resting poses: found, score, time, IK solves, reasons",
+        description="The executor's grasp selection (planning scene, IK, OMPL paths) in-process for "
+        "every object at random resting poses drawn as the simulator draws them, with an estimate "
+        "covariance: found or not (with the reasons), score, wall/CPU time, IK solves.",
+    )
+    from tools.bench.select import add_select_args
+
+    add_select_args(bsel)
     grasps = sub.add_parser("grasps", help="the offline grasp databases (assets/grasps/)")
     gsub = grasps.add_subparsers(dest="grasps", required=True)
     # tools.grasps_cli.main parses the options (--objects, --check, ...): see main()
@@ -287,6 +297,10 @@ def main(argv: list[str] | None = None) -> int:
                 from tools.bench.pick import run_bench_pick
 
                 return run_bench_pick(args)
+            if args.bench == "select":
+                from tools.bench.select import run_bench_select
+
+                return run_bench_select(args)
             from tools.bench.sim import run_bench_sim
 
             return {"sim": run_bench_sim}[args.bench](args)

@@ -196,3 +196,18 @@ def test_the_checker_finds_what_it_should():
     assert not _violations("tools.cli", {"robot_sim.node", "estimator.backend.node"})
     assert _cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]
     assert _cycles({"a": {"b"}, "b": set()}) == []
+
+
+@pytest.mark.parametrize("tier", ["unit", "validation"])
+def test_in_process_tiers_start_no_process_and_import_no_benchmark(tier):
+    """tests/unit and tests/validation run the cores in-process: no subprocess, no benchmark
+    code, no CLI or launcher (the tools they may use are pure helpers such as mesh shapes)."""
+    banned = ("subprocess", "multiprocessing", "tools.bench", "tools.cli", "tools.launcher")
+    bad = []
+    for f in sorted((ROOT / "tests" / tier).rglob("*.py")):
+        for n in ast.walk(ast.parse(f.read_text(), str(f))):
+            names = [a.name for a in n.names] if isinstance(n, ast.Import) else []
+            if isinstance(n, ast.ImportFrom) and n.level == 0:
+                names = [n.module or ""]
+            bad += [f"{f.name}: {m}" for m in names if any(m == b or m.startswith(b + ".") for b in banned)]
+    assert not bad, f"tests/{tier} imports {bad}"

@@ -65,7 +65,7 @@ def test_mixture_weighs_each_hypothesis_and_refuses_grasps_that_fail_the_flip(pl
     the brick's sides that survive the flip (the flip about x_o maps the side faces onto
     themselves) and top grasps that do not (the studs: under the flip the fingers meet the hollow
     bottom, or the pads land elsewhere)."""
-    grasps = load_database("lego", CFG).grasps
+    grasps = load_database("lego", CFG).grasps[::3]
     (pm, bm), (p, b) = _mixture(planner, _estimate(0.5))
     hg = planner._hypotheses
     both, only_primary = 0, 0

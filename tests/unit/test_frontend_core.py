@@ -16,7 +16,6 @@ import pytest
 
 from estimator.frontend.config import (
     ClusterConfig,
-    CovarianceConfig,
     FrontendConfig,
     GateConfig,
     PlaneConfig,
@@ -34,7 +33,7 @@ from estimator.frontend.core import (
 from estimator.frontend.registration import REASON_FREE_SPACE, REASON_LOW_FITNESS
 from estimator.frontend.self_filter import PANDA_READY_Q
 from messages.objects import load_obj_mesh, load_object_model
-from messages.se3 import inv, log_se3, make_T, quat_to_R, rot_x, rot_z
+from messages.se3 import inv, make_T, quat_to_R, rot_x, rot_z
 from tests.support.asserts import ROT_TOL_RAD, assert_pose_close
 from tests.support.synthetic_scene import H_PX, TABLE, W_PX, box_mesh, camera, render
 
@@ -148,28 +147,6 @@ def test_symmetry_follows_the_reference(frontend, model):
         depth, K, T_bc = frame(model, box_pose(-140), seed=seed)
         R = frontend.process(depth, K, T_bc).observation.T_bo[:3, :3]
         assert R[2, 2] > 0.99 and R[0, 0] > 0
-
-
-def test_covariance_matches_empirical_spread(model):
-    """Censi covariance (no floor) vs the spread of 30 noise draws at generic views."""
-    ratios = []
-    for yaw_deg in (30.0, -50.0):
-        cfg = FrontendConfig(covariance=CovarianceConfig(floor_sigma_rot_rad=0, floor_sigma_t_m=0))
-        fe = FrontEnd(cfg, model)
-        T_bo = box_pose(yaw_deg, 0.5, 0.05)
-        T_bc, _ = camera()
-        T_co_true = inv(T_bc) @ T_bo
-        xi, covs = [], []
-        for seed in range(30):
-            depth, K, T_bc = frame(model, T_bo, seed=100 + seed)
-            res = fe.process(depth, K, T_bc, T_bo_ref=T_bo)
-            assert res.ok, res.reason
-            xi.append(log_se3(inv(T_co_true) @ res.observation.T_co))
-            covs.append(res.observation.cov_co / cfg.covariance.inflation)
-        raw = np.sqrt(np.diag(np.mean(covs, axis=0))) / np.std(xi, axis=0, ddof=1)
-        ratios.append(raw)
-        # predicted sigma / empirical sigma per axis [rx ry rz tx ty tz] (independent 1 mm noise)
-        assert np.all((raw > 0.6) & (raw < 1.6)), f"yaw {yaw_deg}: {np.round(raw, 2)}"
 
 
 # --- a robot in the view: box held in the gripper, lifted, Panda rendered ----------------

@@ -8,6 +8,7 @@ the real processes are tests/integration/test_pick_failures.py (one per family).
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import numpy as np
@@ -122,7 +123,9 @@ def test_no_plan_when_ompl_finds_no_transit():
     from grasp_executor.config import OmplPlannerConfig
 
     planner = OmplPlannerConfig(time_limit_s=0.0001, try_straight_line=False, max_attempts=1)
-    run = run_pick(_script(), with_advanced(fast_cfg(max_attempts=1), planner=planner))
+    cfg = fast_cfg(max_attempts=1)  # every transit fails: the search resumes until its IK budget
+    sel = dataclasses.replace(cfg.advanced.selection, max_ik_calls=40)
+    run = run_pick(_script(), with_advanced(cfg, planner=planner, selection=sel))
     assert "transit_no_plan" in _failed_once(run, "no_plan")
 
 

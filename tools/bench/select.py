@@ -127,6 +127,8 @@ def _table(rows: list[dict]) -> str:
 
 def run_bench_select(args: argparse.Namespace) -> int:
     """The bench from parsed arguments (see :func:`main`); 0 when it ran."""
+    if args.poses < 1:
+        raise ValueError("--poses must be >= 1")
     from messages.objects import OBJECTS_PATH_ENV, list_object_models
 
     dirs = tuple(Path(d) for d in (args.objects_dir or []))
@@ -146,19 +148,24 @@ def run_bench_select(args: argparse.Namespace) -> int:
     return 0
 
 
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m tools.bench.select", description=__doc__.split("\n\n")[0])
+def add_select_args(ap: argparse.ArgumentParser) -> None:
+    """The bench's options (also ``posegrasp bench select``)."""
+    from runtime.cli_args import add_objects_dir_arg
+
     ap.add_argument("--objects", nargs="*", default=None, help="object ids (default: every object found)")
-    ap.add_argument("--objects-dir", action="append", default=None, metavar="DIR", help="searched first")
+    add_objects_dir_arg(ap)
     ap.add_argument("--poses", type=int, default=4, help="random resting poses per object")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--xy-m", type=float, default=0.08, help="x, y spread around (0.5, 0) (m)")
     ap.add_argument("--sigma-r-deg", type=float, default=0.5, help="estimate std per rotation axis")
     ap.add_argument("--sigma-t-mm", type=float, default=1.0, help="estimate std per position axis")
     ap.add_argument("--json", default=None, metavar="FILE", help="write the rows as JSON here")
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m tools.bench.select", description=__doc__.split("\n\n")[0])
+    add_select_args(ap)
     args = ap.parse_args(argv)
-    if args.poses < 1:
-        ap.error("--poses must be >= 1")
     logging.basicConfig(level=os.environ.get("POSEGRASP_LOG", "WARNING"))
     return run_bench_select(args)
 
