@@ -67,8 +67,19 @@ class GraspDBConfig:
     n_seeds: int = 1500
     n_approach: int = 12
     min_width_m: float = 0.005
-    pad_samples: tuple[int, int] = (5, 4)  # along z_g, x_g
+    pad_samples: tuple[int, int] = (10, 4)  # along z_g, x_g
     contact_tol_m: float = 0.0015
+    # of a pad's samples on the object (box grasps: grasp_gen.min_contact_fraction); 0.25 lets a
+    # 10 mm high object lying on the table be taken from above with the fingertips
+    # table_clearance_m above the collision margin (5.8 of the pad's 20 mm on the object)
+    min_contact_fraction: float = 0.25
+    # resting poses: approaches defined in each pose, turned about the closing line from the
+    # downward vertical (0: from above, pi/2: from the side), for lines at most
+    # rest_max_line_tilt_rad from the table plane; a frame whose open hand reaches into the table
+    # also backed off until its lowest point is table_clearance_m above the collision margin
+    rest_approach_tilts_rad: tuple[float, ...] = (0.0, -math.pi / 4, math.pi / 4, -math.pi / 2, math.pi / 2)
+    rest_max_line_tilt_rad: float = math.radians(60.0)
+    table_clearance_m: float = 0.001
     finger_clearance_m: float = 0.002
     pregrasp_offset_m: float = 0.0  # 0: ExecutorConfig.pregrasp_offset_m
     n_body_points: int = 8000
@@ -79,6 +90,9 @@ class GraspDBConfig:
     min_shift_room_m: float = 0.001  # a kept grasp tolerates this shift along x_g and z_g
     quality_resolution: float = 0.02  # qualities closer than this rank as equal
     evals_per_turn: int = 40  # evaluations a bin may spend per round-robin turn
+    # after this many evaluations a turn that spent its budget takes the best grasp evaluated
+    # so far instead of evaluating on until no pending bound is higher (bounds the time)
+    exact_greedy_evals: int = 6000
     n_axis_steps: int = 12
     seed: int = 0
 
@@ -96,6 +110,7 @@ class GraspDBConfig:
             "max_grasps",
             "n_axis_steps",
             "evals_per_turn",
+            "exact_greedy_evals",
         ):
             if getattr(self, name) < 1:
                 raise ValueError(f"grasp_db.{name} must be >= 1")
@@ -112,3 +127,11 @@ class GraspDBConfig:
                 raise ValueError(f"grasp_db.{name} must be > 0")
         if not 0.0 < self.min_quality <= 1.0:
             raise ValueError("grasp_db.min_quality must be in (0, 1]")
+        if not 0.0 < self.min_contact_fraction <= 1.0:
+            raise ValueError("grasp_db.min_contact_fraction must be in (0, 1]")
+        if not all(math.isfinite(t) and abs(t) <= math.pi / 2 for t in self.rest_approach_tilts_rad):
+            raise ValueError("grasp_db.rest_approach_tilts_rad must be finite angles in [-pi/2, pi/2]")
+        if not 0.0 <= self.rest_max_line_tilt_rad <= math.pi / 2:
+            raise ValueError("grasp_db.rest_max_line_tilt_rad must be in [0, pi/2]")
+        if not (math.isfinite(self.table_clearance_m) and self.table_clearance_m >= 0.0):
+            raise ValueError("grasp_db.table_clearance_m must be >= 0")

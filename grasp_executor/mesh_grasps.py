@@ -155,22 +155,33 @@ def body_collides(ctx: MeshContext, T: np.ndarray) -> bool:
 
 
 def evaluate_pose(ctx: MeshContext, T: np.ndarray) -> PoseEval | str:
-    """Evaluate the grasp pose ``T`` (TCP anywhere on its closing line): result or reason."""
+    """Evaluate the grasp pose ``T`` (TCP anywhere on its closing line): result or reason.
+
+    The closing line is the line along y_g through the TCP or, when that misses the object (a
+    low object taken with the TCP above it, only the fingertip end of the pads on it), through
+    the row of pad samples nearest the TCP that hits it."""
     gc, gg, db = ctx.cfg.hardware.hand, ctx.cfg.advanced.grasp_gen, ctx.db
     R, t = T[:3, :3], T[:3, 3]
     x, y, z = R[:, 0], R[:, 1], R[:, 2]
+    nz, nx = db.pad_samples
+    gz = gc.pad_center_z_m + gc.pad_length_m * ((np.arange(nz) + 0.5) / nz - 0.5)
+    gx = gc.pad_width_m * ((np.arange(nx) + 0.5) / nx - 0.5)
+    line_o = t  # the closing line: through the TCP or, if that misses, the pad row nearest it
     t_lo, t_hi, i_lo, i_hi = (
         v[0] for v in cast_lines(ctx, t[None], y, near_rect(ctx, t, x, z, (0, 0), (0, 0)))
     )
     if i_lo < 0:
-        return "closing line misses the object"
+        rows = t + np.outer(gz, z)
+        r_lo, r_hi, j_lo, j_hi = cast_lines(ctx, rows, y, near_rect(ctx, t, x, z, (0, 0), (gz[0], gz[-1])))
+        hit = np.flatnonzero(j_lo >= 0)
+        if not len(hit):
+            return "closing line misses the object"
+        k = int(hit[np.argmin(np.abs(gz[hit]))])
+        line_o, t_lo, t_hi, i_lo, i_hi = rows[k], r_lo[k], r_hi[k], j_lo[k], j_hi[k]
     T0 = T.copy()
     T0[:3, 3] = t + 0.5 * (t_lo + t_hi) * y
     if body_collides(ctx, T0):  # cheap and the most common rejection: test first
         return "gripper body collides with the object"
-    nz, nx = db.pad_samples
-    gz = gc.pad_center_z_m + gc.pad_length_m * ((np.arange(nz) + 0.5) / nz - 0.5)
-    gx = gc.pad_width_m * ((np.arange(nx) + 0.5) / nx - 0.5)
     zz, xx = (a.ravel() for a in np.meshgrid(gz, gx, indexing="ij"))
     origins = t + np.outer(xx, x) + np.outer(zz, z)
     s_lo, s_hi, j_lo, j_hi = cast_lines(
@@ -188,12 +199,16 @@ def evaluate_pose(ctx: MeshContext, T: np.ndarray) -> PoseEval | str:
         return f"too wide ({width * 1e3:.1f} mm)"
     tol = db.contact_tol_m
     frac = min(float(np.mean(hit & (s_hi >= plus - tol))), float(np.mean(hit & (s_lo <= minus + tol))))
-    if frac < gg.min_contact_fraction:
-        return f"contact fraction {frac:.2f} < {gg.min_contact_fraction}"
+    if frac < db.min_contact_fraction:
+        return f"contact fraction {frac:.2f} < {db.min_contact_fraction}"
     # contacts: the closing line's ends where the pads touch there (flat faces), else the pad
     # sample that stops the pad (curved faces); the antipodal test uses the line between them
-    c_lo, n_lo = (t + t_lo * y, i_lo) if t_lo <= minus + tol else (origins[k_lo] + s_lo[k_lo] * y, j_lo[k_lo])
-    c_hi, n_hi = (t + t_hi * y, i_hi) if t_hi >= plus - tol else (origins[k_hi] + s_hi[k_hi] * y, j_hi[k_hi])
+    c_lo, n_lo = (
+        (line_o + t_lo * y, i_lo) if t_lo <= minus + tol else (origins[k_lo] + s_lo[k_lo] * y, j_lo[k_lo])
+    )
+    c_hi, n_hi = (
+        (line_o + t_hi * y, i_hi) if t_hi >= plus - tol else (origins[k_hi] + s_hi[k_hi] * y, j_hi[k_hi])
+    )
     contacts = np.array([c_lo, c_hi])
     normals = np.array([oriented_normal(ctx, int(n_lo), y, -1.0), oriented_normal(ctx, int(n_hi), y, 1.0)])
     fac = grasp_quality_factors(ctx.model, ctx.cfg, contacts, normals, y, frac, width)
@@ -257,7 +272,10 @@ def eval_margins(ctx: MeshContext, ev: PoseEval) -> GraspMargins:
         lo, hi = -math.inf, math.inf
         for side, c in ((-1, ev.contacts[0]), (1, ev.contacts[1])):
             a, b = contact_patch(ctx, T, w, side, axis, R.T @ (c - t))
-            r = m * min(hp - lp, b - a)  # keep m of the pad, or of the patch if it is smaller
+            # keep m of the pad's overlap with the patch at this pose (the pad, or the patch if it
+            # is smaller, when the pad lies within it; less for a low object the table keeps the
+            # pad from covering)
+            r = m * max(0.0, min(hp, b) - max(lp, a))
             lo, hi = max(lo, a - hp + r), min(hi, b - lp - r)
         shifts += [lo, hi]
     q = (ctx.body_pts - t) @ R
@@ -276,7 +294,8 @@ def eval_margins(ctx: MeshContext, ev: PoseEval) -> GraspMargins:
 
 
 def db_config(cfg: ExecutorConfig, db: GraspDBConfig | None) -> GraspDBConfig:
-    return db or getattr(cfg, "grasp_db", None) or GraspDBConfig()
+    """``db`` if given, else the config's ``[executor.advanced.grasp_db]``."""
+    return db or cfg.advanced.grasp_db
 
 
 def mesh_context(model: ObjectModel, cfg: ExecutorConfig, db: GraspDBConfig) -> MeshContext:

@@ -19,7 +19,10 @@ body's centre of mass is taken at the origin of o.
 inherit it), then ``assets/objects/`` (:func:`object_search_path`). A model remembers the
 directory it was found in (``ObjectModel.source_dir``); its grasp database lives beside it
 (``grasp_executor.grasp_db.grasp_dir_for``).
-Pure numpy; no engine imports.
+
+**Resting poses** (:meth:`ObjectModel.resting_poses`, :mod:`messages.resting`): the stable faces
+of the convex hull of the collision mesh, computed once per model instance.
+Pure numpy (+ scipy's convex hull); no engine imports.
 """
 
 from __future__ import annotations
@@ -33,6 +36,7 @@ from pathlib import Path
 
 import numpy as np
 
+from messages.resting import RestingPose, resting_poses
 from messages.se3 import exp_so3, make_T
 
 ASSETS_DIR = Path(__file__).resolve().parents[1] / "assets" / "objects"
@@ -123,6 +127,16 @@ class ObjectModel:
     def collision_mesh(self) -> tuple[np.ndarray, np.ndarray]:
         """The collision mesh (vertices Nx3 m, triangles Mx3) in the object frame."""
         return self._to_o(*load_obj_mesh(self.collision_path))
+
+    def resting_poses(self) -> tuple[RestingPose, ...]:
+        """The stable resting poses of the collision mesh on a table, most stable first
+        (:func:`messages.resting.resting_poses`; empty for an object that rolls). Cached on the
+        instance: the first call reads the mesh."""
+        cached = self.__dict__.get("_resting_cache")
+        if cached is None:
+            cached = tuple(resting_poses(self.collision_mesh()[0]))
+            object.__setattr__(self, "_resting_cache", cached)
+        return cached
 
     def _to_o(self, V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         T = self.T_o_mesh

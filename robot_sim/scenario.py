@@ -9,7 +9,10 @@ Scenario files (``scenarios/<name>.toml``) are found by :func:`runtime.config.sc
 
 Frames: ``b`` base (table top z = 0), ``o`` object (see ``messages.objects``). Units m, rad.
 A footprint is the convex hull of the object's collision-mesh vertices projected on the
-table plane; the body's centre of mass is the origin of o (as in the simulator).
+table plane; the body's centre of mass is the origin of o (as in the simulator). With
+``random_face`` a spawn lies on one of the model's stable resting poses
+(:meth:`messages.objects.ObjectModel.resting_poses`: hull faces of the collision mesh), drawn
+uniformly; for a box-like model these are its six faces, drawn as before.
 """
 
 from __future__ import annotations
@@ -20,6 +23,7 @@ from typing import NamedTuple
 import numpy as np
 
 from messages.objects import ObjectDirs, ObjectModel, load_object_model
+from messages.resting import RestingPose, resting_poses
 from messages.scenario import ObjectSpawn
 from messages.se3 import make_T, rot_x, rot_y, rot_z
 from robot_sim.config import SimConfig
@@ -33,17 +37,16 @@ __all__ = [
     "place_objects",
 ]
 
-_FACE_TOL_M = 1e-4  # vertices this close to a bounding-box face form its support polygon
-_REST_MARGIN_M = 0.002  # centre of mass at least this far inside the support polygon
-_MIN_TIP_RAD = 0.12  # ... and a tilt of at least this much needed to tip the object over
-# Rotations R_face putting the bounding-box face with outward normal d (in o) down (-z in b).
-_FACES = (
-    (np.array([0.0, 0.0, -1.0]), np.eye(3)),
-    (np.array([0.0, 0.0, 1.0]), rot_x(np.pi)),
-    (np.array([1.0, 0.0, 0.0]), rot_y(np.pi / 2)),
-    (np.array([-1.0, 0.0, 0.0]), rot_y(-np.pi / 2)),
-    (np.array([0.0, 1.0, 0.0]), rot_x(-np.pi / 2)),
-    (np.array([0.0, -1.0, 0.0]), rot_x(np.pi / 2)),
+# The axis faces of o in the order the simulator has always drawn them (-z_o down first), so a
+# seeded scenario of a box-like object lands on the same faces as before resting poses were hull
+# faces; the model's other resting poses follow, most stable first.
+_AXIS_ORDER = (
+    (0.0, 0.0, -1.0),
+    (0.0, 0.0, 1.0),
+    (1.0, 0.0, 0.0),
+    (-1.0, 0.0, 0.0),
+    (0.0, 1.0, 0.0),
+    (0.0, -1.0, 0.0),
 )
 
 
@@ -85,14 +88,6 @@ def _edge_normals(P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return n, np.einsum("ij,ij->i", n, P)
 
 
-def _inside_margin(P: np.ndarray, x: np.ndarray) -> float:
-    """Signed distance of point x inside CCW convex polygon P (negative: outside)."""
-    if len(P) < 3:
-        return -np.inf
-    n, c = _edge_normals(P)
-    return float(np.min(c - n @ x))
-
-
 def _point_segment_distance(X: np.ndarray, A: np.ndarray, B: np.ndarray) -> np.ndarray:
     """Distances (len(X) x len(A)) from points X to segments A[j]-B[j]."""
     AB = B - A
@@ -121,28 +116,23 @@ def footprint_xy(V_o: np.ndarray, R_bo: np.ndarray, xy_m: Sequence[float]) -> np
 
 
 # ---------------------------------------------------------------- resting faces
-def rest_orientations(
-    V_o: np.ndarray,
-    margin_m: float = _REST_MARGIN_M,
-    min_tip_rad: float = _MIN_TIP_RAD,
-    face_tol_m: float = _FACE_TOL_M,
-) -> tuple[np.ndarray, ...]:
-    """Rotations R_face (3x3) that put a bounding-box face of the mesh on the table stably.
+def _draw_order(poses: Sequence[RestingPose]) -> list[RestingPose]:
+    """Resting poses in the order ``random_face`` indexes them (see ``_AXIS_ORDER``)."""
 
-    A face counts if the vertices within ``face_tol_m`` of it span a support polygon that
-    contains the projection of the centre of mass (origin of o) at least
-    ``max(margin_m, h tan(min_tip_rad))`` inside (h: height of the centre of mass above
-    the face), i.e. the object tips over only when tilted by more than ``min_tip_rad``.
-    The upright pose (identity: bottom face, -z in o, down) comes first when it is stable.
-    """
-    out = []
-    for d, R in _FACES:
-        h = V_o @ d
-        S = V_o[h >= h.max() - face_tol_m] @ R.T  # support points, face-down frame (-z down)
-        need = max(margin_m, float(h.max()) * np.tan(min_tip_rad))
-        if _inside_margin(_hull_2d(S[:, :2]), np.zeros(2)) >= need:
-            out.append(R)
-    return tuple(out)
+    def rank(k: int) -> tuple[int, int]:
+        n = tuple(float(x) for x in poses[k].normal_o)
+        return (_AXIS_ORDER.index(n), k) if n in _AXIS_ORDER else (len(_AXIS_ORDER), k)
+
+    return [poses[k] for k in sorted(range(len(poses)), key=rank)]
+
+
+def rest_orientations(V_o: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Rotations R_face (3x3) that put the mesh ``V_o`` (N,3, frame o; origin = centre of mass)
+    on the table in each of its stable resting poses (:func:`messages.resting.resting_poses`:
+    hull faces that hold the centre of mass 2 mm inside and need a 6.9 deg tilt to tip), in the
+    order ``random_face`` draws them: the axis faces of o first (-z_o down, the upright pose,
+    first; then +z_o, +x_o, -x_o, +y_o, -y_o), then the others, most stable first."""
+    return tuple(p.R_bo for p in _draw_order(resting_poses(V_o)))
 
 
 # ---------------------------------------------------------------- placement
@@ -154,11 +144,12 @@ class _Pose0(NamedTuple):
     z_min_m: float
 
 
-def _orientations(s: ObjectSpawn, V_o: np.ndarray) -> list[_Pose0]:
-    """The yaw-free orientations a spawn can take (one, or one per stable face)."""
-    faces = rest_orientations(V_o) if s.random_face else (np.eye(3),)
+def _orientations(s: ObjectSpawn, model: ObjectModel, V_o: np.ndarray) -> list[_Pose0]:
+    """The yaw-free orientations a spawn can take: one, or with ``random_face`` one per resting
+    pose of the model (drawn uniformly)."""
+    faces = tuple(p.R_bo for p in _draw_order(model.resting_poses())) if s.random_face else (np.eye(3),)
     if not faces:
-        raise ValueError(f"{s.name}: random_face, but {s.object_id!r} has no stable bounding-box face")
+        raise ValueError(f"{s.name}: random_face, but {s.object_id!r} has no stable resting pose")
     roll, pitch, _ = s.rpy_rad
     out = []
     for R_face in faces:
@@ -230,7 +221,7 @@ def resolve_spawns(
     out: dict[str, tuple[str, str, np.ndarray]] = {}
     order = [s for s in spawns if not s.randomized] + [s for s in spawns if s.randomized]
     for s in order:
-        poses0 = _orientations(s, meshes[s.object_id])
+        poses0 = _orientations(s, models[s.object_id], meshes[s.object_id])
         reasons: dict[str, int] = {}
         for _ in range(max_tries if s.randomized else 1):
             T_bo, fp = _draw(s, poses0, rng, drop_m)

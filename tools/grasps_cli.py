@@ -1,4 +1,11 @@
-"""``posegrasp grasps generate``: (re)generate and store the offline grasp databases."""
+"""``posegrasp grasps generate``: (re)generate and store the offline grasp databases.
+
+Objects come from the object search path (``--objects-dir DIR``, repeatable, first, then
+``$POSEGRASP_OBJECTS_PATH``, then ``assets/objects/``); without ``--objects`` every object in
+the ``--objects-dir`` directories is generated, or without those every object on the path.
+The table shows per object the grasps, symmetry classes, the best and median quality, the
+fewest and most grasps usable from one resting pose (the database's labels), the time and the
+file size."""
 
 from __future__ import annotations
 
@@ -17,7 +24,7 @@ from grasp_executor.grasp_db import (
     load_database,
     save_database,
 )
-from messages.objects import list_object_models, load_object_model
+from messages.objects import list_object_models, load_object_model, object_search_path
 from runtime.config import load_config
 
 __all__ = ["main"]
@@ -26,13 +33,25 @@ __all__ = ["main"]
 def main(argv: list[str] | None = None) -> int:
     """``posegrasp grasps generate [--objects ...]``: (re)generate and store grasp databases."""
     ap = argparse.ArgumentParser(prog="posegrasp grasps generate", description=__doc__.splitlines()[0])
-    ap.add_argument("--objects", nargs="*", default=None, help="object ids (default: the whole catalog)")
+    ap.add_argument(
+        "--objects",
+        nargs="*",
+        default=None,
+        help="object ids (default: all in --objects-dir, else the whole search path)",
+    )
     ap.add_argument("--config", default=None, metavar="FILE", help="TOML with an [executor] table")
     ap.add_argument(
         "--out-dir",
         default=None,
         help="where to write <id>.npz / <id>.json (default: beside the object, assets/grasps/ "
         "for assets/objects/, DIR/grasps/ for an object in DIR)",
+    )
+    ap.add_argument(
+        "--objects-dir",
+        action="append",
+        default=[],
+        metavar="DIR",
+        help="object directory searched first (repeatable; its databases go to DIR/grasps/)",
     )
     ap.add_argument("--check", action="store_true", help="only check the stored files; exit 1 if stale")
     ap.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -41,29 +60,32 @@ def main(argv: list[str] | None = None) -> int:
         cfg = ExecutorConfig()
         if args.config:
             cfg = load_config(ExecutorConfig, args.config, section="executor")
-        ids = args.objects or list_object_models()
+        dirs = object_search_path(args.objects_dir)
+        ids = args.objects or list_object_models(args.objects_dir or None)
         if not args.check:
-            print("object   grasps classes best q median q  time s     KB")
+            print("object   grasps classes best q median q usable/pose  time s     KB")
         bad = 0
         out_dir = Path(args.out_dir) if args.out_dir else None
         for oid in ids:
             if args.check:
                 try:
-                    load_database(oid, cfg, grasp_dir=out_dir)
+                    load_database(oid, cfg, grasp_dir=out_dir, assets_dir=dirs)
                     print(f"{oid:<8} up to date")
                 except StaleDatabaseError as e:
                     print(f"{oid:<8} {e}")
                     bad += 1
                 continue
             t0 = time.perf_counter()
-            model = load_object_model(oid)
+            model = load_object_model(oid, dirs)
             database = generate_database(model, cfg, progress=not args.quiet)
             dt = time.perf_counter() - t0
             npz, _ = save_database(database, out_dir or grasp_dir_for(model))
             q = [g.quality for g in database.grasps] or [0.0]
+            per_pose = database.header["usable_per_pose"] or [len(database)]
+            usable = f"{min(per_pose)}-{max(per_pose)}"
             print(
                 f"{oid:<8} {len(database):>6} {database.header['n_classes']:>7} {max(q):>6.3f} "
-                f"{float(np.median(q)):>8.3f} {dt:>7.2f} {npz.stat().st_size / 1024:>6.0f}"
+                f"{float(np.median(q)):>8.3f} {usable:>11} {dt:>7.2f} {npz.stat().st_size / 1024:>6.0f}"
             )
         return 1 if bad else 0
     except ValueError as e:

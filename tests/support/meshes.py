@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 
@@ -28,3 +29,21 @@ def ball(radius_m: float, rings: int = 24, segments: int = 48) -> tuple[np.ndarr
     a = np.linspace(0.0, math.pi, rings + 1)[1:-1]
     ring = zip(radius_m * np.sin(a), -radius_m * np.cos(a), strict=True)
     return S.revolve([(0.0, -radius_m), *ring, (0.0, radius_m)], segments)
+
+
+def write_model(
+    directory: Path, object_id: str, V: np.ndarray, F: np.ndarray, mass_kg: float, rotvecs: tuple = ()
+) -> Path:
+    """A model TOML + OBJ for mesh ``V, F`` (m, already in the object frame: origin at the centre
+    of mass) in ``directory``; ``rotvecs`` its discrete symmetries (none if empty)."""
+    directory.mkdir(parents=True, exist_ok=True)
+    S.write_obj(directory / f"{object_id}.obj", V, F)
+    ext = ", ".join(f"{x:.9g}" for x in V.max(axis=0) - V.min(axis=0))
+    sym = ""
+    if rotvecs:
+        sym = f'symmetry = "discrete"\nsymmetry_rotvecs = {[list(map(float, r)) for r in rotvecs]}\n'
+
+    toml = f'id = "{object_id}"\nmesh = "{object_id}.obj"\nextent_m = [{ext}]\nmass_kg = {mass_kg}\n{sym}'
+    path = directory / f"{object_id}.toml"
+    path.write_text(toml)
+    return path

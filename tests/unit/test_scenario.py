@@ -18,7 +18,7 @@ from scipy.spatial import cKDTree
 
 from messages.objects import load_object_model
 from messages.scenario import ObjectSpawn
-from messages.se3 import R_to_quat, make_T, quat_to_R, rot_z, rotation_angle_rad
+from messages.se3 import R_to_quat, make_T, quat_to_R, rot_x, rot_z, rotation_angle_rad
 from robot_sim.config import SimConfig
 from robot_sim.scenario import (
     footprint_xy,
@@ -130,13 +130,37 @@ def test_polygon_distance_matches_brute_force():
     assert 30 < n_overlap < 270  # both cases were exercised
 
 
-def test_rest_orientations_are_the_stable_bounding_box_faces(models):
+def test_rest_orientations_are_the_models_resting_poses(models):
     n_faces = {o: len(rest_orientations(models[o].collision_mesh()[0])) for o in CLUTTER_IDS}
-    # boxes on any face; cylinder/hex never on a rounded/edge side except the hex's flats;
-    # mug on its base or rim (not balanced on the handle); duck upright only
-    assert n_faces == {"box_a": 6, "jenga": 6, "lego": 6, "cyl_a": 2, "hex_a": 4, "mug": 2, "duck": 1}
+    # boxes on any face; the cylinder on its ends (its 48 sides tip at 3.75 deg); the hex on its
+    # ends and its six sides; the mug on its base, its rim, or on its side leaning on the handle
+    # (either way round); the duck upright only
+    assert n_faces == {"box_a": 6, "jenga": 6, "lego": 6, "cyl_a": 2, "hex_a": 8, "mug": 4, "duck": 1}
     for o in CLUTTER_IDS:
-        np.testing.assert_array_equal(rest_orientations(models[o].collision_mesh()[0])[0], np.eye(3))
+        faces = rest_orientations(models[o].collision_mesh()[0])
+        np.testing.assert_array_equal(faces[0], np.eye(3))  # upright first
+        assert len(faces) == len(models[o].resting_poses()) > 0
+    # box-like models: the six faces in the order the simulator always drew them
+    box = rest_orientations(models["box_a"].collision_mesh()[0])
+    down = [tuple(np.round(R.T @ [0.0, 0.0, -1.0], 12) + 0.0) for R in box]
+    assert down == [(0, 0, -1), (0, 0, 1), (1, 0, 0), (-1, 0, 0), (0, 1, 0), (0, -1, 0)]
+    np.testing.assert_allclose(box[1], rot_x(np.pi), atol=1e-15)  # +z down: a half turn about x
+
+
+def test_random_face_draws_every_resting_pose_of_the_mug(models):
+    spawn = ObjectSpawn(object_id="mug", region_xy_m=REGION, random_face=True, random_yaw=True)
+    V = models["mug"].collision_mesh()[0]
+    normals = [p.normal_o for p in models["mug"].resting_poses()]
+    seen = []
+    for seed in range(40):
+        ((_, _, T),) = resolve((spawn,), models, seed=seed, drop_m=0.0)
+        down = T[:3, :3].T @ [0.0, 0.0, -1.0]  # the face normal (frame o) pointing into the table
+        seen.append(int(np.argmax([n @ down for n in normals])))
+        assert max(n @ down for n in normals) > 1 - 1e-9
+        z = (V @ T[:3, :3].T)[:, 2] + T[2, 3]
+        assert abs(z.min()) < 1e-12
+    counts = np.bincount(seen, minlength=len(normals))
+    assert len(normals) == 4 and counts.min() >= 4  # uniform over the four: 10 each expected
 
 
 # ---------------------------------------------------------------- resolve_spawns
@@ -394,3 +418,21 @@ def test_clutter_scene_settles_in_pybullet(bullet):
             assert np.linalg.norm(lin) < 0.01 and np.linalg.norm(ang) < 0.2, (x.name, lin, ang)
         for b in bodies:
             p.removeBody(b, physicsClientId=cid)
+
+
+@pytest.mark.parametrize("oid", ["mug", "hex_a", "lego"])
+def test_every_resting_pose_rests_in_pybullet(bullet, oid):
+    """The hull-face resting poses the simulator draws are physically stable: put down on each,
+    the body stays put (the mug lying on its side leans on its handle, the hex lies on a side)."""
+    cid, cfg = bullet
+    model = load_object_model(oid)
+    for k, rest in enumerate(model.resting_poses()):
+        T0 = rest.T_bo.copy()
+        T0[:3, 3] += [0.5, 0.1, 0.001]
+        b = spawn_body(cid, model, T0, cfg)
+        for _ in range(int(cfg.advanced.physics_hz)):  # 1 s
+            p.stepSimulation(physicsClientId=cid)
+        T = pose(cid, b)
+        tilt_rad = rotation_angle_rad(T[:3, :3].T @ T0[:3, :3])
+        assert np.linalg.norm(T[:2, 3] - T0[:2, 3]) < 0.01 and tilt_rad < 0.1, (oid, k, tilt_rad)
+        p.removeBody(b, physicsClientId=cid)

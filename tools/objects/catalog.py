@@ -2,9 +2,10 @@
 each grasp database is current, and how many grasps each resting pose leaves usable.
 
 A database is *current* when ``grasp_executor.grasp_db.load_database`` accepts it (generator
-version, mesh, model and configuration hashes match). Resting poses and usable grasps are
-those of :mod:`tools.objects.stability`, on the hull of the model's visual mesh with the centre
-of mass at the origin of o (as the simulator has it).
+version, mesh, model, configuration and labels hashes match). The resting poses are the model's
+(:meth:`messages.objects.ObjectModel.resting_poses`: hull faces of the collision mesh, the centre
+of mass at the origin of o, as the simulator has it); the usable grasps from each are the
+database's own labels (:func:`tools.objects.stability.usable_from_labels`).
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ import numpy as np
 from grasp_executor.config import ExecutorConfig
 from grasp_executor.grasp_db import GraspDatabase, StaleDatabaseError, grasp_dir_for, load_database
 from messages.objects import ObjectModel, find_object_models, load_object_model
-from tools.objects.stability import RestingPose, UsableCount, resting_poses, usable_grasps
+from tools.objects.stability import RestingPose, UsableCount, usable_from_labels
 
 __all__ = ["CheckReport", "ObjectEntry", "check_object", "list_entries", "symmetry_summary"]
 
@@ -108,10 +109,6 @@ def check_object(object_id: str, dirs: Sequence[Path], cfg: ExecutorConfig | Non
     (unknown id: ``messages.objects.UnknownObjectError``)."""
     cfg = cfg or ExecutorConfig()
     entry, model, db = _entry(object_id, dirs, cfg)
-    rest = resting_poses(model.mesh()[0])
-    usable: list[UsableCount] = []
-    if db is not None:
-        T_og = np.array([g.T_og for g in db.grasps]).reshape(-1, 4, 4)
-        pre = float(db.header.get("pregrasp_offset_m", cfg.pregrasp_offset_m))
-        usable = [usable_grasps(T_og, p, cfg, pre) for p in rest]
+    rest = list(model.resting_poses())
+    usable: list[UsableCount] = usable_from_labels(db, cfg) if db is not None else []
     return CheckReport(entry, rest, usable)

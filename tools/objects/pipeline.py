@@ -14,8 +14,10 @@
 
 :func:`write_object` then writes ``<dir>/<id>.toml``, ``<id>.obj`` (the repaired mesh in o),
 ``<id>_collision.obj`` (the convex parts in o) and the grasp database beside them
-(``grasp_executor.grasp_db.grasp_dir_for``), generated with the existing generator on those
-parts; it counts the usable grasps from every resting pose and warns below ``min_usable_grasps``.
+(``grasp_executor.grasp_db.grasp_dir_for``), generated on those parts; the usable grasps from
+every resting pose of the written model (hull faces of the collision parts, as the simulator and
+the database have them; ``AddResult.prepared.resting``) come from the database's own labels, and
+a pose with fewer than ``min_usable_grasps`` is a warning.
 Everything is built in a hidden directory inside ``<dir>`` and moved into place at the end (the
 TOML last), so a failure leaves nothing behind. Units m, kg, rad.
 """
@@ -42,7 +44,7 @@ from tools.objects.errors import ObjectInputError
 from tools.objects.frame import choose_frame, narrowest_width
 from tools.objects.mesh_repair import MassProperties, mass_properties, read_mesh, repair_mesh
 from tools.objects.shapes import write_obj
-from tools.objects.stability import MARGIN_M, MIN_TIP_RAD, resting_poses, support_faces, usable_grasps
+from tools.objects.stability import MARGIN_M, MIN_TIP_RAD, resting_poses, support_faces, usable_from_labels
 from tools.objects.symmetry import detect_symmetry
 from tools.objects.toml_text import model_toml
 from tools.objects.types import AddOptions, AddResult, PreparedObject
@@ -195,8 +197,9 @@ def write_object(
             model, opts.executor, progress=lambda f, s: progress(0.3 + 0.65 * f, f"grasp database: {s}")
         )
         save_database(database, tmp / "grasps")
-        T_og = np.array([g.T_og for g in database.grasps]).reshape(-1, 4, 4)
-        usable = [usable_grasps(T_og, p, opts.executor) for p in prep.resting]
+        # the written model's resting poses (its collision mesh) and the database's labels
+        prep = dataclasses.replace(prep, resting=list(database.resting))
+        usable = usable_from_labels(database, opts.executor)
         warnings = [
             f"resting pose {k} (face normal {np.round(p.normal_o, 3).tolist()} down): only {u.usable} "
             f"usable grasps (< {opts.min_usable_grasps}; {u.from_below} from below, {u.pregrasp_low} "

@@ -1,0 +1,164 @@
+"""The grasp database knows how the object can lie: the table rules of selection, a flat plate
+taken from above in its flat pose (fingertips just above the table), the per-grasp resting-pose
+labels of every committed database, the per-pose fill, and the stale check of labels and version.
+Frames: o object, g grasp (z_g approach, y_g closing), b base (table z = 0). Units m, rad."""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import json
+import math
+
+import numpy as np
+import pytest
+
+from grasp_executor import grasp_db as gdb
+from grasp_executor.config import CollisionConfig, ExecutorAdvanced, ExecutorConfig
+from grasp_executor.resting_grasps import REASONS, hand_boxes_g, table_pullback_m, table_reasons
+from messages.objects import list_object_models, load_object_model
+from messages.resting import resting_poses
+from messages.se3 import make_T, rot_x, rot_y
+from tests.support.meshes import write_model
+from tools.objects import shapes as S
+from tools.objects.stability import usable_from_labels
+
+FAST = gdb.GraspDBConfig(n_seeds=400, max_grasps=160)
+D2 = ((math.pi, 0.0, 0.0), (0.0, math.pi, 0.0), (0.0, 0.0, math.pi))
+
+
+@pytest.fixture(scope="module")
+def dbs():
+    return {oid: gdb.load_database(oid) for oid in list_object_models()}
+
+
+def _plate(tmp_path, thickness_m: float):
+    V, F = S.box((0.09, 0.06, thickness_m))
+    write_model(tmp_path, "plate", V, F, mass_kg=600.0 * 0.09 * 0.06 * thickness_m, rotvecs=D2)
+    return load_object_model("plate", tmp_path)
+
+
+def _corners_b(T_bg: np.ndarray, boxes: np.ndarray) -> np.ndarray:
+    C = np.array([c for b in boxes for c in itertools.product(*b)])
+    return C @ T_bg[:3, :3].T + T_bg[:3, 3]
+
+
+def test_table_rules_are_those_of_selection():
+    cfg = ExecutorConfig()
+    V, _ = S.box((0.05, 0.07, 0.11))
+    upright = next(p for p in resting_poses(V) if p.normal_o[2] < -0.99)  # standing: COM 55 mm up
+    top = make_T(rot_x(math.pi), [0.0, 0.0, 0.03])  # z_g down onto the top
+    below = make_T(np.eye(3), [0.0, 0.0, -0.03])  # z_g up
+    side_low = make_T(rot_y(math.pi / 2), [0.0, 0.0, -0.05])  # pre-grasp 5 mm up
+    top_low = make_T(rot_x(math.pi), [0.0, 0.0, -0.052])  # TCP 3 mm up: the fingertips in the table
+    codes = table_reasons(np.array([top, below, side_low, top_low]), [upright], cfg, cfg.pregrasp_offset_m)
+    assert [REASONS[c] for c in codes[:, 0]] == ["usable", "from_below", "pregrasp_low", "hand_hits_table"]
+    # the closed form equals the corners of the swept boxes, against the collision margin
+    rng = np.random.default_rng(2)
+    boxes = hand_boxes_g(cfg, cfg.pregrasp_offset_m)
+    for _ in range(40):
+        T = make_T(rot_x(rng.uniform(2.4, 3.9)) @ rot_y(rng.uniform(-0.6, 0.6)), rng.uniform(-0.03, 0.05, 3))
+        z_min = _corners_b(upright.T_bo @ T, boxes)[:, 2].min()
+        hit = z_min < cfg.advanced.collision.env_margin_m
+        code = table_reasons(T[None], [upright], cfg, cfg.pregrasp_offset_m)[0, 0]
+        if code in (0, 3):
+            assert (code == 3) == hit
+    # the back-off lifts the lowest point of the hand to the margin + clearance
+    d = table_pullback_m(top_low[None], upright, cfg, cfg.pregrasp_offset_m, 0.001)[0]
+    T = top_low @ make_T(t=[0.0, 0.0, -d])
+    z_min = _corners_b(upright.T_bo @ T, boxes)[:, 2].min()
+    assert z_min == pytest.approx(cfg.advanced.collision.env_margin_m + 0.001, abs=1e-12)
+    for margin_m, code in ((0.07, 0), (0.08, 3)):  # the fingertips are 78 mm up
+        adv = dataclasses.replace(cfg.advanced, collision=CollisionConfig(margin_m))
+        c2 = dataclasses.replace(cfg, advanced=adv)
+        assert table_reasons(top[None], [upright], c2, cfg.pregrasp_offset_m)[0, 0] == code
+
+
+@pytest.mark.parametrize("thickness_m", [0.010, 0.012, 0.015])
+def test_a_flat_plate_is_taken_from_above_in_its_flat_pose(tmp_path, thickness_m):
+    cfg = ExecutorConfig()
+    model = _plate(tmp_path, thickness_m)
+    db = gdb.generate_database(model, progress=False, db=FAST)
+    flat = next(k for k, p in enumerate(db.resting) if p.normal_o[2] < -0.99)
+    pose = db.resting[flat]
+    usable = db.usable_from(flat)
+    assert all((pose.T_bo @ db.grasps[i].T_og)[2, 2] < -0.5 for i in usable)  # all from above
+    idx = [i for i in usable if (pose.T_bo @ db.grasps[i].T_og)[2, 2] < -0.99]  # from straight above
+    assert len(idx) >= 10, db.header["usable_per_pose"]
+    boxes = hand_boxes_g(cfg, db.header["pregrasp_offset_m"])
+    h = cfg.hardware.hand
+    for i in idx:
+        g = db.grasps[i]
+        T_bg = pose.T_bo @ g.T_og
+        assert g.width_m == pytest.approx(0.06, abs=1e-9)  # across the 60 mm width
+        z = _corners_b(T_bg, boxes)[:, 2]
+        assert z.min() >= cfg.advanced.collision.env_margin_m - 1e-9  # the open hand clears the table
+        tip_z = T_bg[2, 3] - h.tcp_to_fingertip_m
+        assert tip_z < thickness_m - 0.005  # the fingertips end more than 5 mm below the top face
+        assert db.factors[i, 2] >= FAST.min_contact_fraction  # pad contact on the plate's edge
+        r = gdb.evaluate_grasp(model, g.T_og, db=FAST)  # the evaluator reproduces it
+        assert isinstance(r, dict) and r["quality"] == pytest.approx(g.quality, abs=1e-9)
+    # every resting pose has its own usable grasps
+    assert min(db.header["usable_per_pose"]) >= 10
+
+
+def test_labels_of_every_committed_database_follow_the_table_rules(dbs):
+    cfg = ExecutorConfig()
+    for oid, db in dbs.items():
+        model = load_object_model(oid)
+        assert [tuple(p.normal_o) for p in db.resting] == [tuple(p.normal_o) for p in model.resting_poses()]
+        T_og = np.array([g.T_og for g in db.grasps])
+        codes = table_reasons(T_og, db.resting, cfg, db.header["pregrasp_offset_m"])
+        assert np.array_equal(db.usable, codes == 0), oid
+        assert db.header["usable_per_pose"] == db.usable.sum(axis=0).tolist()
+        cls = np.array([g.equivalence_class for g in db.grasps])
+        for c in np.unique(cls):  # no class is usable from no resting pose
+            assert db.usable[cls == c].any(), (oid, c)
+        counts = usable_from_labels(db, cfg)
+        assert [u.usable for u in counts] == db.header["usable_per_pose"]
+        assert all(u.usable + u.from_below + u.pregrasp_low + u.hand_hits_table == len(db) for u in counts)
+
+
+def test_every_resting_pose_of_the_box_like_objects_gets_grasps(dbs):
+    for oid in ("box_a", "jenga", "lego", "cyl_a", "mug", "duck"):
+        per_pose = dbs[oid].header["usable_per_pose"]
+        assert len(per_pose) == len(load_object_model(oid).resting_poses()) and min(per_pose) >= 50, oid
+
+
+def test_resting_pose_of_an_estimate_and_usable_from(dbs):
+    db = dbs["box_a"]
+    for k, p in enumerate(db.resting):
+        T_bo = make_T(rot_x(0.05)) @ p.T_bo  # a little tilted (estimate error)
+        assert db.resting_pose_of(T_bo) == k
+        assert set(db.usable_from(k)) == set(np.flatnonzero(db.usable[:, k]))
+    assert db.resting_pose_of(make_T(rot_x(math.pi / 4))) is None  # balanced on an edge
+    with pytest.raises(ValueError, match="no resting pose 6"):
+        db.usable_from(6)
+
+
+def test_stale_after_the_version_bump_and_when_the_table_rules_change(tmp_path):
+    model = _plate(tmp_path / "objects", 0.012)
+    grasps = tmp_path / "grasps"
+    db = gdb.generate_database(model, progress=False, db=FAST)
+    npz, js = gdb.save_database(db, grasps)
+    back = gdb.load_database("plate", db=FAST, grasp_dir=grasps, assets_dir=tmp_path / "objects")
+    assert np.array_equal(back.usable, db.usable)
+    assert [tuple(p.normal_o) for p in back.resting] == [tuple(p.normal_o) for p in db.resting]
+    assert back.resting[0].height_m == db.resting[0].height_m and back.header == db.header
+    # a database of the previous generator (version 1, no labels) is stale
+    with np.load(npz) as f:
+        old = {k: f[k] for k in f.files if k != "usable"}
+    header = dict(db.header, generator_version=1)
+    old["header"] = np.array(json.dumps(header))
+    np.savez_compressed(npz, **old)
+    with pytest.raises(gdb.StaleDatabaseError, match="generator_version.*posegrasp grasps generate"):
+        gdb.load_database("plate", db=FAST, grasp_dir=grasps, assets_dir=tmp_path / "objects")
+    old["header"] = np.array(json.dumps(db.header))  # current header, labels missing: corrupt
+    np.savez_compressed(npz, **old)
+    with pytest.raises(gdb.StaleDatabaseError, match="no usable labels"):
+        gdb.load_database("plate", db=FAST, grasp_dir=grasps, assets_dir=tmp_path / "objects")
+    gdb.save_database(db, grasps)
+    cfg = ExecutorConfig()
+    wider = dataclasses.replace(cfg, advanced=ExecutorAdvanced(collision=CollisionConfig(env_margin_m=0.006)))
+    with pytest.raises(gdb.StaleDatabaseError, match="labels_hash"):
+        gdb.load_database("plate", wider, db=FAST, grasp_dir=grasps, assets_dir=tmp_path / "objects")
