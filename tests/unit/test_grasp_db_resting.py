@@ -16,11 +16,12 @@ import pytest
 from grasp_executor import grasp_db as gdb
 from grasp_executor.config import CollisionConfig, ExecutorAdvanced, ExecutorConfig
 from grasp_executor.resting_grasps import REASONS, hand_boxes_g, table_pullback_m, table_reasons
-from messages.objects import list_object_models, load_object_model
+from messages.objects import ASSETS_DIR, list_object_models, load_object_model
 from messages.resting import resting_poses
 from messages.se3 import make_T, rot_x, rot_y
-from tests.support.meshes import write_model
+from tests.support.meshes import ball, write_model
 from tools.objects import shapes as S
+from tools.objects.catalog import check_object
 from tools.objects.stability import usable_from_labels
 
 FAST = gdb.GraspDBConfig(n_seeds=400, max_grasps=160)
@@ -162,3 +163,22 @@ def test_stale_after_the_version_bump_and_when_the_table_rules_change(tmp_path):
     wider = dataclasses.replace(cfg, advanced=ExecutorAdvanced(collision=CollisionConfig(env_margin_m=0.006)))
     with pytest.raises(gdb.StaleDatabaseError, match="labels_hash"):
         gdb.load_database("plate", wider, db=FAST, grasp_dir=grasps, assets_dir=tmp_path / "objects")
+
+
+def test_an_object_that_rolls_keeps_every_candidate_without_labels(tmp_path):
+    V, F = ball(0.025, 16, 32)  # no stable resting pose: one group, the round-robin over bins alone
+    write_model(tmp_path / "objects", "ball", V, F, mass_kg=0.05)
+    fast = gdb.GraspDBConfig(n_seeds=150, max_grasps=20, exact_greedy_evals=100)
+    db = gdb.generate_database(load_object_model("ball", tmp_path / "objects"), progress=False, db=fast)
+    assert len(db) == 20 and db.usable.shape == (20, 0) and db.resting == ()
+    assert db.header["usable_per_pose"] == [] and db.resting_pose_of(np.eye(4)) is None
+    gdb.save_database(db, tmp_path / "grasps")
+    back = gdb.load_database("ball", db=fast, grasp_dir=tmp_path / "grasps", assets_dir=tmp_path / "objects")
+    assert back.usable.shape == (20, 0) and usable_from_labels(back) == []
+
+
+def test_objects_check_counts_from_the_databases_labels(dbs):
+    for oid in ("box_a", "mug"):
+        rep = check_object(oid, [ASSETS_DIR])
+        assert rep.current and len(rep.resting) == len(dbs[oid].resting)
+        assert [u.usable for u in rep.usable] == dbs[oid].header["usable_per_pose"]
