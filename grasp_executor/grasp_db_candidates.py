@@ -45,33 +45,25 @@ class GraspSymmetry:
         self.spins = [np.eye(4)]
         if self.axis is not None:
             a = self.axis
-            e = np.eye(3)[int(np.argmin(np.abs(a)))]
-            self.b1 = (e - (e @ a) * a) / np.linalg.norm(e - (e @ a) * a)
-            self.b2 = np.cross(a, self.b1)
             self.spins = [make_T(exp_so3(a * 2.0 * math.pi * k / n_steps)) for k in range(n_steps)]
 
-    def canon(self, T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(spun pose, spin) with a reference vector of the pose at azimuth 0 about the axis."""
-        if self.axis is None:
-            return T, np.eye(4)
-        a = self.axis
-        for v, min_norm in ((T[:3, 3], 0.002), (T[:3, 1], 0.3), (T[:3, 2], 0.3), (T[:3, 0], 0.0)):
-            perp = v - (v @ a) * a
-            if np.linalg.norm(perp) > min_norm:
-                break
-        spin = make_T(exp_so3(-a * math.atan2(perp @ self.b2, perp @ self.b1)))
-        return spin @ T, spin
-
     def orbit(self, T: np.ndarray) -> list[tuple[np.ndarray, np.ndarray, bool]]:
-        """All distinct ``(T', G, flipped)`` with ``T' = G @ T @ (flip if flipped)``."""
+        """All distinct ``(T', G, flipped)`` with ``T' = G @ T @ (flip if flipped)``, ``G`` a spin
+        times a discrete symmetry; ``T`` itself first (``G`` the identity, not flipped).
+
+        The set is closed under the spins, the discrete symmetries (each maps the axis onto
+        itself, so it permutes the spins) and the flip. About a continuous axis the spins start
+        at T's own azimuth: the copies of a grasp defined in a resting pose of a faceted prism
+        declared continuous include that very grasp, not only copies turned between two facets."""
         out, seen = [], set()
         for S, flipped in itertools.product(self.discrete, (False, True)):
-            Tc, spin = self.canon(S @ T @ (_FLIP if flipped else np.eye(4)))
+            X = S @ T @ (_FLIP if flipped else np.eye(4))
             for A in self.spins:
-                key = (np.round((A @ Tc)[:3], 7) + 0.0).tobytes()
+                Y = A @ X
+                key = (np.round(Y[:3], 7) + 0.0).tobytes()
                 if key not in seen:
                     seen.add(key)
-                    out.append((A @ Tc, A @ spin @ S, flipped))
+                    out.append((Y, A @ S, flipped))
         return out
 
 
@@ -80,7 +72,7 @@ class Candidates:
     """Candidate grasp poses with their quality upper bounds and table labels."""
 
     bounds: np.ndarray  # (K,) quality upper bound of the closing line
-    T_og: np.ndarray  # (K,4,4), canonical form about a continuous symmetry axis
+    T_og: np.ndarray  # (K,4,4)
     pose_ok: np.ndarray  # (K, max(P, 1)) passes the table checks from resting pose r (all: no poses)
 
 
@@ -168,6 +160,4 @@ def candidate_poses(
         T_all, b_all, ok = T_all[keep], b_all[keep], ok[keep]
     else:
         ok = np.ones((len(T_all), 1), bool)
-    if sym.axis is not None and len(T_all):
-        T_all = np.array([sym.canon(X)[0] for X in T_all]).reshape(-1, 4, 4)
     return Candidates(b_all, T_all, ok)

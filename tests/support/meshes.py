@@ -32,16 +32,26 @@ def ball(radius_m: float, rings: int = 24, segments: int = 48) -> tuple[np.ndarr
 
 
 def write_model(
-    directory: Path, object_id: str, V: np.ndarray, F: np.ndarray, mass_kg: float, rotvecs: tuple = ()
+    directory: Path,
+    object_id: str,
+    V: np.ndarray,
+    F: np.ndarray,
+    mass_kg: float,
+    rotvecs: tuple = (),
+    axis: tuple | None = None,
 ) -> Path:
     """A model TOML + OBJ for mesh ``V, F`` (m, already in the object frame: origin at the centre
-    of mass) in ``directory``; ``rotvecs`` its discrete symmetries (none if empty)."""
+    of mass) in ``directory``; ``rotvecs`` its discrete symmetries (none if empty), ``axis`` a
+    continuous symmetry axis (unit, frame o; with ``rotvecs`` as its extra discrete symmetries)."""
     directory.mkdir(parents=True, exist_ok=True)
     S.write_obj(directory / f"{object_id}.obj", V, F)
     ext = ", ".join(f"{x:.9g}" for x in V.max(axis=0) - V.min(axis=0))
     sym = ""
     if rotvecs:
         sym = f'symmetry = "discrete"\nsymmetry_rotvecs = {[list(map(float, r)) for r in rotvecs]}\n'
+    if axis is not None:
+        sym = sym.replace('"discrete"', '"continuous"') or 'symmetry = "continuous"\n'
+        sym += f"symmetry_axis = {list(map(float, axis))}\n"
 
     toml = f'id = "{object_id}"\nmesh = "{object_id}.obj"\nextent_m = [{ext}]\nmass_kg = {mass_kg}\n{sym}'
     path = directory / f"{object_id}.toml"

@@ -20,6 +20,7 @@ from messages.objects import ASSETS_DIR, list_object_models, load_object_model
 from messages.resting import resting_poses
 from messages.se3 import make_T, rot_x, rot_y
 from tests.support.meshes import ball, write_model
+from tools.objects import add_object
 from tools.objects import shapes as S
 from tools.objects.catalog import check_object
 from tools.objects.stability import usable_from_labels
@@ -182,3 +183,20 @@ def test_objects_check_counts_from_the_databases_labels(dbs):
         rep = check_object(oid, [ASSETS_DIR])
         assert rep.current and len(rep.resting) == len(dbs[oid].resting)
         assert [u.usable for u in rep.usable] == dbs[oid].header["usable_per_pose"]
+
+
+def test_objects_add_counts_from_the_labels_and_warns_below_ten(tmp_path):
+    """A hexagonal prism (52 mm across the flats, 80 mm long) is taken on either end, never lying
+    on a flat: the lower finger of the open hand (80 mm) reaches into the table, and backed off
+    far enough its pad leaves the flat. objects add reports the labels and warns for those six."""
+    V, F = S.extrude_polygon(S.ngon(6, 0.03), 0.08)
+    S.write_obj(tmp_path / "hex.obj", V, F)
+    res = add_object(tmp_path / "hex.obj", "hex", tmp_path / "objects")
+    db = gdb.load_database("hex", assets_dir=tmp_path / "objects")
+    assert [u.usable for u in res.usable] == db.usable.sum(axis=0).tolist() == db.header["usable_per_pose"]
+    assert [tuple(p.normal_o) for p in res.prepared.resting] == [tuple(p.normal_o) for p in db.resting]
+    flat = [k for k, p in enumerate(db.resting) if p.height_m == pytest.approx(0.026, abs=1e-3)]  # on a flat
+    assert len(db.resting) == 8 and len(flat) == 6
+    assert all(res.usable[k].usable == 0 for k in flat)
+    assert min(u.usable for k, u in enumerate(res.usable) if k not in flat) >= 10
+    assert len(res.warnings) == 6 and all("only 0 usable grasps (< 10" in w for w in res.warnings)
