@@ -6,8 +6,8 @@ slower statistical and real-geometry checks (Monte-Carlo spreads against predict
 global-registration success rates, near-symmetry detection and rendered hypothesis frames, the
 shipped models' symmetries), marked ``validation``; ``tests/tools`` the tools layer in-process
 (CLI, launcher pieces, benchmark statistics, the object pipeline) and repository checks (layers,
-lint); ``tests/integration`` real processes over loopback Zenoh, marked ``integration``. Helpers live in ``tests/support`` and are imported as
-``tests.support.<module>``.
+lint); ``tests/integration`` real processes over loopback Zenoh, marked ``integration``.
+Helpers live in ``tests/support`` and are imported as ``tests.support.<module>``.
 """
 
 from __future__ import annotations

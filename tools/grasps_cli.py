@@ -1,4 +1,11 @@
-"""``posegrasp grasps generate``: (re)generate and store the offline grasp databases."""
+"""``posegrasp grasps generate``: (re)generate and store the offline grasp databases.
+
+Objects come from the object search path (``--objects-dir DIR``, repeatable, first, then
+``$POSEGRASP_OBJECTS_PATH``, then ``assets/objects/``); without ``--objects`` every object in
+the ``--objects-dir`` directories is generated, or without those every object on the path.
+The table shows per object the grasps, symmetry classes, the best and median quality, the
+fewest and most grasps usable from one resting pose (the database's labels), the time and the
+file size."""
 
 from __future__ import annotations
 
@@ -53,7 +60,7 @@ def main(argv: list[str] | None = None) -> int:
         check_object_ids(ids, cli_dirs, where="--objects")
         apply_objects_dirs(cli_dirs)  # load_database finds each model (and its database) on the path
         if not args.check:
-            print("object   grasps classes best q median q  time s     KB")
+            print("object   grasps classes best q median q usable/pose  time s     KB")
         bad = 0
         out_dir = Path(args.out_dir) if args.out_dir else None
         for oid in ids:
@@ -71,9 +78,11 @@ def main(argv: list[str] | None = None) -> int:
             dt = time.perf_counter() - t0
             npz, _ = save_database(database, out_dir or grasp_dir_for(model))
             q = [g.quality for g in database.grasps] or [0.0]
+            per_pose = database.header["usable_per_pose"] or [len(database)]
+            usable = f"{min(per_pose)}-{max(per_pose)}"
             print(
                 f"{oid:<8} {len(database):>6} {database.header['n_classes']:>7} {max(q):>6.3f} "
-                f"{float(np.median(q)):>8.3f} {dt:>7.2f} {npz.stat().st_size / 1024:>6.0f}"
+                f"{float(np.median(q)):>8.3f} {usable:>11} {dt:>7.2f} {npz.stat().st_size / 1024:>6.0f}"
             )
         return 1 if bad else 0
     except ValueError as e:

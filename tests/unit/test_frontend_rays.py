@@ -10,18 +10,15 @@ import numpy as np
 import pytest
 
 from estimator.frontend import o3d_engine
-from estimator.frontend.config import CovarianceConfig, IcpConfig
+from estimator.frontend.config import IcpConfig
 from estimator.frontend.registration import (
-    censi_covariance,
     prepare_model_target,
     refine_along_rays,
     refine_icp,
 )
 from messages.objects import load_object_model
-from messages.se3 import exp_se3, inv, log_se3, make_T, rot_x, rot_z
-
-T_CO_TRUE = make_T(rot_x(-2.2) @ rot_z(0.6), (0.02, -0.01, 0.7))
-K = np.array([[290.0, 0.0, 159.5], [0.0, 290.0, 119.5], [0.0, 0.0, 1.0]])
+from messages.se3 import exp_se3, inv, log_se3, make_T, rot_x
+from tests.support.box_rays import T_CO_TRUE, render_box_rays
 
 
 @pytest.fixture(scope="module")
@@ -32,40 +29,6 @@ def model():
 @pytest.fixture(scope="module")
 def target(model):
     return prepare_model_target(model, IcpConfig())
-
-
-def _pixel_rays(shape=(240, 320)) -> np.ndarray:
-    v, u = np.mgrid[0 : shape[0], 0 : shape[1]]
-    d = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones(u.shape)], axis=-1).reshape(-1, 3)
-    return d / np.linalg.norm(d, axis=1, keepdims=True)
-
-
-def _render(target, T_co, sigma_z=0.0015, seed=0, ghosts=0):
-    """(camera-frame points of the pixels whose ray hits the box, depth noise sigma_z along the
-    ray; plus ``ghosts`` points on rays that just miss it at the depth of a neighbour)."""
-    rng = np.random.default_rng(seed)
-    d_c = _pixel_rays()
-    T_oc = inv(T_co)
-    t_hit, _ = target.raycaster.cast(T_oc[:3, 3], d_c @ T_oc[:3, :3].T)
-    hit = np.isfinite(t_hit)
-    p = d_c[hit] * t_hit[hit, None]
-    z = p[:, 2] + rng.normal(0.0, sigma_z, hit.sum())
-    pts = p * (z / p[:, 2])[:, None]
-    if ghosts:
-        # rays next to the silhouette that miss the box, given the depth of the nearest hit
-        h, w = 240, 320
-        mask = hit.reshape(h, w)
-        ring = np.zeros_like(mask)
-        ring[1:, :] |= mask[:-1, :]
-        ring[:-1, :] |= mask[1:, :]
-        ring[:, 1:] |= mask[:, :-1]
-        ring[:, :-1] |= mask[:, 1:]
-        ring &= ~mask
-        idx = rng.choice(np.flatnonzero(ring.ravel()), size=ghosts, replace=False)
-        z_near = np.median(pts[:, 2])
-        g = d_c[idx] / d_c[idx, 2:3] * z_near
-        pts = np.vstack([pts, g])
-    return pts
 
 
 def test_raycaster_hits_the_box_and_misses_beside_it(target):
@@ -80,7 +43,7 @@ def test_raycaster_hits_the_box_and_misses_beside_it(target):
 
 def test_rays_recover_the_pose_from_noisy_depth(target):
     """From a pose 2 mm / 0.6 deg off, the ray steps land within a few noise-limited tenths of a mm."""
-    pts = _render(target, T_CO_TRUE, seed=1)
+    pts = render_box_rays(target, T_CO_TRUE, seed=1)
     start = T_CO_TRUE @ exp_se3(np.array([0.01, -0.006, 0.004, 0.002, -0.001, 0.0015]))
     T_co, fit = refine_along_rays(pts, target, start, IcpConfig(ray_iterations=10))
     err = log_se3(inv(T_CO_TRUE) @ T_co)
@@ -93,8 +56,8 @@ def test_rays_recover_the_pose_from_noisy_depth(target):
 
 def test_ghost_points_beside_the_silhouette_do_not_pull_the_pose(target):
     """Points on rays that miss the model pair with nothing; nearest-sample ICP is pulled by them."""
-    clean = refine_icp(_render(target, T_CO_TRUE, seed=2), target, T_CO_TRUE, IcpConfig())
-    pts = _render(target, T_CO_TRUE, seed=2, ghosts=80)
+    clean = refine_icp(render_box_rays(target, T_CO_TRUE, seed=2), target, T_CO_TRUE, IcpConfig())
+    pts = render_box_rays(target, T_CO_TRUE, seed=2, ghosts=80)
     with_rays = refine_icp(pts, target, T_CO_TRUE, IcpConfig())
     without = refine_icp(pts, target, T_CO_TRUE, IcpConfig(ray_iterations=0))
     e_rays = np.abs(log_se3(inv(T_CO_TRUE) @ with_rays.T_co)[3:]).max()
@@ -107,25 +70,12 @@ def test_ghost_points_beside_the_silhouette_do_not_pull_the_pose(target):
 def test_a_direction_no_ray_constrains_does_not_move(target):
     """One visible face: its in-plane shift is not moved by the ray steps (no ray constrains it)."""
     T_co = make_T(rot_x(np.pi), (0.0, 0.0, 0.7))  # the +z face head on; the sides face away
-    pts = _render(target, T_co, seed=3)
+    pts = render_box_rays(target, T_co, seed=3)
     start = T_co @ exp_se3(np.array([0.0, 0.0, 0.0, 0.003, 0.0, 0.001]))
     T_new, _ = refine_along_rays(pts, target, start, IcpConfig(ray_iterations=10))
     d = log_se3(inv(start) @ T_new)
     assert abs(d[3]) < 1e-5  # the in-plane shift along object x stays
     assert abs(log_se3(inv(T_co) @ T_new)[5]) < 3e-4  # the depth along the face normal is fixed
-
-
-def test_ray_covariance_agrees_with_the_spread_of_repeated_draws(target):
-    """The covariance of the ray-refined pose (its information) matches 60 noise draws within 1.3x."""
-    errs, sig = [], []
-    for k in range(60):
-        pts = _render(target, T_CO_TRUE, seed=100 + k)
-        reg = refine_icp(pts, target, T_CO_TRUE, IcpConfig())
-        fit = censi_covariance(reg, target, CovarianceConfig())
-        errs.append(log_se3(inv(T_CO_TRUE) @ reg.T_co))
-        sig.append(np.sqrt(np.diag(fit.cov)))
-    ratio = np.sqrt((np.array(errs) ** 2).mean(axis=0)) / np.sqrt((np.array(sig) ** 2).mean(axis=0))
-    assert np.all(ratio < 1.3) and np.all(ratio > 1 / 1.3), ratio
 
 
 def test_ray_config_is_validated():

@@ -60,19 +60,21 @@ def test_out_of_reach_reports_the_best_rejected_per_reason(planner):
 
 
 def test_ik_failures_and_the_spent_budget_are_reported_with_prior_scores(planner):
-    """The box between walls with a tiny IK budget: what IK tried failed on collisions, the rest
-    was never reached; each rejection has its quality x P(success) bound."""
+    """The box walled in on four sides with a tiny IK budget: what IK tried failed on collisions,
+    the rest was never reached; each rejection has its quality x P(success) bound."""
     T_bo = make_T(rot_z(0.0), (0.5, 0.0, 0.055))
     sel = dataclasses.replace(CFG.advanced.selection, max_ik_calls=3)
     planner.cfg = with_advanced(CFG, selection=sel)
-    for s in (-1, 1):
-        planner.scene.set_box(f"wall{s}", (0.3, 0.02, 0.14), make_T(t=(0.5, s * 0.11, 0.07)))
+    walls = {f"wall_y{s}": ((0.3, 0.02, 0.14), (0.5, s * 0.11, 0.07)) for s in (-1, 1)}
+    walls |= {f"wall_x{s}": ((0.02, 0.2, 0.14), (0.5 + s * 0.11, 0.0, 0.07)) for s in (-1, 1)}
+    for name, (ext, t) in walls.items():
+        planner.scene.set_box(name, ext, make_T(t=t))
     try:
         e = _no_grasp(planner, T_bo)
     finally:
         planner.cfg = CFG
-        for s in (-1, 1):
-            planner.scene.remove_object(f"wall{s}")
+        for name in walls:
+            planner.scene.remove_object(name)
     assert e.failure_class == "unreachable" and e.stopped == "calls" and 3 <= e.ik_calls <= 5
     assert "ik_budget_spent" in e.counts and "pregrasp_in_collision" in e.counts
     assert "wall" in e.best["pregrasp_in_collision"][0].detail
