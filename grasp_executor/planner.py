@@ -8,6 +8,7 @@ approach controller, the straight lift, the place and the next wrist view. Frame
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 import time
@@ -153,6 +154,10 @@ class ScenePlanner:
 
         cfg, oid = self.cfg, self.object_id
         self.scene.set_object(oid, self.model, est.T_bo)
+        if self.model.symmetry == "continuous":  # the spin about the axis moves no grasp
+            from grasp_executor.uncertainty import gauge_free_covariance
+
+            est = dataclasses.replace(est, cov_bo=gauge_free_covariance(est.cov_bo, self.model.symmetry_axis))
         p_success, p_bound = self._p_success_fns(est.cov_bo)
         if est.hypotheses:  # near-symmetric: the grasp must work under every live hypothesis
             p_success, p_bound = self._hypotheses.p_success_fns(est, p_success, p_bound)

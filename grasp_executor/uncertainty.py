@@ -67,6 +67,7 @@ __all__ = [
     "axis_probabilities",
     "check_p_success",
     "exp_se3_batch",
+    "gauge_free_covariance",
     "grasp_frame_covariance",
     "grasp_frame_errors",
     "log_se3_batch",
@@ -122,6 +123,27 @@ class ToleranceRegion:
     @property
     def empty(self) -> bool:
         return bool(self.reason)
+
+
+def gauge_free_covariance(cov_o: np.ndarray, axis_o: np.ndarray | None) -> np.ndarray:
+    """``cov_o`` (6x6, [rot, trans], body frame of o) without its spin about a continuous
+    symmetry axis ``axis_o`` (unit, through the origin of o; None: ``cov_o`` unchanged).
+
+    A spin about that axis maps the object onto itself, so it moves no grasp relative to the
+    surface; the back end's covariance along it is only what the front end stated (a gauge, often
+    large: a cylinder's ICP cannot see it). The error that matters is the pose modulo the spin:
+    ``e' = e - n (m^T e)`` with ``n = [a, 0]`` the spin direction and ``m = Sigma^-1 n / (n^T
+    Sigma^-1 n)`` (the representative of each spun family nearest in the Mahalanobis sense), whose
+    covariance is ``Sigma - n n^T / (n^T Sigma^-1 n)``; ``1e-12`` of ``n n^T`` keeps it positive
+    definite."""
+    C = check_spd("cov_o", cov_o, rel_tol=0.0)
+    if axis_o is None:
+        return C
+    n = np.zeros(6)
+    n[:3] = np.asarray(axis_o, dtype=float) / np.linalg.norm(axis_o)
+    q = float(n @ np.linalg.solve(C, n))
+    out = C - np.outer(n, n) / q + 1e-12 * np.outer(n, n)
+    return 0.5 * (out + out.T)
 
 
 def grasp_frame_covariance(T_og: np.ndarray, cov_o: np.ndarray, psd: bool = False) -> np.ndarray:
