@@ -131,19 +131,20 @@ def gauge_free_covariance(cov_o: np.ndarray, axis_o: np.ndarray | None) -> np.nd
 
     A spin about that axis maps the object onto itself, so it moves no grasp relative to the
     surface; the back end's covariance along it is only what the front end stated (a gauge, often
-    large: a cylinder's ICP cannot see it). The error that matters is the pose modulo the spin:
-    ``e' = e - n (m^T e)`` with ``n = [a, 0]`` the spin direction and ``m = Sigma^-1 n / (n^T
-    Sigma^-1 n)`` (the representative of each spun family nearest in the Mahalanobis sense), whose
-    covariance is ``Sigma - n n^T / (n^T Sigma^-1 n)``; ``1e-12`` of ``n n^T`` keeps it positive
-    definite."""
+    large: a cylinder's ICP cannot see it). Of each family of equivalent errors ``e + t n``
+    (``n = [a, 0]`` the spin) the one without a spin component, ``e' = (I - n n^T) e``, stands for
+    it: covariance ``P Sigma P`` with ``P = I - n n^T`` (the marginal of every other direction
+    unchanged), plus ``1e-6`` of its largest variance along ``n`` to keep it positive definite
+    (scipy's Gaussian CDF refuses a singular one)."""
     C = check_spd("cov_o", cov_o, rel_tol=0.0)
     if axis_o is None:
         return C
     n = np.zeros(6)
     n[:3] = np.asarray(axis_o, dtype=float) / np.linalg.norm(axis_o)
-    q = float(n @ np.linalg.solve(C, n))
-    out = C - np.outer(n, n) / q + 1e-12 * np.outer(n, n)
-    return 0.5 * (out + out.T)
+    P = np.eye(6) - np.outer(n, n)
+    out = P @ C @ P
+    out = 0.5 * (out + out.T)
+    return out + 1e-6 * float(np.max(np.diag(out))) * np.outer(n, n)
 
 
 def grasp_frame_covariance(T_og: np.ndarray, cov_o: np.ndarray, psd: bool = False) -> np.ndarray:

@@ -417,10 +417,15 @@ class CovarianceConfig:
     weak_eig_ratio: float = 2e-3
     weak_prior_sigma_m: float = 0.1
     systematic_fraction: float = 0.5
+    # the published covariance's largest / smallest eigenvalue at most this (the message
+    # contract refuses above 1e9 after the conversion to the ROS convention; registration.py)
+    max_condition: float = 1e7
 
     def __post_init__(self) -> None:
         _positive("covariance.inflation", self.inflation)
         _non_negative("covariance.systematic_fraction", self.systematic_fraction)
+        if not 1.0 < self.max_condition <= 1e9:
+            raise ValueError(f"covariance.max_condition must be in (1, 1e9], got {self.max_condition}")
         _non_negative("covariance.floor_sigma_rot_rad", self.floor_sigma_rot_rad)
         _non_negative("covariance.floor_sigma_t_m", self.floor_sigma_t_m)
         _positive("covariance.edge_jump_rel", self.edge_jump_rel)

@@ -480,7 +480,24 @@ def censi_covariance(
     dirs = V[:, weak].T * scale  # directions in xi coordinates
     dirs = dirs / np.linalg.norm(dirs, axis=1, keepdims=True) if len(dirs) else np.zeros((0, 6))
     floor = np.r_[np.full(3, cfg.floor_sigma_rot_rad**2), np.full(3, cfg.floor_sigma_t_m**2)]
-    return FitQuality(0.5 * (cov + cov.T) + np.diag(floor), ratio, rmse, dirs, counts)
+    cov = _bounded_condition(0.5 * (cov + cov.T) + np.diag(floor), cfg)
+    return FitQuality(cov, ratio, rmse, dirs, counts)
+
+
+def _bounded_condition(cov: np.ndarray, cfg: CovarianceConfig) -> np.ndarray:
+    """``cov`` with its smallest eigenvalues raised to ``1 / cfg.max_condition`` of its largest.
+
+    A weak direction's prior (std ``weak_prior_sigma_m``: a continuous symmetry's spin, 1.5 rad
+    for cyl_a) beside a well-measured translation (0.04 mm on 900 points) is a condition number
+    above 1e9, which the message contract refuses (``messages.validate.check_spd``): cyl_a's every
+    observation was rejected by the back end's decoder. The raised directions keep a std of at
+    least ``sqrt(largest / max_condition)`` (0.5 mm for cyl_a's spin prior at 1e7)."""
+    w, U = np.linalg.eigh(cov)
+    if w[-1] <= 0.0 or w[0] >= w[-1] / cfg.max_condition:
+        return cov
+    w = np.maximum(w, w[-1] / cfg.max_condition)
+    out = (U * w) @ U.T
+    return 0.5 * (out + out.T)
 
 
 def view_support(
