@@ -35,3 +35,14 @@ def pytest_collection_modifyitems(config, items):
 def rng() -> np.random.Generator:
     """A seeded generator (the same draws on every run)."""
     return np.random.default_rng(20261220)
+
+
+@pytest.fixture(autouse=True)
+def _objects_search_path_is_per_test(monkeypatch):
+    """Every test starts with the default object search path and leaves it as it found it: the
+    CLIs called in-process (``grasps generate --objects-dir``, node entry points) put their
+    directories in front of ``$POSEGRASP_OBJECTS_PATH`` in this process's environment, as they do
+    for the processes they start; without this a held-out directory leaked into later tests."""
+    from messages.objects import OBJECTS_PATH_ENV
+
+    monkeypatch.delenv(OBJECTS_PATH_ENV, raising=False)

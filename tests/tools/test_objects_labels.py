@@ -13,7 +13,7 @@ from tools.objects.catalog import check_object
 
 @pytest.fixture(scope="module")
 def dbs():
-    return {oid: gdb.load_database(oid) for oid in list_object_models()}
+    return {oid: gdb.load_database(oid, assets_dir=ASSETS_DIR) for oid in list_object_models(ASSETS_DIR)}
 
 
 def test_objects_check_counts_from_the_databases_labels(dbs):

@@ -24,12 +24,12 @@ FLIP = make_T(rot_z(math.pi))
 @pytest.fixture(scope="module")
 def dbs():
     """The committed databases (load_database also proves they are not stale)."""
-    return {oid: gdb.load_database(oid) for oid in list_object_models()}
+    return {oid: gdb.load_database(oid, assets_dir=ASSETS_DIR) for oid in list_object_models(ASSETS_DIR)}
 
 
 @pytest.fixture(scope="module")
 def models():
-    return {oid: load_object_model(oid) for oid in list_object_models()}
+    return {oid: load_object_model(oid, ASSETS_DIR) for oid in list_object_models(ASSETS_DIR)}
 
 
 def _reference_hits(V, F, o, d):

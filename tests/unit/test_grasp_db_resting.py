@@ -16,7 +16,7 @@ import pytest
 from grasp_executor import grasp_db as gdb
 from grasp_executor.config import CollisionConfig, ExecutorAdvanced, ExecutorConfig
 from grasp_executor.resting_grasps import REASONS, hand_boxes_g, table_pullback_m, table_reasons
-from messages.objects import list_object_models, load_object_model
+from messages.objects import ASSETS_DIR, list_object_models, load_object_model
 from messages.resting import resting_poses
 from messages.se3 import make_T, rot_x, rot_y
 from tests.support.meshes import ball, write_model
@@ -29,7 +29,7 @@ D2 = ((math.pi, 0.0, 0.0), (0.0, math.pi, 0.0), (0.0, 0.0, math.pi))
 
 @pytest.fixture(scope="module")
 def dbs():
-    return {oid: gdb.load_database(oid) for oid in list_object_models()}
+    return {oid: gdb.load_database(oid, assets_dir=ASSETS_DIR) for oid in list_object_models(ASSETS_DIR)}
 
 
 def _plate(tmp_path, thickness_m: float):
