@@ -116,11 +116,7 @@ class HypothesisGrasps:
             else:
                 D = inv(ev.T) @ T_k
                 d = np.concatenate([log_so3(D[:3, :3]), D[:3, 3]])
-                lo, hi = region.lower - d, region.upper - d
-                if np.any(lo >= hi):  # not reached: the region is never empty after the shift
-                    out = _Conditional(None, None, "no pose tolerance after the offset")
-                else:
-                    out = _Conditional(ev.T, ToleranceRegion(lo, hi))
+                out = _Conditional(ev.T, ToleranceRegion(region.lower - d, region.upper - d))
         self._cache[key] = out
         return out
 

@@ -11,7 +11,7 @@ beyond the truncation. The expected log-likelihood ratio of the frame when one p
 
     sum over cells of  min(r, c)^2 / 2 * cell pixels / pixels_per_sample
 
-in the units of the front end's pose score (:mod:`estimator.frontend.hypotheses`: truncated at
+in the units of the front end's pose score (:mod:`messages.near_symmetry` SCORE_*: truncated at
 ``c`` sigma, ``pixels_per_sample`` pixels per independent measurement), so it compares with that
 score's noise margin (~3 nats): a view predicted far beyond it separates the hypotheses.
 """
@@ -22,11 +22,9 @@ import math
 
 import numpy as np
 
-__all__ = ["predicted_depth_cells", "separation_nats"]
+from messages.near_symmetry import SCORE_PIXELS_PER_SAMPLE, SCORE_SIGMA_FLOOR_M, SCORE_TRUNCATION_SIGMA
 
-TRUNCATION_SIGMA = 3.0  # the front end's hypotheses.truncation_sigma
-PIXELS_PER_SAMPLE = 30.0  # the front end's hypotheses.pixels_per_sample
-SIGMA_FLOOR_M = 1e-3  # the front end's hypotheses.score_sigma_floor_m (the model's own error)
+__all__ = ["predicted_depth_cells", "separation_nats"]
 
 
 def predicted_depth_cells(x_c: np.ndarray, cam, cell_px: float) -> dict[int, float]:
@@ -58,8 +56,8 @@ def separation_nats(x_a_c: np.ndarray, x_b_c: np.ndarray, area_per_sample_m2: fl
         return 0.0
     A = np.array([za.get(k, np.inf) for k in keys])
     B = np.array([zb.get(k, np.inf) for k in keys])
-    sigma = np.maximum(cam.sigma_z_m(np.minimum(A, B)), SIGMA_FLOOR_M)
+    sigma = np.maximum(cam.sigma_z_m(np.minimum(A, B)), SCORE_SIGMA_FLOOR_M)
     with np.errstate(invalid="ignore"):
         r = np.where(np.isfinite(A) & np.isfinite(B), np.abs(A - B) / sigma, np.inf)
-    ll = 0.5 * np.minimum(r, TRUNCATION_SIGMA) ** 2
-    return float(ll.sum() * cell * cell / PIXELS_PER_SAMPLE)
+    ll = 0.5 * np.minimum(r, SCORE_TRUNCATION_SIGMA) ** 2
+    return float(ll.sum() * cell * cell / SCORE_PIXELS_PER_SAMPLE)

@@ -53,6 +53,9 @@ from messages.objects import ObjectModel, sample_surface
 from messages.se3 import exp_so3, make_T, rotation_angle_rad, spin_towards
 
 __all__ = [
+    "SCORE_PIXELS_PER_SAMPLE",
+    "SCORE_SIGMA_FLOOR_M",
+    "SCORE_TRUNCATION_SIGMA",
     "NearSymmetry",
     "NearSymmetryConfig",
     "group_distance_rad",
@@ -62,6 +65,16 @@ __all__ = [
 
 _ODD_TURN_RAD = 0.29 * 2.0 * math.pi  # a spin commensurate with no small-order symmetry
 _NORMAL_AGREE_COS = math.cos(math.radians(60.0))
+
+
+# The units of a pose hypothesis' score (``PoseObservation.score``, nats): depth residuals truncated
+# at this many sigma, sigma floored at this (m: the model's own error), the pixel sum divided by
+# the pixels that make one independent measurement. The front end's defaults
+# (estimator/frontend/hypothesis_config.py) and the executor's prediction of a view's evidence
+# (grasp_executor/view_separation.py) both use them, so the two stay in one unit.
+SCORE_TRUNCATION_SIGMA = 3.0
+SCORE_SIGMA_FLOOR_M = 0.001
+SCORE_PIXELS_PER_SAMPLE = 30.0
 
 
 @dataclass(frozen=True)

@@ -1,4 +1,4 @@
-"""Synthetic observation streams with known truth, for checking the fusion (pure numpy, seeded).
+"""Synthetic observation streams from a known pose, for checking the fusion (pure numpy, seeded).
 
 Per stream a true T_bo (random yaw and position on the table) and observations from three
 cameras (T_bc looking at the object, each with its extrinsic covariance cov_bc) made exactly
@@ -55,7 +55,7 @@ def _cov_co(rng) -> np.ndarray:
 
 @dataclasses.dataclass
 class Stream:
-    T_bo: np.ndarray  # truth
+    T_bo: np.ndarray  # the pose the stream was drawn from
     obs: list[ObservationInput]
     T_meas: list[np.ndarray]  # T_bc @ T_co
     cov_meas: list[np.ndarray]  # its covariance (GTSAM convention, body frame of o)
@@ -106,12 +106,12 @@ def make_near_symmetric_stream(
     ``T_bo @ N`` (N 4x4, frame o), as the front end reports them: both poses observed with noise
     (the same draw of the cameras' extrinsic error per observation), scored, the better-scoring one
     the primary and the other its alternative. ``d = score(T_bo @ N) - score(T_bo)`` is drawn per
-    observation from N(``d_mean``, ``d_std``) (nats; negative: the truth fits better), the first
+    observation from N(``d_mean``, ``d_std``) (nats; negative: the true pose fits better), the first
     one ``first_d`` if given; the observations come from the given cameras (indices of
-    :func:`_cameras`) in turn. ``inlier`` marks the observations whose primary is the truth."""
+    :func:`_cameras`) in turn. ``inlier`` marks the observations whose primary is the true pose."""
     T_bo = make_T(rot_z(rng.uniform(-np.pi, np.pi)), (rng.uniform(0.4, 0.6), rng.uniform(-0.1, 0.1), 0.055))
     cams = _cameras(T_bo[:3, 3])
-    obs, T_meas, cov_meas, truth_first = [], [], [], np.ones(n, dtype=bool)
+    obs, T_meas, cov_meas, true_first = [], [], [], np.ones(n, dtype=bool)
     for k in range(n):
         ci = cameras[k % len(cameras)]
         T_bc, cov_bc = cams[ci]
@@ -123,7 +123,7 @@ def make_near_symmetric_stream(
         d = float(first_d) if (k == 0 and first_d is not None) else float(rng.normal(d_mean, d_std))
         s_true = float(rng.uniform(-50.0, -10.0))  # the frame's own level: only differences count
         (T_co, s), (T_other, s_other) = sorted(((T_true, s_true), (T_alt, s_true + d)), key=lambda x: -x[1])
-        truth_first[k] = T_co is T_true
+        true_first[k] = T_co is T_true
         A = adjoint(inv(T_co))
         obs.append(
             ObservationInput(
@@ -140,4 +140,4 @@ def make_near_symmetric_stream(
         )
         T_meas.append(T_bc @ T_co)
         cov_meas.append(cov_co + A @ cov_bc @ A.T)
-    return Stream(T_bo, obs, T_meas, cov_meas, truth_first)
+    return Stream(T_bo, obs, T_meas, cov_meas, true_first)

@@ -5,7 +5,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from messages.near_symmetry import NearSymmetryConfig
+from messages.near_symmetry import (
+    SCORE_PIXELS_PER_SAMPLE,
+    SCORE_SIGMA_FLOOR_M,
+    SCORE_TRUNCATION_SIGMA,
+    NearSymmetryConfig,
+)
 
 __all__ = ["HypothesisConfig"]
 
@@ -46,9 +51,9 @@ class HypothesisConfig:
     refine_icp_iterations: int = 10
     refine_source_points: int = 1000
     refine_ray_iterations: int = 2
-    truncation_sigma: float = 3.0
-    score_sigma_floor_m: float = 0.001
-    pixels_per_sample: float = 30.0
+    truncation_sigma: float = SCORE_TRUNCATION_SIGMA
+    score_sigma_floor_m: float = SCORE_SIGMA_FLOOR_M
+    pixels_per_sample: float = SCORE_PIXELS_PER_SAMPLE
     table_tolerance_m: float = 0.003
     distinct_rot_deg: float = 10.0
     distinct_t_m: float = 0.005

@@ -129,12 +129,11 @@ def run_bench_select(args: argparse.Namespace) -> int:
     """The bench from parsed arguments (see :func:`main`); 0 when it ran."""
     if args.poses < 1:
         raise ValueError("--poses must be >= 1")
-    from messages.objects import OBJECTS_PATH_ENV, list_object_models
+    from messages.objects import list_object_models
+    from runtime.cli_args import apply_objects_dirs
 
     dirs = tuple(Path(d) for d in (args.objects_dir or []))
-    if dirs:  # the executor's planner finds models on the search path, as under `posegrasp up`
-        old = os.environ.get(OBJECTS_PATH_ENV, "")
-        os.environ[OBJECTS_PATH_ENV] = os.pathsep.join([*(str(d) for d in dirs), *([old] if old else [])])
+    apply_objects_dirs(dirs)  # the executor's planner finds models on the search path, as under `up`
     ids = args.objects or list_object_models(dirs or None)
     rows = select_rows(ids, args.poses, args.seed, args.xy_m, args.sigma_r_deg, args.sigma_t_mm, dirs)
     print(_table(rows))
