@@ -33,6 +33,9 @@ class GraspGenConfig:
         _check(self.slack_ref_m > 0.0, "grasp_gen.slack_ref_m must be > 0")
 
 
+UNCERTAINTY_METHODS = ("polytope", "closed_form", "monte_carlo")
+
+
 @dataclass(frozen=True)
 class UncertaintyConfig:
     """P(success) under the pose covariance (grasp_executor/uncertainty.py)."""
@@ -41,7 +44,9 @@ class UncertaintyConfig:
     rotation_share: float = 0.5  # of each translation constraint's room the rotations may use
     finger_clearance_m: float = 0.0  # kept free between open finger and object (per side)
     max_rotation_rad: float = 0.3  # validity range of the first-order region
-    method: str = "closed_form"  # or "monte_carlo"
+    # "polytope": sampled over the first-order constraints (mc_samples); "closed_form": the
+    # inscribed box's Gaussian CDF (conservative); "monte_carlo": the box, exact SE(3) errors
+    method: str = "polytope"
     mc_samples: int = 20000
     seed: int = 0  # Monte-Carlo samples and the scipy box-CDF integration
 
@@ -52,8 +57,8 @@ class UncertaintyConfig:
             raise ValueError(f"rotation_share must be in (0, 1), got {self.rotation_share}")
         if self.finger_clearance_m < 0.0 or not self.max_rotation_rad > 0.0:
             raise ValueError("finger_clearance_m must be >= 0 and max_rotation_rad > 0")
-        if self.method not in ("closed_form", "monte_carlo"):
-            raise ValueError(f"method must be 'closed_form' or 'monte_carlo', got {self.method!r}")
+        if self.method not in UNCERTAINTY_METHODS:
+            raise ValueError(f"method must be one of {UNCERTAINTY_METHODS}, got {self.method!r}")
         if self.mc_samples < 100:
             raise ValueError("mc_samples must be >= 100")
 

@@ -116,7 +116,7 @@ class HypothesisGrasps:
             else:
                 D = inv(ev.T) @ T_k
                 d = np.concatenate([log_so3(D[:3, :3]), D[:3, 3]])
-                out = _Conditional(ev.T, ToleranceRegion(region.lower - d, region.upper - d))
+                out = _Conditional(ev.T, region.shifted(d))
         self._cache[key] = out
         return out
 

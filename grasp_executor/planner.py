@@ -97,6 +97,7 @@ class ScenePlanner:
         except StaleDatabaseError as e:  # e.g. another gripper config: generate it here (seconds)
             log.warning("%s; generating the grasp database in memory", e)
             db = load_database(cfg.object_id, cfg, on_stale="regenerate")
+        self.db = db
         self.grasps = list(db.grasps)
         self.margins = {g.grasp_id: db.margins_of(i) for i, g in enumerate(self.grasps)}
         self._regions: dict = {}  # grasp id -> its tolerance region (depends on the grasp and cfg)
@@ -141,7 +142,8 @@ class ScenePlanner:
             if A is None:
                 A = self._adjoints[grasp.grasp_id] = adjoint(inv(grasp.T_og))
             sd = np.sqrt(np.maximum(np.sum((A @ C) * A, axis=1), 1e-300))
-            lo, hi = region.lower / (sd * math.sqrt(2.0)), region.upper / (sd * math.sqrt(2.0))
+            lower, upper = region.outer_bounds()  # contains the region: still an upper bound
+            lo, hi = lower / (sd * math.sqrt(2.0)), upper / (sd * math.sqrt(2.0))
             return float(min(0.5 * (math.erf(u) - math.erf(v)) for u, v in zip(hi, lo, strict=True)))
 
         return p_success, p_bound
@@ -162,8 +164,9 @@ class ScenePlanner:
         if est.hypotheses:  # near-symmetric: the grasp must work under every live hypothesis
             p_success, p_bound = self._hypotheses.p_success_fns(est, p_success, p_bound)
         clock = time.monotonic if cfg.advanced.selection.max_ik_wall_s > 0 else None
+        grasps = self.grasps_for(est.T_bo)
         res = search_grasps(
-            self.grasps,
+            grasps,
             est.T_bo,
             self.scene,
             q_rad,
@@ -177,7 +180,27 @@ class ScenePlanner:
         self.last_search = res
         if res.selection is not None:
             return res.selection
-        raise NoFeasibleGrasp(len(self.grasps), res)
+        raise NoFeasibleGrasp(len(grasps), res)
+
+    def grasps_for(self, T_bo: np.ndarray) -> list:
+        """The grasps worth IK at ``T_bo``: those the database labels usable from the resting
+        pose the object lies on (``GraspDatabase.resting_pose_of``: the table rules, the open hand
+        clear of the table), else (lying on nothing stored, or no grasp labelled usable) all."""
+        k = None if self.db.usable is None else self.db.resting_pose_of(T_bo)
+        if k is None:
+            return self.grasps
+        idx = self.db.usable_from(k)
+        if len(idx) == 0:
+            log.warning("%s: no grasp is labelled usable from resting pose %d; trying all", self.object_id, k)
+            return self.grasps
+        log.info(
+            "%s lies on resting pose %d: %d of %d grasps usable",
+            self.object_id,
+            k,
+            len(idx),
+            len(self.grasps),
+        )
+        return [self.grasps[i] for i in idx]
 
     def approach(self, grasp):
         """The closed-loop approach controller of ``grasp`` (the object's box follows each estimate)."""

@@ -48,6 +48,7 @@ samples of ``xi``, exact ``E``, box membership. Both agree for small covariances
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from dataclasses import dataclass
 
@@ -61,6 +62,8 @@ from messages.validate import check_psd, check_spd, check_transform
 __all__ = [
     "AXES",
     "GraspMargins",
+    "POLYTOPE_CONSTRAINTS",
+    "Polytope",
     "REFUSAL_REASON",
     "ToleranceRegion",
     "UncertaintyConfig",
@@ -74,6 +77,8 @@ __all__ = [
     "p_success",
     "p_success_closed_form",
     "p_success_monte_carlo",
+    "p_success_polytope",
+    "polytope_violations",
     "tolerance_region",
 ]
 
@@ -110,8 +115,51 @@ class GraspMargins:
 
 
 @dataclass(frozen=True, eq=False)
+class Polytope:
+    """The first-order constraint set the inscribed box lies in (module docstring), on
+    ``u = e + shift`` (order AXES; rad, m): for each translation row i (x, y, z of g)
+    ``t_lo_i <= u_t,i - sum_j levers_ij |u_w,j|`` and ``u_t,i + sum_j levers_ij |u_w,j| <= t_hi_i``;
+    ``hypot(u_wx, u_wz) <= friction_rad`` (the friction cone left by the contact angle); every
+    ``|u_w,j| <= max_rotation_rad``. ``shift`` re-centres it (a grasp evaluated under another
+    near-symmetric hypothesis)."""
+
+    t_lo: np.ndarray  # (3,) m
+    t_hi: np.ndarray  # (3,) m
+    levers: np.ndarray  # (3, 3) m/rad: row = translation constraint, column = rotation axis
+    friction_rad: float
+    max_rotation_rad: float
+    shift: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(6))
+
+    def outer_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """The smallest box on ``e`` around the polytope (each axis alone, the others at 0)."""
+        r = min(self.friction_rad, self.max_rotation_rad)
+        lo = np.concatenate([[-r, -self.max_rotation_rad, -r], self.t_lo]) - self.shift
+        hi = np.concatenate([[r, self.max_rotation_rad, r], self.t_hi]) - self.shift
+        return lo, hi
+
+    def violations(self, e: np.ndarray) -> np.ndarray:
+        """(N, 5) bool of errors ``e`` (N, 6): which constraint each breaks (columns: tx, ty, tz
+        rows, friction, rotation range)."""
+        u = np.asarray(e, dtype=float).reshape(-1, 6) + self.shift
+        aw = np.abs(u[:, :3])
+        used = aw @ self.levers.T  # (N, 3): what the rotations take of each translation's room
+        t = u[:, 3:]
+        rows = (t - used < self.t_lo) | (t + used > self.t_hi)
+        fric = np.hypot(u[:, 0], u[:, 2]) > self.friction_rad
+        rot = np.max(aw, axis=1) > self.max_rotation_rad
+        return np.column_stack([rows, fric, rot])
+
+    def shifted(self, d: np.ndarray) -> Polytope:
+        return dataclasses.replace(self, shift=self.shift + np.asarray(d, dtype=float).reshape(6))
+
+
+POLYTOPE_CONSTRAINTS = ("tx", "ty", "tz", "friction", "rotation")
+
+
+@dataclass(frozen=True, eq=False)
 class ToleranceRegion:
-    """Box ``lower <= e <= upper`` on the grasp-frame error ``e`` (order AXES; rad, m).
+    """Box ``lower <= e <= upper`` on the grasp-frame error ``e`` (order AXES; rad, m), the
+    inscribed box of ``polytope`` (the first-order constraints themselves, when known).
 
     ``reason`` is non-empty when the grasp has no tolerance at all (then P(success) = 0).
     """
@@ -119,10 +167,23 @@ class ToleranceRegion:
     lower: np.ndarray
     upper: np.ndarray
     reason: str = ""
+    polytope: Polytope | None = None
 
     @property
     def empty(self) -> bool:
         return bool(self.reason)
+
+    def outer_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """A box that contains the region (the polytope's, else the box itself)."""
+        if self.polytope is None:
+            return self.lower, self.upper
+        return self.polytope.outer_bounds()
+
+    def shifted(self, d: np.ndarray) -> ToleranceRegion:
+        """The region of ``e`` when ``e + d`` must lie in this one."""
+        d = np.asarray(d, dtype=float).reshape(6)
+        poly = None if self.polytope is None else self.polytope.shifted(d)
+        return ToleranceRegion(self.lower - d, self.upper - d, self.reason, poly)
 
 
 def gauge_free_covariance(cov_o: np.ndarray, axis_o: np.ndarray | None) -> np.ndarray:
@@ -265,7 +326,14 @@ def tolerance_region(
     for k, (lo, hi, lev) in enumerate(rows.values()):
         used = float(np.dot(lev, w_max))
         lower[3 + k], upper[3 + k] = lo + used, hi - used
-    return ToleranceRegion(lower, upper)
+    poly = Polytope(
+        np.array([r[0] for r in rows.values()], dtype=float),
+        np.array([r[1] for r in rows.values()], dtype=float),
+        np.array([r[2] for r in rows.values()], dtype=float),
+        float(fric),
+        float(ucfg.max_rotation_rad),
+    )
+    return ToleranceRegion(lower, upper, polytope=poly)
 
 
 # --- probabilities ---------------------------------------------------------------------------
@@ -299,6 +367,39 @@ def p_success_monte_carlo(
     return float(np.mean(inside))
 
 
+@functools.lru_cache(maxsize=4)
+def _standard_normals(n: int, seed: int) -> np.ndarray:
+    z = np.random.default_rng(seed).standard_normal((n, 6))
+    z.flags.writeable = False
+    return z
+
+
+def polytope_violations(cov_g: np.ndarray, region: ToleranceRegion, n_samples: int = 20000, seed: int = 0):
+    """(N, 5) bool: which first-order constraint (POLYTOPE_CONSTRAINTS) each of ``n_samples``
+    seeded errors ``e ~ N(0, cov_g)`` breaks. The same standard normals serve every call."""
+    c = check_spd("cov_g", cov_g, rel_tol=0.0)
+    e = _standard_normals(int(n_samples), int(seed)) @ np.linalg.cholesky(c).T
+    return region.polytope.violations(e)
+
+
+def p_success_polytope(
+    cov_g: np.ndarray, region: ToleranceRegion, n_samples: int = 20000, seed: int = 0
+) -> float:
+    """P(e in the first-order polytope), e ~ N(0, cov_g) (frame g): the fraction of seeded
+    samples that break no constraint (standard error <= 0.5 / sqrt(n_samples)), at most the
+    exact per-axis probability of the polytope's outer box (so the sampling error never lifts it
+    above that upper bound); the inscribed box's closed form when the region has no polytope."""
+    if region.empty:
+        return 0.0
+    if region.polytope is None:
+        return p_success_closed_form(cov_g, region, seed)
+    lo, hi = region.outer_bounds()
+    sd = np.sqrt(np.diag(check_spd("cov_g", cov_g, rel_tol=0.0)))
+    bound = float(np.min(norm.cdf(hi / sd) - norm.cdf(lo / sd)))
+    inside = 1.0 - np.mean(np.any(polytope_violations(cov_g, region, n_samples, seed), axis=1))
+    return float(min(inside, bound))
+
+
 def p_success(
     T_og: np.ndarray, cov_o: np.ndarray, region: ToleranceRegion, ucfg: UncertaintyConfig | None = None
 ) -> float:
@@ -306,6 +407,8 @@ def p_success(
     ucfg = ucfg or UncertaintyConfig()
     if ucfg.method == "monte_carlo":
         return p_success_monte_carlo(T_og, cov_o, region, ucfg.mc_samples, ucfg.seed)
+    if ucfg.method == "polytope":
+        return p_success_polytope(grasp_frame_covariance(T_og, cov_o), region, ucfg.mc_samples, ucfg.seed)
     return p_success_closed_form(grasp_frame_covariance(T_og, cov_o), region, ucfg.seed)
 
 
@@ -328,12 +431,29 @@ def check_p_success(
     if p >= ucfg.min_p_success:
         return p, None
     cov_g = grasp_frame_covariance(T_og, cov_o)
+    head = f"{REFUSAL_REASON}: p_success {p:.3f} < {ucfg.min_p_success:.3f}; "
+    if ucfg.method == "polytope" and region.polytope is not None:
+        broken = np.mean(polytope_violations(cov_g, region, ucfg.mc_samples, ucfg.seed), axis=0)
+        c = int(np.argmax(broken))
+        if c < 3:  # a translation row: its axis, std and room at zero rotation
+            j, poly = 3 + c, region.polytope
+            sd = 1e3 * math.sqrt(cov_g[j, j])
+            lo, hi = 1e3 * (poly.t_lo[c] - poly.shift[j]), 1e3 * (poly.t_hi[c] - poly.shift[j])
+            return p, head + (
+                f"weakest axis {AXES[j]} (broken by {broken[c]:.3f}, std {sd:.2f} mm, "
+                f"tolerance [{lo:.2f}, {hi:.2f}] mm)"
+            )
+        sd = math.degrees(math.sqrt(float(np.max(np.diag(cov_g)[:3]))))
+        return (
+            p,
+            head
+            + f"weakest: {POLYTOPE_CONSTRAINTS[c]} (broken by {broken[c]:.3f}, rotation std {sd:.2f} deg)",
+        )
     pa = axis_probabilities(cov_g, region)
     j = int(np.argmin(pa))
     k, unit = (1e3, "mm") if j >= 3 else (180.0 / math.pi, "deg")
     sd = math.sqrt(cov_g[j, j]) * k
-    return p, (
-        f"{REFUSAL_REASON}: p_success {p:.3f} < {ucfg.min_p_success:.3f}; weakest axis {AXES[j]} "
-        f"(P {pa[j]:.3f}, std {sd:.2f} {unit}, tolerance [{region.lower[j] * k:.2f}, "
-        f"{region.upper[j] * k:.2f}] {unit})"
+    return p, head + (
+        f"weakest axis {AXES[j]} (P {pa[j]:.3f}, std {sd:.2f} {unit}, tolerance "
+        f"[{region.lower[j] * k:.2f}, {region.upper[j] * k:.2f}] {unit})"
     )

@@ -91,3 +91,31 @@ def test_the_report_is_bounded():
     text = format_best_rejections(best)
     assert len(text) == REPORT_MAX_CHARS and text.endswith("...")
     assert "g0.0 (score 0.500): " + "x" * 67 + "..." in text  # details cut to 70 characters
+
+
+def test_ik_goes_to_the_grasps_usable_from_the_resting_pose_it_lies_on(planner):
+    db = planner.db
+    assert db.usable is not None and len(db.resting) >= 2
+    for k, pose in enumerate(db.resting):
+        T_bo = make_T(rot_z(0.7) @ pose.R_bo, (0.5, 0.0, pose.height_m))
+        assert db.resting_pose_of(T_bo) == k
+        ids = [g.grasp_id for g in planner.grasps_for(T_bo)]
+        assert ids == [db.grasps[i].grasp_id for i in db.usable_from(k)]
+        assert 0 < len(ids) < len(planner.grasps)
+    tilted = make_T(rot_z(0.3) @ _tilt(0.6), (0.5, 0.0, 0.05))
+    assert db.resting_pose_of(tilted) is None
+    assert planner.grasps_for(tilted) == planner.grasps  # lying on nothing stored: all
+
+
+def _tilt(angle_rad: float) -> np.ndarray:
+    c, s = np.cos(angle_rad), np.sin(angle_rad)
+    return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
+
+
+def test_a_refusal_counts_only_the_grasps_tried_from_that_pose(planner):
+    pose = planner.db.resting[0]
+    T_bo = make_T(pose.R_bo, (1.6, 0.0, pose.height_m))  # far out of reach, lying on pose 0
+    e = _no_grasp(planner, T_bo)
+    n = len(planner.db.usable_from(0))
+    assert f"no feasible grasp of {n} " in str(e)
+    assert sum(e.counts.values()) == n
