@@ -78,14 +78,15 @@ class ExecutorConfig:
     ``[executor.advanced]``.
 
     Safety: halt and hold (robot/stop) when the newest joint state is older than
-    ``joint_state_deadline_s`` (sim s) while moving, or when the estimate an approach relies on is
-    older than ``estimate_deadline_s``; abort an execution still running at ``overrun_factor`` x
-    its planned time + ``overrun_slack_s``. Before planning (robot at rest) a stale estimate is not
-    yet a failure: wait up to ``estimate_fresh_wait_s`` (sim s) for a fresh one, then halt
-    "stale_estimate". After a verified grasp, with ``place``, carry the object to the scenario's
-    place pose and set it down; the place counts when the re-perceived object lies within
-    ``place_tolerance_m`` of it. ``wrist_camera_id`` ("" = none): the scenario camera the executor
-    moves to the next-best view after a failed attempt.
+    ``joint_state_deadline_s`` (sim s) while moving, or when the estimate an approach starts from is
+    older than ``estimate_deadline_s`` (during the approach an estimate that goes stale, the hand
+    hiding the object, stops the corrections: the approach ends on the last one); abort an execution
+    still running at ``overrun_factor`` x its planned time + ``overrun_slack_s``. Before planning
+    (robot at rest) a stale estimate is not yet a failure: wait up to ``estimate_fresh_wait_s`` (sim
+    s) for a fresh one, then halt "stale_estimate". After a verified grasp, with ``place``, carry
+    the object to the scenario's place pose and set it down; the place counts when the re-perceived
+    object lies within ``place_tolerance_m`` of it. ``wrist_camera_id`` ("" = none): the scenario
+    camera the executor moves to the next-best view after a failed attempt.
     """
 
     hardware: HardwareConfig = field(default_factory=HardwareConfig)

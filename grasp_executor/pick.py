@@ -44,7 +44,10 @@ STEP_ESTIMATE_WAIT_S = 1.0  # sim s an approach step waits for a new estimate (e
 
 def _approach(ex: PickContext, c, est: ObjectEstimate) -> dict:
     """Pre-grasp -> grasp: with ``approach.closed_loop`` one controller step per new estimate
-    (each a short trajectory), else the straight path planned at selection."""
+    (each a short trajectory), else the straight path planned at selection. The closed loop
+    starts from the newest estimate, which must be fresh; once the estimates stop (older than
+    ``estimate_deadline_s``: the hand hides the object) its steps go on without corrections
+    (``blind_steps`` in the report)."""
     from grasp_executor.closed_loop import final_command
 
     cfg, ac = ex.cfg, ex.cfg.advanced.approach
@@ -54,9 +57,13 @@ def _approach(ex: PickContext, c, est: ObjectEstimate) -> dict:
         # the command is the plan's: its error is the planning estimate's (grasp frame)
         cov_g = grasp_frame_covariance(c.grasp.T_og, est.cov_bo)
         return {"closed_loop": False, "final_command": final_command(c.grasp.T_og, c.T_bg, cov_g)}
+    newest = ex.estimate()
+    if newest is not None and newest.epoch == est.epoch and newest.stamp_s > est.stamp_s:
+        est = newest
+    ex.check_estimate_fresh(est, "approach")  # the approach starts on a fresh estimate
     ctl = ex.planner.approach(c.grasp)
     ctl.start(est.T_bo, est.cov_bo, ex.q_now(), est.cov_calib)
-    last, steps = est, 0
+    last, steps, blind = est, 0, 0
     while not ctl.complete:
         try:
             e = ex.wait_estimate(
@@ -65,14 +72,23 @@ def _approach(ex: PickContext, c, est: ObjectEstimate) -> dict:
         except ExecutionError as err:
             if err.failure_class != "timeout":
                 raise
-            e = last  # no new estimate in time: go on with the newest (it is still checked for age)
-        ex.check_estimate_fresh(e, "approach")
+            e = last  # no new estimate in time: go on with the newest
+        if ex.now() - e.stamp_s > cfg.estimate_deadline_s:
+            # The hand near the object hides it from the cameras: the corrections stop, the
+            # approach does not (the open-loop baseline's straight line, on the last estimate)
+            if not blind:
+                log.info(
+                    "approach step %d: estimate %.2f s old (the hand may hide %s): no more "
+                    "corrections, finishing on the last estimate",
+                    steps, ex.now() - e.stamp_s, ex.object_id,
+                )  # fmt: skip
+            blind += 1
         step = ctl.update(e.T_bo, e.cov_bo, ex.q_now(), e.cov_calib)
         if not step.ok:
             raise ExecutionError("approach_refused", f"step {steps}: {step.status}: {step.reason}")
         ex.move(step.q[None, :], cfg.cartesian_velocity_fraction)
         last, steps = e, steps + 1
-    return {"closed_loop": True, "approach_steps": steps, **ctl.report()}
+    return {"closed_loop": True, "approach_steps": steps, "blind_steps": blind, **ctl.report()}
 
 
 def _epoch(ex: PickContext, default: int) -> int:

@@ -7,6 +7,8 @@ the real simulator is tests/integration/test_executor_safety.py.
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 
@@ -86,12 +88,24 @@ def test_stale_estimate_at_planning_waits_then_halts():
     assert t_halt - t_wait == pytest.approx(3.0 + 5.0, abs=0.3)
 
 
-def test_stale_estimate_during_the_approach_halts():
-    """No estimate arrives once the approach began: each step reuses the last one until it
-    is older than estimate_deadline_s."""
+def test_estimates_that_stop_during_the_approach_stop_the_corrections_not_the_approach():
+    """No estimate arrives once the approach began (the hand hides the object): each step
+    reuses the last one, and the steps after it is older than estimate_deadline_s go on
+    without corrections; the pick completes."""
     run = run_pick(Script(T_bo=BOX_T_BO, silent_states=("approach",)), fast_cfg(max_attempts=1))
+    assert run.rc == 0, run.failures()
+    assert run.robot.halts == [] and "closing" in run.states
+    approach = json.loads(run.final.detail)["approach"]
+    assert approach["closed_loop"] and 0 < approach["blind_steps"] < approach["approach_steps"]
+
+
+def test_an_approach_that_would_start_on_a_stale_estimate_halts():
+    """The estimates stop at the pre-grasp: when the approach begins, the newest is older than
+    estimate_deadline_s, and the closed loop does not start on it."""
+    cfg = fast_cfg(max_attempts=1, estimate_deadline_s=0.3)
+    run = run_pick(Script(T_bo=BOX_T_BO, silent_states=("pregrasp", "approach")), cfg)
     reason = _halted(run, "stale_estimate")
-    assert reason.startswith("approach: estimate of box_a is 3.")
+    assert reason.startswith("approach: estimate of box_a is ") and reason.endswith("s old > 0.3 s")
     assert "closing" not in run.states
 
 
