@@ -119,3 +119,14 @@ def test_a_refusal_counts_only_the_grasps_tried_from_that_pose(planner):
     n = len(planner.db.usable_from(0))
     assert f"no feasible grasp of {n} " in str(e)
     assert sum(e.counts.values()) == n
+
+
+def test_a_resting_pose_is_matched_up_to_half_the_angle_to_the_next(planner):
+    pose = planner.db.resting[0]
+    for tilt, expect in ((0.3, 0), (0.4, None)):  # box_a's faces are 90 deg apart: 0.35 rad cap
+        T_bo = make_T(_tilt(tilt) @ pose.R_bo, (0.5, 0.0, 0.05))
+        got = planner.grasps_for(T_bo)
+        if expect is None:
+            assert got == planner.grasps
+        else:
+            assert len(got) == len(planner.db.usable_from(expect))
