@@ -58,10 +58,11 @@ def _approach(ex: PickContext, c, est: ObjectEstimate) -> dict:
         cov_g = grasp_frame_covariance(c.grasp.T_og, est.cov_bo)
         return {"closed_loop": False, "final_command": final_command(c.grasp.T_og, c.T_bg, cov_g)}
     newest = ex.estimate()
+    fresh = est
     if newest is not None and newest.epoch == est.epoch and newest.stamp_s > est.stamp_s:
-        est = newest
-    ex.check_estimate_fresh(est, "approach")  # the approach starts on a fresh estimate
-    ctl = ex.planner.approach(c.grasp)
+        fresh = newest  # the first step corrects towards it
+    ex.check_estimate_fresh(fresh, "approach")  # the approach starts on a fresh estimate
+    ctl = ex.planner.approach(c.grasp)  # from the pre-grasp of the plan's estimate
     ctl.start(est.T_bo, est.cov_bo, ex.q_now(), est.cov_calib)
     last, steps, blind = est, 0, 0
     while not ctl.complete:
@@ -86,6 +87,8 @@ def _approach(ex: PickContext, c, est: ObjectEstimate) -> dict:
         step = ctl.update(e.T_bo, e.cov_bo, ex.q_now(), e.cov_calib)
         if not step.ok:
             raise ExecutionError("approach_refused", f"step {steps}: {step.status}: {step.reason}")
+        if step.reason:  # a correction held back
+            log.info("approach step %d: %s", steps, step.reason)
         ex.move(step.q[None, :], cfg.cartesian_velocity_fraction)
         last, steps = e, steps + 1
     return {"closed_loop": True, "approach_steps": steps, "blind_steps": blind, **ctl.report()}

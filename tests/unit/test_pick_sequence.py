@@ -107,6 +107,18 @@ def test_approach_refused_when_the_estimate_jumps():
     assert "closing" not in run.states
 
 
+def test_an_estimate_that_moved_during_the_transit_is_corrected_from_the_plans_pregrasp():
+    """The estimate moves 4 mm while the arm goes to the pre-grasp: the approach starts where the
+    arm is (the plan's pre-grasp) and its first step corrects towards the newest estimate."""
+    run = run_pick(
+        _script(estimate_offset=make_T(t=(0.004, 0.0, 0.0)), offset_from_state="pregrasp"),
+        fast_cfg(max_attempts=1),
+    )
+    assert run.rc == 0, run.failures()
+    approach = json.loads(run.final.detail)["approach"]
+    assert approach["closed_loop"] and approach["blind_steps"] == 0
+
+
 def test_unreachable_object():
     run = run_pick(Script(T_bo=make_T(t=(1.3, 0.0, 0.055))), fast_cfg(max_attempts=1))
     assert "out_of_reach" in _failed_once(run, "unreachable")
