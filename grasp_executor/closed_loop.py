@@ -144,9 +144,12 @@ class ErrorPredictor:
         cov = self.P + S + self._Sb + C + C.T + D + D.T
         return 0.5 * (cov + cov.T)
 
-    def advance(self) -> None:
-        """Propagate through ``eps_k+1 = (I-K) eps_k - K m_k`` (after :meth:`observe`)."""
+    def advance(self, corrected: bool = True) -> None:
+        """Propagate through ``eps_k+1 = (I-K) eps_k - K m_k`` (after :meth:`observe`); a step
+        whose correction was held back (``corrected`` False) has K = 0 and keeps eps."""
         K, C, S, D, Sb = self.K, self._C, self._S, self._D, self._Sb  # Sb: the plan's
+        if not corrected:
+            K = np.zeros((6, 6))
         A = np.eye(6) - K
         CD = C + D
         P = A @ self.P @ A.T + K @ (S + Sb) @ K.T - A @ CD @ K.T - K @ CD.T @ A.T
@@ -168,7 +171,9 @@ class StepResult:
     ``e`` the measured error (6,) before the correction; ``T_bg_cmd`` the commanded grasp
     pose and ``T_bg_tcp`` the TCP pose of ``q`` (4x4, frame b); ``remaining_m`` the approach
     distance left. ``status`` in STATUSES; ``ok`` False means the step was refused and the
-    controller did not move (the node should hold and re-plan or abort with ``reason``)."""
+    controller did not move (the node should hold and re-plan or abort with ``reason``); an ok step
+    with a ``reason`` went on uncorrected: its correction was held back (it collided, was out of
+    reach or a joint jump, the uncorrected advance was free)."""
 
     step: int
     status: str
@@ -276,6 +281,7 @@ class ApproachController:
         self.pregrasp_offset_m = off
         self.stats = ApproachStats()
         self.history: list[StepResult] = []
+        self.held_back = 0  # steps whose correction was held back (it collided or was unreachable)
         self._V: np.ndarray | None = None
         self._last_cov_o: np.ndarray | None = None
 
@@ -302,6 +308,7 @@ class ApproachController:
         self.predictor = ErrorPredictor(self.K, Sg, self.cfg.estimate_model, Sb)
         self.stats = ApproachStats()
         self.history = []
+        self.held_back = 0
 
     @property
     def complete(self) -> bool:
@@ -363,12 +370,23 @@ class ApproachController:
         s_new = 0.0 if s_new < 1e-9 else s_new  # 0.1 - 10 x 0.01 is not exactly 0 in floats
         T_tcp = V_new @ _Tz(-s_new)
         q, status, reason = self._solve(T_tcp, q_current)
+        held = ""
+        if q is None and self.cfg.closed_loop and np.any(e):
+            # The corrected pose collides (a finger near the table), is out of reach or a jump:
+            # hold the correction back and advance along the current command, as the open loop
+            # would, if that is free (checked against the newest estimate's object)
+            q, st, why = self._solve(self._V @ _Tz(-s_new), q_current)
+            if q is not None:
+                V_new, held = self._V, f"{status}: {reason}"
+                self.held_back += 1
+            else:
+                reason = f"{reason}; uncorrected: {st}: {why}"
         if q is None:
             return self._refuse(status, e, reason)
         Sb = None if cov_calib is None else grasp_frame_covariance(self.T_og, cov_calib, psd=True)
         cov_pred = self.predictor.observe(Sg, Sb)  # this step is accepted: the models advance
         self._last_cov_o = np.asarray(cov_o, dtype=float)
-        self.predictor.advance()
+        self.predictor.advance(corrected=not held)
         if self._k >= self.cfg.settle_steps:
             self.stats.add(e, cov_pred)
         self._V, self._s, self._k = V_new, s_new, self._k + 1
@@ -376,8 +394,9 @@ class ApproachController:
         self._done = self._at_grasp >= self.cfg.hold_steps
         status = "complete" if self._done else "moving"
         res = StepResult(
-            self._k, status, True, self._done, q, e, V_new.copy(), self.scene.fk(q), s_new, cov_pred
-        )
+            self._k, status, True, self._done, q, e, V_new.copy(), self.scene.fk(q), s_new, cov_pred,
+            f"correction held back ({held})" if held else "",
+        )  # fmt: skip
         self.history.append(res)
         return res
 
@@ -412,6 +431,7 @@ class ApproachController:
         statistics, the stationary prediction at the last estimate's covariance and the
         predicted std of the true error (command vs the real object) now."""
         out = {"rho": round(self.rho, 4), "steps": len(self.history), "stats": self.stats.summary()}
+        out["held_back_steps"] = self.held_back
         if self._V is not None:
             out["final_command"] = final_command(self.T_og, self._V, self.predictor.true_error_covariance())
         if self._last_cov_o is not None:

@@ -39,10 +39,20 @@ equally among the rotations with a lever on it; the translation bounds shrink by
 rotation bounds can use (``sum_j lever_ij |w_j|max``). Inside the box every constraint holds to
 first order, so its probability is a conservative estimate of the polytope's.
 
-**Probability.** Closed form: scipy's ``multivariate_normal.cdf`` of the correlated 6-D
-Gaussian over the box (Genz integration, ~8 ms), skipped when the bounds from the per-axis
-marginals (``1 - sum(1 - P_j) <= P <= min P_j``) already agree to 1e-6. Monte Carlo: seeded
-samples of ``xi``, exact ``E``, box membership. Both agree for small covariances (tested).
+The box is conservative: it hands the rotations ``rotation_share`` of every translation's room
+whatever the rotation error is, so at a few mrad of rotation error half of the room is lost. The
+region therefore also keeps the polytope itself (:class:`Polytope`: the translation rows with
+their levers, the friction disk ``hypot(w_x, w_z) <= atan(mu) - theta0``, the rotation range).
+
+**Probability.** ``method = "polytope"`` (the default): the fraction of seeded samples of the
+grasp-frame error ``e ~ N(0, Sigma_g)`` (the same standard normals for every grasp, so the
+ranking does not jitter) that break no constraint of the polytope, at most the exact per-axis
+probability of its outer box (an upper bound of P: the planner's cheap prior score uses it).
+Closed form (``"closed_form"``): scipy's ``multivariate_normal.cdf`` of the correlated 6-D
+Gaussian over the inscribed box (Genz integration, ~8 ms), skipped when the bounds from the
+per-axis marginals (``1 - sum(1 - P_j) <= P <= min P_j``) already agree to 1e-6. Monte Carlo
+(``"monte_carlo"``): seeded samples of ``xi``, exact ``E``, box membership. The box methods agree
+for small covariances, the polytope's membership is the constraints written out (tested).
 """
 
 from __future__ import annotations

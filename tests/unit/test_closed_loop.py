@@ -177,16 +177,30 @@ def test_refused_steps_leave_the_command_unchanged(scene: PlanningScene) -> None
     ctl2, q2 = _controller(scene, None, ApproachConfig(max_joint_step_rad=1e-4), T_bo_plan=T_BO)
     res = ctl2.update(T_BO, SIG_O, q2)
     assert res.status == "joint_jump" and "joint step" in res.reason and not res.ok
+    # ... and with an error to correct, a step whose uncorrected advance also jumps is refused.
+    res = ctl2.update(T_BO @ make_T(t=[0.0, 0.003, 0.0]), SIG_O, q2)
+    assert res.status == "joint_jump" and not res.ok and "uncorrected: joint_jump" in res.reason
+    np.testing.assert_array_equal(ctl2.T_bg_cmd, V0)
+
+
+def test_a_correction_that_collides_or_is_out_of_reach_is_held_back(scene: PlanningScene) -> None:
+    """The corrected pose is refused but advancing along the current command is free: the step
+    goes on uncorrected (as the open loop would), says why, and the predictor takes K = 0."""
     # A target 4 cm deeper drives the palm into the box (the fingers may touch it, the hand not).
     deep = T_BO @ T_OG @ make_T(t=[0.0, 0.0, 0.04]) @ inv(T_OG)
     cfg = ApproachConfig(max_error_translation_m=0.05)
     ctl3, q3 = _controller(scene, None, cfg, T_bo_plan=T_BO, pregrasp_offset_m=0.01)
+    V0, P0 = ctl3.T_bg_cmd, ctl3.predictor.true_error_covariance()
     res = ctl3.update(deep, SIG_O, q3)
-    assert res.status == "collision" and "panda_hand-box_a" in res.reason, res.reason
-    # Out of reach.
+    assert res.ok and res.status == "complete", res.reason
+    assert res.reason.startswith("correction held back (collision: ") and "panda_hand-box_a" in res.reason
+    np.testing.assert_array_equal(res.T_bg_cmd, V0)  # uncorrected
+    np.testing.assert_allclose(ctl3.predictor.true_error_covariance(), P0, atol=1e-15)  # eps kept
+    assert ctl3.report()["held_back_steps"] == 1
+    # Out of reach: held back as well.
     ctl4, q4 = _controller(scene, None, dataclasses.replace(cfg, max_error_translation_m=5.0), T_bo_plan=T_BO)
     res = ctl4.update(T_BO @ make_T(t=[2.0, 0.0, 0.0]), SIG_O, q4)
-    assert res.status == "unreachable" and not res.ok
+    assert res.ok and "held back (unreachable" in res.reason
 
 
 def test_open_loop_keeps_the_planned_line(scene: PlanningScene) -> None:
