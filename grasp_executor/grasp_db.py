@@ -108,6 +108,7 @@ __all__ = [
     "save_database",
 ]
 
+REST_MATCH_MAX_RAD = 0.35  # an estimate tilted more than this from every resting pose lies on none
 # 2: resting-pose aware (per-pose candidates and quota, table back-off, usable labels), the
 # contact threshold of grasp_db.min_contact_fraction, 10 pad rows along z_g
 GENERATOR_VERSION = 2
@@ -144,12 +145,20 @@ class GraspDatabase:
             raise ValueError(f"{self.object_id}: no resting pose {pose_index} (the database labels {n})")
         return np.flatnonzero(self.usable[:, pose_index])
 
-    def resting_pose_of(self, T_bo: np.ndarray, max_angle_rad: float = 0.15) -> int | None:
+    def resting_pose_of(self, T_bo: np.ndarray, max_angle_rad: float | None = None) -> int | None:
         """The stored resting pose the object lies on at ``T_bo`` (frame b, z_b up): the one whose
-        face normal points closest to -z_b, if within ``max_angle_rad``; else None."""
+        face normal points closest to -z_b, if within ``max_angle_rad`` (default: REST_MATCH_MAX_RAD
+        or half the angle between the two nearest stored poses, whichever is smaller); else None."""
         if not self.resting:
             return None
-        down = np.array([np.asarray(T_bo, float)[:3, :3] @ p.normal_o for p in self.resting])[:, 2]
+        N = np.array([p.normal_o for p in self.resting], dtype=float)
+        if max_angle_rad is None:
+            max_angle_rad = REST_MATCH_MAX_RAD
+            if len(N) > 1:
+                cos = N @ N.T
+                np.fill_diagonal(cos, -1.0)
+                max_angle_rad = min(max_angle_rad, 0.5 * math.acos(float(np.clip(cos.max(), -1.0, 1.0))))
+        down = (N @ np.asarray(T_bo, float)[:3, :3].T)[:, 2]
         k = int(np.argmin(down))
         return k if down[k] <= -math.cos(max_angle_rad) else None
 

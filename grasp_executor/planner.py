@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import dataclasses
 import logging
-import math
 import time
 
 import numpy as np
@@ -29,7 +28,6 @@ __all__ = ["NoFeasibleGrasp", "ScenePlanner", "failure_class_of", "format_best_r
 log = logging.getLogger("grasp_executor.node")
 
 BEST_REJECTED_PER_REASON = 3  # rejected candidates reported per reason when nothing is feasible
-REST_MATCH_MAX_RAD = 0.35  # an estimate tilted more than this from every resting pose lies on none
 REPORT_MAX_CHARS = 2400  # of that report in the error message (an ExecutorStatus detail: <= 4096)
 
 
@@ -99,11 +97,6 @@ class ScenePlanner:
             log.warning("%s; generating the grasp database in memory", e)
             db = load_database(cfg.object_id, cfg, on_stale="regenerate")
         self.db = db
-        normals = np.array([p.normal_o for p in db.resting], dtype=float).reshape(-1, 3)
-        self._rest_match_rad = REST_MATCH_MAX_RAD
-        if len(normals) > 1:
-            c = np.clip(normals @ normals.T - 3.0 * np.eye(len(normals)), -1.0, 1.0)
-            self._rest_match_rad = min(REST_MATCH_MAX_RAD, 0.5 * float(np.arccos(np.max(c))))
         self.grasps = list(db.grasps)
         self.margins = {g.grasp_id: db.margins_of(i) for i, g in enumerate(self.grasps)}
         self._regions: dict = {}  # grasp id -> its tolerance region (depends on the grasp and cfg)
@@ -132,7 +125,7 @@ class ScenePlanner:
         """(P(success) with the refusal reason, its cheap upper bound) under the estimate's
         covariance: the bound is the smallest per-axis probability of the grasp-frame error
         (P of all axes inside <= P of each), from the diagonal of Ad(T_og^-1) cov_o Ad(T_og^-1)^T."""
-        from grasp_executor.uncertainty import check_p_success
+        from grasp_executor.uncertainty import check_p_success, outer_box_bound
 
         ucfg = self.cfg.advanced.uncertainty
         C = check_spd("cov_bo", cov_o, rel_tol=0.0)
@@ -148,9 +141,7 @@ class ScenePlanner:
             if A is None:
                 A = self._adjoints[grasp.grasp_id] = adjoint(inv(grasp.T_og))
             sd = np.sqrt(np.maximum(np.sum((A @ C) * A, axis=1), 1e-300))
-            lower, upper = region.outer_bounds()  # contains the region: still an upper bound
-            lo, hi = lower / (sd * math.sqrt(2.0)), upper / (sd * math.sqrt(2.0))
-            return float(min(0.5 * (math.erf(u) - math.erf(v)) for u, v in zip(hi, lo, strict=True)))
+            return outer_box_bound(sd, region)
 
         return p_success, p_bound
 
@@ -190,11 +181,9 @@ class ScenePlanner:
 
     def grasps_for(self, T_bo: np.ndarray) -> list:
         """The grasps worth IK at ``T_bo``: those the database labels usable from the resting
-        pose the object lies on (``GraspDatabase.resting_pose_of``, its down face within
-        ``REST_MATCH_MAX_RAD`` or half the angle to the nearest other pose: the table rules, the
-        open hand clear of the table), else (lying on nothing stored, or no grasp labelled usable)
-        all."""
-        k = None if self.db.usable is None else self.db.resting_pose_of(T_bo, self._rest_match_rad)
+        pose the object lies on (``GraspDatabase.resting_pose_of``: the table rules, the open hand
+        clear of the table), else (lying on nothing stored, or no grasp labelled usable) all."""
+        k = None if self.db.usable is None else self.db.resting_pose_of(T_bo)
         if k is None:
             return self.grasps
         idx = self.db.usable_from(k)

@@ -83,6 +83,7 @@ __all__ = [
     "gauge_free_covariance",
     "grasp_frame_covariance",
     "grasp_frame_errors",
+    "outer_box_bound",
     "log_se3_batch",
     "p_success",
     "p_success_closed_form",
@@ -392,6 +393,13 @@ def polytope_violations(cov_g: np.ndarray, region: ToleranceRegion, n_samples: i
     return region.polytope.violations(e)
 
 
+def outer_box_bound(sd: np.ndarray, region: ToleranceRegion) -> float:
+    """Upper bound of P(success) from the per-axis stds ``sd`` (6,) of the grasp-frame error: the
+    smallest per-axis probability of the region's outer box (P of all inside <= P of each)."""
+    lo, hi = region.outer_bounds()
+    return float(np.min(norm.cdf(hi / sd) - norm.cdf(lo / sd)))
+
+
 def p_success_polytope(
     cov_g: np.ndarray, region: ToleranceRegion, n_samples: int = 20000, seed: int = 0
 ) -> float:
@@ -403,9 +411,7 @@ def p_success_polytope(
         return 0.0
     if region.polytope is None:
         return p_success_closed_form(cov_g, region, seed)
-    lo, hi = region.outer_bounds()
-    sd = np.sqrt(np.diag(check_spd("cov_g", cov_g, rel_tol=0.0)))
-    bound = float(np.min(norm.cdf(hi / sd) - norm.cdf(lo / sd)))
+    bound = outer_box_bound(np.sqrt(np.diag(check_spd("cov_g", cov_g, rel_tol=0.0))), region)
     inside = 1.0 - np.mean(np.any(polytope_violations(cov_g, region, n_samples, seed), axis=1))
     return float(min(inside, bound))
 
