@@ -84,6 +84,10 @@ class GraspDBConfig:
     # also backed off until its lowest point is table_clearance_m above the collision margin
     rest_approach_tilts_rad: tuple[float, ...] = (0.0, -math.pi / 4, math.pi / 4, -math.pi / 2, math.pi / 2)
     rest_max_line_tilt_rad: float = math.radians(60.0)
+    # per resting pose, closing lines along sample normals turned level (across the corners of
+    # a prism on its side): at most rest_level_lines, faces within rest_level_max_deg of the line
+    rest_level_lines: int = 500
+    rest_level_max_deg: float = 70.0
     table_clearance_m: float = 0.001
     finger_clearance_m: float = 0.002
     pregrasp_offset_m: float = 0.0  # 0: ExecutorConfig.pregrasp_offset_m
@@ -136,6 +140,8 @@ class GraspDBConfig:
             raise ValueError("grasp_db.min_contact_fraction must be in (0, 1]")
         if not all(math.isfinite(t) and abs(t) <= math.pi / 2 for t in self.rest_approach_tilts_rad):
             raise ValueError("grasp_db.rest_approach_tilts_rad must be finite angles in [-pi/2, pi/2]")
+        if self.rest_level_lines < 0 or not 0.0 < self.rest_level_max_deg < 90.0:
+            raise ValueError("grasp_db.rest_level_lines must be >= 0 and rest_level_max_deg in (0, 90)")
         if not 0.0 <= self.rest_max_line_tilt_rad <= math.pi / 2:
             raise ValueError("grasp_db.rest_max_line_tilt_rad must be in [0, pi/2]")
         if not (math.isfinite(self.table_clearance_m) and self.table_clearance_m >= 0.0):

@@ -9,7 +9,10 @@ Generation (frames: o object, g grasp with z_g approach, y_g closing, origin = T
    thin walls, inner faces and inconsistent winding; normals are oriented outwards there).
    Kept if the width fits (``min_width_m < w < max_width - width_margin`` and ``< open width``)
    and both contacts lie in the friction cone: the angle between the closing line and each
-   inward normal is ``<= atan(mu)`` (``friction_mu``, default the model's friction).
+   inward normal is ``<= atan(mu)`` (``friction_mu``, default the model's friction). For every
+   resting pose also up to ``rest_level_lines`` lines along the samples' normals turned level in
+   that pose (faces at the ends within ``rest_level_max_deg``): across the corners of a prism
+   lying on a side, where no face normal is level and the pads rest on two edges.
 2. **Approach directions** (:mod:`grasp_executor.grasp_db_candidates`). ``n_approach``
    directions z_g perpendicular to each line, equally spaced from the object axis least aligned
    with it (box faces are hit exactly); and for each stable resting pose of the model
@@ -24,7 +27,10 @@ Generation (frames: o object, g grasp with z_g approach, y_g closing, origin = T
    resting pose is dropped.
 3. **Evaluation** of a pose (:func:`evaluate_grasp`): lines along y_g from a grid on the pad
    (``pad_samples``) find where each pad stops (the closing line's end if the pad touches
-   there, else the pad sample that stops it: the contact, with its normal); the TCP is
+   there, else the touching pad sample nearest the middle of the touching ones: the contact;
+   its normal the pad's own where the pad stops on a local extreme inside its area, a corner's
+   edge or a curved surface, else the direction nearest the pad's in the cone of the touched
+   faces' normals, ``mesh_grasps.contact_normal``); the TCP is
    re-centred between the pads, width = pad separation, contact fraction = smallest
    fraction of a pad's samples within ``contact_tol_m`` of its plane (``>=
    grasp_db.min_contact_fraction``); quality = ``grasps.grasp_quality_factors`` on the two contacts
@@ -111,7 +117,7 @@ __all__ = [
 REST_MATCH_MAX_RAD = 0.35  # an estimate tilted more than this from every resting pose lies on none
 # 2: resting-pose aware (per-pose candidates and quota, table back-off, usable labels), the
 # contact threshold of grasp_db.min_contact_fraction, 10 pad rows along z_g
-GENERATOR_VERSION = 2
+GENERATOR_VERSION = 3
 GRASP_DIR = Path(__file__).resolve().parents[1] / "assets" / "grasps"
 Progress = Callable[[float, str], None]
 _POSE_KEYS = ("normal_o", "height_m", "margin_m", "tip_angle_rad", "support_area_m2")

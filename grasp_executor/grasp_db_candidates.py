@@ -1,6 +1,7 @@
 """Candidate grasp poses of the grasp-database generator (steps 1-2 of :mod:`grasp_executor.grasp_db`).
 
-* :func:`closing_lines`: antipodal closing lines through surface samples (friction cone, width).
+* :func:`closing_lines`: antipodal closing lines through surface samples (friction cone, width),
+  and per resting pose level lines (the pads on edges: across a lying prism's corners).
 * :func:`candidate_poses`: grasp frames on those lines: ``n_approach`` directions around each
   line (object frame), plus, for every resting pose, approaches defined in that pose (from
   straight above, tilted, from the side: ``rest_approach_tilts_rad``) and, where the open hand
@@ -76,33 +77,66 @@ class Candidates:
     pose_ok: np.ndarray  # (K, max(P, 1)) passes the table checks from resting pose r (all: no poses)
 
 
-def closing_lines(ctx: MeshContext, report: Progress) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Quality upper bounds (L,), unit directions (L,3) and centres (L,3) of the closing lines."""
+def _line_rows(
+    ctx: MeshContext, P: np.ndarray, U: np.ndarray, max_normal_deg: float, pad_normal: bool, report, f0, f1
+):
+    """Closing lines through ``P`` along ``U`` (unit, per line) that fit the hand and whose
+    extreme intersections' faces are within ``max_normal_deg`` of the line: (bound, u, centre).
+    The bound takes the faces' normals, or with ``pad_normal`` the pad's (an edge or a vertex
+    where the faces are off the line: the pad pushes along its own normal there,
+    :func:`grasp_executor.mesh_grasps.contact_normal`)."""
     db, gc, gg = ctx.db, ctx.cfg.hardware.hand, ctx.cfg.advanced.grasp_gen
-    ok = ctx.area2 > 1e-14
-    P, N = sample_surface(ctx.V, ctx.F[ok], db.n_seeds, np.random.default_rng(db.seed))
     res = [np.empty(0)] * 4
     chunk = 100
     for s in range(0, len(P), chunk):
-        r = cast_lines(ctx, P[s : s + chunk], N[s : s + chunk])
+        r = cast_lines(ctx, P[s : s + chunk], U[s : s + chunk])
         res = [np.concatenate([a, b]) for a, b in zip(res, r, strict=True)]
-        report(0.3 * min(1.0, (s + chunk) / len(P)), "closing lines")
+        report(f0 + (f1 - f0) * min(1.0, (s + chunk) / max(1, len(P))), "closing lines")
     t_lo, t_hi, i_lo, i_hi = res
     w_max = min(gc.max_width_m - gg.width_margin_m, ctx.cfg.gripper_open_width_m)
-    atan_mu = math.atan(ctx.model.friction)
-    lines = []
+    lim = math.radians(max_normal_deg)
+    rows = []
     for k in np.flatnonzero((i_lo >= 0) & (t_hi - t_lo > db.min_width_m) & (t_hi - t_lo < w_max)):
-        u = N[k]
+        u = U[k]
         n0, n1 = oriented_normal(ctx, int(i_lo[k]), u, -1.0), oriented_normal(ctx, int(i_hi[k]), u, 1.0)
-        if max(math.acos(min(1.0, -n0 @ u)), math.acos(min(1.0, n1 @ u))) >= atan_mu:
+        if max(math.acos(min(1.0, -n0 @ u)), math.acos(min(1.0, n1 @ u))) >= lim:
             continue
         contacts = np.array([P[k] + t_lo[k] * u, P[k] + t_hi[k] * u])
-        fac = grasp_quality_factors(
-            ctx.model, ctx.cfg, contacts, np.array([n0, n1]), u, 1.0, t_hi[k] - t_lo[k]
-        )
+        normals = np.array([-u, u]) if pad_normal else np.array([n0, n1])
+        fac = grasp_quality_factors(ctx.model, ctx.cfg, contacts, normals, u, 1.0, t_hi[k] - t_lo[k])
         bound = float(np.prod(list(fac.values())))
         if bound >= db.min_quality:
-            lines.append((bound, u, contacts.mean(axis=0)))
+            rows.append((bound, u, contacts.mean(axis=0)))
+    return rows
+
+
+def closing_lines(
+    ctx: MeshContext, report: Progress, poses: Sequence[RestingPose] = ()
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Quality upper bounds (L,), unit directions (L,3) and centres (L,3) of the closing lines.
+
+    Along the surface samples' normals (both faces in the friction cone), and for every resting
+    pose along the samples' normals turned level in that pose (``rest_level_lines`` of them,
+    faces within ``rest_level_max_deg`` of the line): the level closing line across the corners
+    of a prism lying on a side, where no face normal is level and the pads rest on edges."""
+    db = ctx.db
+    ok = ctx.area2 > 1e-14
+    rng = np.random.default_rng(db.seed)
+    P, N = sample_surface(ctx.V, ctx.F[ok], db.n_seeds, rng)
+    span = 0.3 / (1 + len(poses))
+    lines = _line_rows(ctx, P, N, math.degrees(math.atan(ctx.model.friction)), False, report, 0.0, span)
+    for i, pose in enumerate(poses):
+        if db.rest_level_lines <= 0:
+            break
+        n = np.asarray(pose.normal_o, float)
+        H = N - np.outer(N @ n, n)
+        h = np.linalg.norm(H, axis=1)
+        # level directions from faces neither level already nor facing up or down
+        pick = np.flatnonzero((h > 0.3) & (h < 0.999))
+        pick = pick[: db.rest_level_lines]
+        Uh = H[pick] / h[pick, None]
+        f0, f1 = span * (i + 1), span * (i + 2)
+        lines += _line_rows(ctx, P[pick], Uh, db.rest_level_max_deg, True, report, f0, f1)
     if not lines:
         return np.zeros(0), np.zeros((0, 3)), np.zeros((0, 3))
     return (np.array([ln[0] for ln in lines]), np.array([ln[1] for ln in lines]),
@@ -141,7 +175,7 @@ def candidate_poses(
     ctx: MeshContext, sym: GraspSymmetry, poses: Sequence[RestingPose], report: Progress
 ) -> Candidates:
     """Every candidate grasp frame with its line's quality bound (module docstring)."""
-    bounds, U, C = closing_lines(ctx, report)
+    bounds, U, C = closing_lines(ctx, report, poses)
     T = [_around_lines(U, C, ctx.db.n_approach)]
     idx = [np.repeat(np.arange(len(U)), ctx.db.n_approach)]
     for pose in poses:

@@ -7,8 +7,10 @@ checking any grasp pose on a mesh:
 * :func:`cast_lines`: lines against the mesh triangles (vectorised Moller-Trumbore), the extreme
   intersections of each line (the fingers come from outside).
 * :func:`evaluate_grasp` (``evaluate_pose``): pad rays along y_g find where each pad stops; the TCP
-  is re-centred between the pads; width, contact fraction, ``grasps.grasp_quality_factors``
-  and the gripper-body collision test (open fingers + palm, swept back by the pre-grasp).
+  is re-centred between the pads; width, contact fraction, contact normals (a flat pad on a
+  corner's edge or a curved extreme pushes along its own normal, :func:`contact_normal`),
+  ``grasps.grasp_quality_factors`` and the gripper-body collision test (open fingers + palm,
+  swept back by the pre-grasp).
 * :func:`grasp_margins` (``eval_margins``): the :class:`~grasp_executor.uncertainty.GraspMargins`
   (pad/face overlap along x_g and z_g, depth clearance, finger lever) of an evaluated grasp.
 """
@@ -20,6 +22,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.optimize import nnls
 
 from grasp_executor.config import ExecutorConfig, GraspDBConfig
 from grasp_executor.grasps import Grasp, grasp_quality_factors
@@ -31,6 +34,7 @@ __all__ = [
     "PoseEval",
     "body_collides",
     "cast_lines",
+    "contact_normal",
     "contact_patch",
     "cross3",
     "db_config",
@@ -154,6 +158,59 @@ def body_collides(ctx: MeshContext, T: np.ndarray) -> bool:
     return bool(np.any(finger) or np.any(palm))
 
 
+def contact_normal(ctx: MeshContext, tris: np.ndarray, d: np.ndarray, sign: float) -> np.ndarray:
+    """Outward contact normal where a flat pad pressing along ``-sign * d`` (``d`` the closing
+    direction) touches the triangles ``tris``: the direction nearest the pad's normal
+    ``sign * d`` in the cone spanned by their outward normals (non-negative least squares).
+
+    A pad rests on the object's extreme points in its window: on a face that is the face's
+    normal; on a convex edge or vertex (a hexagonal prism across its corners) whose faces are
+    both touched, the pad's own normal lies in their cone and the pad pushes straight along it;
+    a pad edge on a slanted face gets that face's normal."""
+    tris = np.unique(np.asarray(tris, int))
+    tris = tris[tris >= 0]
+    u = sign * np.asarray(d, float)
+    if not len(tris):
+        return u
+    N = ctx.n[tris] * np.where(ctx.n[tris] @ u >= 0.0, 1.0, -1.0)[:, None]
+    a, _ = nnls(N.T, u)
+    v = N.T @ a
+    nv = float(np.linalg.norm(v))
+    return v / nv if nv > 1e-12 else N[int(np.argmax(N @ u))]
+
+
+def _interior_extreme(s: np.ndarray, extreme: float, shape: tuple[int, int]) -> bool:
+    """The pad's stopping value ``extreme`` is attained (to 1 um) at a pad sample inside the pad
+    (not on its border rows or columns; a single row or column counts as inside): a local extreme
+    of the surface under the pad, where the pad's normal is in the surface's normal cone."""
+    at = np.abs(s.reshape(shape) - extreme) <= 1e-6
+    nz, nx = shape
+    rows = slice(1, nz - 1) if nz > 2 else slice(0, nz)
+    cols = slice(1, nx - 1) if nx > 2 else slice(0, nx)
+    return bool(np.any(at[rows, cols]))
+
+
+def _pad_contact(ctx, line, on, origins, s, j, y, sign, extreme, shape):
+    """Contact point and outward normal on one pad (``sign`` +1: the +y_g pad). The point: the
+    closing line's end (``line`` = (origin, t, triangle, touches, through the TCP)) if the pad
+    touches there,
+    else the touching sample nearest the middle of the touching ones. The normal: the pad's own
+    where it stops on a local extreme inside its area (a corner's edge, a curved surface), else
+    :func:`contact_normal` of the touched triangles."""
+    line_o, t_line, i_line, touches, line_inside = line
+    tris = j[on]
+    if touches:
+        c, tris = line_o + t_line * y, np.append(tris, i_line)
+    else:
+        pts = origins[on] + s[on, None] * y
+        c = pts[int(np.argmin(np.linalg.norm(pts - pts.mean(axis=0), axis=1)))]
+    if (line_inside and abs(t_line - extreme) <= 1e-6) or _interior_extreme(
+        np.where(np.isfinite(s), s, -sign * np.inf), extreme, shape
+    ):
+        return c, sign * y
+    return c, contact_normal(ctx, tris, y, sign)
+
+
 def evaluate_pose(ctx: MeshContext, T: np.ndarray) -> PoseEval | str:
     """Evaluate the grasp pose ``T`` (TCP anywhere on its closing line): result or reason.
 
@@ -166,7 +223,7 @@ def evaluate_pose(ctx: MeshContext, T: np.ndarray) -> PoseEval | str:
     nz, nx = db.pad_samples
     gz = gc.pad_center_z_m + gc.pad_length_m * ((np.arange(nz) + 0.5) / nz - 0.5)
     gx = gc.pad_width_m * ((np.arange(nx) + 0.5) / nx - 0.5)
-    line_o = t  # the closing line: through the TCP or, if that misses, the pad row nearest it
+    line_o, tcp_line = t, True  # the closing line: through the TCP, or if that misses the pad row nearest it
     t_lo, t_hi, i_lo, i_hi = (
         v[0] for v in cast_lines(ctx, t[None], y, near_rect(ctx, t, x, z, (0, 0), (0, 0)))
     )
@@ -178,6 +235,7 @@ def evaluate_pose(ctx: MeshContext, T: np.ndarray) -> PoseEval | str:
             return "closing line misses the object"
         k = int(hit[np.argmin(np.abs(gz[hit]))])
         line_o, t_lo, t_hi, i_lo, i_hi = rows[k], r_lo[k], r_hi[k], j_lo[k], j_hi[k]
+        tcp_line = 0 < k < nz - 1
     T0 = T.copy()
     T0[:3, 3] = t + 0.5 * (t_lo + t_hi) * y
     if body_collides(ctx, T0):  # cheap and the most common rejection: test first
@@ -201,16 +259,19 @@ def evaluate_pose(ctx: MeshContext, T: np.ndarray) -> PoseEval | str:
     frac = min(float(np.mean(hit & (s_hi >= plus - tol))), float(np.mean(hit & (s_lo <= minus + tol))))
     if frac < db.min_contact_fraction:
         return f"contact fraction {frac:.2f} < {db.min_contact_fraction}"
-    # contacts: the closing line's ends where the pads touch there (flat faces), else the pad
-    # sample that stops the pad (curved faces); the antipodal test uses the line between them
-    c_lo, n_lo = (
-        (line_o + t_lo * y, i_lo) if t_lo <= minus + tol else (origins[k_lo] + s_lo[k_lo] * y, j_lo[k_lo])
+    # contacts: the closing line's ends where the pads touch there (flat faces), else the
+    # touching pad sample nearest the middle of the touching ones (a curved face, an edge); the
+    # normal: the pad's own where it stops on a local extreme inside its area, else the direction
+    # nearest the pad's in the cone of the touched faces' normals (:func:`contact_normal`); the
+    # antipodal test uses the line between the two contacts
+    on_lo, on_hi = hit & (s_lo <= minus + tol), hit & (s_hi >= plus - tol)
+    line_lo, line_hi = (
+        (line_o, t_lo, i_lo, t_lo <= minus + tol, tcp_line),
+        (line_o, t_hi, i_hi, t_hi >= plus - tol, tcp_line),
     )
-    c_hi, n_hi = (
-        (line_o + t_hi * y, i_hi) if t_hi >= plus - tol else (origins[k_hi] + s_hi[k_hi] * y, j_hi[k_hi])
-    )
-    contacts = np.array([c_lo, c_hi])
-    normals = np.array([oriented_normal(ctx, int(n_lo), y, -1.0), oriented_normal(ctx, int(n_hi), y, 1.0)])
+    lo = _pad_contact(ctx, line_lo, on_lo, origins, s_lo, j_lo, y, -1.0, minus, (nz, nx))
+    hi = _pad_contact(ctx, line_hi, on_hi, origins, s_hi, j_hi, y, 1.0, plus, (nz, nx))
+    contacts, normals = np.array([lo[0], hi[0]]), np.array([lo[1], hi[1]])
     fac = grasp_quality_factors(ctx.model, ctx.cfg, contacts, normals, y, frac, width)
     if fac["friction"] <= 0.0:
         return "outside the friction cone"

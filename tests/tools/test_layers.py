@@ -29,7 +29,8 @@ ENGINES = {
     "zenoh": {"runtime.zenoh_io"},
     "gtsam": {"estimator.backend.graph"},
     "open3d": {"estimator.frontend.o3d_engine", "robot_sim.raycast"},
-    "pybullet": {"robot_sim.bullet_world", "grasp_executor.planning_scene"},
+    # the decomposition wrapper runs PyBullet's V-HACD when CoACD's worker dies (objects add)
+    "pybullet": {"robot_sim.bullet_world", "grasp_executor.planning_scene", "tools.objects.decompose"},
     "ompl": {"grasp_executor.ompl_planner"},
     "trimesh": {"tools.objects.mesh_repair"},
     "coacd": {"tools.objects.decompose"},

@@ -24,9 +24,10 @@ def test_objects_check_counts_from_the_databases_labels(dbs):
 
 
 def test_objects_add_counts_from_the_labels_and_warns_below_ten(tmp_path):
-    """A hexagonal prism (52 mm across the flats, 80 mm long) is taken on either end, never lying
-    on a flat: the lower finger of the open hand (80 mm) reaches into the table, and backed off
-    far enough its pad leaves the flat. objects add reports the labels and warns for those six."""
+    """A hexagonal prism (52 mm across the flats, 80 mm long) is taken from every resting pose:
+    on either end, and lying on a flat from above across its two side corners (the pads on the
+    edges). A 5 mm plate lying flat is not: the fingertips stay above the table by the collision
+    margin and the pads barely reach its edge. objects add reports the labels and warns."""
     V, F = S.extrude_polygon(S.ngon(6, 0.03), 0.08)
     S.write_obj(tmp_path / "hex.obj", V, F)
     res = add_object(tmp_path / "hex.obj", "hex", tmp_path / "objects")
@@ -35,6 +36,11 @@ def test_objects_add_counts_from_the_labels_and_warns_below_ten(tmp_path):
     assert [tuple(p.normal_o) for p in res.prepared.resting] == [tuple(p.normal_o) for p in db.resting]
     flat = [k for k, p in enumerate(db.resting) if p.height_m == pytest.approx(0.026, abs=1e-3)]  # on a flat
     assert len(db.resting) == 8 and len(flat) == 6
-    assert all(res.usable[k].usable == 0 for k in flat)
-    assert min(u.usable for k, u in enumerate(res.usable) if k not in flat) >= 10
-    assert len(res.warnings) == 6 and all("only 0 usable grasps (< 10" in w for w in res.warnings)
+    assert min(u.usable for u in res.usable) >= 10 and not res.warnings
+    V, F = S.box((0.09, 0.06, 0.005))
+    S.write_obj(tmp_path / "plate.obj", V, F)
+    res = add_object(tmp_path / "plate.obj", "plate", tmp_path / "objects")
+    low = [k for k, u in enumerate(res.usable) if u.usable < 10]
+    assert low == [0, 1]  # both flat poses (it stands on no edge)
+    assert sum("usable grasps (< 10" in w for w in res.warnings) == len(low)
+    assert any("database is empty" in w for w in res.warnings)  # nothing from any pose

@@ -3,6 +3,7 @@ consistency with the analytic box generator, storage, stale detection, progress 
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import shutil
@@ -199,7 +200,7 @@ def test_box_database_consistent_with_box_grasps(dbs, models):
 
 def test_friction_coefficient_is_configurable():
     model = load_object_model("duck")
-    low = gdb.generate_database(model, progress=False, db=gdb.GraspDBConfig(n_seeds=300, friction_mu=0.3))
+    low = gdb.generate_database(model, progress=False, db=dataclasses.replace(FAST, friction_mu=0.3))
     base = gdb.generate_database(model, progress=False, db=FAST)
     assert low.header["mu"] == 0.3 and low.header["config_hash"] != base.header["config_hash"]
     for i in range(len(low)):

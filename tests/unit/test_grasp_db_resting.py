@@ -120,9 +120,28 @@ def test_labels_of_every_committed_database_follow_the_table_rules(dbs):
 
 
 def test_every_resting_pose_of_the_box_like_objects_gets_grasps(dbs):
-    for oid in ("box_a", "jenga", "lego", "cyl_a", "mug", "duck"):
+    for oid in ("box_a", "jenga", "lego", "cyl_a", "mug", "duck", "hex_a"):
         per_pose = dbs[oid].header["usable_per_pose"]
         assert len(per_pose) == len(load_object_model(oid).resting_poses()) and min(per_pose) >= 50, oid
+
+
+def test_a_hexagonal_prism_on_a_side_is_taken_from_above_across_its_corners(dbs):
+    """hex_a lying on a side face has no level face normal: the grasp from above closes level
+    across the two side corners (60 mm), the pads on the edges pushing along their own normal
+    (friction factor 1). Generation proposes those level lines (GraspDBConfig.rest_level_lines)."""
+    db = dbs["hex_a"]
+    for k, pose in enumerate(db.resting):
+        if abs(pose.normal_o[2]) > 0.5:
+            continue  # standing on an end
+        down = np.asarray(pose.normal_o, float)
+        top = [i for i in db.usable_from(k) if db.grasps[i].T_og[:3, 2] @ down > 0.95]
+        assert len(top) >= 10, k
+        for i in top:
+            assert (
+                0.0585 < db.grasps[i].width_m <= 0.06 + 1e-9 and abs(db.grasps[i].T_og[:3, 1] @ down) < 1e-6
+            )
+            assert db.factors[i, 0] == pytest.approx(1.0)
+            np.testing.assert_allclose(np.abs(db.normals_o[i] @ db.grasps[i].T_og[:3, 1]), 1.0, atol=1e-9)
 
 
 def test_resting_pose_of_an_estimate_and_usable_from(dbs):

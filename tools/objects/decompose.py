@@ -4,7 +4,9 @@ share. The only module of the project that imports coacd.
 Each closed piece of the mesh is handled on its own (a model built from overlapping primitives
 stays a set of primitives): a piece whose volume is within ``convex_volume_tol`` of its convex
 hull's is one part, its hull; any other is decomposed by CoACD (collision-aware approximate
-convex decomposition, seeded, hulls decimated to at most ``max_hull_vertices``); each part is
+convex decomposition, seeded, hulls decimated to at most ``max_hull_vertices``; in a spawned
+worker process, so a crash of its native code is a retry, with CoACD's own preprocessing and
+another seed, then PyBullet's V-HACD, and an error naming each failure if all fail); each part is
 then replaced by its own convex hull, so every part is convex by construction. The parts are
 written as one OBJ with an ``o`` line per part (:func:`parts_obj_text`), which PyBullet turns
 into one convex collision shape per part (as ``pybullet_data``'s ``mug_col.obj``). Frame o, m.
@@ -13,15 +15,29 @@ into one convex collision shape per part (as ``pybullet_data``'s ``mug_col.obj``
 from __future__ import annotations
 
 import logging
+import multiprocessing
+import tempfile
 from collections.abc import Sequence
-from dataclasses import dataclass
+from concurrent.futures import ProcessPoolExecutor, TimeoutError
+from concurrent.futures.process import BrokenProcessPool
+from dataclasses import dataclass, replace
+from pathlib import Path
 
 import numpy as np
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import ConvexHull
 
-__all__ = ["DecompositionConfig", "convex_decomposition", "hull_part", "is_convex", "parts_obj_text"]
+from tools.objects.errors import ObjectInputError
+
+__all__ = [
+    "DecompositionConfig",
+    "DecompositionError",
+    "convex_decomposition",
+    "hull_part",
+    "is_convex",
+    "parts_obj_text",
+]
 
 log = logging.getLogger(__name__)
 Part = tuple[np.ndarray, np.ndarray]  # (vertices Nx3 m, triangles Mx3), outward winding
@@ -95,19 +111,76 @@ def convex_decomposition(V: np.ndarray, F: np.ndarray, cfg: DecompositionConfig 
     piece of it (e.g. overlapping primitives) is decomposed on its own."""
     cfg = cfg or DecompositionConfig()
     parts: list[Part] = []
-    for Vk, Fk in _pieces(np.asarray(V, float), np.asarray(F, np.int64)):
-        hull = hull_part(Vk)
-        if _signed_volume(Vk, Fk) >= (1.0 - cfg.convex_volume_tol) * _signed_volume(*hull):
-            parts.append(hull)
-        else:
-            parts += _coacd(Vk, Fk, cfg)
+    with _Isolated() as worker:
+        for Vk, Fk in _pieces(np.asarray(V, float), np.asarray(F, np.int64)):
+            hull = hull_part(Vk)
+            if _signed_volume(Vk, Fk) >= (1.0 - cfg.convex_volume_tol) * _signed_volume(*hull):
+                parts.append(hull)
+            else:
+                parts += _decompose_piece(worker, Vk, Fk, cfg)
     parts.sort(key=lambda p: tuple(np.round(p[0].mean(axis=0), 6)))  # a stable order
     log.info("convex decomposition: %d convex parts", len(parts))
     return parts
 
 
-def _coacd(V: np.ndarray, F: np.ndarray, cfg: DecompositionConfig) -> list[Part]:
-    import coacd  # heavy native module: only when a piece is concave
+class DecompositionError(ObjectInputError):
+    """Every attempt to decompose a concave piece failed (the message says how)."""
+
+
+class _Isolated:
+    """A one-process pool (spawned) that runs the native decomposers: a crash of the native
+    code (CoACD has segfaulted here on a repaired random mesh) kills the worker, not the caller,
+    and the next call gets a fresh worker."""
+
+    def __init__(self) -> None:
+        self._pool: ProcessPoolExecutor | None = None
+
+    def __enter__(self) -> _Isolated:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(wait=True, cancel_futures=True)
+
+    def run(self, fn, *args, timeout_s: float = 600.0):
+        if self._pool is None:
+            self._pool = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"))
+        try:
+            return self._pool.submit(fn, *args).result(timeout=timeout_s)
+        except (BrokenProcessPool, TimeoutError) as e:
+            self._pool.shutdown(wait=False, cancel_futures=True)
+            self._pool = None
+            raise DecompositionError("the worker died (native crash)" if isinstance(e, BrokenProcessPool)
+                                     else f"no result within {timeout_s:.0f} s") from e  # fmt: skip
+
+
+def _decompose_piece(worker: _Isolated, V: np.ndarray, F: np.ndarray, cfg: DecompositionConfig) -> list[Part]:
+    """CoACD as configured; if its worker dies, CoACD with its own manifold preprocessing and
+    another seed; then PyBullet's V-HACD. Each part replaced by its convex hull."""
+    attempts = [
+        ("CoACD", _coacd_raw, cfg),
+        ("CoACD (preprocessed, seed + 1)", _coacd_raw, replace(cfg, preprocess_mode="on", seed=cfg.seed + 1)),
+        ("V-HACD", _vhacd_raw, cfg),
+    ]
+    failures = []
+    for name, fn, c in attempts:
+        try:
+            raw = worker.run(fn, V, F, c)
+        except DecompositionError as e:
+            log.warning("convex decomposition: %s failed on a %d-triangle piece: %s", name, len(F), e)
+            failures.append(f"{name}: {e}")
+            continue
+        parts = [hull_part(np.asarray(pv, float)) for pv in raw if len(pv) >= 4]
+        if parts:
+            if failures:
+                log.warning("convex decomposition: %s used instead (%s)", name, "; ".join(failures))
+            return parts
+        failures.append(f"{name}: no part")
+    raise DecompositionError("convex decomposition failed on a concave piece: " + "; ".join(failures))
+
+
+def _coacd_raw(V: np.ndarray, F: np.ndarray, cfg: DecompositionConfig) -> list[np.ndarray]:
+    import coacd  # heavy native module: only when a piece is concave, in the worker
 
     coacd.set_log_level("error")
     raw = coacd.run_coacd(
@@ -122,7 +195,27 @@ def _coacd(V: np.ndarray, F: np.ndarray, cfg: DecompositionConfig) -> list[Part]
         max_ch_vertex=cfg.max_hull_vertices,
         seed=cfg.seed,
     )
-    return [hull_part(np.asarray(pv, float)) for pv, _ in raw if len(pv) >= 4]
+    return [np.asarray(pv, float) for pv, _ in raw]
+
+
+def _vhacd_raw(V: np.ndarray, F: np.ndarray, cfg: DecompositionConfig) -> list[np.ndarray]:
+    """PyBullet's built-in V-HACD on an OBJ written to a temporary directory: the parts' vertices."""
+    import pybullet  # in the worker
+
+    with tempfile.TemporaryDirectory() as d:
+        src, out, logf = (str(Path(d) / n) for n in ("in.obj", "out.obj", "log.txt"))
+        Path(src).write_text(parts_obj_text([(V, F)], "piece"))
+        pybullet.vhacd(src, out, logf, resolution=100000, maxNumVerticesPerCH=cfg.max_hull_vertices)
+        parts, cur = [], []
+        for line in Path(out).read_text().splitlines():
+            if line.startswith("o ") and cur:
+                parts.append(np.array(cur, float))
+                cur = []
+            elif line.startswith("v "):
+                cur.append([float(x) for x in line.split()[1:4]])
+        if cur:
+            parts.append(np.array(cur, float))
+        return parts
 
 
 def parts_obj_text(parts: Sequence[Part], header: str) -> str:
