@@ -13,6 +13,7 @@ closing; see ``messages.hardware.HandDescription``).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -112,6 +113,8 @@ class ExecutorConfig:
     overrun_slack_s: float = 0.5
     place: bool = True
     place_tolerance_m: float = 0.02
+    # how far the place may turn from the scenario's place yaw when that yaw has no plan
+    place_yaw_tolerance_rad: float = math.pi
     wrist_camera_id: str = ""
     advanced: ExecutorAdvanced = field(default_factory=ExecutorAdvanced)
 
@@ -135,6 +138,7 @@ class ExecutorConfig:
         _check(self.overrun_factor >= 1.0, "overrun_factor must be >= 1")
         _check(self.overrun_slack_s >= 0.0, "overrun_slack_s must be >= 0")
         _check(self.place_tolerance_m > 0, "place_tolerance_m must be > 0")
+        _check(0.0 <= self.place_yaw_tolerance_rad <= math.pi, "place_yaw_tolerance_rad must be in [0, pi]")
         if self.wrist_camera_id:
             self.scenario.camera(self.wrist_camera_id)  # ValueError naming the known cameras
 

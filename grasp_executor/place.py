@@ -2,7 +2,10 @@
 
 The object keeps the face it rested on: its place pose is its pre-grasp pose turned about base
 z to ``place_yaw_rad`` and moved to ``place_xyz_m`` (the object centre, frame b; the height
-is the one it rested at before, so it lands on the same face). With the grasp ``T_og`` held,
+is the one it rested at before, so it lands on the same face). When that yaw has no plan (the
+hand would have to turn a wrist past its limit, a finger would meet the table on the retreat),
+the yaws within ``place_yaw_tolerance_rad`` of it are tried in steps of 45 deg, nearest first
+(:func:`place_yaws`); the place check judges the position only. With the grasp ``T_og`` held,
 the hand must reach ``T_bg_place = T_bo_place @ T_og``; the pre-place is ``lift_height_m``
 above it. The plan: OMPL transit from the lifted configuration to the pre-place, a straight
 Cartesian descent, (open), and a straight retreat back up. The carried object is the scene's
@@ -14,6 +17,7 @@ the open fingers only.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -24,7 +28,7 @@ from grasp_executor.motion import cartesian_path
 from grasp_executor.planning_scene import PlanningScene
 from messages.se3 import make_T, rot_z
 
-__all__ = ["PlacePlan", "place_pose", "plan_place"]
+__all__ = ["PlacePlan", "place_pose", "place_yaws", "plan_place"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -43,14 +47,28 @@ class PlacePlan:
         return not self.reason
 
 
-def place_pose(T_bo_before: np.ndarray, cfg: ExecutorConfig) -> np.ndarray:
-    """Object pose at the place: ``T_bo_before`` turned about base z to ``place_yaw_rad``
-    (yaw of its x axis projected on the table) at ``place_xyz_m`` (its rest height kept)."""
+def place_pose(T_bo_before: np.ndarray, cfg: ExecutorConfig, yaw_rad: float | None = None) -> np.ndarray:
+    """Object pose at the place: ``T_bo_before`` turned about base z to ``yaw_rad`` (default
+    ``place_yaw_rad``; the yaw of its x axis projected on the table) at ``place_xyz_m`` (its
+    rest height kept)."""
     R = np.asarray(T_bo_before, dtype=float)[:3, :3]
     yaw_now = math.atan2(R[1, 0], R[0, 0])
-    R_place = rot_z(cfg.place_yaw_rad - yaw_now) @ R
+    yaw = cfg.place_yaw_rad if yaw_rad is None else yaw_rad
+    R_place = rot_z(yaw - yaw_now) @ R
     x, y, _ = cfg.place_xyz_m
     return make_T(R_place, (x, y, float(T_bo_before[2, 3])))
+
+
+def place_yaws(cfg: ExecutorConfig) -> list[float]:
+    """The place yaws to try: ``place_yaw_rad`` first, then +-45 deg steps, nearest first, as
+    far as ``place_yaw_tolerance_rad`` (at most a half turn each way: 8 yaws)."""
+    out = [cfg.place_yaw_rad]
+    for k in range(1, 5):
+        d = k * math.pi / 4
+        if d > cfg.place_yaw_tolerance_rad + 1e-9:
+            break
+        out += [cfg.place_yaw_rad + d] + ([cfg.place_yaw_rad - d] if k < 4 else [])
+    return out
 
 
 def plan_place(
@@ -61,10 +79,28 @@ def plan_place(
     q_lift: np.ndarray,
     held_width_m: float,
 ) -> PlacePlan:
-    """The place motion from the lifted configuration ``q_lift`` (see the module docstring)."""
+    """The place motion from the lifted configuration ``q_lift`` (see the module docstring): the
+    first yaw of :func:`place_yaws` that has one; else the configured yaw's failure, its reason
+    saying how many other yaws failed too."""
+    yaws = place_yaws(cfg)
+    first = None
+    for yaw in yaws:
+        plan = _plan_place_at(scene, cfg, T_og, place_pose(T_bo_before, cfg, yaw), q_lift, held_width_m)
+        if plan.ok:
+            return plan
+        first = first or plan
+    if len(yaws) > 1:
+        return dataclasses.replace(first, reason=f"{first.reason} (and at {len(yaws) - 1} other yaws)")
+    return first
+
+
+def _plan_place_at(
+    scene: PlanningScene, cfg: ExecutorConfig, T_og: np.ndarray, T_bo: np.ndarray, q_lift: np.ndarray,
+    held_width_m: float,
+) -> PlacePlan:  # fmt: skip
+    """The place motion that sets the object down at ``T_bo``."""
     from grasp_executor.ompl_planner import plan_joint_path  # OMPL, late
 
-    T_bo = place_pose(T_bo_before, cfg)
     T_bg = T_bo @ np.asarray(T_og, dtype=float)
     T_pre = make_T(t=(0.0, 0.0, cfg.lift_height_m)) @ T_bg
     sc = cfg.advanced.selection

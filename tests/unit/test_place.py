@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -60,3 +61,49 @@ def test_place_spot_occupied_only_the_carried_box_would_hit_fails(held):
         assert plan_place(scene, cfg, T_OG, T_bo, q_lift, 0.05).ok
     finally:
         scene.remove_object("block")
+
+
+def test_place_yaws_nearest_first_within_the_tolerance():
+    from grasp_executor.place import place_yaws
+
+    q = math.pi / 4
+    cfg = ExecutorConfig()
+    y0 = cfg.place_yaw_rad
+    assert np.allclose(
+        place_yaws(cfg), [y0, y0 + q, y0 - q, y0 + 2 * q, y0 - 2 * q, y0 + 3 * q, y0 - 3 * q, y0 + 4 * q]
+    )
+    assert place_yaws(dataclasses.replace(cfg, place_yaw_tolerance_rad=0.0)) == [y0]
+    assert np.allclose(place_yaws(dataclasses.replace(cfg, place_yaw_tolerance_rad=math.pi / 2)),
+                       [y0, y0 + q, y0 - q, y0 + 2 * q, y0 - 2 * q])  # fmt: skip
+    with pytest.raises(ValueError, match="place_yaw_tolerance_rad"):
+        dataclasses.replace(cfg, place_yaw_tolerance_rad=4.0)
+
+
+def test_another_yaw_is_tried_when_the_configured_one_has_no_plan(monkeypatch):
+    """The loop of plan_place over the yaws (the motion planning itself stubbed: its own tests are
+    above): the first feasible yaw wins; when none is, the configured yaw's reason is reported."""
+    from grasp_executor import place as P
+
+    cfg, tried = ExecutorConfig(), []
+
+    def fake(scene, cfg_, T_og, T_bo, q_lift, width, ok_from):
+        yaw = math.atan2(T_bo[1, 0], T_bo[0, 0])
+        tried.append(yaw)
+        reason = "" if len(tried) >= ok_from else f"no straight retreat from the place pose (yaw {yaw:.2f})"
+        return P.PlacePlan(T_bo, T_bo @ T_og, None, None, None, reason)
+
+    T_bo = make_T(t=(0.5, 0.0, 0.055))
+    monkeypatch.setattr(P, "_plan_place_at", lambda *a: fake(*a, ok_from=3))
+    plan = P.plan_place(None, cfg, T_OG, T_bo, None, 0.05)
+    assert plan.ok and len(tried) == 3
+    assert math.atan2(plan.T_bo_place[1, 0], plan.T_bo_place[0, 0]) == pytest.approx(
+        cfg.place_yaw_rad - math.pi / 4
+    )
+    tried.clear()
+    monkeypatch.setattr(P, "_plan_place_at", lambda *a: fake(*a, ok_from=99))
+    plan = P.plan_place(None, cfg, T_OG, T_bo, None, 0.05)
+    assert not plan.ok and len(tried) == 8
+    assert (
+        plan.reason
+        == f"no straight retreat from the place pose (yaw {cfg.place_yaw_rad:.2f}) (and at 7 other yaws)"
+    )
