@@ -31,6 +31,10 @@ log = logging.getLogger("grasp_executor.node")
 
 ESTIMATE_TIMEOUT_S = 30.0  # sim s to wait for a confident estimate
 GRIPPER_PLANNED_S = 3.0  # sim s a gripper command is planned to take
+START_RETRIES = 2  # a trajectory whose start the driver rejected is sent again this often
+REST_TOL_RAD = 0.002  # the arm is at rest: no joint moved more than this ...
+REST_DT_S = 0.05  # ... between two readings this far apart (sim s)
+REST_TIMEOUT_S = 1.0  # sim s to wait for rest before sending anyway
 _STATUS_FIELDS = ("attempt", "object_id", "grasp_id", "T_bg", "last_error", "detail")
 
 T = TypeVar("T")
@@ -198,7 +202,26 @@ class PickContext:
 
     def move(self, waypoints: np.ndarray, vel_fraction: float) -> None:
         """Move through joint ``waypoints`` (N, 7) rad from where the arm is, at ``vel_fraction``
-        of the joint velocity limits (time-optimal trapezoids), and wait until it arrived."""
+        of the joint velocity limits (time-optimal trapezoids), and wait until it arrived.
+
+        The driver rejects a trajectory whose first point is off its current state (the arm was
+        still moving when the state was read: settling after the last command, sagging under a
+        load): then wait until the arm is at rest (:meth:`wait_at_rest`) and send it again from
+        there, at most ``START_RETRIES`` times."""
+        for k in range(START_RETRIES + 1):
+            try:
+                return self._move_once(waypoints, vel_fraction)
+            except ExecutionError as e:
+                if e.failure_class != "trajectory_rejected" or "from the current state" not in e.reason:
+                    raise
+                if k == START_RETRIES:
+                    raise
+                log.warning(
+                    "trajectory start rejected (%s): waiting for the arm to rest, then again", e.reason
+                )
+                self.wait_at_rest()
+
+    def _move_once(self, waypoints: np.ndarray, vel_fraction: float) -> None:
         cfg = self.cfg
         q0 = self.q_now()
         W = np.vstack([q0, np.asarray(waypoints, dtype=float)])
@@ -210,6 +233,25 @@ class PickContext:
         if len(P) < 2:
             return
         self.await_command(self.robot.send_trajectory(P, t), float(t[-1]))
+
+    def wait_at_rest(self, tol_rad: float = REST_TOL_RAD, timeout_s: float = REST_TIMEOUT_S) -> None:
+        """Until two joint readings ``REST_DT_S`` (sim s) apart differ by at most ``tol_rad`` in
+        every joint, or ``timeout_s`` (sim s) passed (then go on: the driver judges)."""
+        prev = [self.q_now(), self.now()]
+
+        def still() -> bool:
+            q, t = self.q_now(), self.now()
+            if t - prev[1] < REST_DT_S:
+                return False
+            ok = float(np.max(np.abs(q - prev[0]))) <= tol_rad
+            prev[:] = [q, t]
+            return ok
+
+        try:
+            self.wait_until(still, timeout_s, "the arm at rest")
+        except ExecutionError as e:
+            if e.failure_class != "timeout":
+                raise
 
     def grip(self, width_m: float, force_n: float) -> CommandStatus:
         """Command the fingers to ``width_m`` (m) with at most ``force_n`` (N) and wait for it."""

@@ -33,12 +33,17 @@ from grasp_executor.success import assess_closure, assess_grasp
 from grasp_executor.uncertainty import grasp_frame_covariance
 from messages.types import CARRYING_STATES, GripperState, ObjectEstimate
 
-__all__ = ["CHECK_TIMEOUT_S", "attempt", "check_held", "lost_reason"]
+__all__ = ["CHECK_TIMEOUT_S", "PLACE_CHECK_TIMEOUT_S", "attempt", "check_held", "lost_reason"]
 
 log = logging.getLogger("grasp_executor.node")
 
 LIFTING, PLACING = CARRYING_STATES  # the states the back end and front end treat as carrying
-CHECK_TIMEOUT_S = 4.0  # sim s to wait for a re-perceived estimate after the lift / the place
+CHECK_TIMEOUT_S = 4.0  # sim s to wait for a re-perceived estimate after the lift
+# ... after the place: the front end has no prior there (it forgot the estimate while the object
+# was carried) and must register globally. A placed mug reported "timeout" after 4 s in a bench
+# run at real-time factor 2 (its logs were not kept, so the cause is not traced: bench pick
+# --keep-failed keeps them now)
+PLACE_CHECK_TIMEOUT_S = 10.0
 STEP_ESTIMATE_WAIT_S = 1.0  # sim s an approach step waits for a new estimate (else reuses the last)
 
 
@@ -128,7 +133,12 @@ def attempt(ex: PickContext, k: int) -> dict:
         "pregrasp",
         grasp_id=c.grasp.grasp_id,
         T_bg=c.T_bg,
-        detail=f"grasp {c.grasp.grasp_id}, score {c.score:.3f}",
+        detail=f"grasp {c.grasp.grasp_id}, score {c.score:.3f}"
+        + (
+            f", P(success) {p_success:.4f}"
+            if (p_success := dict(c.factors).get("p_success")) is not None
+            else ""
+        ),
     )
     ex.grip(cfg.gripper_open_width_m, cfg.grasp_force_n)
     ex.move(
@@ -218,7 +228,7 @@ def _place(ex: PickContext, c, est: ObjectEstimate, held_width_m: float) -> dict
     epoch = _epoch(ex, 0)
     ex.set_state("verifying_place")
     ex.move(np.asarray(cfg.home_q_rad)[None, :], cfg.velocity_fraction)
-    after = ex.wait_estimate(1, min_epoch=epoch + 1, newer_than_s=t_released, timeout_s=CHECK_TIMEOUT_S)
+    after = ex.wait_estimate(1, min_epoch=epoch + 1, newer_than_s=t_released, timeout_s=PLACE_CHECK_TIMEOUT_S)
     err = float(np.linalg.norm(after.T_bo[:2, 3] - np.asarray(cfg.place_xyz_m[:2])))
     if err > cfg.place_tolerance_m:
         raise ExecutionError(

@@ -240,6 +240,12 @@ def build_parser() -> argparse.ArgumentParser:
         "--upright", dest="random_face", action="store_false", help="every object on its default face"
     )
     bp.add_argument("--keep-configs", action="store_true", help="keep each run's TOML beside --json")
+    bp.add_argument(
+        "--keep-failed",
+        action="store_true",
+        help="keep the TOML and run folder (every node's log) of each trial that did not succeed, "
+        "in <json stem>_failed/ beside --json",
+    )
     bsel = bsub.add_parser(
         "select",
         help="grasp selection per object at seeded resting poses: found, score, time, IK solves, reasons",

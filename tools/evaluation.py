@@ -1,29 +1,83 @@
 """Run evaluation against the simulator's ``sim/truth``: the only code outside tests and
 benchmarks that reads ground truth. The launcher reports with it; nothing feeds it back.
 
-Errors are modulo the object's symmetry (the representative nearest the estimate).
+Errors are modulo the object's symmetry (the representative nearest the estimate). Also the
+outcome of every grasp the executor committed to, against the P(success) it predicted for it
+(:func:`committed_grasp`, :func:`grasp_outcomes`; from its status messages, no truth needed).
 """
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 
 from messages.objects import load_object_model
-from messages.se3 import inv, log_se3, pose_error
-from messages.types import ObjectEstimate, ObjectPoses
+from messages.se3 import exp_so3, inv, log_se3, make_T, pose_error, spin_towards
+from messages.types import ExecutorStatus, ObjectEstimate, ObjectPoses
 
-__all__ = ["approach_error", "final_error"]
+__all__ = ["approach_error", "committed_grasp", "final_error", "grasp_outcomes"]
+
+_P_SUCCESS = re.compile(r"P\(success\) ([0-9]*\.?[0-9]+)")
+#: states after which the object was in the hand after the lift (the grasp held)
+_HELD_STATES = {"placing", "verifying_place", "succeeded"}
+
+
+def committed_grasp(status: ExecutorStatus) -> dict:
+    """The executor's "pregrasp" status as a record: attempt, grasp id and the P(success) its
+    detail states ("grasp ID, score S, P(success) P"; None when it does not)."""
+    m = _P_SUCCESS.search(status.detail or "")
+    return {"attempt": status.attempt, "grasp_id": status.grasp_id, "p_success": float(m[1]) if m else None}
+
+
+def grasp_outcomes(committed: list[dict], states: list[tuple[str, int]]) -> list[dict]:
+    """Each committed grasp (:func:`committed_grasp`) with its ``outcome`` from the states its
+    attempt went through (``(state, attempt)`` in order): "held" (it reached the place, or
+    succeeded), "not_held" (it closed the gripper but did not hold the object through the lift:
+    missed, slipped, dropped, unverified), "not_closed" (the approach ended before closing)."""
+    out = []
+    for c in committed:
+        seen = {s for s, a in states if a == c["attempt"]}
+        outcome = "held" if seen & _HELD_STATES else ("not_held" if "closing" in seen else "not_closed")
+        out.append({**c, "outcome": outcome})
+    return out
+
+
+def _symmetries(object_id: str) -> tuple[list[np.ndarray], np.ndarray | None]:
+    """The model's discrete symmetry transforms and its continuous axis (None: none), or none of
+    them for an id no model has."""
+    try:
+        m = load_object_model(object_id)
+    except ValueError:
+        return [], None
+    axis = (
+        np.asarray(m.symmetry_axis, float)
+        if m.symmetry == "continuous" and m.symmetry_axis is not None
+        else None
+    )
+    return list(m.symmetries), axis
+
+
+def spun_to(T: np.ndarray, axis: np.ndarray | None, T_ref: np.ndarray) -> np.ndarray:
+    """``T`` turned about the object's continuous symmetry ``axis`` (frame o) to the spin nearest
+    ``T_ref`` in rotation (``T`` itself without an axis): the same physical pose."""
+    if axis is None:
+        return T
+    a = axis / np.linalg.norm(axis)
+    return T @ make_T(exp_so3(spin_towards(T[:3, :3], a, T_ref[:3, :3]) * a))
 
 
 def final_error(est: ObjectEstimate | None, truth: ObjectPoses | None) -> tuple[float | None, float | None]:
+    """Translation (mm) and rotation (deg) error of ``est`` against truth, modulo the object's
+    symmetry: its discrete transforms and the spin about a continuous axis."""
     if est is None or truth is None or est.object_id not in truth.object_ids:
         return None, None
     T_true = truth.T_bo[truth.object_ids.index(est.object_id)]
-    try:
-        syms = list(load_object_model(est.object_id).symmetries)
-    except ValueError:
-        syms = []
-    e_t, e_r = pose_error(T_true, est.T_bo, syms)
+    syms, axis = _symmetries(est.object_id)
+    cands = [np.eye(4), *syms]
+    e_t, e_r = min(
+        (pose_error(T_true, spun_to(est.T_bo @ S, axis, T_true)) for S in cands), key=lambda e: (e[1], e[0])
+    )
     return 1e3 * e_t, float(np.degrees(e_r))
 
 
@@ -33,8 +87,9 @@ def approach_error(detail, truth: ObjectPoses | None, object_id: str) -> dict | 
     ``eps = Log(T_bg_cmd^-1 T_bo_true T_og)`` (6-vector [rot rad, trans m], grasp frame g) with
     the command and T_og from ``detail["approach"]["final_command"]`` and T_bo_true from the truth
     at closing (its symmetric representative nearest the command: a discrete symmetry's
-    transforms; a continuous axis is not resolved here); also the executor's predicted
-    covariance of it and the NEES. None if missing.
+    transforms, then the spin about a continuous axis nearest the command's object pose
+    ``T_bg_cmd T_og^-1``); also the executor's predicted covariance of it and the NEES. None if
+    missing.
     """
     fc = detail.get("approach", {}).get("final_command") if isinstance(detail, dict) else None
     if not isinstance(fc, dict) or truth is None or object_id not in truth.object_ids:
@@ -46,11 +101,13 @@ def approach_error(detail, truth: ObjectPoses | None, object_id: str) -> dict | 
     except (KeyError, TypeError, ValueError):
         return None
     T_true = truth.T_bo[truth.object_ids.index(object_id)]
-    try:  # the object is defined modulo its symmetry: the representative nearest the command
-        syms = [np.eye(4), *load_object_model(object_id).symmetries]
-    except ValueError:
-        syms = [np.eye(4)]
-    eps = min((log_se3(inv(T_cmd) @ T_true @ S @ T_og) for S in syms), key=lambda e: float(e @ e))
+    # the object is defined modulo its symmetry: the representative nearest the command
+    syms, axis = _symmetries(object_id)
+    T_ref = T_cmd @ inv(T_og)  # the object pose the command assumes
+    eps = min(
+        (log_se3(inv(T_cmd) @ spun_to(T_true @ S, axis, T_ref) @ T_og) for S in [np.eye(4), *syms]),
+        key=lambda e: float(e @ e),
+    )
     try:
         nees = float(eps @ np.linalg.solve(P, eps))
     except np.linalg.LinAlgError:

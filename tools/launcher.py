@@ -27,7 +27,7 @@ from runtime.config import check_tables, dumps_toml, read_toml, to_dict
 from runtime.node import Node, setup_logging
 from runtime.ports import free_port
 from runtime.zenoh_io import ZenohSettings
-from tools.evaluation import approach_error, final_error
+from tools.evaluation import approach_error, committed_grasp, final_error, grasp_outcomes
 from tools.nodes import TABLES, check_config_objects, dump_all, load_all, load_node_config
 
 __all__ = ["up", "Launcher"]
@@ -116,6 +116,8 @@ class _Watch:
     at_closing: ObjectPoses | None = None
     # every failed attempt: {"attempt", "class", "reason"} (retried or not)
     attempt_failures: list = field(default_factory=list)
+    # every grasp the executor committed to (entered "pregrasp"): {"attempt", "grasp_id", "p_success"}
+    committed: list = field(default_factory=list)
     lock: threading.Lock = field(default_factory=threading.Lock)
     changed: threading.Event = field(default_factory=threading.Event)
 
@@ -232,6 +234,7 @@ class Launcher:
                     w.states.append((s.state, s.attempt))
                     if s.state == "pregrasp":
                         w.at_grasp = (w.estimate, w.truth)
+                        w.committed.append(committed_grasp(s))
                     elif s.state == "closing":
                         w.at_closing = w.truth
                     elif s.state == "attempt_failed":
@@ -386,6 +389,7 @@ def up(args) -> int:
             at_closing = la.watch.at_closing
             attempt_failures = list(la.watch.attempt_failures)
             states = list(la.watch.states)
+            committed = list(la.watch.committed)
         node.close()
         codes = la.stop_all()
     e_mm, e_deg = final_error(est, truth)
@@ -414,6 +418,7 @@ def up(args) -> int:
         "approach_error": approach_error(detail, at_closing, st.object_id if st else ""),
         "states": [s for s, _ in states],
         "attempt_failures": attempt_failures,
+        "committed_grasps": grasp_outcomes(committed, states),
         "exit_codes": codes,
         "seed": args.seed,
         "run_dir": str(run_dir),

@@ -11,7 +11,8 @@ The world behaves like the real processes in the ways a pick depends on:
   when it stops carrying; none in ``Script.silent_states``.
 * **Trajectories** (the driver): accepted and finished at their last time from start, the arm
   at their last point, unless ``Script.trajectories[(state, n)]`` (the n-th trajectory, from 0,
-  sent while the executor's status is ``state``) says otherwise: "rejected", "aborted" (half way),
+  sent while the executor's status is ``state``) says otherwise: "rejected", "start_rejected"
+  (the driver's reason when the first point is off its current state), "aborted" (half way),
   "overrun" (runs at half speed), "stale_joints" (joint states keep their stamp from the
   send on: they no longer arrive) or "stall" (the sim clock and the joint states stop; only
   wall time passes). A halt cancels the trajectory and restores the joint states and the clock.
@@ -40,6 +41,10 @@ __all__ = ["Close", "FakeRobot", "POLL_S", "Script"]
 POLL_S = 0.05  # sim and wall s per poll of a wait
 GRIP_S = 0.5  # sim s a gripper command takes
 MAX_WALL_S = 600.0  # a run longer than this (fake wall s) is a test bug
+START_REJECTION = (
+    "first point (t=0) is 0.0830 rad from the current state at joint panda_joint6 (tolerance 0.05 rad); "
+    "start at t > 0"
+)
 
 
 @dataclass(frozen=True)
@@ -170,10 +175,9 @@ class FakeRobot:
         cmd = self._command("trajectory")
         self.trajectories.append((self._state, P, t))
         outcome = self.script.trajectories.get((self._state, self._nth("trajectory")), "succeeded")
-        if outcome == "rejected":
-            self._results[cmd] = CommandStatus(
-                self.t, "trajectory", cmd.seq, "rejected", "scripted rejection"
-            )
+        if outcome in ("rejected", "start_rejected"):
+            why = "scripted rejection" if outcome == "rejected" else START_REJECTION
+            self._results[cmd] = CommandStatus(self.t, "trajectory", cmd.seq, "rejected", why)
             return cmd
         speed = 0.5 if outcome == "overrun" else 1.0
         ends = self.t + float(t[-1]) / speed * (0.5 if outcome == "aborted" else 1.0)

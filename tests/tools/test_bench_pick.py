@@ -238,6 +238,39 @@ def test_approach_error_is_the_command_against_truth_modulo_symmetry():
     assert approach_error(_final_command(T_cmd, T_og, P), None, "box_a") is None
 
 
+def test_errors_are_modulo_the_spin_about_a_continuous_axis():
+    """cyl_a (continuous about z_o): a truth spun any angle about the axis is the same pose, for
+    the grasp command's error and for the estimate's (the 96 deg median of a bench run was the
+    unresolved spin)."""
+    from messages.objects import load_object_model
+    from messages.se3 import exp_se3, exp_so3, make_T, rot_x, rot_z
+    from messages.types import ObjectEstimate, ObjectPoses
+    from tools.evaluation import approach_error, final_error
+
+    model = load_object_model("cyl_a")
+    a = np.asarray(model.symmetry_axis, float)
+    T_true = make_T(rot_x(math.pi / 2) @ rot_z(0.4), (0.5, 0.02, 0.03))
+    T_og = make_T(rot_z(0.1), (0.0, 0.0, 0.01))
+    eps0 = np.array([0.002, -0.001, 0.003, 0.001, -0.002, 0.0005])
+    T_cmd = T_true @ T_og @ exp_se3(-eps0)
+    P = np.diag([1e-5] * 3 + [1e-6] * 3)
+    for phi in (0.0, 1.3, -2.9):
+        T_spun = T_true @ make_T(exp_so3(phi * a))
+        truth = ObjectPoses(stamp_s=1.0, object_ids=("cyl_a",), T_bo=(T_spun,))
+        e = approach_error(_final_command(T_cmd, T_og, P), truth, "cyl_a")
+        # the spin about the axis is resolved; what is left is eps0 without its part along the
+        # axis (in g) that the spin absorbs: its other components match
+        eps = np.array(e["eps_g"])
+        assert (
+            np.linalg.norm(eps[3:] - eps0[3:]) < 2e-3
+            and np.linalg.norm(eps[:3]) <= np.linalg.norm(eps0[:3]) + 1e-6
+        )
+        T_est = T_true @ make_T(exp_so3(0.7 * a), (0.001, 0.0, 0.0))
+        est = ObjectEstimate(stamp_s=1.0, object_id="cyl_a", T_bo=T_est, cov_bo=None)
+        mm, deg = final_error(est, truth)
+        assert mm == pytest.approx(1.0, abs=1e-6) and deg < 1e-6
+
+
 def test_command_error_stats_pool_trials_against_the_prediction():
     from tools.bench.pick_stats import command_error_stats
 
@@ -310,3 +343,43 @@ def test_recovered_attempt_failures_are_counted_for_successful_trials_only():
     )
     assert agg["closed_loop"]["recovered_attempt_failures"] == {"overrun": 1}
     assert agg["closed_loop"]["failure_classes"] == {"missed": 1}
+
+
+def test_grasp_outcomes_from_the_executor_states():
+    from messages.types import ExecutorStatus
+    from tools.evaluation import committed_grasp, grasp_outcomes
+
+    st = lambda k, d: ExecutorStatus(0.0, "pregrasp", attempt=k, grasp_id=f"g{k}", detail=d)  # noqa: E731
+    committed = [st(1, "grasp g1, score 0.400, P(success) 0.9500"), st(2, "grasp g2, score 0.3"),
+                 st(3, "grasp g3, score 0.2, P(success) 0.8")]  # fmt: skip
+    committed = [committed_grasp(s) for s in committed]
+    assert [c["p_success"] for c in committed] == [0.95, None, 0.8]
+    states = [("pregrasp", 1), ("approach", 1), ("closing", 1), ("lifting", 1), ("attempt_failed", 1),
+              ("pregrasp", 2), ("approach", 2), ("attempt_failed", 2),
+              ("pregrasp", 3), ("approach", 3), ("closing", 3), ("lifting", 3), ("checking", 3),
+              ("placing", 3), ("failed", 3)]  # fmt: skip
+    out = grasp_outcomes(committed, states)
+    assert [c["outcome"] for c in out] == ["not_held", "not_closed", "held"]
+
+
+def test_p_success_calibration_bins_and_brier():
+    from tools.bench.pick_stats import p_success_calibration
+
+    def s(*grasps):
+        rows = [
+            {"attempt": k, "grasp_id": "g", "p_success": p, "outcome": o} for k, (p, o) in enumerate(grasps)
+        ]
+        return {"result": "succeeded", "committed_grasps": rows}
+
+    rs = [s((0.97, "held")), s((0.97, "not_held"), (0.5, "held")), s((0.999, "held"), (None, "held")),
+          s((0.85, "not_closed"))]  # fmt: skip
+    c = p_success_calibration(rs)
+    assert c["n"] == 4 and c["held_fraction"] == 0.75
+    assert c["mean_p"] == pytest.approx((0.97 + 0.97 + 0.5 + 0.999) / 4, abs=1e-4)
+    brier = ((0.97 - 1) ** 2 + 0.97**2 + (0.5 - 1) ** 2 + (0.999 - 1) ** 2) / 4
+    assert c["brier"] == pytest.approx(brier, abs=1e-5)
+    assert [(b["p_range"], b["n"], b["held"]) for b in c["bins"]] == [
+        ([0.0, 0.8], 1, 1), ([0.95, 0.99], 2, 1), ([0.99, 1.0], 1, 1)]  # fmt: skip
+    assert p_success_calibration([{"result": "failed"}]) is None
+    agg = aggregate([{"trial": 0, "mode": "closed_loop", "summary": rs[0]}], ["closed_loop"])
+    assert agg["closed_loop"]["p_success_calibration"]["n"] == 1

@@ -217,3 +217,48 @@ def test_table_has_a_row_per_object_and_the_total_with_the_modes_side_by_side(tm
     png = tmp_path / "p.png"
     write_png(str(png), total, MODES2, per)
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_keep_failed_copies_the_failed_runs_logs_beside_the_json(tmp_path, monkeypatch):
+    """The trials themselves stubbed (run_trial: the real one is the integration test): the failed
+    trial's TOML and run folder are kept in <json stem>_failed/, the successful one's are not."""
+    import tools.bench.pick as P
+
+    def fake_run(path, timeout_s):
+        run = path.with_suffix(".run")
+        (run / "logs").mkdir(parents=True)
+        (run / "logs" / "executor.log").write_text("log\n")
+        ok = "trial_0000" in path.name
+        return {"summary": {"result": "succeeded" if ok else "failed", "reason": "missed"}, "exit_code": 0}
+
+    monkeypatch.setattr(P, "run_trial", fake_run)
+    out = tmp_path / "pick.json"
+    st = _setup(_args(trials=2, modes=["closed_loop"], json=str(out), keep_failed=True))
+    assert st["keep_failed_dir"] == str(tmp_path / "pick_failed")
+    records = []
+    P._run_trials(st, tmp_path, records, lambda: None)
+    kept = sorted(p.name for p in (tmp_path / "pick_failed").iterdir())
+    assert kept == ["trial_0001_closed_loop.run", "trial_0001_closed_loop.toml"]
+    assert (tmp_path / "pick_failed" / "trial_0001_closed_loop.run" / "logs" / "executor.log").exists()
+    with pytest.raises(ConfigError, match="--keep-failed"):
+        _setup(_args(keep_failed=True))
+
+
+def test_a_trial_whose_objects_cannot_be_placed_fails_and_the_others_run(tmp_path, monkeypatch):
+    import tools.bench.pick as P
+    from tools.bench.pick_stats import failure_class
+
+    real = P.validate_config
+
+    def validate(path):
+        if "trial_0000" in path.name:
+            raise P.PlacementError(f"{path.name}: cannot place 'big' in 2000 draws")
+        return real(path)
+
+    monkeypatch.setattr(P, "validate_config", validate)
+    monkeypatch.setattr(P, "run_trial", lambda path, t: {"summary": {"result": "succeeded"}, "exit_code": 0})
+    st = _setup(_args(trials=2, modes=["closed_loop"]))
+    records = []
+    P._run_trials(st, tmp_path, records, lambda: None)
+    assert [r["summary"]["result"] for r in records] == ["error", "succeeded"]
+    assert failure_class(records[0]["summary"]) == "error: cannot place the objects"

@@ -53,6 +53,11 @@ def test_success_publishes_every_state_in_order_and_places_the_box():
     assert set(info["stage_sim_s"]) == {"starting", *PICK_STATES}
     assert info["sim_time_to_success_s"] > 0 and "views" not in info
     assert all(s.attempt == 1 and s.object_id == "box_a" for s in run.robot.statuses[1:])
+    # the committed grasp's P(success) in the pregrasp status, as the launcher reads it
+    from tools.evaluation import committed_grasp
+
+    pre = next(s for s in run.robot.statuses if s.state == "pregrasp")
+    assert committed_grasp(pre)["p_success"] == pytest.approx(info["factors"]["p_success"], abs=1e-4)
     # open before the transit, close at the grasp, open at the place; the arm ends at home
     assert [w for _, w in run.robot.grips] == [0.08, 0.0, 0.08]
     assert [s for s, _ in run.robot.grips] == ["pregrasp", "closing", "placing"]
@@ -211,3 +216,19 @@ def test_too_uncertain_then_a_wrist_view_then_success():
     # to the view, then (recovering) home, before the second attempt's transit
     moves = [st for st, _, _ in run.robot.trajectories]
     assert moves[: moves.index("pregrasp")] == ["new_view", "new_view"], moves
+
+
+def test_a_trajectory_whose_start_the_driver_rejected_is_sent_again_from_the_resting_arm():
+    """The driver rejects a start off its current state (the arm was still moving when it was
+    read): the executor waits for the arm to rest and sends it again, twice at most."""
+    run = run_pick(
+        _script(trajectories={("pregrasp", 0): "start_rejected", ("lifting", 0): "start_rejected"})
+    )
+    assert run.rc == 0, run.final
+    sent = [s for s, _, _ in run.robot.trajectories]
+    assert sent.count("pregrasp") == 2 and sent.count("lifting") == 2
+    rejected = {(k, n): "start_rejected" for k in ("pregrasp",) for n in range(3)}
+    run = run_pick(_script(trajectories=rejected))  # three in a row: the attempt fails, the next one picks
+    failed = [s for s in run.robot.statuses if s.state == "attempt_failed"]
+    assert [s.last_error for s in failed] == ["trajectory_rejected"] and run.rc == 0
+    assert [s for s, _, _ in run.robot.trajectories].count("pregrasp") == 4

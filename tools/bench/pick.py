@@ -23,6 +23,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import shutil
 import signal
 import sys
 import tempfile
@@ -39,6 +40,7 @@ from tools.bench.pick_stats import aggregate, aggregate_per_object
 __all__ = [
     "MODES",
     "OPEN_LOOP_OVERRIDES",
+    "PlacementError",
     "TrialSpace",
     "check_overrides",
     "parse_summary",
@@ -225,8 +227,13 @@ def validate_config(path: Path) -> dict:
     try:
         place_objects(out["sim"], object_search_path(dirs))
     except ValueError as e:
-        raise ConfigError(f"{path.name}: {e}") from None
+        raise PlacementError(f"{path.name}: {e}") from None
     return out
+
+
+class PlacementError(ConfigError):
+    """A trial's objects cannot be placed (its drawn pose, or an object too large for the
+    spawn region): that trial fails as "error: cannot place the objects", the others run."""
 
 
 # ------------------------------------------------------------------ main
@@ -304,8 +311,11 @@ def _setup(args) -> dict:
     modes = list(args.modes or MODES)
     if n < 1 or any(m not in MODES for m in modes) or args.timeout_s <= 0:
         raise ConfigError(f"bench pick: need --trials >= 1, --timeout-s > 0, modes in {list(MODES)}")
-    if args.keep_configs and not args.json:
-        raise ConfigError("bench pick: --keep-configs keeps the TOMLs beside the --json file; give --json")
+    for flag, what in (("keep_configs", "the TOMLs"), ("keep_failed", "the failed runs")):
+        if getattr(args, flag, False) and not args.json:
+            raise ConfigError(
+                f"bench pick: --{flag.replace('_', '-')} keeps {what} beside the --json file; give --json"
+            )
     for m in modes:
         check_overrides(MODES[m])
     base, base_name, base_path = _base(args)
@@ -328,6 +338,11 @@ def _setup(args) -> dict:
         "space": space,
         "world_cameras_with_calib_error": world,
         "T_bc_true": _fixed_camera_pose(scenario.cameras),
+        "keep_failed_dir": (
+            str(Path(args.json).with_name(Path(args.json).stem + "_failed"))
+            if getattr(args, "keep_failed", False)
+            else None
+        ),
     }
 
 
@@ -341,11 +356,27 @@ def _run_trials(st: dict, cfg_dir: Path, records: list[dict], on_pair) -> None:
         for m in modes if i % 2 == 0 else modes[::-1]:
             path = cfg_dir / f"trial_{i:04d}_{m}.toml"
             path.write_text(dumps_toml(trial_config(params, MODES[m], st["base_tables"])))
-            validate_config(path)  # every table loads and the objects can be placed
             sys.stderr.write(bar(len(records), n * len(modes), f"{m} {params['object_id']}", ok))
             sys.stderr.flush()
-            r = run_trial(path, st["timeout_s"])
+            try:
+                validate_config(path)  # every table loads and the objects can be placed
+                r = run_trial(path, st["timeout_s"])
+            except PlacementError as e:
+                reason = f"cannot place the objects: {e}"
+                r = {
+                    "summary": {"result": "error", "reason": reason, "attempts": 0},
+                    "exit_code": None,
+                    "wall_s": 0.0,
+                }
             ok[m] += r["summary"].get("result") == "succeeded"
+            if st.get("keep_failed_dir") and r["summary"].get("result") != "succeeded":
+                keep = Path(st["keep_failed_dir"])
+                keep.mkdir(parents=True, exist_ok=True)
+                for src in (path, path.with_suffix(".run")):
+                    if src.exists():
+                        shutil.copytree(src, keep / src.name) if src.is_dir() else shutil.copy2(
+                            src, keep / src.name
+                        )
             records.append({"trial": i, "mode": m, "params": params, **r})
         on_pair()
     sys.stderr.write(bar(len(records), n * len(modes), "done", ok) + "\n")

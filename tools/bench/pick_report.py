@@ -99,6 +99,17 @@ def _detail_lines(agg: dict, modes: typing.Sequence[str]) -> list[str]:
                 f"[rx ry rz tx ty tz]: {ce['ratio']} (measured {ce['measured_std_mrad_mm']} mrad/mm), "
                 f"ANEES/6 {ce['anees_over_6']}"
             )
+        pc = agg[m].get("p_success_calibration")
+        if pc:
+            bins = "; ".join(
+                f"[{lo:.2f}, {hi:.2f}]: {b['held']}/{b['n']} held, mean P {b['mean_p']:.3f}"
+                for b in pc["bins"]
+                for lo, hi in [b["p_range"]]
+            )
+            out.append(
+                f"{m}: P(success) of {pc['n']} committed grasps, mean {pc['mean_p']:.3f}, held "
+                f"{pc['held_fraction']:.3f}, Brier {pc['brier']:.4f} ({bins})"
+            )
         sp = agg[m].get("command_error_calibration_split")
         if sp:
             out.append(

@@ -20,6 +20,7 @@ __all__ = [
     "aggregate",
     "aggregate_per_object",
     "calibration_split",
+    "p_success_calibration",
     "command_error_stats",
     "failure_class",
     "grasp_estimate_errors",
@@ -139,6 +140,42 @@ def calibration_split(records: list[dict], T_bc_true: np.ndarray) -> dict | None
     }
 
 
+#: bins of the predicted P(success) for the reliability table
+P_BINS = (0.0, 0.8, 0.9, 0.95, 0.99, 1.0)
+
+
+def p_success_calibration(summaries: list[dict]) -> dict | None:
+    """The executor's predicted P(success) of each committed grasp against whether it held
+    (``summary["committed_grasps"]``, :func:`tools.evaluation.grasp_outcomes`; grasps whose
+    approach ended before closing are left out): count, mean predicted, held fraction, Brier
+    score, and per bin of :data:`P_BINS` (lower edge included, the last bin closed)."""
+    rows = [
+        (float(c["p_success"]), c["outcome"] == "held")
+        for s in summaries
+        for c in s.get("committed_grasps") or []
+        if isinstance(c.get("p_success"), (int, float)) and c.get("outcome") in ("held", "not_held")
+    ]
+    if not rows:
+        return None
+    p = np.array([r[0] for r in rows])
+    y = np.array([r[1] for r in rows], float)
+    bins = []
+    for lo, hi in zip(P_BINS[:-1], P_BINS[1:], strict=True):
+        m = (p >= lo) & ((p < hi) if hi < 1.0 else (p <= hi))
+        if np.any(m):
+            k, n = int(y[m].sum()), int(m.sum())
+            w = wilson_interval(k, n)
+            bins.append({"p_range": [lo, hi], "n": n, "mean_p": round(float(p[m].mean()), 4),
+                         "held": k, "held_wilson95": [round(w[0], 4), round(w[1], 4)]})  # fmt: skip
+    return {
+        "n": len(rows),
+        "mean_p": round(float(p.mean()), 4),
+        "held_fraction": round(float(y.mean()), 4),
+        "brier": round(float(np.mean((p - y) ** 2)), 5),
+        "bins": bins,
+    }
+
+
 def _q(xs: list[float], q: float) -> float | None:
     return round(float(np.quantile(xs, q)), 3) if xs else None
 
@@ -214,6 +251,7 @@ def aggregate(trials: list[dict], modes: typing.Sequence[str], T_bc_true: np.nda
             "grasp_estimate_error_deg": err_deg,
             "failure_classes": dict(fails.most_common()),
             "recovered_attempt_failures": dict(recovered.most_common()),
+            "p_success_calibration": p_success_calibration(rs),
         }
     if len(modes) == 2:
         a, b = modes
