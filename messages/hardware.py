@@ -100,6 +100,7 @@ class ArmDescription:
     home_q_rad: tuple[float, ...] = PANDA_READY_Q_RAD
     joint_vmax_rad_s: tuple[float, ...] = PANDA_VMAX_RAD_S
     joint_amax_rad_s2: tuple[float, ...] = PANDA_AMAX_RAD_S2
+    payload_kg: float = 3.0  # the Panda's rated payload (hand excluded)
 
     def __post_init__(self) -> None:
         for name in ("home_q_rad", "joint_vmax_rad_s", "joint_amax_rad_s2"):
@@ -107,6 +108,7 @@ class ArmDescription:
             _check(len(v) == 7 and _finite(v), f"hardware.arm.{name} needs 7 finite values, got {v}")
         _check(min(self.joint_vmax_rad_s) > 0, "hardware.arm.joint_vmax_rad_s must be > 0")
         _check(min(self.joint_amax_rad_s2) > 0, "hardware.arm.joint_amax_rad_s2 must be > 0")
+        _check(_finite([self.payload_kg]) and self.payload_kg > 0, "hardware.arm.payload_kg must be > 0")
 
 
 @dataclass(frozen=True)

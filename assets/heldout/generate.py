@@ -137,7 +137,9 @@ PYBULLET_B: dict[str, tuple[str, float, str]] = {
         f"rnd_{k:03d}": (f"random_urdfs/{k:03d}/{k:03d}.obj", 0.01, f"procedural random object {k:03d}")
         for k in range(100, 1000, 100)
     },  # fmt: skip
-    # at 1.0 both were refused as too large (narrowest 200 and 568 mm): scaled to 50 mm narrowest
+    # at 1.0 both were refused as too large (narrowest 200 and 568 mm): scaled to 50 mm narrowest;
+    # the concave box at 0.25 is a 500 x 500 x 50 mm tray of 7.3 kg, refused since as too heavy
+    # for the arm (its 3 kg payload)
     "concave_box": ("toys/concave_box.obj", 0.25, "the toys' concave box at 0.25"),
     "teddy": ("teddy2_VHACD_CHs.obj", 0.088, "the teddy bear (convex hulls) at 0.088"),
 }

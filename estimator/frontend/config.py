@@ -141,9 +141,15 @@ class ClusterConfig:
     extent, and its largest extent at least ``min_extent_fraction`` times the model's
     middle extent (a partial view is smaller than the model, never much larger). Too few
     points in the accepted cluster is a separate gate (``GateConfig.min_points``).
+
+    When no cluster fits, the points are clustered again with the radius times each of
+    ``coarse_eps_factors`` in turn (the first scale at which one fits is used): a surface seen
+    at a grazing angle, or far from the camera, has neighbouring pixels further apart than
+    ``eps_m`` and falls apart into pieces each too small for the model.
     """
 
     eps_m: float = 0.01
+    coarse_eps_factors: tuple[float, ...] = (2.0, 3.0)
     min_core_points: int = 8
     min_cluster_points: int = 30
     extent_tolerance: float = 0.25
@@ -156,6 +162,8 @@ class ClusterConfig:
 
     def __post_init__(self) -> None:
         _positive("cluster.eps_m", self.eps_m)
+        if any(not (f > 1.0) or not np.isfinite(f) for f in self.coarse_eps_factors):
+            raise ValueError(f"cluster.coarse_eps_factors must be finite and > 1, got {self.coarse_eps_factors}")
         if self.min_core_points < 1 or self.min_cluster_points < 1:
             raise ValueError("cluster.min_core_points and min_cluster_points must be >= 1")
         if self.max_candidates < 1:
@@ -206,6 +214,10 @@ class InitConfig:
     extent_trim_fraction: float = 0.02
     candidate_source_points: int = 500
     refine_top_k: int = 2
+    # With a table plane, also guesses of the object lying on it (registration.resting_candidates):
+    # its rest_max_poses most stable resting poses, each at rest_yaw_steps yaws (0: none)
+    rest_max_poses: int = 8
+    rest_yaw_steps: int = 12
 
     def __post_init__(self) -> None:
         if not self.view_push_fractions:
@@ -223,6 +235,8 @@ class InitConfig:
                 f"init.roi_radius_factor must be >= 1 and roi_margin_m >= 0, got "
                 f"{self.roi_radius_factor}, {self.roi_margin_m}"
             )
+        if self.rest_max_poses < 0 or self.rest_yaw_steps < 0:
+            raise ValueError("init.rest_max_poses and rest_yaw_steps must be >= 0")
         if self.candidate_source_points < 10 or self.refine_top_k < 1:
             raise ValueError("init.candidate_source_points must be >= 10 and refine_top_k >= 1")
 

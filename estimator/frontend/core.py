@@ -14,7 +14,7 @@ alternatives refined and scored (the best becomes the primary) -> symmetry.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -153,6 +153,9 @@ class FrontEnd:
             self.near_symmetries = tuple(n.N for n in near_symmetries(model, cfg.hypotheses.near_symmetry))
         self._global_model = None  # FPFH features of the model, on first global registration
         self._n_global = 0
+        # R_bo of the most stable resting poses (initial guesses of an object lying on the table)
+        rests = model.resting_poses()[: cfg.init.rest_max_poses] if cfg.init.rest_yaw_steps else ()
+        self._rest_R = tuple(r.R_bo for r in rests)
         self._obs_seed: int | None = None  # RANSAC seed behind this frame's observation (if any)
         self._failures = 0  # frames in a row without an observation
         self._table_plane: seg.TablePlane | None = None  # last whole-frame fit (frame b)
@@ -210,10 +213,16 @@ class FrontEnd:
                 supports[id(r)] = self._support(r, depth_np, K_np)
             return supports[id(r)]
 
+        def above_table(T_co: np.ndarray) -> bool:
+            if plane is None:
+                return True
+            below = reg.table_penetration_m(T_bc @ T_co, self.target, plane.coefficients)
+            return below <= gate.max_table_penetration_m
+
         def rank(r: reg.Registration) -> tuple:  # free-space consistent first, then the fit
             good, bad = support_of(r)
             consistent = good / max(good + bad, 1) >= cfg.gate.min_view_support
-            return (consistent, r.fitness, -r.inlier_rmse_m)
+            return (consistent and above_table(r.T_co), r.fitness, -r.inlier_rmse_m)
 
         def judged(result: reg.Registration):
             return self._judge(result, depth_np, K_np, T_bc, plane, gate, support_of(result))
@@ -232,10 +241,22 @@ class FrontEnd:
         elif fast_only:
             return "no seed near these points"
         cands = reg.initial_candidates(cluster_c, self.target, cfg.init)
+        if plane is not None and self._rest_R:
+            cands += reg.resting_candidates(
+                cluster_c,
+                T_bc,
+                plane.coefficients,
+                self.target,
+                self._rest_R,
+                cfg.init.rest_yaw_steps,
+                cfg.init.view_push_fractions,
+            )
         if seed is not None:
             cands.insert(0, seed)
         lap("init", len(cands))
-        result = reg.register_candidates(cluster_c, self.target, cands, cfg.init, cfg.icp, rank=rank)
+        result = reg.register_candidates(
+            cluster_c, self.target, cands, cfg.init, cfg.icp, rank=rank, feasible=above_table
+        )
         lap("icp", result.n_correspondences)
         reason, fit, support, result = judged(result)
         lap("covariance")
@@ -505,24 +526,33 @@ class FrontEnd:
         def fail(reason: str, plane: seg.TablePlane | None = None):
             return None, reason, plane, roi is not None, None
 
-        for centre in exclude_b:  # clusters other models' observations explain
-            for k in np.unique(labels[labels >= 0]):
-                members = labels == k
-                if np.linalg.norm(pts_b[members].mean(axis=0) - centre) < self.target.half_diag_m:
-                    labels[members] = -1
+        self._exclude_explained(pts_b, labels, exclude_b)
         ref_pos = None if T_bo_ref is None else T_bo_ref[:3, 3]
-        choice = seg.select_cluster(
-            pts_b,
-            labels,
-            self.target.shape.extents_m,
-            cfg.cluster,
-            ref_pos,
-            cfg.init.extent_trim_fraction,
-        )
+
+        def select(labels):
+            return seg.select_cluster(
+                pts_b, labels, self.target.shape.extents_m, cfg.cluster, ref_pos, cfg.init.extent_trim_fraction
+            )
+
+        choice = select(labels)
+        if choice.indices is None and cfg.cluster.coarse_eps_factors:
+            # pieces too small for the model: the same points at coarser radii, the first scale
+            # at which a cluster fits (clusters other models explain still excluded)
+            for f in cfg.cluster.coarse_eps_factors:
+                coarse = seg.cluster_points(pts_b, replace(cfg.cluster, eps_m=cfg.cluster.eps_m * f))
+                self._exclude_explained(pts_b, coarse, exclude_b)
+                c_choice = select(coarse)
+                if c_choice.indices is not None:
+                    choice = c_choice
+                    break
         n_cluster = 0 if choice.indices is None else len(choice.indices)
         lap("cluster", n_cluster)
         if choice.indices is None:
-            return fail(f"{REASON_NO_CLUSTER}: {choice.reason}", plane)
+            coarser = ""
+            if cfg.cluster.coarse_eps_factors:
+                radii = ", ".join(f"{cfg.cluster.eps_m * f * 1e3:.0f}" for f in cfg.cluster.coarse_eps_factors)
+                coarser = f" (none at radii {radii} mm either)"
+            return fail(f"{REASON_NO_CLUSTER}: {choice.reason}{coarser}", plane)
         # 6-9. per candidate cluster: initial poses, ICP, covariance and gates; keep the best
         best, best_idx, first_reason = None, None, ""
         for idx in (choice.ranked or (choice.indices,))[: cfg.cluster.max_candidates]:
@@ -542,6 +572,15 @@ class FrontEnd:
         view = (pts_c[best_idx], depth_m, K, plane, T_init_ref)
         obs = self._observation(best, T_bc, T_bo_ref, lap, view)
         return obs, "", plane, roi is not None, pts_c[best_idx]
+
+    def _exclude_explained(self, pts_b, labels, exclude_b) -> None:
+        """Clusters other models' observations explain (centroid within this model's half
+        diagonal of one's centre) become noise in ``labels``."""
+        for centre in exclude_b:
+            for k in np.unique(labels[labels >= 0]):
+                members = labels == k
+                if np.linalg.norm(pts_b[members].mean(axis=0) - centre) < self.target.half_diag_m:
+                    labels[members] = -1
 
     def _hypotheses(self, best, T_bc, lap, view) -> tuple[tuple, list[tuple[np.ndarray, float]], float]:
         """((registration, fit, support) of the primary, [(T_co, score) of each alternative], the

@@ -17,9 +17,11 @@ from collections import Counter, deque
 import numpy as np
 
 from estimator.frontend.config import FrontendNodeConfig
+from estimator.frontend.held import HeldObjects
 from messages import keys
 from messages.objects import load_object_model
 from messages.robot import arm_and_gripper
+from messages.se3 import make_T, rot_z
 from messages.types import (
     CARRYING_STATES,
     AlternativePose,
@@ -107,6 +109,10 @@ class _JointHistory:
             self._t.append(js.stamp_s)
             self._v.append((q, w))
 
+    def latest(self) -> tuple[np.ndarray, float] | None:
+        with self._lock:
+            return self._v[-1] if self._v else None
+
     def nearest(self, t: float, max_skew_s: float) -> tuple[np.ndarray, float] | None:
         with self._lock:
             ts = list(self._t)
@@ -132,6 +138,8 @@ class _Frontend:
         self.info: CameraInfo | None = None
         self.extrinsics: deque[CameraExtrinsic] = deque(maxlen=50)
         self.joints = _JointHistory(JOINT_STATE_HISTORY)
+        sf = cfg.advanced.self_filter
+        self.held = HeldObjects(make_T(rot_z(sf.base_yaw_rad), sf.base_xyz_m))
         self.estimates: dict[str, ObjectEstimate] = {}
         self.last_T_bo: dict[str, np.ndarray] = {}
         self._min_epoch: dict[str, int] = {}  # estimates of older epochs are stale (object moved)
@@ -157,6 +165,11 @@ class _Frontend:
     def on_extrinsic(self, e: CameraExtrinsic) -> None:
         self.extrinsics.append(e)
 
+    def on_joint_state(self, js: JointState) -> None:
+        self.joints.add(js)
+        q, w = arm_and_gripper(js)
+        self.held.update(q, w)
+
     def on_estimate(self, e: ObjectEstimate) -> None:
         oid = e.object_id
         if oid in self.symmetry and oid not in self._moving and e.epoch >= self._min_epoch.get(oid, 0):
@@ -171,7 +184,19 @@ class _Frontend:
             self._moving.add(oid)
             e = self.estimates.pop(oid, None)
             self._min_epoch[oid] = max(self._min_epoch.get(oid, 0), (e.epoch + 1) if e else 0)
-            log.info("%s is being moved (executor %s): not tracking from the estimate", oid, st.state)
+            # it moves with the hand until released: fixed in the hand where the fresh estimate
+            # says (else where it was held before, else where it was last observed)
+            still_held = oid in self.held and not self.held.released(oid)
+            T_bo = e.T_bo if e is not None else (None if still_held else self.last_T_bo.get(oid))
+            js = self.joints.latest()
+            if T_bo is not None and js is not None:
+                self.held.grasped(oid, T_bo, *js)
+            log.info(
+                "%s is being moved (executor %s): not tracking from the estimate%s",
+                oid,
+                st.state,
+                ", predicted from the hand" if oid in self.held else "",
+            )
         elif st.state not in MOVING_STATES and oid in self._moving:
             self._moving.discard(oid)
 
@@ -205,6 +230,10 @@ class _Frontend:
             self.node.count("frames_without_joint_state")
         arm_q, width = (None, None) if js is None else js
         priors, covs = dict(self.last_T_bo), {}
+        for oid in self.core.object_ids:  # a carried object: where the hand holds or released it
+            T_pred = self.held.predicted(oid)
+            if T_pred is not None:
+                priors[oid] = T_pred
         for oid, e in self.estimates.items():
             priors[oid], covs[oid] = e.T_bo, e.cov_bo
         results = self.core.process(
@@ -225,6 +254,8 @@ class _Frontend:
             return
         self.lost.seen(oid, d.stamp_s)
         o = r.observation
+        if oid not in self._moving and self.held.released(oid):
+            self.held.forget(oid)  # set down and observed where it lies
         self.last_T_bo[oid] = o.T_bo
         self.pub.put(
             PoseObservation(
@@ -286,7 +317,7 @@ def run(cfg: FrontendNodeConfig, node: Node) -> int:
     node.subscribe(keys.camera_topic("depth", cam)[0], DepthImage, fe.on_depth)
     node.subscribe(keys.camera_topic("camera_info", cam)[0], CameraInfo, fe.on_info)
     node.subscribe(keys.camera_topic("extrinsic", cam)[0], CameraExtrinsic, fe.on_extrinsic, camera_id=cam)
-    node.subscribe("robot/joint_states", JointState, fe.joints.add)
+    node.subscribe("robot/joint_states", JointState, fe.on_joint_state)
     node.subscribe("estimator/estimates", ObjectEstimate, fe.on_estimate)
     node.subscribe("executor/status", ExecutorStatus, fe.on_status)
     while not node.stop.is_set():

@@ -8,7 +8,7 @@ observation is ``T_co = inv(T_oc)``. Tangent vectors follow GTSAM's Pose3,
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -23,6 +23,7 @@ from estimator.frontend.segmentation import (
     transform_points,
 )
 from messages.objects import ObjectModel, sample_surface
+from messages.resting import rotation_onto
 from messages.se3 import (
     adjoint,
     exp_se3,
@@ -36,6 +37,7 @@ from messages.se3 import (
 
 __all__ = [
     "REASON_DEGENERATE",
+    "resting_candidates",
     "REASON_FEW_CORRESPONDENCES",
     "REASON_FREE_SPACE",
     "REASON_TABLE_PENETRATION",
@@ -165,6 +167,57 @@ def initial_candidates(points_c: np.ndarray, target: ModelTarget, cfg: InitConfi
             for frac in cfg.view_push_fractions:
                 centre_c = scene.centroid + frac * half_width * ray
                 out.append(make_T(R_co, centre_c - R_co @ c_m))
+    return out
+
+
+def resting_candidates(
+    points_c: np.ndarray,
+    T_bc: np.ndarray,
+    plane_b: tuple[float, ...],
+    target: ModelTarget,
+    rest_R_o: Sequence[np.ndarray],
+    yaw_steps: int,
+    push_fractions: Sequence[float],
+) -> list[np.ndarray]:
+    """Coarse ``T_co`` guesses of an object lying on the table plane ``plane_b`` (a x + b y + c z
+    + d = 0, frame b, normal up): per resting rotation in ``rest_R_o`` (``R_bo`` of each stable
+    resting pose, face down on a level table) and each of ``yaw_steps`` yaws about the plane's
+    normal, the model stands on the plane with its footprint centred on the cluster's centroid
+    pushed away from the camera along the table by each of ``push_fractions`` times the
+    footprint's half-width along that direction (the visible points are its near side).
+
+    A cluster's PCA says little about an irregular object seen from one side; the table says
+    which way is down, and an object lying on it is one of a few resting poses turned and
+    shifted in the plane: three degrees of freedom instead of six."""
+    a, b, c, d = (float(v) for v in plane_b)
+    n = np.array([a, b, c])
+    scale = float(np.linalg.norm(n))
+    if not (np.isfinite(scale) and scale > 1e-12 and np.isfinite(d)):
+        raise ValueError(f"resting_candidates needs a plane with a finite normal, got {plane_b}")
+    n, d = n / scale, d / scale
+    pts_b = np.asarray(points_c, dtype=float) @ T_bc[:3, :3].T + T_bc[:3, 3]
+    centroid = pts_b.mean(axis=0)
+    foot = centroid - (centroid @ n + d) * n  # below the centroid, on the plane
+    ray = foot - T_bc[:3, 3]
+    ray -= (ray @ n) * n
+    if float(np.linalg.norm(ray)) < 1e-9:  # looking straight down: any horizontal direction
+        ray = np.cross(n, [1.0, 0.0, 0.0] if abs(n[0]) < 0.9 else [0.0, 1.0, 0.0])
+    ray /= float(np.linalg.norm(ray))
+    side = np.cross(n, ray)
+    R_tilt = rotation_onto(np.array([0.0, 0.0, 1.0]), n)
+    T_cb = inv(T_bc)
+    out: list[np.ndarray] = []
+    for R_rest in rest_R_o:
+        for k in range(yaw_steps):
+            R_bo = R_tilt @ exp_so3(np.array([0.0, 0.0, 2.0 * np.pi * k / yaw_steps])) @ R_rest
+            V = target.vertices_o @ R_bo.T
+            along, across, up = V @ ray, V @ side, V @ n
+            half = 0.5 * float(along.max() - along.min())
+            mid_along = 0.5 * float(along.max() + along.min())
+            mid_across = 0.5 * float(across.max() + across.min())
+            for frac in push_fractions:
+                origin = foot + (frac * half - mid_along) * ray - mid_across * side - float(up.min()) * n
+                out.append(T_cb @ make_T(R_bo, origin))
     return out
 
 
@@ -317,13 +370,15 @@ def register_candidates(
     init_cfg: InitConfig,
     icp_cfg: IcpConfig,
     rank: Callable[[Registration], tuple] | None = None,
+    feasible: Callable[[np.ndarray], bool] | None = None,
 ) -> Registration:
     """Run the first ICP stage from every candidate ``T_co`` on a subset of the points,
     score each by (fitness, -RMSE) at the last stage's distance, and run the whole
     schedule from the ``init_cfg.refine_top_k`` best; the final result with the highest
     ``rank(reg)`` (default ``(fitness, -RMSE)``) is returned. A caller ranks by more than
     the fit, e.g. free-space consistency first: a 90-degree turn of a box that fits its
-    two visible faces has a high fitness but sees through the table.
+    two visible faces has a high fitness but sees through the table. ``feasible(T_co)`` (e.g.
+    not sunk into the table) ranks the coarse results it accepts before those it refuses.
     """
     if rank is None:
 
@@ -338,11 +393,12 @@ def register_candidates(
     for T_co0 in candidates:
         coarse = refine_icp(few, target, T_co0, icp_cfg, stages=range(1))
         fit, rmse = o3d_engine.evaluate_alignment(few, target.cloud, inv(coarse.T_co), fine)
-        scored.append((-fit, rmse, len(scored), coarse.T_co))
-    scored.sort(key=lambda s: s[:3])
+        bad = feasible is not None and not feasible(coarse.T_co)
+        scored.append((bad, -fit, rmse, len(scored), coarse.T_co))
+    scored.sort(key=lambda s: s[:4])
     best: Registration | None = None
     best_rank: tuple = ()
-    for _, _, _, T_co in scored[: init_cfg.refine_top_k]:
+    for *_, T_co in scored[: init_cfg.refine_top_k]:
         reg = refine_icp(points_c, target, T_co, icp_cfg)
         r = rank(reg)
         if best is None or r > best_rank:

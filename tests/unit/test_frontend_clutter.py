@@ -10,7 +10,12 @@ import pytest
 
 from estimator.frontend.config import FrontendConfig
 from estimator.frontend.core import FrontEnd
-from estimator.frontend.registration import REASON_FREE_SPACE, REASON_TABLE_PENETRATION, table_penetration_m
+from estimator.frontend.registration import (
+    REASON_FREE_SPACE,
+    REASON_HIGH_RMSE,
+    REASON_TABLE_PENETRATION,
+    table_penetration_m,
+)
 from messages.objects import load_object_model
 from messages.se3 import make_T, rot_y, rot_z
 from tests.support.asserts import assert_pose_close
@@ -34,7 +39,9 @@ def test_best_cluster_wins_over_a_bigger_decoy(model):
 
 
 def test_with_one_candidate_the_decoy_is_rejected_not_misregistered(model):
-    """With one candidate only, the decoy (largest cluster) is registered: a gate must reject it."""
+    """With one candidate only, the decoy (largest cluster) is registered: a gate must reject it
+    (the box lying on the table does not fit the slab's surface: the RMSE; or free space, or the
+    table, for a pose that fits it but cannot be)."""
     T_bc, K = camera()
     T_true = make_T(rot_z(0.3), (0.45, -0.12, 0.055))
     decoy = box_mesh((0.15, 0.05, 0.03), make_T(rot_z(-0.4), (0.6, 0.12, 0.015)))
@@ -43,7 +50,7 @@ def test_with_one_candidate_the_decoy_is_rejected_not_misregistered(model):
     cfg = dataclasses.replace(cfg, cluster=dataclasses.replace(cfg.cluster, max_candidates=1))
     res = FrontEnd(cfg, model).process(depth, K, T_bc)
     assert res.observation is None  # rejected with its reason, never a wrong pose
-    assert res.reason_code in (REASON_FREE_SPACE, REASON_TABLE_PENETRATION), res.reason
+    assert res.reason_code in (REASON_FREE_SPACE, REASON_TABLE_PENETRATION, REASON_HIGH_RMSE), res.reason
 
 
 def test_table_penetration_depth(model):

@@ -256,3 +256,20 @@ def test_systematic_part_is_a_fraction_of_the_frame_covariance_in_the_camera_fra
         assert obs is not None and len(obs.weak_directions) == 0
         J = adjoint(inv(obs.T_co))  # the back end's map of a T_bc perturbation to frame o
         np.testing.assert_allclose(J @ obs.cov_systematic_c @ J.T, b * b * obs.cov_co, rtol=1e-6, atol=1e-16)
+
+
+def test_a_view_in_pieces_is_clustered_again_at_coarser_radii(model):
+    """Neighbouring pixels further apart than the clustering radius (here a radius far below the
+    pixel spacing) split the object into pieces each too small for the model: with no cluster
+    fitting, the points are clustered again at coarser radii and the object is found."""
+    T_bo = box_pose(30, 0.55, 0.05)
+    depth, K, T_bc = frame(model, T_bo, seed=3)
+    fine = ClusterConfig(eps_m=0.0015, min_core_points=3, coarse_eps_factors=())
+    res = FrontEnd(FrontendConfig(cluster=fine), model).process(depth, K, T_bc)
+    assert not res.ok and res.reason_code == REASON_NO_CLUSTER, res.reason
+    coarse = ClusterConfig(eps_m=0.0015, min_core_points=3, coarse_eps_factors=(4.0, 7.0))
+    res = FrontEnd(FrontendConfig(cluster=coarse), model).process(depth, K, T_bc)
+    assert res.ok, res.reason
+    assert_pose_close(res.observation.T_bo, T_bo, model.symmetries)
+    with pytest.raises(ValueError, match="coarse_eps_factors"):
+        ClusterConfig(coarse_eps_factors=(0.5,))

@@ -99,3 +99,37 @@ def test_tracking_lost_reinitialises_globally(duck):
     assert_pose_close(res.observation.T_bo, T_true, duck.symmetries)
     fe.process(depth, K, T_bc, T_bo_ref=T_true)
     assert fe._n_global == 1  # the success reset the failure count
+
+
+@pytest.mark.parametrize("rest_index", [0, 1, 2])
+@pytest.mark.parametrize("yaw", [0.4, -2.2])
+def test_resting_candidates_contain_the_true_pose_on_the_table(duck, rest_index, yaw):
+    """An object lying on the table is one of its resting poses turned and shifted in the plane:
+    among the guesses from the table plane is one within a yaw step and a few cm of the truth."""
+    from estimator.frontend.registration import resting_candidates
+    from messages.se3 import rotation_angle_rad
+
+    rests = duck.resting_poses()
+    rest = rests[rest_index % len(rests)]
+    T_true = make_T(rot_z(yaw), (0.5, 0.05, 0.0)) @ rest.T_bo
+    depth, K, T_bc = _scene(duck, T_true, seed=5)
+    fe = FrontEnd(FrontendConfig(), duck)
+    res = fe.process(depth, K, T_bc)
+    assert res.cluster_points_c is not None, res.reason
+    cluster_c = res.cluster_points_c
+    steps = 12
+    cands = resting_candidates(
+        cluster_c, T_bc, (0.0, 0.0, 1.0, 0.0), fe.target, [r.R_bo for r in rests], steps, (0.5,)
+    )
+    assert len(cands) == steps * len(rests)
+    errs = []
+    for T_co in cands:
+        T_bo = T_bc @ T_co
+        errs.append((rotation_angle_rad(T_true[:3, :3].T @ T_bo[:3, :3]), np.linalg.norm(T_bo[:3, 3] - T_true[:3, 3])))
+        # every guess stands on the plane: its lowest vertex at z = 0
+        V = fe.target.vertices_o @ T_bo[:3, :3].T + T_bo[:3, 3]
+        assert V[:, 2].min() == pytest.approx(0.0, abs=1e-9)
+    best = min(errs, key=lambda e: e[0])
+    assert best[0] <= np.pi / steps + 1e-6 and best[1] < 0.04, best
+    with pytest.raises(ValueError, match="finite normal"):  # an ill-posed plane is refused
+        resting_candidates(cluster_c, T_bc, (0.0, 0.0, 0.0, 0.0), fe.target, [rests[0].R_bo], 1, (0.5,))

@@ -130,6 +130,14 @@ def prepare_object(
             f"{1e3 * opts.executor.advanced.grasp_gen.width_margin_m:.0f} mm of margin "
             f"(< {1e3 * opts.max_width_m:.1f} mm)"
         )
+    mass = opts.mass_kg if opts.mass_kg is not None else opts.density_kg_m3 * mp.volume_m3
+    payload = opts.executor.hardware.arm.payload_kg
+    if mass > payload:
+        how = "as given" if opts.mass_kg is not None else f"{opts.density_kg_m3:g} kg/m^3 x {mp.volume_m3 * 1e6:.0f} cm^3"
+        raise ObjectInputError(
+            f"too heavy for the arm: {mass:.2f} kg ({how}) > its payload {payload:g} kg "
+            "(a wrong --scale, or give --mass-kg)"
+        )
     resting = [dataclasses.replace(p, normal_o=R @ p.normal_o) for p in rest_c]
     resting.sort(key=lambda p: (-round(p.tip_angle_rad, 6), float(p.normal_o[2])))  # upright first
     mass_o = MassProperties(mp.volume_m3, np.zeros(3), R @ mp.inertia_per_density_m5 @ R.T)
@@ -139,7 +147,6 @@ def prepare_object(
     parts = convex_decomposition(V_o, F, opts.decomposition)
     T = np.eye(4)
     T[:3, :3], T[:3, 3] = R, -R @ mp.com_m
-    mass = opts.mass_kg if opts.mass_kg is not None else opts.density_kg_m3 * mp.volume_m3
     ext = V_o.max(axis=0) - V_o.min(axis=0)
     return PreparedObject(
         object_id=object_id,
