@@ -3,10 +3,12 @@
 :func:`run_picks` waits for the robot, then runs up to ``max_attempts`` pick attempts
 (:func:`grasp_executor.pick.attempt`). After a failed attempt: state "attempt_failed" (the class
 and reason); a failure with the object in the hand (``picked``, e.g. ``misplaced``) is final;
-after "too_uncertain" the next selection waits for TOO_UNCERTAIN_MORE_OBSERVATIONS more fused
-observations; before the next attempt :func:`look_again` moves the wrist camera (if there is
-one) to the view that most reduces the covariance along the chosen grasp's critical axes and
-waits for the estimate to absorb it, then :func:`recover` opens the hand and returns home.
+after a grasp failed when executed (blocked, missed, slipped, dropped) the planner leaves it and
+its neighbours out of the next selections; after "too_uncertain" the next selection waits for
+TOO_UNCERTAIN_MORE_OBSERVATIONS more fused observations; before the next attempt
+:func:`look_again` moves the wrist camera (if there is one) to the view that most reduces the
+covariance along the chosen grasp's critical axes and waits for the estimate to absorb it, then
+:func:`recover` opens the hand and returns home.
 The run ends "succeeded" (detail: the attempt's JSON report) or "failed" (the last class).
 """
 
@@ -24,10 +26,12 @@ from grasp_executor.errors import ExecutionError
 from grasp_executor.ports import Planner, Robot
 from grasp_executor.uncertainty import grasp_frame_covariance
 
-__all__ = ["TOO_UNCERTAIN_MORE_OBSERVATIONS", "look_again", "recover", "run_picks"]
+__all__ = ["GRASP_FAILURES", "TOO_UNCERTAIN_MORE_OBSERVATIONS", "look_again", "recover", "run_picks"]
 
 log = logging.getLogger("grasp_executor.node")
 
+#: failures of a grasp that was executed: the next attempt chooses another (Planner.grasp_failed)
+GRASP_FAILURES = ("blocked", "missed", "slipped", "dropped")
 TOO_UNCERTAIN_MORE_OBSERVATIONS = 5  # a refused estimate: re-select after this many more fused
 VIEW_SETTLE_OBSERVATIONS = 3  # wrist-camera observations to wait for at a new view
 VIEW_SETTLE_TIMEOUT_S = 10.0  # sim s for them (the first at a new view may need a global registration)
@@ -57,6 +61,8 @@ def run_picks(cfg: ExecutorConfig, robot: Robot, planner: Planner) -> int:
             ex.set_state("attempt_failed", last_error=e.failure_class, detail=e.reason)
             if ex.picked:  # the place failed with the object in the hand: nothing to retry
                 break
+            if e.failure_class in GRASP_FAILURES and ex.last_grasp is not None:
+                planner.grasp_failed(ex.last_grasp, e.failure_class)  # not that grasp again
             est = ex.estimate()
             if e.failure_class == "too_uncertain" and est is not None:
                 ex.need_fused = est.observations_fused + TOO_UNCERTAIN_MORE_OBSERVATIONS

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import math
 import time
 
 import numpy as np
@@ -78,6 +79,12 @@ def format_best_rejections(best: dict, detail_chars: int = 70, max_chars: int = 
     return _cut("; ".join(parts), max_chars)
 
 
+#: a grasp this close to one that failed when executed (its frame in o: translation, rotation)
+#: is not chosen again while others are left: the estimate that chose it has not changed much
+FAILED_NEIGHBOUR_M = 0.006
+FAILED_NEIGHBOUR_RAD = math.radians(20.0)
+
+
 class ScenePlanner:
     """Planning for one object ``cfg.object_id`` in the executor's planning scene.
 
@@ -102,6 +109,7 @@ class ScenePlanner:
         self._regions: dict = {}  # grasp id -> its tolerance region (depends on the grasp and cfg)
         self._adjoints: dict = {}  # grasp id -> Ad(T_og^-1) (6x6)
         self.last_search = None  # the SearchResult of the last select (diagnostics)
+        self._failed: list[tuple[str, np.ndarray, str]] = []  # (grasp id, T_og, class) executed and failed
         self._hypotheses = HypothesisGrasps(self.model, cfg)
         if scene is None:
             from grasp_executor.planning_scene import PlanningScene  # pybullet, late
@@ -182,7 +190,12 @@ class ScenePlanner:
     def grasps_for(self, T_bo: np.ndarray) -> list:
         """The grasps worth IK at ``T_bo``: those the database labels usable from the resting
         pose the object lies on (``GraspDatabase.resting_pose_of``: the table rules, the open hand
-        clear of the table), else (lying on nothing stored, or no grasp labelled usable) all."""
+        clear of the table), else (lying on nothing stored, or no grasp labelled usable) all;
+        without the grasps that failed when executed, and those next to them (while any other
+        is left)."""
+        return self._without_failed(self._usable_at(T_bo))
+
+    def _usable_at(self, T_bo: np.ndarray) -> list:
         k = None if self.db.usable is None else self.db.resting_pose_of(T_bo)
         if k is None:
             return self.grasps
@@ -198,6 +211,43 @@ class ScenePlanner:
             len(self.grasps),
         )
         return [self.grasps[i] for i in idx]
+
+    def grasp_failed(self, grasp, failure_class: str) -> None:
+        self._failed.append((grasp.grasp_id, np.asarray(grasp.T_og, dtype=float), failure_class))
+        log.info(
+            "grasp %s failed (%s): it and the grasps next to it are not chosen again",
+            grasp.grasp_id,
+            failure_class,
+        )
+
+    def _without_failed(self, grasps: list) -> list:
+        """``grasps`` less every one within FAILED_NEIGHBOUR_M and FAILED_NEIGHBOUR_RAD (grasp frame
+        in o, the declared symmetries applied) of a failed grasp; all of them if none would be left."""
+        if not self._failed:
+            return grasps
+        syms = [np.eye(4), *self.model.symmetries]
+        failed = [S @ T for _, T, _ in self._failed for S in syms]
+        kept = []
+        for g in grasps:
+            T = g.T_og
+            near = False
+            for F in failed:
+                if np.linalg.norm(T[:3, 3] - F[:3, 3]) > FAILED_NEIGHBOUR_M:
+                    continue
+                c = 0.5 * (float(np.trace(F[:3, :3].T @ T[:3, :3])) - 1.0)
+                if c >= math.cos(FAILED_NEIGHBOUR_RAD):
+                    near = True
+                    break
+            if not near:
+                kept.append(g)
+        if not kept:
+            log.warning("every grasp left is next to one that failed: trying them again")
+            return grasps
+        if len(kept) < len(grasps):
+            log.info(
+                "%d of %d grasps left out: next to a grasp that failed", len(grasps) - len(kept), len(grasps)
+            )
+        return kept
 
     def approach(self, grasp):
         """The closed-loop approach controller of ``grasp`` (the object's box follows each estimate)."""

@@ -170,6 +170,11 @@ class Planner(Protocol):
         """If the object is still held in the model, remove it: where it is now is unknown."""
         ...
 
+    def grasp_failed(self, grasp, failure_class: str) -> None:
+        """``grasp`` was executed and failed (``failure_class``: blocked, missed, ...): the next
+        selections do not choose it, nor a grasp next to it on the object, again."""
+        ...
+
     def best_by_quality(self):
         """The database's best grasp by quality (the wrist view's target before any selection)."""
         ...

@@ -3,6 +3,7 @@ dir) with ``objects add``.
 
     .venv/bin/python assets/heldout/generate.py                # (re)build every object of set a
     .venv/bin/python assets/heldout/generate.py --set b        # ... of set b (assets/heldout_b/)
+    .venv/bin/python assets/heldout/generate.py --set c        # ... of set c (assets/heldout_c/)
     .venv/bin/python assets/heldout/generate.py --only bottle  # some of them
     .venv/bin/python assets/heldout/generate.py --check        # exit 1 if a source mesh differs
     .venv/bin/python assets/heldout/generate.py --list         # ids and sources
@@ -10,7 +11,9 @@ dir) with ``objects add``.
 Set a (this directory) was built first; its failures were read while the grasp generator was
 improved (sessions 20-21), so it is no longer unseen. Set b was chosen by rule before any of its
 objects was looked at (``random_urdfs`` 100, 200, ..., 900; the toys' concave box; the teddy; seven
-generated shapes written down once) and is only benchmarked, never debugged on.
+generated shapes written down once) and was only benchmarked; its failures were read in session 23,
+so it is no longer unseen either. Set c was written down by the same kind of rule in session 23
+(``random_urdfs`` 050, 150, ..., 950; six generated shapes) and is only benchmarked.
 
 No mesh here was ever in ``assets/objects/`` and nothing in the code was tuned on them: they are
 what a new user would bring. Two kinds:
@@ -144,8 +147,38 @@ PYBULLET_B: dict[str, tuple[str, float, str]] = {
     "teddy": ("teddy2_VHACD_CHs.obj", 0.088, "the teddy bear (convex hulls) at 0.088"),
 }
 
+T_PROFILE = [[-0.03, 0.0], [0.03, 0.0], [0.03, 0.015], [0.009, 0.015], [0.009, 0.055], [-0.009, 0.055],
+             [-0.009, 0.015], [-0.03, 0.015]]  # fmt: skip
+
+#: set c, generated shapes (written down in session 23 before any was built, after sets a and b
+#: had been read while tuning; only benchmarked)
+GENERATED_C: dict[str, tuple[Callable[[], Mesh], str]] = {
+    "hex_tall": (lambda: S.extrude_polygon(S.ngon(6, 0.025), 0.09), "hexagonal prism, r 25 mm, 90 mm tall"),
+    "t_prism": (lambda: S.extrude_polygon(T_PROFILE, 0.03), "T-shaped prism 60 x 55 mm, 30 mm thick"),
+    "cone": (
+        lambda: S.revolve([(0.0, 0.0), (0.03, 0.0), (0.0, 0.045)], 32),
+        "cone (32 sides), 60 mm base, 45 mm tall",
+    ),
+    "star6": (
+        lambda: S.extrude_polygon(S.star(6, 0.035, 0.02), 0.03),
+        "six-pointed star prism, 70 mm, 30 mm",
+    ),
+    "capsule_s": (lambda: S.capsule(0.02, 0.06, 24, 6), "capsule r 20 mm, 60 mm cylinder part"),
+    "box_flat": (lambda: S.box((0.07, 0.045, 0.025)), "box 70 x 45 x 25 mm"),
+}
+
+#: set c, from pybullet_data (by rule: random objects 050, 150, ..., 950 at 0.01, as sets a and b)
+PYBULLET_C: dict[str, tuple[str, float, str]] = {
+    f"rnd_{k:03d}": (f"random_urdfs/{k:03d}/{k:03d}.obj", 0.01, f"procedural random object {k:03d}")
+    for k in range(50, 1000, 100)
+}
+
 #: set name -> (directory, generated, pybullet_data)
-SETS = {"a": (HERE, GENERATED, PYBULLET), "b": (HERE.parent / "heldout_b", GENERATED_B, PYBULLET_B)}
+SETS = {
+    "a": (HERE, GENERATED, PYBULLET),
+    "b": (HERE.parent / "heldout_b", GENERATED_B, PYBULLET_B),
+    "c": (HERE.parent / "heldout_c", GENERATED_C, PYBULLET_C),
+}
 
 
 def source_text(object_id: str, generated: dict | None = None) -> str:

@@ -163,7 +163,9 @@ class ClusterConfig:
     def __post_init__(self) -> None:
         _positive("cluster.eps_m", self.eps_m)
         if any(not (f > 1.0) or not np.isfinite(f) for f in self.coarse_eps_factors):
-            raise ValueError(f"cluster.coarse_eps_factors must be finite and > 1, got {self.coarse_eps_factors}")
+            raise ValueError(
+                f"cluster.coarse_eps_factors must be finite and > 1, got {self.coarse_eps_factors}"
+            )
         if self.min_core_points < 1 or self.min_cluster_points < 1:
             raise ValueError("cluster.min_core_points and min_cluster_points must be >= 1")
         if self.max_candidates < 1:
@@ -536,6 +538,28 @@ class GlobalRegConfig:
 
 
 @dataclass(frozen=True)
+class TableCalibrationConfig:
+    """The table plane as a calibration target (:mod:`estimator.frontend.table_calibration`):
+    each observation's extrinsic is corrected in height, roll and pitch by the table fitted in
+    the frame (its top is z = 0 of frame b, ``hardware.table``), the plane's own noise
+    ``tilt_sigma_rad`` / ``offset_sigma_m``; a correction beyond ``gate_probability`` of the
+    stated calibration is not applied."""
+
+    enabled: bool = True
+    tilt_sigma_rad: float = 0.001
+    offset_sigma_m: float = 0.001
+    gate_probability: float = 0.999
+
+    def __post_init__(self) -> None:
+        _positive("table_calibration.tilt_sigma_rad", self.tilt_sigma_rad)
+        _positive("table_calibration.offset_sigma_m", self.offset_sigma_m)
+        if not 0.0 < self.gate_probability < 1.0:
+            raise ValueError(
+                f"table_calibration.gate_probability must be in (0, 1), got {self.gate_probability}"
+            )
+
+
+@dataclass(frozen=True)
 class FrontendConfig:
     """The front end's tuning (``[frontend.advanced]``). ``pixel_stride`` subsamples the depth
     image (1 = all). ``joint_state_max_skew_s``: the node pairs each depth frame with the joint
@@ -555,6 +579,7 @@ class FrontendConfig:
     covariance: CovarianceConfig = field(default_factory=CovarianceConfig)
     global_registration: GlobalRegConfig = field(default_factory=GlobalRegConfig)
     hypotheses: HypothesisConfig = field(default_factory=HypothesisConfig)
+    table_calibration: TableCalibrationConfig = field(default_factory=TableCalibrationConfig)
 
     def __post_init__(self) -> None:
         d_last = self.icp.max_corr_dist_m[-1]

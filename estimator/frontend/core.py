@@ -531,7 +531,12 @@ class FrontEnd:
 
         def select(labels):
             return seg.select_cluster(
-                pts_b, labels, self.target.shape.extents_m, cfg.cluster, ref_pos, cfg.init.extent_trim_fraction
+                pts_b,
+                labels,
+                self.target.shape.extents_m,
+                cfg.cluster,
+                ref_pos,
+                cfg.init.extent_trim_fraction,
             )
 
         choice = select(labels)
@@ -550,7 +555,9 @@ class FrontEnd:
         if choice.indices is None:
             coarser = ""
             if cfg.cluster.coarse_eps_factors:
-                radii = ", ".join(f"{cfg.cluster.eps_m * f * 1e3:.0f}" for f in cfg.cluster.coarse_eps_factors)
+                radii = ", ".join(
+                    f"{cfg.cluster.eps_m * f * 1e3:.0f}" for f in cfg.cluster.coarse_eps_factors
+                )
                 coarser = f" (none at radii {radii} mm either)"
             return fail(f"{REASON_NO_CLUSTER}: {choice.reason}{coarser}", plane)
         # 6-9. per candidate cluster: initial poses, ICP, covariance and gates; keep the best

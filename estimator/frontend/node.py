@@ -18,6 +18,7 @@ import numpy as np
 
 from estimator.frontend.config import FrontendNodeConfig
 from estimator.frontend.held import HeldObjects
+from estimator.frontend.table_calibration import correct_extrinsic
 from messages import keys
 from messages.objects import load_object_model
 from messages.robot import arm_and_gripper
@@ -139,6 +140,7 @@ class _Frontend:
         self.extrinsics: deque[CameraExtrinsic] = deque(maxlen=50)
         self.joints = _JointHistory(JOINT_STATE_HISTORY)
         sf = cfg.advanced.self_filter
+        self._plane_T_bc: np.ndarray | None = None  # the extrinsic of the last whole frame's plane
         self.held = HeldObjects(make_T(rot_z(sf.base_yaw_rad), sf.base_xyz_m))
         self.estimates: dict[str, ObjectEstimate] = {}
         self.last_T_bo: dict[str, np.ndarray] = {}
@@ -245,6 +247,50 @@ class _Frontend:
                 self.stage_sum_s[k] = self.stage_sum_s.get(k, 0.0) + v
             self._publish(d, ext, oid, r)
 
+    def _calibrated(self, ext: CameraExtrinsic, r) -> tuple[np.ndarray, np.ndarray]:
+        """The extrinsic corrected by the table plane (estimator.frontend.table_calibration): the
+        frame's own plane, or for a camera that has not moved the last whole frame's."""
+        tc = self.cfg.advanced.table_calibration
+        if not r.used_roi and r.table_plane is not None:
+            self._plane_T_bc = ext.T_bc
+        plane_ok = self._plane_T_bc is not None and np.array_equal(self._plane_T_bc, ext.T_bc)
+        if not tc.enabled or r.table_plane is None or not plane_ok:
+            return ext.T_bc, ext.cov_bc
+        try:
+            c = correct_extrinsic(
+                ext.T_bc,
+                ext.cov_bc,
+                r.table_plane,
+                self.cfg.hardware.table.max_xyz_m[2],
+                tc.tilt_sigma_rad,
+                tc.offset_sigma_m,
+                tc.gate_probability,
+            )
+        except (ValueError, np.linalg.LinAlgError) as e:
+            self.node.count("table_calibration_failed")
+            log.warning("table calibration failed: %s", e)
+            return ext.T_bc, ext.cov_bc
+        if not c.applied:
+            n = self.node.count("table_calibration_refused")
+            if n <= 3 or n % 50 == 0:
+                log.warning(
+                    "the table plane %s is implausible under the stated calibration (chi2 %.1f, 3 dof): "
+                    "extrinsic not corrected (#%d)",
+                    np.round(r.table_plane, 4).tolist(),
+                    c.chi2,
+                    n,
+                )
+        elif self.node.count("table_calibration_applied") == 1:
+            log.info(
+                "table plane corrects the extrinsic by roll %.2f mrad, pitch %.2f mrad, height %.2f mm (base "
+                "frame; chi2 %.1f)",
+                1e3 * c.delta[0],
+                1e3 * c.delta[1],
+                1e3 * c.delta[5],
+                c.chi2,
+            )
+        return c.T_bc, c.cov_bc
+
     def _publish(self, d: DepthImage, ext: CameraExtrinsic, oid: str, r) -> None:
         if r.observation is None:
             n = self.node.count(f"frames_rejected/{r.reason_code}")
@@ -254,6 +300,7 @@ class _Frontend:
             return
         self.lost.seen(oid, d.stamp_s)
         o = r.observation
+        T_bc, cov_bc = self._calibrated(ext, r)
         if oid not in self._moving and self.held.released(oid):
             self.held.forget(oid)  # set down and observed where it lies
         self.last_T_bo[oid] = o.T_bo
@@ -264,8 +311,8 @@ class _Frontend:
                 camera_id=self.cfg.camera_id,
                 T_co=o.T_co,
                 cov_co=o.cov_co,
-                T_bc=ext.T_bc,
-                cov_bc=ext.cov_bc + o.cov_systematic_c,
+                T_bc=T_bc,
+                cov_bc=cov_bc + o.cov_systematic_c,
                 fitness=o.fitness,
                 inlier_rmse_m=o.inlier_rmse_m,
                 correspondences=o.correspondences,

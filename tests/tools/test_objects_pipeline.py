@@ -151,7 +151,10 @@ def test_inside_out_mesh_and_stl_ply_files(tmp_path):
             "zero volume",
         ),  # fmt: skip
         (lambda: S.box((0.2, 0.2, 0.2)), "too large for the hand: the narrowest width is 200.0 mm"),
-        (lambda: S.box((0.05, 0.4, 0.4)), r"too heavy for the arm: 4.80 kg \(600 kg/m\^3 x 8000 cm\^3\) > its payload 3 kg"),
+        (
+            lambda: S.box((0.05, 0.4, 0.4)),
+            r"too heavy for the arm: 4.80 kg \(600 kg/m\^3 x 8000 cm\^3\) > its payload 3 kg",
+        ),
         (lambda: S.box((0.003, 0.003, 0.004)), "unknown units"),
         (lambda: S.box((50.0, 70.0, 110.0)), r"unknown units.*millimetres, pass --scale 0.001"),
         (lambda: ball(0.03), "no stable resting pose"),

@@ -25,7 +25,9 @@ def test_prediction_moves_with_the_hand_and_stays_where_released(base):
     q1 = q0 + np.array([0.3, -0.2, 0.1, 0.25, 0.0, -0.3, 0.5])
     held.update(q1, 0.04 + 0.5 * OPEN_TOLERANCE_M)  # fingers settle a little: still held
     T_ho = np.linalg.inv(tcp(q0, 0.04, base)) @ T_bo
-    np.testing.assert_allclose(held.predicted("a"), tcp(q1, 0.04 + 0.5 * OPEN_TOLERANCE_M, base) @ T_ho, atol=1e-9)
+    np.testing.assert_allclose(
+        held.predicted("a"), tcp(q1, 0.04 + 0.5 * OPEN_TOLERANCE_M, base) @ T_ho, atol=1e-9
+    )
     assert not held.released("a")
     held.update(q1, 0.08)  # the gripper opens: released where the hand was
     at_release = held.predicted("a")

@@ -125,7 +125,9 @@ def test_resting_candidates_contain_the_true_pose_on_the_table(duck, rest_index,
     errs = []
     for T_co in cands:
         T_bo = T_bc @ T_co
-        errs.append((rotation_angle_rad(T_true[:3, :3].T @ T_bo[:3, :3]), np.linalg.norm(T_bo[:3, 3] - T_true[:3, 3])))
+        errs.append(
+            (rotation_angle_rad(T_true[:3, :3].T @ T_bo[:3, :3]), np.linalg.norm(T_bo[:3, 3] - T_true[:3, 3]))
+        )
         # every guess stands on the plane: its lowest vertex at z = 0
         V = fe.target.vertices_o @ T_bo[:3, :3].T + T_bo[:3, 3]
         assert V[:, 2].min() == pytest.approx(0.0, abs=1e-9)

@@ -19,7 +19,7 @@ from messages.scenario import ScenarioConfig
 from messages.se3 import make_T
 from tests.support.configs import with_advanced, with_scenario
 from tests.support.fake_robot import Close, Script
-from tests.support.pick_rig import BOX_T_BO, big_cov, fast_cfg, run_pick
+from tests.support.pick_rig import BOX_T_BO, FAST, big_cov, fast_cfg, run_pick
 
 PICK_STATES = [
     "waiting_for_estimate",
@@ -232,3 +232,34 @@ def test_a_trajectory_whose_start_the_driver_rejected_is_sent_again_from_the_res
     failed = [s for s in run.robot.statuses if s.state == "attempt_failed"]
     assert [s.last_error for s in failed] == ["trajectory_rejected"] and run.rc == 0
     assert [s for s, _, _ in run.robot.trajectories].count("pregrasp") == 4
+
+
+def test_a_grasp_that_failed_is_not_chosen_again_nor_its_neighbours():
+    """Each attempt that closes on something wider leaves its grasp (and the grasps within 6 mm
+    and 20 deg of it, under the box's symmetries) out of the next selection."""
+    from grasp_executor.planner import FAILED_NEIGHBOUR_M, FAILED_NEIGHBOUR_RAD, ScenePlanner
+
+    run = run_pick(_script(closes=(Close(width_m=0.07),)), fast_cfg(max_attempts=3))
+    assert [c for c, _ in run.failures()] == ["blocked"] * 3
+    chosen = [s.grasp_id for s in run.robot.statuses if s.state == "pregrasp"]
+    assert len(chosen) == 3 and len(set(chosen)) == 3, chosen
+    planner = ScenePlanner(FAST)
+    by_id = {g.grasp_id: g for g in planner.grasps}
+    syms = [np.eye(4), *planner.model.symmetries]
+    for i, a in enumerate(chosen):
+        for b in chosen[i + 1 :]:
+            Ta = by_id[a].T_og
+            for S in syms:
+                Tb = S @ by_id[b].T_og
+                near_t = np.linalg.norm(Ta[:3, 3] - Tb[:3, 3]) <= FAILED_NEIGHBOUR_M
+                ang = np.arccos(np.clip(0.5 * (np.trace(Ta[:3, :3].T @ Tb[:3, :3]) - 1.0), -1, 1))
+                assert not (near_t and ang <= FAILED_NEIGHBOUR_RAD), (a, b)
+
+
+def test_when_every_grasp_left_failed_they_are_tried_again():
+    from grasp_executor.planner import ScenePlanner
+
+    planner = ScenePlanner(FAST)
+    for g in planner.grasps:
+        planner.grasp_failed(g, "blocked")
+    assert planner.grasps_for(BOX_T_BO) == planner._usable_at(BOX_T_BO)
