@@ -91,7 +91,8 @@ def effective_config(
 
 def make_run_dir(run_dir: str) -> Path:
     """The run folder: ``run_dir`` if given, else ``runs/<UTC date-time>-<pid>`` in the working
-    directory. It holds the run's TOML, each node's effective config and (later) its logs."""
+    directory. It holds the run's TOML, each node's effective config (``config/<node>.toml``), each
+    process's whole output (``logs/<name>.log``) and the final JSON line (``summary.json``)."""
     p = (
         Path(run_dir)
         if run_dir
@@ -183,11 +184,27 @@ class Launcher:
             self._threads.append(t)
 
     def _pump(self, name: str, p: subprocess.Popen) -> None:
+        """Stream the process's output (unless --quiet) and keep all of it in the run folder
+        (``logs/<name>.log``, also with --quiet: what a failed run said is still there)."""
         assert p.stdout is not None
-        for line in p.stdout:
-            if not self.args.quiet:
-                sys.stdout.write(f"[{name:8s}] {line}")
-                sys.stdout.flush()
+        log_file = None
+        if self.run_dir is not None:
+            try:
+                (self.run_dir / "logs").mkdir(parents=True, exist_ok=True)
+                log_file = open(self.run_dir / "logs" / f"{name}.log", "a", encoding="utf-8")  # noqa: SIM115
+            except OSError as e:
+                progress(f"cannot keep {name}'s log in the run folder: {e}")
+        try:
+            for line in p.stdout:
+                if log_file is not None:
+                    log_file.write(line)
+                    log_file.flush()
+                if not self.args.quiet:
+                    sys.stdout.write(f"[{name:8s}] {line}")
+                    sys.stdout.flush()
+        finally:
+            if log_file is not None:
+                log_file.close()
 
     def stop_all(self, grace_s: float = 8.0) -> dict[str, int | None]:
         for p in self.procs.values():
@@ -435,7 +452,12 @@ def up(args) -> int:
         },
     }
     progress(f"done: {result}" + (f" ({reason})" if reason else ""))
-    sys.stdout.write(json.dumps(summary) + "\n")
+    line = json.dumps(summary)
+    try:
+        (run_dir / "summary.json").write_text(line + "\n")
+    except OSError as e:
+        progress(f"cannot write the summary into the run folder: {e}")
+    sys.stdout.write(line + "\n")
     sys.stdout.flush()
     if result == "succeeded":
         return 0

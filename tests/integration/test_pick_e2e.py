@@ -123,6 +123,12 @@ def test_up_picks_the_box(tmp_path, scenario):
     assert summary["result"] == "succeeded"
     assert summary["attempts"] >= 1 and summary["duration_s"] > 0
     assert any("executor: pregrasp" in ln for ln in lines), "progress lines missing"
+    # the run folder keeps every process's whole output (also with --quiet) and the summary
+    run = tmp_path / "run"
+    assert json.loads((run / "summary.json").read_text()) == summary
+    logs = {f.stem: f.read_text() for f in (run / "logs").glob("*.log")}
+    assert {"sim", "backend", "frontend_fixed", "executor"} <= set(logs), sorted(logs)
+    assert "state succeeded" in logs["executor"] and "observation #1 of box_a" in logs["frontend_fixed"]
 
     # (a) observations and estimates arrived and decoded (decode validates)
     assert len(rec.obs) >= 3 and len(rec.est) >= 3

@@ -43,4 +43,9 @@ def run_up(tmp_path: Path, toml: str, base: str | None = "default") -> dict:
             os.killpg(proc.pid, signal.SIGKILL)
             proc.wait(10)
     lines = [ln for ln in out.splitlines() if ln.strip()]
-    return json.loads(lines[-1]) | {"_log": "\n".join(lines[-30:])}
+    # with --quiet only progress lines are streamed: the processes' own logs are in the run folder
+    tails = []
+    for f in sorted((tmp_path / "run" / "logs").glob("*.log")):
+        tail = f.read_text(errors="replace").splitlines()[-15:]
+        tails.append(f"--- {f.name} (last {len(tail)} lines)\n" + "\n".join(tail))
+    return json.loads(lines[-1]) | {"_log": "\n".join(lines[-30:] + tails)}
