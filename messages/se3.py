@@ -35,6 +35,7 @@ __all__ = [
     "rot_z",
     "rotation_angle_rad",
     "pose_error",
+    "nearest_symmetric",
 ]
 
 
@@ -202,15 +203,50 @@ def rotation_angle_rad(R: np.ndarray) -> float:
     return _angle_cos_sin(np.asarray(R, dtype=float))[0]
 
 
+def nearest_symmetric(
+    R: np.ndarray, transforms=(), axis: np.ndarray | None = None, R_ref: np.ndarray | None = None
+) -> np.ndarray:
+    """The object-frame transform G (4x4) of a symmetric object's pose ``R`` (3x3 or 4x4) nearest
+    ``R_ref`` in rotation: G among the identity and the discrete ``transforms`` (4x4, frame o),
+    each followed, if the object also has a continuous ``axis`` (frame o), by the spin about it
+    that brings ``R @ S`` nearest ``R_ref`` (:func:`spin_angle`); the largest
+    ``tr(R_ref^T R G)`` wins (the first of equals). The one rule of the back end's fusion, the
+    evaluation against truth and the benchmarks."""
+    R = np.asarray(R, dtype=float)[:3, :3]
+    R_ref = np.asarray(R_ref, dtype=float)[:3, :3]
+    a = None
+    if axis is not None:
+        a = np.asarray(axis, dtype=float)
+        a = a / np.linalg.norm(a)
+    best, best_G = -np.inf, np.eye(4)
+    for S in (np.eye(4), *transforms):
+        G = np.asarray(S, dtype=float)
+        if a is not None:
+            M = R_ref.T @ R @ G[:3, :3]
+            G = G @ make_T(exp_so3(spin_angle(M, a) * a))
+        score = float(np.sum(R_ref * (R @ G[:3, :3])))
+        if score > best:
+            best, best_G = score, G
+    return best_G
+
+
 def pose_error(
-    T_a: np.ndarray, T_b: np.ndarray, symmetries: list[np.ndarray] | None = None
+    T_a: np.ndarray,
+    T_b: np.ndarray,
+    symmetries: list[np.ndarray] | None = None,
+    axis: np.ndarray | None = None,
 ) -> tuple[float, float]:
     """(translation error m, rotation error rad) between two poses of an object.
 
     ``symmetries`` are object-frame transforms S with ``T @ S`` indistinguishable
-    from ``T``; the smallest error over them is returned (identity always included).
+    from ``T``; the smallest error over them is returned (identity always included). With a
+    continuous symmetry ``axis`` (frame o) each is also turned about it to the spin nearest
+    ``T_a`` (:func:`nearest_symmetric`).
     """
     cands = [np.eye(4)] + list(symmetries or [])
+    if axis is not None:
+        a = np.asarray(axis, dtype=float) / np.linalg.norm(axis)
+        cands = [S @ make_T(exp_so3(spin_towards(T_b @ S, a, T_a) * a)) for S in cands]
     best = (np.inf, np.inf)
     for S in cands:
         T_bs = T_b @ S

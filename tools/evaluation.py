@@ -13,7 +13,7 @@ import re
 import numpy as np
 
 from messages.objects import load_object_model
-from messages.se3 import exp_so3, inv, log_se3, make_T, pose_error, spin_towards
+from messages.se3 import inv, log_se3, nearest_symmetric, pose_error
 from messages.types import ExecutorStatus, ObjectEstimate, ObjectPoses
 
 __all__ = ["approach_error", "committed_grasp", "final_error", "grasp_outcomes"]
@@ -58,15 +58,6 @@ def _symmetries(object_id: str) -> tuple[list[np.ndarray], np.ndarray | None]:
     return list(m.symmetries), axis
 
 
-def spun_to(T: np.ndarray, axis: np.ndarray | None, T_ref: np.ndarray) -> np.ndarray:
-    """``T`` turned about the object's continuous symmetry ``axis`` (frame o) to the spin nearest
-    ``T_ref`` in rotation (``T`` itself without an axis): the same physical pose."""
-    if axis is None:
-        return T
-    a = axis / np.linalg.norm(axis)
-    return T @ make_T(exp_so3(spin_towards(T[:3, :3], a, T_ref[:3, :3]) * a))
-
-
 def final_error(est: ObjectEstimate | None, truth: ObjectPoses | None) -> tuple[float | None, float | None]:
     """Translation (mm) and rotation (deg) error of ``est`` against truth, modulo the object's
     symmetry: its discrete transforms and the spin about a continuous axis."""
@@ -74,10 +65,7 @@ def final_error(est: ObjectEstimate | None, truth: ObjectPoses | None) -> tuple[
         return None, None
     T_true = truth.T_bo[truth.object_ids.index(est.object_id)]
     syms, axis = _symmetries(est.object_id)
-    cands = [np.eye(4), *syms]
-    e_t, e_r = min(
-        (pose_error(T_true, spun_to(est.T_bo @ S, axis, T_true)) for S in cands), key=lambda e: (e[1], e[0])
-    )
+    e_t, e_r = pose_error(T_true, est.T_bo, syms, axis)
     return 1e3 * e_t, float(np.degrees(e_r))
 
 
@@ -104,10 +92,8 @@ def approach_error(detail, truth: ObjectPoses | None, object_id: str) -> dict | 
     # the object is defined modulo its symmetry: the representative nearest the command
     syms, axis = _symmetries(object_id)
     T_ref = T_cmd @ inv(T_og)  # the object pose the command assumes
-    eps = min(
-        (log_se3(inv(T_cmd) @ spun_to(T_true @ S, axis, T_ref) @ T_og) for S in [np.eye(4), *syms]),
-        key=lambda e: float(e @ e),
-    )
+    G = nearest_symmetric(T_true, syms, axis, T_ref)
+    eps = log_se3(inv(T_cmd) @ T_true @ G @ T_og)
     try:
         nees = float(eps @ np.linalg.solve(P, eps))
     except np.linalg.LinAlgError:

@@ -79,7 +79,7 @@ from estimator.backend.graph import (
     map_factor,
 )
 from estimator.backend.hypotheses import Hypotheses
-from messages.se3 import adjoint, exp_so3, inv, make_T, spin_angle
+from messages.se3 import adjoint, exp_so3, inv, make_T, nearest_symmetric, spin_angle
 from messages.types import Symmetry
 
 __all__ = ["FusionCore", "Estimate", "AddResult", "ObservationInput", "gnc_fuse", "log_map"]
@@ -171,27 +171,18 @@ def _representative(R_m: np.ndarray, sym: Symmetry, R_ref: np.ndarray | None) ->
     """
     if not sym.is_symmetric:
         return None
-    cands = (np.eye(4), *sym.transforms)
-    if sym.kind != "continuous" or sym.axis is None:
-        if R_ref is None:
-            return None
-        return max(cands, key=lambda S: float(np.sum(R_ref * (R_m @ S[:3, :3]))))
-    a = np.asarray(sym.axis, dtype=float)
-    a = a / np.linalg.norm(a)
+    continuous = sym.kind == "continuous" and sym.axis is not None
     if R_ref is None:
+        if not continuous:
+            return None
+        a = np.asarray(sym.axis, dtype=float)
+        a = a / np.linalg.norm(a)
         p = np.eye(3)[0 if abs(a[0]) < 0.9 else 1]
         a_b = R_m @ a
         q = np.eye(3)[0 if abs(a_b[0]) < 0.9 else 1]
         v = R_m.T @ (q - (q @ a_b) * a_b)
         return make_T(exp_so3(spin_angle(np.outer(p, v), a) * a))
-    best, best_G = -np.inf, None
-    for S in cands:
-        M = R_ref.T @ R_m @ S[:3, :3]
-        G = S @ make_T(exp_so3(spin_angle(M, a) * a))
-        score = float(np.sum(R_ref * (R_m @ G[:3, :3])))
-        if score > best:
-            best, best_G = score, G
-    return best_G
+    return nearest_symmetric(R_m, sym.transforms, sym.axis if continuous else None, R_ref)
 
 
 def _measurement(obs: ObservationInput, sym: Symmetry, T_ref: np.ndarray | None, common: bool) -> Factor:

@@ -30,6 +30,7 @@ from messages.se3 import (
     exp_so3,
     inv,
     make_T,
+    nearest_symmetric,
     point_to_plane_jacobian,
     rotation_angle_rad,
     spin_towards,
@@ -668,21 +669,17 @@ def resolve_symmetry(
     then whose x axis points most along base +x (ties within 1e-6 go to the earlier S,
     identity first).
     """
-    cands = [np.eye(4), *symmetries]
     R_bo = (T_bc @ T_co)[:3, :3]
-    R_ref = None if T_bo_ref is None else np.asarray(T_bo_ref, dtype=float)[:3, :3]
-    if axis is not None:
-        goal = np.eye(3) if R_ref is None else R_ref
-        a = np.asarray(axis, dtype=float)
-        cands = [S @ make_T(exp_so3(spin_towards(R_bo @ S[:3, :3], a, goal) * a)) for S in cands]
-    if R_ref is not None:
-        errs = [rotation_angle_rad(R_ref.T @ R_bo @ S[:3, :3]) for S in cands]
-        best = int(np.argmin(errs))
+    if T_bo_ref is not None:
+        S = nearest_symmetric(R_bo, symmetries, axis, T_bo_ref)
     else:
+        cands = [np.eye(4), *symmetries]
+        if axis is not None:
+            a = np.asarray(axis, dtype=float)
+            cands = [S @ make_T(exp_so3(spin_towards(R_bo @ S[:3, :3], a, np.eye(3)) * a)) for S in cands]
         z_up = np.array([(R_bo @ S[:3, :3])[2, 2] for S in cands])
         x_fwd = np.array([(R_bo @ S[:3, :3])[0, 0] for S in cands])
         top = np.flatnonzero(z_up >= z_up.max() - 1e-6)
-        best = int(top[np.argmax(x_fwd[top])])
-    S = cands[best]
+        S = cands[int(top[np.argmax(x_fwd[top])])]
     A = adjoint(inv(S))
     return T_co @ S, A @ cov_co @ A.T, S

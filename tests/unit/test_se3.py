@@ -357,3 +357,30 @@ def test_pose_error_is_symmetric_in_its_arguments(T, U):
     e2 = pose_error(U, T)
     assert abs(e1[0] - e2[0]) < 1e-12
     assert abs(e1[1] - e2[1]) < 1e-7
+
+
+def test_nearest_symmetric_discrete_continuous_and_pose_error_modulo_a_spin():
+    from messages.se3 import nearest_symmetric, pose_error, rotation_angle_rad
+
+    rng = np.random.default_rng(3)
+    R_ref = exp_so3(rng.normal(size=3))
+    half = make_T(rot_x(np.pi))  # a box's half turn about x
+    # discrete: the estimate is the reference turned by the half turn, plus 2 deg
+    R = R_ref @ rot_x(np.pi) @ rot_z(np.deg2rad(2.0))
+    G = nearest_symmetric(R, (half,), None, R_ref)
+    np.testing.assert_allclose(G, half, atol=1e-12)
+    assert rotation_angle_rad(R_ref.T @ R @ G[:3, :3]) == pytest.approx(np.deg2rad(2.0), abs=1e-9)
+    # continuous about z: any spin is removed, a tilt is kept
+    axis = np.array([0.0, 0.0, 1.0])
+    R = R_ref @ rot_z(1.3) @ rot_x(0.05)
+    G = nearest_symmetric(R, (), axis, R_ref)
+    assert rotation_angle_rad(R_ref.T @ R @ G[:3, :3]) == pytest.approx(0.05, abs=1e-6)
+    # both (a cylinder: the flip about x and any spin about z): a flipped, spun pose is found
+    R = R_ref @ rot_x(np.pi) @ rot_z(-2.2)
+    G = nearest_symmetric(R, (half,), axis, R_ref)
+    assert rotation_angle_rad(R_ref.T @ R @ G[:3, :3]) < 1e-6
+    T_a, T_b = make_T(R_ref, (0.1, 0.2, 0.3)), make_T(R, (0.1, 0.2, 0.31))
+    e_t, e_r = pose_error(T_a, T_b, [half], axis)
+    assert e_t == pytest.approx(0.01) and e_r < 1e-6
+    assert pose_error(T_a, T_b, [half])[1] > 0.5  # without the axis the spin is an error
+    np.testing.assert_allclose(nearest_symmetric(R_ref, (), None, R_ref), np.eye(4))

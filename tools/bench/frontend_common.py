@@ -8,7 +8,7 @@ import numpy as np
 
 from messages.camera_model import CameraConfig, DepthNoiseConfig
 from messages.scenario import ObjectSpawn, ScenarioConfig
-from messages.se3 import pose_error
+from messages.se3 import nearest_symmetric
 from robot_sim.bullet_world import SimWorld
 from robot_sim.config import SimConfig
 
@@ -57,10 +57,5 @@ def random_offset(t_m: float, r_rad: float, rng: np.random.Generator) -> np.ndar
 
 
 def nearest_symmetry(T_true: np.ndarray, T_est: np.ndarray, syms: tuple[np.ndarray, ...]) -> np.ndarray:
-    """The S in {I} + syms with ``T_est @ S`` closest to ``T_true`` (rotation first, as pose_error)."""
-    best, best_key = np.eye(4), None
-    for S in (np.eye(4), *syms):
-        e_t, e_r = pose_error(T_true, T_est @ S)
-        if best_key is None or (e_r, e_t) < best_key:
-            best, best_key = S, (e_r, e_t)
-    return best
+    """The S in {I} + syms with ``T_est @ S`` closest to ``T_true`` in rotation."""
+    return nearest_symmetric(T_est, syms, None, T_true)
