@@ -611,9 +611,21 @@ class FrontendNodeConfig:
     scenario: ScenarioConfig = field(default_factory=ScenarioConfig)
     camera_id: str = "fixed"
     object_ids: tuple[str, ...] = ()
+    # A frame that gave no observation at all costs the most (every initial guess of a search):
+    # the node then rests so that such searches take at most this fraction of its time, leaving
+    # the simulator, the back end and the executor their share of the machine (on 2 cores a
+    # front end searching back to back starved them: stale joint states, stale commands).
+    # 1.0: no rest; the rest after one frame is at most search_max_rest_s (wall s).
+    search_duty_cycle: float = 0.5
+    search_max_rest_s: float = 1.0
     advanced: FrontendConfig = field(default_factory=FrontendConfig)
 
     def __post_init__(self) -> None:
+        if not 0.0 < self.search_duty_cycle <= 1.0 or not self.search_max_rest_s >= 0.0:
+            raise ValueError(
+                f"frontend.search_duty_cycle must be in (0, 1] and search_max_rest_s >= 0, got "
+                f"{self.search_duty_cycle}, {self.search_max_rest_s}"
+            )
         if self.camera_id not in self.scenario.camera_ids:
             raise ValueError(
                 f"frontend.camera_id {self.camera_id!r} is not a scenario camera: "

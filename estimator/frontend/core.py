@@ -241,16 +241,6 @@ class FrontEnd:
         elif fast_only:
             return "no seed near these points"
         cands = reg.initial_candidates(cluster_c, self.target, cfg.init)
-        if plane is not None and self._rest_R:
-            cands += reg.resting_candidates(
-                cluster_c,
-                T_bc,
-                plane.coefficients,
-                self.target,
-                self._rest_R,
-                cfg.init.rest_yaw_steps,
-                cfg.init.view_push_fractions,
-            )
         if seed is not None:
             cands.insert(0, seed)
         lap("init", len(cands))
@@ -260,6 +250,27 @@ class FrontEnd:
         lap("icp", result.n_correspondences)
         reason, fit, support, result = judged(result)
         lap("covariance")
+        if reason and plane is not None and self._rest_R:
+            # the seed and the PCA guesses failed a gate: the object lying on the table in one
+            # of its resting poses (a cluster's PCA says little about an irregular shape)
+            rest = reg.resting_candidates(
+                cluster_c,
+                T_bc,
+                plane.coefficients,
+                self.target,
+                self._rest_R,
+                cfg.init.rest_yaw_steps,
+                cfg.init.view_push_fractions,
+            )
+            lap("init_resting", len(rest))
+            r2 = reg.register_candidates(
+                cluster_c, self.target, rest, cfg.init, cfg.icp, rank=rank, feasible=above_table
+            )
+            lap("icp_resting", r2.n_correspondences)
+            reason2, fit2, support2, r2 = judged(r2)
+            lap("covariance")
+            if not reason2:
+                return r2, fit2, support2
         return reason or (result, fit, support)
 
     def _gate(self, T_bo_ref) -> GateConfig:

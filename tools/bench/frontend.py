@@ -69,8 +69,8 @@ OFFSETS: tuple[tuple[str, float | None, float | None], ...] = (
 STAGES: dict[str, tuple[str, ...]] = {
     "back_projection": ("back_projection",),
     "segmentation": ("crop", "self_filter", "plane", "cluster"),
-    "global": ("init",),
-    "icp": ("icp",),
+    "global": ("init", "init_resting"),
+    "icp": ("icp", "icp_resting"),
     "covariance": ("covariance", "symmetry"),
 }
 SUCCESS_T_M = 0.005

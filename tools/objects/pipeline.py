@@ -133,7 +133,11 @@ def prepare_object(
     mass = opts.mass_kg if opts.mass_kg is not None else opts.density_kg_m3 * mp.volume_m3
     payload = opts.executor.hardware.arm.payload_kg
     if mass > payload:
-        how = "as given" if opts.mass_kg is not None else f"{opts.density_kg_m3:g} kg/m^3 x {mp.volume_m3 * 1e6:.0f} cm^3"
+        how = (
+            "as given"
+            if opts.mass_kg is not None
+            else f"{opts.density_kg_m3:g} kg/m^3 x {mp.volume_m3 * 1e6:.0f} cm^3"
+        )
         raise ObjectInputError(
             f"too heavy for the arm: {mass:.2f} kg ({how}) > its payload {payload:g} kg "
             "(a wrong --scale, or give --mass-kg)"
