@@ -228,7 +228,14 @@ def _place(ex: PickContext, c, est: ObjectEstimate, held_width_m: float) -> dict
     epoch = _epoch(ex, 0)
     ex.set_state("verifying_place")
     ex.move(np.asarray(cfg.home_q_rad)[None, :], cfg.velocity_fraction)
-    after = ex.wait_estimate(1, min_epoch=epoch + 1, newer_than_s=t_released, timeout_s=PLACE_CHECK_TIMEOUT_S)
+    # judged on as many fused observations as a pick is planned on: one registration of the set
+    # down object can be wrong (a mug judged 41.7 mm off on one observation was 37 mm from truth)
+    after = ex.wait_estimate(
+        cfg.min_estimate_observations,
+        min_epoch=epoch + 1,
+        newer_than_s=t_released,
+        timeout_s=PLACE_CHECK_TIMEOUT_S,
+    )
     err = float(np.linalg.norm(after.T_bo[:2, 3] - np.asarray(cfg.place_xyz_m[:2])))
     if err > cfg.place_tolerance_m:
         raise ExecutionError(

@@ -612,11 +612,12 @@ class FrontendNodeConfig:
     camera_id: str = "fixed"
     object_ids: tuple[str, ...] = ()
     # A frame that gave no observation at all costs the most (every initial guess of a search):
-    # the node then rests so that such searches take at most this fraction of its time, leaving
-    # the simulator, the back end and the executor their share of the machine (on 2 cores a
-    # front end searching back to back starved them: stale joint states, stale commands).
-    # 1.0: no rest; the rest after one frame is at most search_max_rest_s (wall s).
-    search_duty_cycle: float = 0.5
+    # with search_duty_cycle < 1 the node then rests so that such searches take at most that
+    # fraction of its time, leaving the other processes their share of a small machine; the
+    # rest after one frame is at most search_max_rest_s (wall s). Off by default: at 0.5 (commit
+    # 5b82d93, 70 bench picks) a front end whose tracking frames failed a gate processed one
+    # frame in 4-5 s of sim time, and the estimates of hex_a and the mug went stale.
+    search_duty_cycle: float = 1.0
     search_max_rest_s: float = 1.0
     advanced: FrontendConfig = field(default_factory=FrontendConfig)
 
