@@ -240,16 +240,21 @@ class FrontEnd:
                 return reason or f"{reg.REASON_LOW_FITNESS}: fitness {result.fitness:.3f} from the seed alone"
         elif fast_only:
             return "no seed near these points"
+
+        def register(cands: list[np.ndarray], stage: str):
+            lap(f"init{stage}", len(cands))
+            r = reg.register_candidates(
+                cluster_c, self.target, cands, cfg.init, cfg.icp, rank=rank, feasible=above_table
+            )
+            lap(f"icp{stage}", r.n_correspondences)
+            out = judged(r)
+            lap("covariance")
+            return out
+
         cands = reg.initial_candidates(cluster_c, self.target, cfg.init)
         if seed is not None:
             cands.insert(0, seed)
-        lap("init", len(cands))
-        result = reg.register_candidates(
-            cluster_c, self.target, cands, cfg.init, cfg.icp, rank=rank, feasible=above_table
-        )
-        lap("icp", result.n_correspondences)
-        reason, fit, support, result = judged(result)
-        lap("covariance")
+        reason, fit, support, result = register(cands, "")
         if reason and plane is not None and self._rest_R:
             # the seed and the PCA guesses failed a gate: the object lying on the table in one
             # of its resting poses (a cluster's PCA says little about an irregular shape)
@@ -262,13 +267,7 @@ class FrontEnd:
                 cfg.init.rest_yaw_steps,
                 cfg.init.view_push_fractions,
             )
-            lap("init_resting", len(rest))
-            r2 = reg.register_candidates(
-                cluster_c, self.target, rest, cfg.init, cfg.icp, rank=rank, feasible=above_table
-            )
-            lap("icp_resting", r2.n_correspondences)
-            reason2, fit2, support2, r2 = judged(r2)
-            lap("covariance")
+            reason2, fit2, support2, r2 = register(rest, "_resting")
             if not reason2:
                 return r2, fit2, support2
         return reason or (result, fit, support)
