@@ -216,10 +216,13 @@ class InitConfig:
     extent_trim_fraction: float = 0.02
     candidate_source_points: int = 500
     refine_top_k: int = 2
-    # With a table plane, also guesses of the object lying on it (registration.resting_candidates):
-    # its rest_max_poses most stable resting poses, each at rest_yaw_steps yaws (0: none)
+    # With a table plane, also guesses of the object lying on it (registration.resting_candidates),
+    # tried when the PCA guesses fail a gate: its rest_max_poses most stable resting poses, each at
+    # rest_yaw_steps yaws (0: none). Off by default: with 12 (commits 87c814c-73f3a78) a 60 mm cube
+    # was sometimes accepted as the 50 x 70 x 110 mm box from one of them (every gate passed;
+    # tests/unit/test_frontend_core.py::test_wrong_object_fails_the_icp_gates, one run in three)
     rest_max_poses: int = 8
-    rest_yaw_steps: int = 12
+    rest_yaw_steps: int = 0
 
     def __post_init__(self) -> None:
         if not self.view_push_fractions:
