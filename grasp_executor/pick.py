@@ -229,7 +229,8 @@ def _place(ex: PickContext, c, est: ObjectEstimate, held_width_m: float) -> dict
     ex.set_state("verifying_place")
     ex.move(np.asarray(cfg.home_q_rad)[None, :], cfg.velocity_fraction)
     # judged on as many fused observations as a pick is planned on: one registration of the set
-    # down object can be wrong (a mug judged 41.7 mm off on one observation was 37 mm from truth)
+    # down object can be wrong (a mug judged 41.7 mm off on one observation had been misregistered
+    # by 37 mm, as the bench's evaluation showed)
     after = ex.wait_estimate(
         cfg.min_estimate_observations,
         min_epoch=epoch + 1,

@@ -614,22 +614,9 @@ class FrontendNodeConfig:
     scenario: ScenarioConfig = field(default_factory=ScenarioConfig)
     camera_id: str = "fixed"
     object_ids: tuple[str, ...] = ()
-    # A frame that gave no observation at all costs the most (every initial guess of a search):
-    # with search_duty_cycle < 1 the node then rests so that such searches take at most that
-    # fraction of its time, leaving the other processes their share of a small machine; the
-    # rest after one frame is at most search_max_rest_s (wall s). Off by default: at 0.5 (commit
-    # 5b82d93, 70 bench picks) a front end whose tracking frames failed a gate processed one
-    # frame in 4-5 s of sim time, and the estimates of hex_a and the mug went stale.
-    search_duty_cycle: float = 1.0
-    search_max_rest_s: float = 1.0
     advanced: FrontendConfig = field(default_factory=FrontendConfig)
 
     def __post_init__(self) -> None:
-        if not 0.0 < self.search_duty_cycle <= 1.0 or not self.search_max_rest_s >= 0.0:
-            raise ValueError(
-                f"frontend.search_duty_cycle must be in (0, 1] and search_max_rest_s >= 0, got "
-                f"{self.search_duty_cycle}, {self.search_max_rest_s}"
-            )
         if self.camera_id not in self.scenario.camera_ids:
             raise ValueError(
                 f"frontend.camera_id {self.camera_id!r} is not a scenario camera: "

@@ -12,7 +12,6 @@ from __future__ import annotations
 import bisect
 import logging
 import threading
-import time
 from collections import Counter, deque
 
 import numpy as np
@@ -38,7 +37,7 @@ from messages.types import (
 )
 from runtime.node import Node
 
-__all__ = ["MOVING_STATES", "run", "search_rest_s"]
+__all__ = ["MOVING_STATES", "run"]
 
 log = logging.getLogger(__name__)
 
@@ -358,14 +357,6 @@ class _Frontend:
             )
 
 
-def search_rest_s(busy_s: float, duty_cycle: float, max_rest_s: float) -> float:
-    """Wall seconds to rest after a frame that took ``busy_s`` and observed nothing, so that such
-    frames take at most ``duty_cycle`` of the node's time (at most ``max_rest_s``)."""
-    if duty_cycle >= 1.0 or busy_s <= 0.0:
-        return 0.0
-    return min(max_rest_s, busy_s * (1.0 / duty_cycle - 1.0))
-
-
 def run(cfg: FrontendNodeConfig, node: Node) -> int:
     fe = _Frontend(cfg, node)
     cam = cfg.camera_id
@@ -380,16 +371,11 @@ def run(cfg: FrontendNodeConfig, node: Node) -> int:
         f = fe.next_frame()
         if f is None:
             continue
-        t0, n_ok = time.monotonic(), fe.n_ok
         try:
             fe.process(f)
         except ValueError as e:  # malformed inputs: counted, the node keeps running
             node.count("frames_failed")
             log.warning("frame %.2f s failed: %s", f.stamp_s, e)
-        if fe.n_ok == n_ok:  # nothing observed: rest (search_duty_cycle), newer frames replace f
-            rest = search_rest_s(time.monotonic() - t0, cfg.search_duty_cycle, cfg.search_max_rest_s)
-            if rest > 0.0 and node.stop.wait(rest):
-                break
     if fe.n_frames:
         means = {k: round(1e3 * v / fe.n_frames, 2) for k, v in fe.stage_sum_s.items()}
         log.info(

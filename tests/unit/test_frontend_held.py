@@ -1,5 +1,4 @@
-"""HeldObjects: a carried object's predicted pose follows the hand until the gripper opens; the
-front end's rest after a frame that observed nothing."""
+"""HeldObjects: a carried object's predicted pose follows the hand until the gripper opens."""
 
 from __future__ import annotations
 
@@ -51,13 +50,3 @@ def test_a_closing_gripper_is_still_holding_and_bad_poses_are_refused():
     with pytest.raises(ValueError):
         held.grasped("b", np.eye(4), q0[:6], 0.05)
     assert "b" not in held
-
-
-def test_a_frame_that_observed_nothing_is_followed_by_a_rest():
-    from estimator.frontend.node import search_rest_s
-
-    assert search_rest_s(0.4, 0.5, 1.0) == pytest.approx(0.4)  # half of the time searching
-    assert search_rest_s(0.3, 0.25, 1.0) == pytest.approx(0.9)
-    assert search_rest_s(2.0, 0.5, 1.0) == 1.0  # bounded
-    assert search_rest_s(0.4, 1.0, 1.0) == 0.0  # duty cycle 1: no rest
-    assert search_rest_s(0.0, 0.5, 1.0) == 0.0
