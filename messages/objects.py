@@ -35,6 +35,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from scipy.spatial import ConvexHull
 
 from messages.resting import RestingPose, resting_poses
 from messages.se3 import exp_so3, make_T
@@ -136,6 +137,16 @@ class ObjectModel:
         if cached is None:
             cached = tuple(resting_poses(self.collision_mesh()[0]))
             object.__setattr__(self, "_resting_cache", cached)
+        return cached
+
+    def mean_silhouette_area_m2(self) -> float:
+        """The area (m^2) of the object's silhouette averaged over all view directions: its
+        convex hull's surface area / 4 (Cauchy's formula; exact for a convex object, an upper
+        bound otherwise). Cached on the instance."""
+        cached = self.__dict__.get("_silhouette_cache")
+        if cached is None:
+            cached = float(ConvexHull(self.mesh()[0]).area) / 4.0
+            object.__setattr__(self, "_silhouette_cache", cached)
         return cached
 
     def _to_o(self, V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

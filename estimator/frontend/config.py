@@ -358,6 +358,23 @@ class GateConfig:
     # points it has, says how much less it knows. Without a prior, min_points / _correspondences.
     tracking_min_points: int = 60
     tracking_min_correspondences: int = 50
+    # A first detection of a small or sparse object: min_points (and min_correspondences in
+    # proportion) fall to this fraction of the pixels the model covers on average at the
+    # cluster's depth (its convex hull's area / 4, Cauchy's mean projection), never below the
+    # tracking minimums. Measured: random_urdfs 400 at 0.01 (63 x 68 x 55 mm, 30 cm^3, spindly)
+    # 0.81 m from the fixed camera showed 191 points above the table, 0.57 of its mean 337; a
+    # first detection at 200 never came ("too_few_points" for 90 s). box_a keeps 200 (mean 1095).
+    # 0 = off (min_points for every object).
+    min_points_view_fraction: float = 0.35
+    # The RMSE bound in a noisy frame: max_rmse_m rises to rmse_noise_factor times the depth
+    # noise the table shows at the object's depth (segmentation.TablePlane.ray_noise_std_m), at
+    # most max_rmse_noise_m. A good fit's point-to-plane RMSE is about that noise times the
+    # incidence cosine: rnd_900 (random_urdfs 900 at 0.01) at 0.70 m under 1.7x the default
+    # axial noise fitted to 2.0 mm (gate 2.0: rejected, the estimate went stale) with the table's
+    # noise 2.73 mm there; the default noise at 0.8 m shows 1.5-1.7 mm (the bound stays 2 mm).
+    # 0 = off.
+    rmse_noise_factor: float = 1.0
+    max_rmse_noise_m: float = 0.0027
 
     def for_tracking(self) -> GateConfig:
         """These gates with the point and correspondence minimums of tracking."""
@@ -365,8 +382,34 @@ class GateConfig:
             self, min_points=self.tracking_min_points, min_correspondences=self.tracking_min_correspondences
         )
 
+    def for_view(self, mean_view_px: float) -> GateConfig:
+        """These gates for a first detection of a model covering ``mean_view_px`` pixels on
+        average: min_points at most ``min_points_view_fraction`` of them (not below tracking's),
+        min_correspondences in proportion."""
+        if not self.min_points_view_fraction > 0 or not np.isfinite(mean_view_px):
+            return self  # 0: off
+        want = int(np.ceil(self.min_points_view_fraction * mean_view_px))
+        n = min(self.min_points, max(self.tracking_min_points, want))
+        if n >= self.min_points:
+            return self
+        corr = max(
+            self.tracking_min_correspondences, int(np.ceil(self.min_correspondences * n / self.min_points))
+        )
+        return replace(self, min_points=n, min_correspondences=min(corr, self.min_correspondences))
+
+    def for_noise(self, depth_noise_m: float) -> GateConfig:
+        """These gates with the RMSE bound of a frame whose depth noise is ``depth_noise_m``
+        (m, NaN = unknown: unchanged)."""
+        if not self.rmse_noise_factor > 0 or not np.isfinite(depth_noise_m):
+            return self
+        bound = min(self.max_rmse_noise_m, self.rmse_noise_factor * depth_noise_m)
+        return self if bound <= self.max_rmse_m else replace(self, max_rmse_m=bound)
+
     def __post_init__(self) -> None:
         _positive("gate.max_table_penetration_m", self.max_table_penetration_m)
+        _non_negative("gate.rmse_noise_factor", self.rmse_noise_factor)
+        _positive("gate.max_rmse_noise_m", self.max_rmse_noise_m)
+        _fraction("gate.min_points_view_fraction", self.min_points_view_fraction)
         if min(self.min_points, self.min_correspondences) < 7:
             raise ValueError("gate.min_points and min_correspondences must be >= 7")
         if min(self.tracking_min_points, self.tracking_min_correspondences) < 7:
@@ -589,6 +632,11 @@ class FrontendConfig:
         if not self.gate.max_rmse_m < d_last / np.sqrt(3.0):
             raise ValueError(
                 f"gate.max_rmse_m ({self.gate.max_rmse_m}) must be < icp.max_corr_dist_m[-1] "
+                f"/ sqrt(3) = {d_last / np.sqrt(3.0):.4f} m, else it can never reject"
+            )
+        if self.gate.rmse_noise_factor > 0 and not self.gate.max_rmse_noise_m < d_last / np.sqrt(3.0):
+            raise ValueError(
+                f"gate.max_rmse_noise_m ({self.gate.max_rmse_noise_m}) must be < icp.max_corr_dist_m[-1] "
                 f"/ sqrt(3) = {d_last / np.sqrt(3.0):.4f} m, else it can never reject"
             )
         _positive("joint_state_max_skew_s", self.joint_state_max_skew_s)

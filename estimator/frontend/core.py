@@ -147,6 +147,7 @@ class FrontEnd:
         self.model = model
         self.hand = hand or HandDescription()  # the robot self filter's hand (finger travel)
         self.target = reg.prepare_model_target(model, cfg.icp)
+        self._mean_view_m2 = model.mean_silhouette_area_m2()  # the first detection's point minimum
         # the model's near-symmetries N (frame o, messages.near_symmetry; cached per model)
         self.near_symmetries: tuple[np.ndarray, ...] = ()
         if cfg.hypotheses.enabled:
@@ -201,7 +202,7 @@ class FrontEnd:
         then the PCA candidates) is tried and the best after ICP kept.
         """
         cfg = self.cfg
-        gate = self._gate(T_bo_ref)
+        gate = self._gate(T_bo_ref, cluster_c, K)
         if len(cluster_c) < gate.min_points:
             n = len(cluster_c)
             return f"{REASON_TOO_FEW_POINTS}: object cluster has {n} < {gate.min_points} points"
@@ -272,10 +273,23 @@ class FrontEnd:
                 return r2, fit2, support2
         return reason or (result, fit, support)
 
-    def _gate(self, T_bo_ref) -> GateConfig:
-        """The gates of this registration: tracking's point minimums when a prior seeds it."""
+    def _gate(self, T_bo_ref, points_c: np.ndarray | None = None, K: np.ndarray | None = None) -> GateConfig:
+        """The gates of this registration: tracking's point minimums when a prior seeds it; for
+        a first detection of ``points_c`` (camera frame) seen with intrinsics ``K``, the minimums
+        of the model's size at their depth (:meth:`GateConfig.for_view`)."""
         tracking = T_bo_ref is not None and self.cfg.init.use_prior
-        return self.cfg.gate.for_tracking() if tracking else self.cfg.gate
+        if tracking:
+            return self.cfg.gate.for_tracking()
+        if points_c is None or K is None or len(points_c) == 0:
+            return self.cfg.gate
+        return self.cfg.gate.for_view(self._expected_pixels(float(np.median(points_c[:, 2])), K))
+
+    def _expected_pixels(self, z_m: float, K: np.ndarray) -> float:
+        """Pixels (at this pixel stride) the model covers on average at depth ``z_m``."""
+        if not z_m > 0:
+            return float("nan")
+        f2 = float(K[0, 0]) * float(K[1, 1])
+        return self._mean_view_m2 * f2 / (z_m * z_m) / self.cfg.pixel_stride**2
 
     def _support(self, r: reg.Registration, depth_np: np.ndarray, K_np: np.ndarray) -> tuple[int, int]:
         g = self.cfg.gate
@@ -291,6 +305,9 @@ class FrontEnd:
         below = None
         if plane is not None:
             below = reg.table_penetration_m(T_bc @ result.T_co, self.target, plane.coefficients)
+            pts = result.source_points_c
+            if len(pts):  # the RMSE bound of this frame's depth noise at the object's depth
+                gate = gate.for_noise(plane.ray_noise_std_m(float(np.median(pts[:, 2]))))
         return reg.gate_registration(result, fit, gate, support, below), fit, support, result
 
     def _prior_near(self, cluster_c, T_bc, T_bo_ref) -> np.ndarray | None:
@@ -491,6 +508,7 @@ class FrontEnd:
         if roi is None:
             plane = seg.fit_table_plane(pts_b, cfg.plane)
             if plane is not None:
+                plane = seg.with_depth_noise(plane, pts_c, pts_b, T_bc)
                 self._table_plane = plane
                 keep = seg.table_keep_mask(pts_b, plane, cfg.plane)
                 pts_c, pts_b = pts_c[keep], pts_b[keep]
@@ -549,16 +567,25 @@ class FrontEnd:
                 cfg.init.extent_trim_fraction,
             )
 
+        def too_few(choice) -> bool:
+            idx = choice.indices
+            return len(idx) < self._gate(T_init_ref, pts_c[idx], K).min_points
+
         choice = select(labels)
-        if choice.indices is None and cfg.cluster.coarse_eps_factors:
-            # pieces too small for the model: the same points at coarser radii, the first scale
-            # at which a cluster fits (clusters other models explain still excluded)
+        if cfg.cluster.coarse_eps_factors and (choice.indices is None or too_few(choice)):
+            # pieces too small for the model (none fits, or the one that fits has too few points
+            # for the gate: a spindly object seen in parts): the same points at coarser radii, the
+            # first scale at which a cluster fits with enough points, else the largest that fits
+            # (clusters other models explain still excluded)
             for f in cfg.cluster.coarse_eps_factors:
                 coarse = seg.cluster_points(pts_b, replace(cfg.cluster, eps_m=cfg.cluster.eps_m * f))
                 self._exclude_explained(pts_b, coarse, exclude_b)
                 c_choice = select(coarse)
-                if c_choice.indices is not None:
+                if c_choice.indices is None:
+                    continue
+                if choice.indices is None or len(c_choice.indices) > len(choice.indices):
                     choice = c_choice
+                if not too_few(choice):
                     break
         n_cluster = 0 if choice.indices is None else len(choice.indices)
         lap("cluster", n_cluster)

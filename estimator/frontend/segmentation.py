@@ -6,7 +6,7 @@ optical frame (x right, y down, z forward), ``b`` robot base; metres throughout.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -149,11 +149,27 @@ def crop_mask(points_b: np.ndarray, ws: WorkspaceConfig) -> np.ndarray:
 
 @dataclass(frozen=True)
 class TablePlane:
-    """Table plane in frame b: ``normal_b . p + offset_m = 0``, normal towards base +z."""
+    """Table plane in frame b: ``normal_b . p + offset_m = 0``, normal towards base +z.
+
+    ``noise_depth_m`` / ``noise_ray_err_m`` (from :func:`with_depth_noise`, else empty): the
+    camera depth of table points near the plane and their distance from it along the pixel ray
+    (m): the sensor's depth error in this frame, measured on a surface known to be flat.
+    """
 
     normal_b: np.ndarray
     offset_m: float
     n_inliers: int
+    noise_depth_m: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    noise_ray_err_m: np.ndarray = field(default_factory=lambda: np.zeros(0))
+
+    def ray_noise_std_m(self, depth_m: float, window_m: float = 0.1, min_points: int = 100) -> float:
+        """Robust std (1.4826 x the median absolute error, m) of the table's depth error along
+        the ray at camera depths within ``window_m`` of ``depth_m``; NaN with fewer than
+        ``min_points`` such points."""
+        near = np.abs(self.noise_depth_m - depth_m) <= window_m
+        if np.count_nonzero(near) < min_points:
+            return float("nan")
+        return 1.4826 * float(np.median(np.abs(self.noise_ray_err_m[near])))
 
     @property
     def coefficients(self) -> tuple[float, float, float, float]:
@@ -205,6 +221,32 @@ def fit_table_plane(points_b: np.ndarray, cfg: PlaneConfig) -> TablePlane | None
                 return TablePlane(normal_b=n, offset_m=d, n_inliers=n_in)
         cand = np.delete(cand, inl, axis=0)  # a wall, a box face or a small shelf
     return None
+
+
+def with_depth_noise(
+    plane: TablePlane,
+    points_c: np.ndarray,
+    points_b: np.ndarray,
+    T_bc: np.ndarray,
+    band_m: float = 0.012,
+    max_points: int = 4000,
+    min_cos: float = 0.2,
+) -> TablePlane:
+    """``plane`` with the depth error its points show (see :class:`TablePlane`): of the points
+    (camera and base frame, same order) within ``band_m`` of the plane, at most ``max_points``
+    (fixed stride), each one's height over the plane divided by the cosine between its pixel ray
+    and the normal (at least ``min_cos``), the error along the ray."""
+    h = plane.height_m(points_b)
+    idx = np.flatnonzero(np.abs(h) <= band_m)
+    if len(idx) > max_points:
+        idx = idx[:: int(np.ceil(len(idx) / max_points))]
+    p_c = points_c[idx]
+    rho = np.linalg.norm(p_c, axis=1)
+    ok = rho > 1e-9
+    idx, p_c, rho = idx[ok], p_c[ok], rho[ok]
+    cos = np.abs((p_c / rho[:, None]) @ (T_bc[:3, :3].T @ plane.normal_b))
+    err = h[idx] / np.maximum(cos, min_cos)
+    return replace(plane, noise_depth_m=p_c[:, 2].copy(), noise_ray_err_m=err)
 
 
 def table_keep_mask(points_b: np.ndarray, plane: TablePlane, cfg: PlaneConfig) -> np.ndarray:

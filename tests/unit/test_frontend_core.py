@@ -30,7 +30,7 @@ from estimator.frontend.core import (
     FrameResult,
     FrontEnd,
 )
-from estimator.frontend.registration import REASON_FREE_SPACE, REASON_LOW_FITNESS
+from estimator.frontend.registration import REASON_FREE_SPACE, REASON_HIGH_RMSE, REASON_LOW_FITNESS
 from estimator.frontend.self_filter import PANDA_READY_Q
 from messages.objects import load_obj_mesh, load_object_model
 from messages.se3 import inv, make_T, quat_to_R, rot_x, rot_z
@@ -118,10 +118,20 @@ def test_no_table_is_reported_not_guessed(model):
 
 def test_too_few_points_is_rejected(model):
     depth, K, T_bc = frame(model, box_pose(30))
-    cfg = FrontendConfig(pixel_stride=3, cluster=ClusterConfig(eps_m=0.025))  # ~8 mm spacing
+    # ~8 mm spacing; the minimum not lowered for the model's size (min_points_view_fraction 0)
+    cfg = FrontendConfig(
+        pixel_stride=3, cluster=ClusterConfig(eps_m=0.025), gate=GateConfig(min_points_view_fraction=0.0)
+    )
     res = FrontEnd(cfg, model).process(depth, K, T_bc)
     assert res.reason_code == REASON_TOO_FEW_POINTS, res.reason
     assert 30 <= res.n_points["cluster"] < cfg.gate.min_points
+    # With the default fraction the minimum follows what the box covers at that stride (about
+    # 1095 / 9 pixels at 0.8 m on average: 0.35 of it is below tracking's 60): it is found.
+    cfg = FrontendConfig(pixel_stride=3, cluster=ClusterConfig(eps_m=0.025))
+    res = FrontEnd(cfg, model).process(depth, K, T_bc)
+    assert res.ok, res.reason
+    assert res.n_points["cluster"] < cfg.gate.min_points
+    assert_pose_close(res.observation.T_bo, box_pose(30), model.symmetries)
 
 
 def test_wrong_object_fails_the_icp_gates(frontend, model):
@@ -256,6 +266,82 @@ def test_systematic_part_is_a_fraction_of_the_frame_covariance_in_the_camera_fra
         assert obs is not None and len(obs.weak_directions) == 0
         J = adjoint(inv(obs.T_co))  # the back end's map of a T_bc perturbation to frame o
         np.testing.assert_allclose(J @ obs.cov_systematic_c @ J.T, b * b * obs.cov_co, rtol=1e-6, atol=1e-16)
+
+
+def test_a_piece_too_small_for_the_gate_is_clustered_again_with_its_neighbours(model):
+    """A cluster that fits the model's size but has too few points for the gate (an object seen in
+    parts: here box_a's shape as two halves 16 mm apart, at pixel stride 2) is clustered again at
+    the coarser radii, which join the halves: the whole is registered."""
+    R, gap = rot_z(np.deg2rad(30)), 0.016
+    half = (0.110 - gap) / 2
+    axis = R[:, 0]
+    centre = np.array([0.5, 0.0, 0.025])
+    halves = [box_mesh((half, 0.07, 0.05), make_T(R, centre + s * (gap + half) / 2 * axis)) for s in (-1, 1)]
+    T_bc, K = camera()
+    depth = render([TABLE, *halves], T_bc, K, seed=1)
+    gate = GateConfig(min_points_view_fraction=0.0)
+    alone = FrontendConfig(pixel_stride=2, cluster=ClusterConfig(coarse_eps_factors=()), gate=gate)
+    res = FrontEnd(alone, model).process(depth, K, T_bc)
+    assert res.reason_code == REASON_TOO_FEW_POINTS, res.reason
+    res = FrontEnd(FrontendConfig(pixel_stride=2, gate=gate), model).process(depth, K, T_bc)
+    assert res.ok, res.reason
+    assert res.n_points["cluster"] >= gate.min_points
+    np.testing.assert_allclose(res.observation.T_bo[:3, 3], centre, atol=0.01)
+
+
+def test_the_first_detection_minimum_follows_the_model_size():
+    """GateConfig.for_view: min_points falls to min_points_view_fraction of the pixels the model
+    covers on average, never below tracking's minimum nor above min_points; the correspondences
+    minimum in proportion; fraction 0 is off."""
+    g = GateConfig()
+    assert g.for_view(1095.0) is g  # box_a at 0.8 m: 0.35 x 1095 > 200
+    small = g.for_view(337.0)  # random_urdfs 400 at 0.81 m
+    assert small.min_points == int(np.ceil(0.35 * 337.0)) == 118
+    assert small.min_correspondences == int(np.ceil(150 * 118 / 200))
+    tiny = g.for_view(20.0)
+    assert (tiny.min_points, tiny.min_correspondences) == (
+        g.tracking_min_points,
+        g.tracking_min_correspondences,
+    )
+    assert g.for_view(float("nan")) is g
+    off = GateConfig(min_points_view_fraction=0.0)
+    assert off.for_view(20.0) is off
+    with pytest.raises(ValueError, match="min_points_view_fraction"):
+        GateConfig(min_points_view_fraction=1.5)
+
+
+@pytest.mark.parametrize("noise_m", [0.001, 0.002, 0.003])
+def test_the_table_measures_the_frames_depth_noise(model, noise_m):
+    """The table plane carries the depth error its points show along their rays: its robust std
+    at the object's depth is the rendered noise (Gaussian in z, so along the ray within a few %)."""
+    T_bo = box_pose(30)
+    T_bc, K = camera()
+    depth = render([TABLE, box_mesh(model.extent_m, T_bo)], T_bc, K, noise_m=noise_m, seed=2)
+    fe = FrontEnd(FrontendConfig(), model)
+    assert fe.process(depth, K, T_bc).ok
+    z = (inv(T_bc) @ T_bo)[2, 3]
+    assert fe._table_plane.ray_noise_std_m(z) == pytest.approx(noise_m, rel=0.12)
+    assert np.isnan(fe._table_plane.ray_noise_std_m(5.0))  # no table points at that depth
+
+
+def test_the_rmse_bound_follows_the_measured_depth_noise(model):
+    """A good fit in a frame noisier than the fixed bound is made for (6 mm, RMSE 2.2 mm) passes
+    with the bound raised to the noise the table shows; with rmse_noise_factor 0 it is rejected."""
+    T_bo = box_pose(30)
+    T_bc, K = camera()
+    depth = render([TABLE, box_mesh(model.extent_m, T_bo)], T_bc, K, noise_m=0.006, seed=2)
+    res = FrontEnd(FrontendConfig(), model).process(depth, K, T_bc)
+    assert res.ok, res.reason
+    assert_pose_close(res.observation.T_bo, T_bo, model.symmetries, pos_tol_m=0.006)
+    off = FrontendConfig(gate=GateConfig(rmse_noise_factor=0.0))
+    res = FrontEnd(off, model).process(depth, K, T_bc)
+    assert res.reason_code == REASON_HIGH_RMSE, res.reason
+    g = GateConfig()
+    assert g.for_noise(0.0015) is g and g.for_noise(float("nan")) is g
+    assert g.for_noise(0.0024).max_rmse_m == pytest.approx(0.0024)
+    assert g.for_noise(0.01).max_rmse_m == g.max_rmse_noise_m
+    with pytest.raises(ValueError, match="max_rmse_noise_m"):
+        FrontendConfig(gate=GateConfig(max_rmse_noise_m=0.01))
 
 
 def test_a_view_in_pieces_is_clustered_again_at_coarser_radii(model):
