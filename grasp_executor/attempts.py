@@ -21,17 +21,31 @@ import numpy as np
 
 from grasp_executor import pick
 from grasp_executor.config import ExecutorConfig
-from grasp_executor.context import ESTIMATE_TIMEOUT_S, PickContext
+from grasp_executor.context import PickContext
 from grasp_executor.errors import ExecutionError
 from grasp_executor.ports import Planner, Robot
 from grasp_executor.uncertainty import grasp_frame_covariance
 
-__all__ = ["GRASP_FAILURES", "TOO_UNCERTAIN_MORE_OBSERVATIONS", "look_again", "recover", "run_picks"]
+__all__ = [
+    "GRASP_FAILURES",
+    "PICKED_AGAIN",
+    "TOO_UNCERTAIN_MORE_OBSERVATIONS",
+    "look_again",
+    "recover",
+    "run_picks",
+]
 
 log = logging.getLogger("grasp_executor.node")
 
 #: failures of a grasp that was executed: the next attempt chooses another (Planner.grasp_failed)
 GRASP_FAILURES = ("blocked", "missed", "slipped", "dropped")
+# Failures after the pick that leave the object on the table, released: the next attempt picks it
+# again from where it lies (the task is the object at the place pose, not one pass at it).
+# Measured on held-out sets b and c (e18fbe8): 7 of 93 trials ended "misplaced", 4 by 20.8-45 mm
+# and 3 by 278-385 mm; a rerun of one (rnd_700, 21.9 mm) had the estimate within 1.1 mm of the
+# truth after the place: the object lay there (where it moved, in the fingers or set down, is
+# not traced).
+PICKED_AGAIN = ("misplaced",)
 TOO_UNCERTAIN_MORE_OBSERVATIONS = 5  # a refused estimate: re-select after this many more fused
 VIEW_SETTLE_OBSERVATIONS = 3  # wrist-camera observations to wait for at a new view
 VIEW_SETTLE_TIMEOUT_S = 10.0  # sim s for them (the first at a new view may need a global registration)
@@ -59,8 +73,10 @@ def run_picks(cfg: ExecutorConfig, robot: Robot, planner: Planner) -> int:
             last = (e.failure_class, e.reason)
             log.warning("attempt %d failed: %s", k, e)
             ex.set_state("attempt_failed", last_error=e.failure_class, detail=e.reason)
-            if ex.picked:  # the place failed with the object in the hand: nothing to retry
-                break
+            if ex.picked:
+                if e.failure_class not in PICKED_AGAIN:  # failed with it in the hand: nothing to retry
+                    break
+                ex.picked = False  # set down off the place position: picked again from where it lies
             if e.failure_class in GRASP_FAILURES and ex.last_grasp is not None:
                 planner.grasp_failed(ex.last_grasp, e.failure_class)  # not that grasp again
             est = ex.estimate()
@@ -88,13 +104,8 @@ def recover(ex: PickContext) -> None:
     """After a failed attempt: open, back off upward, return home (only with fresh joint
     states: after a halt for stale ones, wait for them first)."""
     cfg = ex.cfg
-
-    def fresh() -> bool:
-        js = ex.robot.joints()
-        return js is not None and ex.now() - js.stamp_s <= cfg.joint_state_deadline_s
-
     try:
-        ex.wait_until(fresh, ESTIMATE_TIMEOUT_S, "fresh joint states before recovering")
+        ex.wait_fresh_joint_states("fresh joint states before recovering")
         ex.grip(cfg.gripper_open_width_m, cfg.grasp_force_n)
         ex.move(np.asarray(cfg.home_q_rad)[None, :], cfg.velocity_fraction)
     except ExecutionError as e:

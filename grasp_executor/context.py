@@ -165,6 +165,16 @@ class PickContext:
         self.check_estimate_fresh(latest, what)  # halts
         return latest
 
+    def wait_fresh_joint_states(self, what: str, timeout_s: float = ESTIMATE_TIMEOUT_S) -> None:
+        """Wait (sim s) until the newest joint state is within ``joint_state_deadline_s``: after a
+        halt for stale ones, before moving again."""
+
+        def fresh() -> bool:
+            js = self.robot.joints()
+            return js is not None and self.now() - js.stamp_s <= self.cfg.joint_state_deadline_s
+
+        self.wait_until(fresh, timeout_s, what)
+
     def check_joint_state_fresh(self, what: str) -> None:
         """Halt "stale_joint_state" when the joint states are too old to move on (sim or wall time)."""
         why = safety.joint_state_too_old(

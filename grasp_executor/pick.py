@@ -10,8 +10,8 @@ lift -> re-perception (the object rose with the hand) -> place. Every failure ra
 * ``blocked``: stopped on something wider; ``slipped`` / ``dropped``: did not rise with the hand
   or fell out of it (``dropped`` also when it left the fingers during the transit to the place:
   it is then retried); ``unverified``: not re-perceived after the lift;
-* ``misplaced``: set down further than ``place_tolerance_m`` from the place position (not
-  retried);
+* ``misplaced``: set down further than ``place_tolerance_m`` from the place position (the
+  next attempt picks it again from where it lies: :data:`grasp_executor.attempts.PICKED_AGAIN`);
 * ``unreachable`` / ``no_plan``: no grasp with verified IK / with free paths;
 * ``too_uncertain``: the grasps left were refused for their P(success);
 * ``approach_refused``: the approach controller refused a step (error too large, no IK, ...).
@@ -38,6 +38,12 @@ __all__ = ["CHECK_TIMEOUT_S", "PLACE_CHECK_TIMEOUT_S", "attempt", "check_held", 
 log = logging.getLogger("grasp_executor.node")
 
 LIFTING, PLACING = CARRYING_STATES  # the states the back end and front end treat as carrying
+# Failures on the way to the place that leave the object in the hand and the arm holding: the
+# place is planned again from where the arm stopped, at most PLACE_RESUMES times. Measured on
+# held-out set b (2 cores, real-time factor 2): 3 of 15 failed trials had carried the object and
+# then failed on a joint state 0.1-0.2 s (wall) late or a command 0.78 s stale.
+PLACE_TRANSIENT_FAILURES = ("stale_joint_state", "trajectory_rejected")
+PLACE_RESUMES = 2
 CHECK_TIMEOUT_S = 4.0  # sim s to wait for a re-perceived estimate after the lift
 # ... after the place: the front end has no prior there (it forgot the estimate while the object
 # was carried) and must register globally. A placed mug reported "timeout" after 4 s in a bench
@@ -186,7 +192,8 @@ def attempt(ex: PickContext, k: int) -> dict:
         raise ExecutionError(out.failure_class, out.reason)
     if not g2.contact:
         raise ExecutionError("dropped", f"no finger contact after the lift ({g2.force_n:.1f} N)")
-    ex.picked = True  # from here on a failure is not retried: the object is in the hand
+    ex.picked = True  # from here on a failure is not retried (the object is in the hand) unless it
+    # leaves it on the table (attempts.PICKED_AGAIN)
     place = _place(ex, c, est, g2.width_m) if cfg.place else {}
     return {
         "grasp_id": c.grasp.grasp_id,
@@ -210,13 +217,28 @@ def _place(ex: PickContext, c, est: ObjectEstimate, held_width_m: float) -> dict
     cfg, planner = ex.cfg, ex.planner
     ex.set_state(PLACING, detail=f"to {list(cfg.place_xyz_m)}")
     planner.hold(c.grasp)  # it is in the hand now
+    resumed: list[str] = []
     try:
-        plan = planner.plan_place(c.grasp.T_og, est.T_bo, ex.q_now(), held_width_m)
-        if not plan.ok:
-            raise ExecutionError("no_place_plan", plan.reason)
-        ex.move(plan.transit_q, cfg.velocity_fraction)
-        check_held(ex, held_width_m, "the transit to the place")
-        ex.move(plan.descend_q, cfg.cartesian_velocity_fraction)
+        while True:
+            plan = planner.plan_place(c.grasp.T_og, est.T_bo, ex.q_now(), held_width_m)
+            if not plan.ok:
+                raise ExecutionError("no_place_plan", plan.reason)
+            try:
+                ex.move(plan.transit_q, cfg.velocity_fraction)
+                check_held(ex, held_width_m, "the transit to the place")
+                ex.move(plan.descend_q, cfg.cartesian_velocity_fraction)
+                break
+            except ExecutionError as e:
+                # a halt for late joint states or a command the robot found stale: the arm holds
+                # with the object in the hand; with fresh states again, plan from where it stopped
+                if e.failure_class not in PLACE_TRANSIENT_FAILURES or len(resumed) >= PLACE_RESUMES:
+                    raise
+                log.warning("place interrupted (%s: %s); resuming from here", e.failure_class, e.reason)
+                resumed.append(e.failure_class)
+                ex.wait_fresh_joint_states("fresh joint states before resuming the place")
+                check_held(ex, held_width_m, "the halt on the way to the place")
+                # carrying again (a halt published "halted"): the estimators stop fusing it
+                ex.set_state(PLACING, detail=f"resumed after {e.failure_class}: {e.reason}")
         # lost while being set down: where it came to rest is judged by the place check below
         left_early = lost_reason(ex.gripper(), held_width_m, cfg.success_width_band_m)
         ex.grip(cfg.gripper_open_width_m, cfg.grasp_force_n)
@@ -245,6 +267,7 @@ def _place(ex: PickContext, c, est: ObjectEstimate, held_width_m: float) -> dict
             + (f"; it left the fingers before the release: {left_early}" if left_early else ""),
         )
     return {
+        "place_resumed_after": resumed,
         "left_fingers_before_release": left_early,
         "place_error_mm": round(1e3 * err, 1),
         "placed_at": [round(float(v), 4) for v in after.T_bo[:3, 3]],

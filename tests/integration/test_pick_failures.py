@@ -6,9 +6,9 @@ run through the real pick sequence on a scripted robot in tests/unit/test_pick_s
   pads squeeze by a millimetre or two) count as stopped on something wider than planned;
 * a planning failure: ``unreachable``: the executor's planning scene believes the table top is
   25 cm higher (its table box padded by 0.25 m), so every grasp collides with it (no motion);
-* a place failure, not retried (the object was picked): ``misplaced``: the place tolerance is
-  1 um, so the box, carried to the place, set down, released and re-perceived, is never close
-  enough.
+* a place failure, picked again from where it lies until the budget runs out: ``misplaced``: the
+  place tolerance is 1 um, so the box, carried to the place, set down, released and re-perceived,
+  is never close enough.
 """
 
 from __future__ import annotations
@@ -36,7 +36,7 @@ max_attempts = 2
     [
         ("blocked", "success_width_band_m = 0.000001\n", 2),
         ("unreachable", "[executor.advanced]\ntable_padding_m = 0.25\n", 2),
-        ("misplaced", "place_tolerance_m = 0.000001\n", 1),
+        ("misplaced", "place_tolerance_m = 0.000001\n", 2),
     ],
 )
 def test_failure_class_is_reported_and_retried_or_not(tmp_path, failure, executor, attempts):

@@ -21,7 +21,8 @@ The world behaves like the real processes in the ways a pick depends on:
   takes the next :class:`Close` of ``Script.closes`` (the last one repeats): the width it stops
   at, the contact, whether the object rises with the hand and where it is lost.
 * **Object**: rises by ``lift_height_m`` when held through the lift, lands at the configured
-  place position + ``Script.place_offset_m`` when set down, and lies back at its start pose
+  place position + ``Script.place_offset_m`` when set down (the first ``Script.offset_places``
+  times, None = always), and lies back at its start pose
   after a failed attempt that did not place it.
 """
 
@@ -81,6 +82,7 @@ class Script:
     grippers: dict[tuple[str, int], str] = field(default_factory=dict)  # "rejected" / "aborted"
     closes: tuple[Close, ...] = (Close(),)
     place_offset_m: tuple[float, float] = (0.0, 0.0)
+    offset_places: int | None = None  # the offset applies to the first this many places (None: all)
     robot_present: bool = True
     wrist_camera: bool = False  # wrist observations of the object while at a new view
 
@@ -120,6 +122,7 @@ class FakeRobot:
         self._epoch, self._fused, self._next_estimate_s = 0, 0, 0.0
         self._carrying = False
         self._joint_stamp: float | None = None  # frozen stamp of stale joint states
+        self._n_places = 0  # objects set down at the place so far
         self._joint_wall = 0.0  # wall time of the newest joint state
         self._stalled = False
         self._wrist: list[float] = []
@@ -286,6 +289,9 @@ class FakeRobot:
                 if self._state == "placing":
                     x, y, _ = self.cfg.place_xyz_m
                     dx, dy = self.script.place_offset_m
+                    if self.script.offset_places is not None and self._n_places >= self.script.offset_places:
+                        dx = dy = 0.0
+                    self._n_places += 1
                     self.T_bo = self.T_bo.copy()
                     self.T_bo[:3, 3] = (x + dx, y + dy, self.script.T_bo[2, 3])
                 self._close = None

@@ -185,12 +185,40 @@ def test_dropped_in_transit_to_the_place_is_retried():
     assert cls == "dropped" and "the transit to the place" in reason and "contact False" in reason
 
 
-def test_misplaced_is_not_retried():
-    """Set down 5 cm from the place position: the object was picked, so nothing is retried."""
-    run = run_pick(_script(place_offset_m=(0.05, 0.0)), fast_cfg(max_attempts=3))
-    reason = _failed_once(run, "misplaced")
-    assert reason.startswith("object 50.0 mm from the place position > 20 mm")
-    assert run.states.count("attempt_failed") == 1 and run.final.detail.startswith("1 attempt(s)")
+def test_a_place_interrupted_with_the_object_in_the_hand_is_planned_again_from_where_it_stopped():
+    """Joint states that stop arriving on the way to the place halt the arm with the object held;
+    with fresh states again the place is planned from where the arm stopped and completed (no new
+    attempt: the object never left the hand). A rejected descent likewise."""
+    run = run_pick(_script(trajectories={("placing", 0): "stale_joints", ("placing", 2): "rejected"}))
+    assert run.rc == 0, run.failures()
+    assert run.failures() == [] and run.states.count("attempt_failed") == 0
+    info = json.loads(run.final.detail)
+    assert info["place_resumed_after"] == ["stale_joint_state", "trajectory_rejected"]
+    assert len(run.robot.halts) == 1 and info["place_error_mm"] == 0.0
+    # transit (halted), transit again, descent (rejected), transit from there, descent, retreat, home
+    moves = [st for st, _, _ in run.robot.trajectories]
+    assert moves.count("placing") == 6, moves
+
+
+def test_a_place_interrupted_again_and_again_fails_without_a_new_attempt():
+    rejected = {("placing", n): "rejected" for n in range(3)}
+    run = run_pick(_script(trajectories=rejected), fast_cfg(max_attempts=3))
+    assert _failed_once(run, "trajectory_rejected") == "scripted rejection"
+    assert [st for st, _, _ in run.robot.trajectories].count("placing") == 3
+
+
+def test_misplaced_is_picked_again_from_where_it_lies():
+    """Set down 5 cm from the place position: the object lies on the table, released, so the next
+    attempt picks it from there and places it again; every attempt misplacing it uses up the budget."""
+    run = run_pick(_script(place_offset_m=(0.05, 0.0), offset_places=1), fast_cfg(max_attempts=3))
+    assert run.rc == 0, run.failures()
+    ((cls, reason),) = run.failures()
+    assert cls == "misplaced" and reason.startswith("object 50.0 mm from the place position > 20 mm")
+    assert run.states.count("verifying_place") == 2 and run.states[-1] == "succeeded"
+    assert json.loads(run.final.detail)["place_error_mm"] == 0.0
+    run = run_pick(_script(place_offset_m=(0.05, 0.0)), fast_cfg(max_attempts=2))
+    assert run.rc == 1 and [c for c, _ in run.failures()] == ["misplaced"] * 2
+    assert run.final.detail.startswith("2 attempt(s)")
     assert run.states[-3:] == ["verifying_place", "attempt_failed", "failed"]
 
 
