@@ -218,15 +218,19 @@ class InitConfig:
     refine_top_k: int = 2
     # With a table plane, also guesses of the object lying on it (registration.resting_candidates),
     # tried when the PCA guesses fail a gate: its rest_max_poses most stable resting poses, each at
-    # rest_yaw_steps yaws (0: none). Off by default: with 12 (commits 87c814c-73f3a78) a 60 mm cube
-    # was sometimes accepted as the 50 x 70 x 110 mm box from one of them (every gate passed;
-    # tests/unit/test_frontend_core.py::test_wrong_object_fails_the_icp_gates, one run in three)
+    # rest_yaw_steps yaws (0: none). A pose found from them must still lie on the table: its lowest
+    # point at most rest_max_gap_m above the plane (the guess's premise). Without that check a
+    # 60 mm cube was accepted as the 50 x 70 x 110 mm box from one of them in 3 of 60 RANSAC seeds
+    # (every other gate passed; tests/unit/test_frontend_core.py::test_wrong_object_fails_the_icp_gates):
+    # the box on its side floating 10 mm above the table, its extra length hidden behind the cube.
     rest_max_poses: int = 8
-    rest_yaw_steps: int = 0
+    rest_yaw_steps: int = 12
+    rest_max_gap_m: float = 0.004
 
     def __post_init__(self) -> None:
         if not self.view_push_fractions:
             raise ValueError("init.view_push_fractions must not be empty")
+        _positive("init.rest_max_gap_m", self.rest_max_gap_m)
         if self.reinit_after_failures < 1:
             raise ValueError("init.reinit_after_failures must be >= 1")
         if not self.spin_angles_deg:

@@ -269,8 +269,14 @@ class FrontEnd:
                 cfg.init.view_push_fractions,
             )
             reason2, fit2, support2, r2 = register(rest, "_resting")
-            if not reason2:
-                return r2, fit2, support2
+            if not reason2:  # the guess's premise: it still lies on the table
+                gap = reg.lowest_height_m(T_bc @ r2.T_co, self.target, plane.coefficients)
+                if gap <= cfg.init.rest_max_gap_m:
+                    return r2, fit2, support2
+                reason2 = (
+                    f"{reg.REASON_NOT_RESTING}: registered from a resting-pose guess, its lowest point "
+                    f"is {1e3 * gap:.1f} mm above the table (max {1e3 * cfg.init.rest_max_gap_m:.0f} mm)"
+                )
         return reason or (result, fit, support)
 
     def _gate(self, T_bo_ref, points_c: np.ndarray | None = None, K: np.ndarray | None = None) -> GateConfig:

@@ -41,6 +41,7 @@ __all__ = [
     "resting_candidates",
     "REASON_FEW_CORRESPONDENCES",
     "REASON_FREE_SPACE",
+    "REASON_NOT_RESTING",
     "REASON_TABLE_PENETRATION",
     "table_penetration_m",
     "REASON_HIGH_RMSE",
@@ -69,6 +70,7 @@ REASON_HIGH_RMSE = "high_rmse"
 REASON_DEGENERATE = "degenerate"
 REASON_FREE_SPACE = "free_space_violation"
 REASON_TABLE_PENETRATION = "penetrates_table"
+REASON_NOT_RESTING = "not_resting"  # a pose found from a resting-pose guess floats above the table
 
 # Proper sign flips of the principal axes (det = +1).
 _SIGN_FLIPS = tuple(np.array(s, dtype=float) for s in ((1, 1, 1), (1, -1, -1), (-1, 1, -1), (-1, -1, 1)))
@@ -617,7 +619,12 @@ def gate_registration(
     if reg.fitness < cfg.min_fitness:
         return f"{REASON_LOW_FITNESS}: ICP fitness {reg.fitness:.3f} < {cfg.min_fitness}"
     if not fit.plane_rmse_m <= cfg.max_rmse_m:
-        return f"{REASON_HIGH_RMSE}: point-to-plane RMSE {fit.plane_rmse_m:.4f} m > {cfg.max_rmse_m}"
+        if not np.isfinite(fit.plane_rmse_m):  # no pair faces the camera: nothing to judge the fit by
+            return f"{REASON_HIGH_RMSE}: no correspondence on a surface facing the camera (RMSE undefined)"
+        return (
+            f"{REASON_HIGH_RMSE}: point-to-plane RMSE {1e3 * fit.plane_rmse_m:.2f} mm "
+            f"> {1e3 * cfg.max_rmse_m:.2f} mm"
+        )
     if not np.all(np.isfinite(fit.cov)):
         return f"{REASON_DEGENERATE}: too few surface correspondences for a covariance"
     if fit.n_weak > cfg.max_weak_directions:
@@ -641,14 +648,18 @@ def gate_registration(
     return ""
 
 
-def table_penetration_m(T_bo: np.ndarray, target: ModelTarget, plane_b: tuple[float, ...]) -> float:
-    """How deep (m, >= 0) the model posed at ``T_bo`` reaches below the plane a x + b y + c z + d = 0
-    (normal towards the free side, frame b)."""
+def lowest_height_m(T_bo: np.ndarray, target: ModelTarget, plane_b: tuple[float, ...]) -> float:
+    """Signed height (m) of the lowest point of the model posed at ``T_bo`` over the plane
+    a x + b y + c z + d = 0 (normal towards the free side, frame b): < 0 below it."""
     n = np.asarray(plane_b[:3], dtype=float)
     scale = float(np.linalg.norm(n))
     V_b = target.vertices_o @ T_bo[:3, :3].T + T_bo[:3, 3]
-    signed = (V_b @ n + float(plane_b[3])) / scale
-    return float(max(0.0, -signed.min()))
+    return float(((V_b @ n + float(plane_b[3])) / scale).min())
+
+
+def table_penetration_m(T_bo: np.ndarray, target: ModelTarget, plane_b: tuple[float, ...]) -> float:
+    """How deep (m, >= 0) the model posed at ``T_bo`` reaches below the plane (:func:`lowest_height_m`)."""
+    return max(0.0, -lowest_height_m(T_bo, target, plane_b))
 
 
 def resolve_symmetry(

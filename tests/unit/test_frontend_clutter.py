@@ -14,6 +14,7 @@ from estimator.frontend.registration import (
     REASON_FREE_SPACE,
     REASON_HIGH_RMSE,
     REASON_TABLE_PENETRATION,
+    lowest_height_m,
     table_penetration_m,
 )
 from messages.objects import load_object_model
@@ -63,3 +64,6 @@ def test_table_penetration_depth(model):
     lying = make_T(rot_y(np.pi / 2), (0.5, 0.0, 0.01))  # 50 mm tall when lying on its x face
     assert table_penetration_m(lying, fe.target, plane) == pytest.approx(0.015, abs=1e-6)
     assert REASON_TABLE_PENETRATION == "penetrates_table"
+    # the signed height of the lowest point: a floating pose is above the plane
+    assert lowest_height_m(lying, fe.target, plane) == pytest.approx(-0.015, abs=1e-6)
+    assert lowest_height_m(make_T(t=(0.5, 0.0, 0.065)), fe.target, plane) == pytest.approx(0.01, abs=1e-6)

@@ -144,6 +144,19 @@ def test_wrong_object_fails_the_icp_gates(frontend, model):
     assert res.reason_code == REASON_FREE_SPACE, res.reason
 
 
+def test_a_wrong_object_is_refused_whatever_the_ransac_seed(model):
+    """The 60 mm cube over 16 RANSAC seeds of the global registration: never accepted. From the
+    resting-pose guesses the box fitted the cube's faces lying on its side 10 mm above the table
+    (3 of 60 seeds before a pose from them had to still lie on the table, init.rest_max_gap_m)."""
+    fe = FrontEnd(FrontendConfig(), model)
+    assert fe.cfg.init.rest_yaw_steps > 0
+    depth, K, T_bc = frame(model, make_T(rot_z(0.5), (0.5, 0.0, 0.03)), extent=(0.06,) * 3)
+    for k in range(16):
+        fe._n_global = 7 * k
+        res = fe.process(depth, K, T_bc)
+        assert res.observation is None, (k, res.observation.T_bo)
+
+
 def test_symmetry_follows_the_reference(frontend, model):
     T_bo = box_pose(40)
     depth, K, T_bc = frame(model, T_bo, seed=3)
