@@ -54,7 +54,9 @@ class HypothesisConfig:
     """``[backend.advanced.hypotheses]`` (module docstring): probability ``floor`` of a published
     hypothesis; ``switch_llr`` (nats) for an alternative to become the estimate; evidence clipped
     per view at ``view_max_llr`` and in total at ``max_llr`` (nats); poses within ``match_rad``
-    (modulo the declared symmetry) are one hypothesis; a camera pose within ``view_t_m`` and
+    (modulo the declared symmetry) and ``match_t_m`` in position are one hypothesis, and a pose
+    further than ``match_t_m`` from the estimate is no near-symmetric alternative of it (a moved
+    object or an outlier: the gate's business); a camera pose within ``view_t_m`` and
     ``view_rad`` of a view's is that view; at most ``max_hypotheses`` and ``max_views`` (the
     oldest view's evidence is then frozen into a sum)."""
 
@@ -64,6 +66,11 @@ class HypothesisConfig:
     view_max_llr: float = 10.0
     max_llr: float = 30.0
     match_rad: float = math.radians(20.0)
+    # A near-symmetry moves the object's origin (its centre of mass) by little: a lego brick turned
+    # over by its stud height. Without a bound an observation 25 cm from the estimate (rnd_700 set
+    # down, its first observation of the new epoch taken while it still hung on a finger) became an
+    # "alternative" 25 cm away and every later observation was fused mapped back onto the estimate.
+    match_t_m: float = 0.05
     view_t_m: float = 0.02
     view_rad: float = math.radians(5.0)
     max_hypotheses: int = 16
@@ -79,6 +86,8 @@ class HypothesisConfig:
             )
         if not (0.0 < self.match_rad < math.pi / 2 and self.view_t_m > 0 and self.view_rad > 0):
             raise ValueError("hypotheses.match_rad must be in (0, pi/2), view_t_m and view_rad > 0")
+        if not self.match_t_m > 0:
+            raise ValueError(f"hypotheses.match_t_m must be > 0, got {self.match_t_m}")
         if not (1 <= self.max_hypotheses <= 16 and self.max_views >= 1):
             raise ValueError("hypotheses.max_hypotheses must be in 1..16 and max_views >= 1")
 
@@ -123,6 +132,7 @@ class Hypotheses:
             (_near_rotation(P[:3, :3], H[:3, :3], sym), j, h)
             for j, P in enumerate(poses_b)
             for h, H in hyps.items()
+            if self._near_position(P, H)
         )
         out: dict[int, int] = {}
         used: set[int] = set()
@@ -137,13 +147,15 @@ class Hypotheses:
     def mapping(self, T_hat: np.ndarray, P0_b: np.ndarray, sym: Symmetry) -> np.ndarray | None:
         """N_k when the observation's primary ``P0_b`` (T_bo) is within match_rad of alternative k
         and nearer it than the estimate (it is then fused as ``P0 @ N_k^-1``), else None."""
-        if not self.alts:
+        near = [(h, a) for h, a in self.alts.items() if self._near_position(P0_b, T_hat @ a.N)]
+        if not near:
             return None
         d0 = _near_rotation(P0_b[:3, :3], T_hat[:3, :3], sym)
-        dk, h = min(
-            (_near_rotation(P0_b[:3, :3], (T_hat @ a.N)[:3, :3], sym), h) for h, a in self.alts.items()
-        )
+        dk, h = min((_near_rotation(P0_b[:3, :3], (T_hat @ a.N)[:3, :3], sym), h) for h, a in near)
         return self.alts[h].N.copy() if dk < min(d0, self.cfg.match_rad) else None
+
+    def _near_position(self, P: np.ndarray, H: np.ndarray) -> bool:
+        return float(np.linalg.norm(P[:3, 3] - H[:3, 3])) <= self.cfg.match_t_m
 
     # ------------------------------------------------------------ evidence
     def observe(
@@ -162,6 +174,8 @@ class Hypotheses:
         match = self._match(T_hat, poses_b, sym)
         for j, P in enumerate(poses_b):
             if j in match or len(self.alts) >= self.cfg.max_hypotheses:
+                continue
+            if not self._near_position(P, T_hat):  # not a near-symmetric pose of the estimate at all
                 continue
             if _near_rotation(P[:3, :3], T_hat[:3, :3], sym) > self.cfg.match_rad:  # not the estimate
                 match[j] = self._next_id

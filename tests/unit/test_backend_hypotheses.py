@@ -203,3 +203,36 @@ def test_logged_core_replays_the_hypotheses_and_the_message_carries_them(tmp_pat
     assert msg.probability == pytest.approx(a.probability)
     assert msg.hypotheses[0].probability == pytest.approx(a.hypotheses[0][1])
     np.testing.assert_allclose(msg.hypotheses[0].T_bo, a.hypotheses[0][0], atol=1e-9)
+
+
+def test_a_pose_far_from_the_estimate_is_no_near_symmetric_alternative():
+    """A new epoch whose first observation is wrong (the object still hanging on a finger, 25 cm
+    above where it was set down) and then consistent ones where it lies: their alternatives are no
+    near-symmetric hypotheses of the wrong estimate (further than match_t_m), so they are not
+    fused mapped back onto it; the bootstrap removes the wrong one and the estimate goes where
+    the object is (before match_t_m it stayed at the wrong pose with every observation "fused")."""
+    from tests.unit.test_backend_core import T_BO_A, noisy_T_co, obs
+
+    rng = np.random.default_rng(3)
+    core = FusionCore(BackendConfig())
+    turn = make_T(rot_x(math.pi))
+
+    def observed(T_bo, k):
+        o = obs(noisy_T_co(rng, T_bo), k, object_id="rnd")
+        return dataclasses.replace(o, score=-10.0, alternatives=((o.T_co @ turn, -10.3),))
+
+    for k in range(10):
+        core.add_observation(observed(T_BO_A, k))
+    core.start_new_epoch("rnd")
+    hanging = make_T(rot_x(0.4), (0.488, -0.157, 0.256))
+    lying = make_T(rot_x(0.0), (0.582, -0.099, 0.055))
+    core.add_observation(observed(hanging, 20))
+    for k in range(8):
+        e = core.add_observation(observed(lying, 21 + k)).estimate
+    assert e.epoch == 1 and e.rejected >= 1
+    assert np.linalg.norm(e.T_bo[:3, 3] - lying[:3, 3]) < 0.005
+    assert all(
+        np.linalg.norm(T[:3, 3] - lying[:3, 3]) < HypothesisConfig().match_t_m for T, _ in e.hypotheses
+    )
+    with pytest.raises(ValueError, match="match_t_m"):
+        HypothesisConfig(match_t_m=0.0)
