@@ -38,12 +38,13 @@ __all__ = ["CHECK_TIMEOUT_S", "PLACE_CHECK_TIMEOUT_S", "attempt", "check_held", 
 log = logging.getLogger("grasp_executor.node")
 
 LIFTING, PLACING = CARRYING_STATES  # the states the back end and front end treat as carrying
-# Failures on the way to the place that leave the object in the hand and the arm holding: the
-# place is planned again from where the arm stopped, at most PLACE_RESUMES times. Measured on
+# Failures on the way to or back from the place that leave the arm holding (the object in the
+# hand, or just released): the place is planned again, or the retreat and the way home resumed,
+# from where the arm stopped, at most PLACE_RESUMES times in all. Measured on
 # held-out set b (2 cores, real-time factor 2): 3 of 15 failed trials had carried the object and
 # then failed on a joint state 0.1-0.2 s (wall) late or a command 0.78 s stale.
 PLACE_TRANSIENT_FAILURES = ("stale_joint_state", "trajectory_rejected")
-PLACE_RESUMES = 2
+PLACE_RESUMES = 3
 CHECK_TIMEOUT_S = 4.0  # sim s to wait for a re-perceived estimate after the lift
 # ... after the place: the front end has no prior there (it forgot the estimate while the object
 # was carried) and must register globally. A placed mug reported "timeout" after 4 s in a bench
@@ -231,25 +232,20 @@ def _place(ex: PickContext, c, est: ObjectEstimate, held_width_m: float) -> dict
             except ExecutionError as e:
                 # a halt for late joint states or a command the robot found stale: the arm holds
                 # with the object in the hand; with fresh states again, plan from where it stopped
-                if e.failure_class not in PLACE_TRANSIENT_FAILURES or len(resumed) >= PLACE_RESUMES:
-                    raise
-                log.warning("place interrupted (%s: %s); resuming from here", e.failure_class, e.reason)
-                resumed.append(e.failure_class)
-                ex.wait_fresh_joint_states("fresh joint states before resuming the place")
+                _resume_after(ex, e, resumed, PLACING)
                 check_held(ex, held_width_m, "the halt on the way to the place")
-                # carrying again (a halt published "halted"): the estimators stop fusing it
-                ex.set_state(PLACING, detail=f"resumed after {e.failure_class}: {e.reason}")
         # lost while being set down: where it came to rest is judged by the place check below
         left_early = lost_reason(ex.gripper(), held_width_m, cfg.success_width_band_m)
         ex.grip(cfg.gripper_open_width_m, cfg.grasp_force_n)
         planner.release(plan.T_bo_place)  # released where it was set down
+        ex.picked = False  # on the table again: a failure from here on is retried from where it lies
     finally:
         planner.forget_held()  # failed while holding it: where it is is unknown
-    ex.move(plan.retreat_q, cfg.cartesian_velocity_fraction)
+    _move_resuming(ex, plan.retreat_q, cfg.cartesian_velocity_fraction, PLACING, resumed)
     t_released = ex.now()
     epoch = _epoch(ex, 0)
     ex.set_state("verifying_place")
-    ex.move(np.asarray(cfg.home_q_rad)[None, :], cfg.velocity_fraction)
+    _move_resuming(ex, np.asarray(cfg.home_q_rad)[None, :], cfg.velocity_fraction, "verifying_place", resumed)
     # judged on as many fused observations as a pick is planned on: one registration of the set
     # down object can be wrong (a mug judged 41.7 mm off on one observation had been misregistered
     # by 37 mm, as the bench's evaluation showed)
@@ -272,6 +268,32 @@ def _place(ex: PickContext, c, est: ObjectEstimate, held_width_m: float) -> dict
         "place_error_mm": round(1e3 * err, 1),
         "placed_at": [round(float(v), 4) for v in after.T_bo[:3, 3]],
     }
+
+
+def _resume_after(ex: PickContext, e: ExecutionError, resumed: list[str], state: str) -> None:
+    """After ``e`` on the way to or back from the place: re-raise it unless it is transient (the
+    arm halted or a command found stale; PLACE_TRANSIENT_FAILURES) and resumes are left; else wait
+    for fresh joint states and publish ``state`` again (a halt published "halted": while carrying
+    the estimators must not fuse the object)."""
+    if e.failure_class not in PLACE_TRANSIENT_FAILURES or len(resumed) >= PLACE_RESUMES:
+        raise e
+    log.warning("place interrupted (%s: %s); resuming from here", e.failure_class, e.reason)
+    resumed.append(e.failure_class)
+    ex.wait_fresh_joint_states("fresh joint states before resuming the place")
+    ex.set_state(state, detail=f"resumed after {e.failure_class}: {e.reason}")
+
+
+def _move_resuming(ex: PickContext, waypoints, vel_fraction: float, state: str, resumed: list[str]) -> None:
+    """``ex.move`` through ``waypoints``; after a transient failure (:func:`_resume_after`) on
+    from where the arm stopped, through the waypoints after the one nearest it."""
+    W = np.asarray(waypoints, dtype=float)
+    while True:
+        try:
+            return ex.move(W, vel_fraction)
+        except ExecutionError as e:
+            _resume_after(ex, e, resumed, state)
+            k = int(np.argmin(np.linalg.norm(W - ex.q_now(), axis=1)))
+            W = W[min(k + 1, len(W) - 1) :]
 
 
 def lost_reason(g: GripperState | None, held_width_m: float, band_m: float) -> str:

@@ -188,23 +188,34 @@ def test_dropped_in_transit_to_the_place_is_retried():
 def test_a_place_interrupted_with_the_object_in_the_hand_is_planned_again_from_where_it_stopped():
     """Joint states that stop arriving on the way to the place halt the arm with the object held;
     with fresh states again the place is planned from where the arm stopped and completed (no new
-    attempt: the object never left the hand). A rejected descent likewise."""
-    run = run_pick(_script(trajectories={("placing", 0): "stale_joints", ("placing", 2): "rejected"}))
+    attempt: the object never left the hand). A rejected descent likewise, and a halt on the way
+    home after the release: the move home is sent again from where the arm stopped."""
+    script = {
+        ("placing", 0): "stale_joints",
+        ("placing", 2): "rejected",
+        ("verifying_place", 0): "stale_joints",
+    }
+    run = run_pick(_script(trajectories=script))
     assert run.rc == 0, run.failures()
     assert run.failures() == [] and run.states.count("attempt_failed") == 0
     info = json.loads(run.final.detail)
-    assert info["place_resumed_after"] == ["stale_joint_state", "trajectory_rejected"]
-    assert len(run.robot.halts) == 1 and info["place_error_mm"] == 0.0
-    # transit (halted), transit again, descent (rejected), transit from there, descent, retreat, home
+    assert info["place_resumed_after"] == ["stale_joint_state", "trajectory_rejected", "stale_joint_state"]
+    assert len(run.robot.halts) == 2 and info["place_error_mm"] == 0.0
+    # transit (halted), transit again, descent (rejected), transit from there, descent, retreat;
+    # home (halted), home again
     moves = [st for st, _, _ in run.robot.trajectories]
-    assert moves.count("placing") == 6, moves
+    assert moves.count("placing") == 6 and moves.count("verifying_place") == 2, moves
+    np.testing.assert_allclose(run.robot.q, run.robot.cfg.home_q_rad, atol=1e-9)
 
 
 def test_a_place_interrupted_again_and_again_fails_without_a_new_attempt():
-    rejected = {("placing", n): "rejected" for n in range(3)}
+    """PLACE_RESUMES (3) resumes, then the failure stands; the object in the hand: no new attempt."""
+    from grasp_executor.pick import PLACE_RESUMES
+
+    rejected = {("placing", n): "rejected" for n in range(PLACE_RESUMES + 1)}
     run = run_pick(_script(trajectories=rejected), fast_cfg(max_attempts=3))
     assert _failed_once(run, "trajectory_rejected") == "scripted rejection"
-    assert [st for st, _, _ in run.robot.trajectories].count("placing") == 3
+    assert [st for st, _, _ in run.robot.trajectories].count("placing") == PLACE_RESUMES + 1
 
 
 def test_misplaced_is_picked_again_from_where_it_lies():
