@@ -155,8 +155,9 @@ class ClusterConfig:
     extent_tolerance: float = 0.25
     min_extent_fraction: float = 0.5
     # In clutter several clusters fit the model's size: register up to this many (ranked by
-    # distance to the prior estimate, else by size) and keep the best that passes every gate;
-    # stop early at the first whose ICP fitness reaches accept_fitness.
+    # distance to the prior estimate, else by size) and keep the one that passes every gate with
+    # the best fitness x view support; with a prior stop early at the first whose ICP fitness
+    # reaches accept_fitness (without one every candidate is judged: a neighbour can pass the gates).
     max_candidates: int = 3
     accept_fitness: float = 0.9
 

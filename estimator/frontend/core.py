@@ -605,17 +605,25 @@ class FrontEnd:
             return fail(f"{REASON_NO_CLUSTER}: {choice.reason}{coarser}", plane)
         # 6-9. per candidate cluster: initial poses, ICP, covariance and gates; keep the best
         best, best_idx, first_reason = None, None, ""
+
+        def agreement(r) -> float:  # how well the model explains the cluster and the view
+            good, bad = r[2]
+            return r[0].fitness * (good / (good + bad) if good + bad else 0.0)
+
         for idx in (choice.ranked or (choice.indices,))[: cfg.cluster.max_candidates]:
             n_global = self._n_global
             r = self._register_cluster(pts_c[idx], depth_m, K, T_bc, plane, lap, T_init_ref)
             if isinstance(r, str):
                 first_reason = first_reason or r
                 continue
-            if best is None or r[0].fitness > best[0].fitness:
+            if best is None or agreement(r) > agreement(best):
                 # the seed of this cluster's global registration, if it ran one (_global_seed)
                 best, best_idx = r, idx
                 self._obs_seed = self._n_global if self._n_global > n_global else None
-            if r[0].fitness >= cfg.cluster.accept_fitness:
+            # near a prior the nearest good fit is the object; without one every candidate is
+            # judged: in clutter5 box_a's model fitted the neighbouring cylinder with fitness 0.92
+            # and view support 0.86 (every gate passed), the box itself 0.98 and 0.98
+            if T_init_ref is not None and r[0].fitness >= cfg.cluster.accept_fitness:
                 break
         if best is None:
             return fail(first_reason, plane)

@@ -67,3 +67,33 @@ def test_table_penetration_depth(model):
     # the signed height of the lowest point: a floating pose is above the plane
     assert lowest_height_m(lying, fe.target, plane) == pytest.approx(-0.015, abs=1e-6)
     assert lowest_height_m(make_T(t=(0.5, 0.0, 0.065)), fe.target, plane) == pytest.approx(0.01, abs=1e-6)
+
+
+def test_without_a_prior_every_candidate_cluster_is_judged(model):
+    """clutter5 (seed 3) with box_a set down at the place (yaw 2.2): box_a's model fits the
+    neighbouring cylinder (cyl_a, larger: ranked first) with fitness 0.92 and view support 0.86,
+    every gate passed. Stopping at the first fit above accept_fitness registered the cylinder;
+    judging every candidate (fitness x view support) finds the box (0.98, 0.98)."""
+    import pybullet as pb
+
+    from messages.se3 import R_to_quat
+    from robot_sim.bullet_world import SimWorld
+    from robot_sim.config import SimConfig
+    from runtime.config import load_config
+    from tests.support.cli_helpers import ROOT
+
+    cfg = load_config(SimConfig, ROOT / "scenarios" / "clutter5.toml", "sim")
+    with SimWorld(cfg) as w:
+        pb.resetBasePositionAndOrientation(
+            w._objects["box_a"], [0.45, -0.3, 0.0551], list(R_to_quat(rot_z(2.2))), **w._kw
+        )
+        w.step(60)
+        frames = [w.render_depth("fixed", w.snapshot()) for _ in range(6)]  # 6 noise draws
+        truth = w.object_poses()
+        q, width = np.asarray(w.joint_state().positions[:7]), w.gripper_state().width_m
+    for k, f in enumerate(frames):
+        fe = FrontEnd(FrontendConfig(), model)
+        fe._n_global = 11 * k
+        res = fe.process(f.depth_m, f.K, f.T_bc, q, width, None)
+        assert res.ok, res.reason
+        assert np.linalg.norm(res.observation.T_bo[:3, 3] - truth["box_a"][:3, 3]) < 0.01, k
