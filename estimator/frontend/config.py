@@ -218,7 +218,8 @@ class InitConfig:
     candidate_source_points: int = 500
     refine_top_k: int = 2
     # With a table plane, also guesses of the object lying on it (registration.resting_candidates),
-    # tried when the PCA guesses fail a gate: its rest_max_poses most stable resting poses, each at
+    # tried when a first detection's PCA guesses fail a gate (not while tracking from a prior): its
+    # rest_max_poses most stable resting poses, each at
     # rest_yaw_steps yaws (0: none). A pose found from them must still lie on the table: its lowest
     # point at most rest_max_gap_m above the plane (the guess's premise). Without that check a
     # 60 mm cube was accepted as the 50 x 70 x 110 mm box from one of them in 3 of 60 RANSAC seeds

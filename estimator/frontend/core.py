@@ -256,9 +256,11 @@ class FrontEnd:
         if seed is not None:
             cands.insert(0, seed)
         reason, fit, support, result = register(cands, "")
-        if reason and plane is not None and self._rest_R:
-            # the seed and the PCA guesses failed a gate: the object lying on the table in one
-            # of its resting poses (a cluster's PCA says little about an irregular shape)
+        if reason and plane is not None and self._rest_R and not self._tracking(T_bo_ref):
+            # a first detection whose seed and PCA guesses failed a gate: the object lying on the
+            # table in one of its resting poses (a cluster's PCA says little about an irregular
+            # shape). Not while tracking: a prior's frame fails for occlusion or motion, which the
+            # guesses do not mend (they cost up to 110 ms a frame on average in the approach)
             rest = reg.resting_candidates(
                 cluster_c,
                 T_bc,
@@ -283,12 +285,15 @@ class FrontEnd:
         """The gates of this registration: tracking's point minimums when a prior seeds it; for
         a first detection of ``points_c`` (camera frame) seen with intrinsics ``K``, the minimums
         of the model's size at their depth (:meth:`GateConfig.for_view`)."""
-        tracking = T_bo_ref is not None and self.cfg.init.use_prior
-        if tracking:
+        if self._tracking(T_bo_ref):
             return self.cfg.gate.for_tracking()
         if points_c is None or K is None or len(points_c) == 0:
             return self.cfg.gate
         return self.cfg.gate.for_view(self._expected_pixels(float(np.median(points_c[:, 2])), K))
+
+    def _tracking(self, T_bo_ref) -> bool:
+        """A prior estimate seeds this registration."""
+        return T_bo_ref is not None and self.cfg.init.use_prior
 
     def _expected_pixels(self, z_m: float, K: np.ndarray) -> float:
         """Pixels (at this pixel stride) the model covers on average at depth ``z_m``."""
