@@ -25,12 +25,24 @@ from grasp_executor.motion import time_parameterize
 from grasp_executor.ports import Command, Planner, Robot
 from messages.types import CommandStatus, ExecutorStatus, GripperState, ObjectEstimate
 
-__all__ = ["ESTIMATE_TIMEOUT_S", "GRIPPER_PLANNED_S", "PickContext"]
+__all__ = ["ARRIVED_TIMEOUT_S", "ESTIMATE_TIMEOUT_S", "GRIPPER_PLANNED_S", "PickContext"]
 
 log = logging.getLogger("grasp_executor.node")
 
 ESTIMATE_TIMEOUT_S = 30.0  # sim s to wait for a confident estimate
 GRIPPER_PLANNED_S = 3.0  # sim s a gripper command is planned to take
+ARRIVED_TIMEOUT_S = 1.0  # sim s for a joint state stamped after a finished trajectory
+# A command the driver refused as stale ("stale: stamped ... ago": it arrived after
+# max_command_age_s, nothing was done) is sent again this many times: on 2 cores at real-time
+# factor 2 a gripper command arrived 0.64 s late once in 56 trials (assets, the release at the
+# place: the pick was lost).
+STALE_RESENDS = 2
+
+
+def _stale_rejection(e: ExecutionError) -> bool:
+    return e.failure_class.endswith("_rejected") and e.reason.startswith("stale:")
+
+
 START_RETRIES = 2  # a trajectory whose start the driver rejected is sent again this often
 REST_TOL_RAD = 0.002  # the arm is at rest: no joint moved more than this ...
 REST_DT_S = 0.05  # ... between two readings this far apart (sim s)
@@ -209,6 +221,7 @@ class PickContext:
         if s.state != "succeeded":
             raise ExecutionError(f"{cmd.kind}_{s.state}", s.reason)
         return s
+        return s
 
     def move(self, waypoints: np.ndarray, vel_fraction: float) -> None:
         """Move through joint ``waypoints`` (N, 7) rad from where the arm is, at ``vel_fraction``
@@ -222,6 +235,9 @@ class PickContext:
             try:
                 return self._move_once(waypoints, vel_fraction)
             except ExecutionError as e:
+                if _stale_rejection(e) and k < START_RETRIES:  # arrived late, never started
+                    log.warning("trajectory refused as stale (%s): sent again", e.reason)
+                    continue
                 if e.failure_class != "trajectory_rejected" or "from the current state" not in e.reason:
                     raise
                 if k == START_RETRIES:
@@ -242,7 +258,17 @@ class PickContext:
         )
         if len(P) < 2:
             return
-        self.await_command(self.robot.send_trajectory(P, t), float(t[-1]))
+        cmd = self.robot.send_trajectory(P, t)
+        done = self.await_command(cmd, float(t[-1]))
+        # the status can overtake the joint states: the next step reads where the arm is, so wait
+        # for a state of the arm at rest (stamped at or after the end); measured: the approach
+        # began from a state 42 mm short of the pre-grasp (held-out b, cross_prism, on 2 cores)
+
+        def arrived() -> bool:
+            js = self.robot.joints()
+            return js is not None and js.stamp_s >= done.stamp_s
+
+        self.wait_until(arrived, ARRIVED_TIMEOUT_S, f"a joint state after trajectory #{cmd.seq} finished")
 
     def wait_at_rest(self, tol_rad: float = REST_TOL_RAD, timeout_s: float = REST_TIMEOUT_S) -> None:
         """Until two joint readings ``REST_DT_S`` (sim s) apart differ by at most ``tol_rad`` in
@@ -264,5 +290,14 @@ class PickContext:
                 raise
 
     def grip(self, width_m: float, force_n: float) -> CommandStatus:
-        """Command the fingers to ``width_m`` (m) with at most ``force_n`` (N) and wait for it."""
-        return self.await_command(self.robot.send_gripper(width_m, force_n), GRIPPER_PLANNED_S)
+        """Command the fingers to ``width_m`` (m) with at most ``force_n`` (N) and wait for it; a
+        command the driver refused as stale (it arrived late: nothing was done) is sent again,
+        at most ``STALE_RESENDS`` times."""
+        for k in range(STALE_RESENDS + 1):
+            try:
+                return self.await_command(self.robot.send_gripper(width_m, force_n), GRIPPER_PLANNED_S)
+            except ExecutionError as e:
+                if not _stale_rejection(e) or k == STALE_RESENDS:
+                    raise
+                log.warning("gripper command refused as stale (%s): sent again", e.reason)
+        raise AssertionError("unreachable")

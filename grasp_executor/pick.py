@@ -75,7 +75,10 @@ def _approach(ex: PickContext, c, est: ObjectEstimate) -> dict:
         fresh = newest  # the first step corrects towards it
     ex.check_estimate_fresh(fresh, "approach")  # the approach starts on a fresh estimate
     ctl = ex.planner.approach(c.grasp)  # from the pre-grasp of the plan's estimate
-    ctl.start(est.T_bo, est.cov_bo, ex.q_now(), est.cov_calib)
+    try:
+        ctl.start(est.T_bo, est.cov_bo, ex.q_now(), est.cov_calib)
+    except ValueError as err:  # the arm is not at the pre-grasp the approach starts from
+        raise ExecutionError("approach_refused", str(err)) from err
     last, steps, blind = est, 0, 0
     while not ctl.complete:
         try:

@@ -11,13 +11,16 @@ The world behaves like the real processes in the ways a pick depends on:
   when it stops carrying; none in ``Script.silent_states``.
 * **Trajectories** (the driver): accepted and finished at their last time from start, the arm
   at their last point, unless ``Script.trajectories[(state, n)]`` (the n-th trajectory, from 0,
-  sent while the executor's status is ``state``) says otherwise: "rejected", "start_rejected"
+  sent while the executor's status is ``state``) says otherwise: "rejected", "stale" (the
+  driver's reason for a command that arrived too late), "start_rejected"
   (the driver's reason when the first point is off its current state), "aborted" (half way),
   "overrun" (runs at half speed), "stale_joints" (joint states keep their stamp from the
   send on: they no longer arrive) or "stall" (the sim clock and the joint states stop; only
-  wall time passes). A halt cancels the trajectory and restores the joint states and the clock.
-* **Gripper**: a command finishes after ``GRIP_S`` (``Script.grippers[(state, n)]``: "rejected"
-  or "aborted" instead); opening releases the object; each closing
+  wall time passes). With ``Script.joint_lag_s`` every joint state arrives that late (its stamp
+  and the arm's position then), the command statuses on time. A halt cancels the trajectory and
+  restores the joint states and the clock.
+* **Gripper**: a command finishes after ``GRIP_S`` (``Script.grippers[(state, n)]``: "rejected",
+  "stale" or "aborted" instead); opening releases the object; each closing
   takes the next :class:`Close` of ``Script.closes`` (the last one repeats): the width it stops
   at, the contact, whether the object rises with the hand and where it is lost.
 * **Object**: rises by ``lift_height_m`` when held through the lift, lands at the configured
@@ -46,6 +49,7 @@ START_REJECTION = (
     "first point (t=0) is 0.0830 rad from the current state at joint panda_joint6 (tolerance 0.05 rad); "
     "start at t > 0"
 )
+STALE_REJECTION = "stale: stamped 0.638 s ago (max_command_age_s 0.5)"  # the driver's words
 
 
 @dataclass(frozen=True)
@@ -83,6 +87,9 @@ class Script:
     closes: tuple[Close, ...] = (Close(),)
     place_offset_m: tuple[float, float] = (0.0, 0.0)
     offset_places: int | None = None  # the offset applies to the first this many places (None: all)
+    # joint states arrive this late (sim s): the newest one shows the arm as it was then, while
+    # the command statuses are current (a status overtaking the joint states)
+    joint_lag_s: float = 0.0
     robot_present: bool = True
     wrist_camera: bool = False  # wrist observations of the object while at a new view
 
@@ -124,6 +131,7 @@ class FakeRobot:
         self._joint_stamp: float | None = None  # frozen stamp of stale joint states
         self._n_places = 0  # objects set down at the place so far
         self._joint_wall = 0.0  # wall time of the newest joint state
+        self._q_hist: list[tuple[float, np.ndarray]] = []  # (sim s, q) per step, for joint_lag_s
         self._stalled = False
         self._wrist: list[float] = []
         self._sent: dict[tuple[str, str], int] = {}
@@ -139,6 +147,11 @@ class FakeRobot:
         if not self.script.robot_present:
             return None
         stamp = self.t if self._joint_stamp is None else self._joint_stamp
+        lag = self.script.joint_lag_s
+        if lag > 0.0 and self._joint_stamp is None:
+            past = [(t, q) for t, q in self._q_hist if t <= self.t - lag]
+            if past:
+                return JointReading(past[-1][1].copy(), past[-1][0], self.wall - self._joint_wall)
         return JointReading(self._q_at(self.t), stamp, self.wall - self._joint_wall)
 
     def gripper(self) -> GripperState | None:
@@ -178,8 +191,8 @@ class FakeRobot:
         cmd = self._command("trajectory")
         self.trajectories.append((self._state, P, t))
         outcome = self.script.trajectories.get((self._state, self._nth("trajectory")), "succeeded")
-        if outcome in ("rejected", "start_rejected"):
-            why = "scripted rejection" if outcome == "rejected" else START_REJECTION
+        if outcome in ("rejected", "start_rejected", "stale"):
+            why = {"rejected": "scripted rejection", "stale": STALE_REJECTION}.get(outcome, START_REJECTION)
             self._results[cmd] = CommandStatus(self.t, "trajectory", cmd.seq, "rejected", why)
             return cmd
         speed = 0.5 if outcome == "overrun" else 1.0
@@ -196,8 +209,9 @@ class FakeRobot:
         cmd = self._command("gripper")
         self.grips.append((self._state, float(width_m)))
         outcome = self.script.grippers.get((self._state, self._nth("gripper")), "succeeded")
-        if outcome == "rejected":
-            self._results[cmd] = CommandStatus(self.t, "gripper", cmd.seq, "rejected", "scripted rejection")
+        if outcome in ("rejected", "stale"):
+            why = STALE_REJECTION if outcome == "stale" else "scripted rejection"
+            self._results[cmd] = CommandStatus(self.t, "gripper", cmd.seq, "rejected", why)
         else:
             self._grip = (cmd, self.t + GRIP_S, float(width_m), outcome)
         return cmd
@@ -258,6 +272,8 @@ class FakeRobot:
         if self._joint_stamp is None:
             self._joint_wall = self.wall
         m = self._motion
+        if self.script.joint_lag_s > 0.0:
+            self._q_hist = [*self._q_hist[-200:], (self.t, self._q_at(self.t))]
         if m is not None and self.t >= m.ends_s - 1e-9:
             if m.outcome == "aborted":
                 self.q = self._q_at(self.t)

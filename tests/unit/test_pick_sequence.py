@@ -218,6 +218,26 @@ def test_a_place_interrupted_again_and_again_fails_without_a_new_attempt():
     assert [st for st, _, _ in run.robot.trajectories].count("placing") == PLACE_RESUMES + 1
 
 
+def test_a_status_that_overtakes_the_joint_states_is_waited_out():
+    """Joint states 0.1 s late, command statuses on time: after each trajectory the executor waits
+    for a joint state of the arm at rest before it reads where the arm is (the approach once began
+    from a state 42 mm short of the pre-grasp and the executor died on the ValueError)."""
+    run = run_pick(_script(joint_lag_s=0.1))
+    assert run.rc == 0, run.failures()
+    assert run.failures() == [] and run.robot.halts == []
+
+
+def test_a_command_refused_as_stale_is_sent_again():
+    """The driver refuses a command that arrived too late (nothing was done): the release at the
+    place and a transit are sent again, the pick goes on (once in 56 bench trials the release
+    was refused so and the place failed)."""
+    run = run_pick(_script(grippers={("placing", 0): "stale"}, trajectories={("pregrasp", 0): "stale"}))
+    assert run.rc == 0, run.failures()
+    assert run.failures() == []
+    assert [s for s, _ in run.robot.grips].count("placing") == 2
+    assert [s for s, _, _ in run.robot.trajectories].count("pregrasp") == 2
+
+
 def test_misplaced_is_picked_again_from_where_it_lies():
     """Set down 5 cm from the place position: the object lies on the table, released, so the next
     attempt picks it from there and places it again; every attempt misplacing it uses up the budget."""
