@@ -42,9 +42,9 @@ GRASP_FAILURES = ("blocked", "missed", "slipped", "dropped")
 # Failures after the pick that leave the object on the table, released: the next attempt picks it
 # again from where it lies (the task is the object at the place pose, not one pass at it).
 # Measured on held-out sets b and c (e18fbe8): 7 of 93 trials ended "misplaced", 4 by 20.8-45 mm
-# and 3 by 278-385 mm; a rerun of one (rnd_700, 21.9 mm) had the estimate within 1.1 mm of the
-# truth after the place: the object lay there (where it moved, in the fingers or set down, is
-# not traced).
+# and 3 by 278-385 mm; in a rerun of one (rnd_700, 21.9 mm) the bench's evaluation put the estimate
+# after the place within 1.1 mm of the object: it lay there (where it moved, in the fingers or set
+# down, is not traced).
 PICKED_AGAIN = ("misplaced",)
 TOO_UNCERTAIN_MORE_OBSERVATIONS = 5  # a refused estimate: re-select after this many more fused
 VIEW_SETTLE_OBSERVATIONS = 3  # wrist-camera observations to wait for at a new view
