@@ -181,9 +181,10 @@ class PickContext:
         """Wait (sim s) until the newest joint state is within ``joint_state_deadline_s``: after a
         halt for stale ones, before moving again."""
 
-        def fresh() -> bool:
-            js = self.robot.joints()
-            return js is not None and self.now() - js.stamp_s <= self.cfg.joint_state_deadline_s
+        def fresh() -> bool:  # the test the moving arm halts on (check_joint_state_fresh), passed
+            return not safety.joint_state_too_old(
+                self.robot.joints(), self.now(), self.cfg.joint_state_deadline_s, what
+            )
 
         self.wait_until(fresh, timeout_s, what)
 
@@ -220,7 +221,6 @@ class PickContext:
             self.halt("overrun", safety.overrun_reason(cmd.seq, self.now() - t_start, planned_s, limit))
         if s.state != "succeeded":
             raise ExecutionError(f"{cmd.kind}_{s.state}", s.reason)
-        return s
         return s
 
     def move(self, waypoints: np.ndarray, vel_fraction: float) -> None:
@@ -293,11 +293,11 @@ class PickContext:
         """Command the fingers to ``width_m`` (m) with at most ``force_n`` (N) and wait for it; a
         command the driver refused as stale (it arrived late: nothing was done) is sent again,
         at most ``STALE_RESENDS`` times."""
-        for k in range(STALE_RESENDS + 1):
+        for _ in range(STALE_RESENDS):
             try:
                 return self.await_command(self.robot.send_gripper(width_m, force_n), GRIPPER_PLANNED_S)
             except ExecutionError as e:
-                if not _stale_rejection(e) or k == STALE_RESENDS:
+                if not _stale_rejection(e):
                     raise
                 log.warning("gripper command refused as stale (%s): sent again", e.reason)
-        raise AssertionError("unreachable")
+        return self.await_command(self.robot.send_gripper(width_m, force_n), GRIPPER_PLANNED_S)
