@@ -57,7 +57,8 @@ STEP_ESTIMATE_WAIT_S = 1.0  # sim s an approach step waits for a new estimate (e
 def _approach(ex: PickContext, c, est: ObjectEstimate) -> dict:
     """Pre-grasp -> grasp: with ``approach.closed_loop`` one controller step per new estimate
     (each a short trajectory), else the straight path planned at selection. The closed loop
-    starts from the newest estimate, which must be fresh; once the estimates stop (older than
+    starts from the newest estimate, which must be fresh (waited for at the pre-grasp, at rest);
+    once the estimates stop (older than
     ``estimate_deadline_s``: the hand hides the object) its steps go on without corrections
     (``blind_steps`` in the report)."""
     from grasp_executor.closed_loop import final_command
@@ -73,7 +74,9 @@ def _approach(ex: PickContext, c, est: ObjectEstimate) -> dict:
     fresh = est
     if newest is not None and newest.epoch == est.epoch and newest.stamp_s > est.stamp_s:
         fresh = newest  # the first step corrects towards it
-    ex.check_estimate_fresh(fresh, "approach")  # the approach starts on a fresh estimate
+    # the approach starts on a fresh estimate: the arm is at rest at the pre-grasp, so a stale
+    # one (the arm's transit hid the object, or slow frames) is waited for first, then halts
+    fresh = ex.wait_fresh_estimate(fresh, "approach")
     ctl = ex.planner.approach(c.grasp)  # from the pre-grasp of the plan's estimate
     try:
         ctl.start(est.T_bo, est.cov_bo, ex.q_now(), est.cov_calib)

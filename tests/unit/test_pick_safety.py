@@ -101,12 +101,22 @@ def test_estimates_that_stop_during_the_approach_stop_the_corrections_not_the_ap
 
 def test_an_approach_that_would_start_on_a_stale_estimate_halts():
     """The estimates stop at the pre-grasp: when the approach begins, the newest is older than
-    estimate_deadline_s, and the closed loop does not start on it."""
+    estimate_deadline_s; the arm at rest waits estimate_fresh_wait_s for a fresh one, and the
+    closed loop does not start on the stale one."""
     cfg = fast_cfg(max_attempts=1, estimate_deadline_s=0.3)
     run = run_pick(Script(T_bo=BOX_T_BO, silent_states=("pregrasp", "approach")), cfg)
     reason = _halted(run, "stale_estimate")
     assert reason.startswith("approach: estimate of box_a is ") and reason.endswith("s old > 0.3 s")
     assert "closing" not in run.states
+
+
+def test_an_approach_whose_estimate_went_stale_in_the_transit_waits_for_a_fresh_one():
+    """The estimates pause during the transit to the pre-grasp (the arm hides the object) and
+    resume at rest: the approach waits for a fresh one instead of halting, and the pick completes."""
+    cfg = fast_cfg(max_attempts=1, estimate_deadline_s=0.3)
+    run = run_pick(Script(T_bo=BOX_T_BO, silent_states=("pregrasp",)), cfg)
+    assert run.rc == 0, run.failures()
+    assert run.robot.halts == [] and "closing" in run.states
 
 
 @pytest.mark.parametrize("outcome", ["rejected", "aborted"])
