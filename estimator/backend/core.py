@@ -25,9 +25,10 @@ parameter: the fused error is ``P sum_k L_k (n_k + J_k eta_c(k))`` (L_k = Sigma_
     S_c = P B_c,   B_c = sum_{k in c} L_k J_k,
 
 which for N frames of one static camera is Sigma_co / N + J Sigma_bc J^T (the plain marginal:
-(Sigma_co + J Sigma_bc J^T) / N). ``Estimate.cov_calib`` is the second term. Unit weights are
-used in M and B_c (the kept factors are the gate's inliers; TLS weights are 0 or 1); the terms
-survive condensation and, through the epoch prior (its noise part in M, L_p S_c in B_c), a new
+(Sigma_co + J Sigma_bc J^T) / N). ``Estimate.cov_calib`` is the second term. Each factor
+enters M and B_c with the robust weight w_k the solve gives it at the estimate (w_k^2 in M;
+TLS: 0 or 1, so a factor the kernel ignores adds nothing to either); the terms survive
+condensation and, through the epoch prior (its noise part in M, L_p S_c in B_c), a new
 epoch. Epochs whose observations name no camera (or "independent") publish P unchanged.
 
 Per epoch (:class:`~estimator.backend.graph.EpochGraph`, its own iSAM2):
@@ -486,11 +487,15 @@ class FusionCore:
         inliers = [f for f, wi in zip(g.raw, w, strict=False) if wi > 0.5]
         if len(inliers) >= c.gate_min_fused:
             tr.bootstrapped = True
-            if len(inliers) < len(g.raw):
-                n_out = len(g.raw) - len(inliers)
-                tr.fused -= n_out
-                tr.rejected += n_out
-                g.reset(inliers, T_gnc)
+            n_out = len(g.raw) - len(inliers)
+            tr.fused -= n_out
+            tr.rejected += n_out
+            # relinearised at the consensus, also when every observation is in it: the iSAM2's
+            # robust kernel may hold the estimate at the first observation, a loose one whose
+            # error is within its own covariance, and give every later, tighter one weight 0
+            # (assets duck at 5645782: a first registration 3.7 deg off at 22 mrad std, then
+            # 199 observations at 4 mrad, every one ignored by the TLS kernel)
+            g.reset(inliers, T_gnc)
         elif len(g.raw) >= c.bootstrap_max:
             tr.bootstrapped = True  # no consensus: open the gate around the robust estimate
         elif len(inliers) >= 2:

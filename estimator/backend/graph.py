@@ -19,6 +19,7 @@ failed update also drops the iSAM2, rebuilt from the kept factors on the next ob
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import gtsam
@@ -220,10 +221,30 @@ class EpochGraph:
             M = self.prior.info.copy() if self.prior is not None else np.zeros((6, 6))
         B = dict(self.cond_B)
         for f in factors:
-            M += f.info if f.meat is None else f.meat
+            w = self.robust_weight(f)  # what the solve counts of it (TLS: 0 or 1)
+            if w == 0.0:
+                continue
+            M += w * w * (f.info if f.meat is None else f.meat)
             if f.info_J is not None:
-                B[f.camera_id] = B.get(f.camera_id, 0.0) + f.info_J
+                B[f.camera_id] = B.get(f.camera_id, 0.0) + w * f.info_J
         return M, B
+
+    def robust_weight(self, f: Factor) -> float:
+        """The robust kernel's weight of observation factor ``f`` at the current estimate (1 for a
+        Gaussian factor, or before any estimate): the share of its information the solve uses
+        there (GTSAM reweights the whitened residual norm ``r = |L^1/2 Log(T_f^-1 T_hat)|``).
+
+        The consider terms weigh each factor alike: the fused error is ``P sum_k w_k L_k (n_k +
+        J_k eta)``. Counted at unit weight, a factor the kernel ignores (an observation the gate
+        passed while P was large, whose own covariance is far below its error) adds to M and B
+        and nothing to P^-1, and the published covariance grows with every such frame (assets
+        duck at 5645782: 12.7 mm translation std at 3 fused, 320 mm at 77, 556 mm at 136, its
+        observations within 1 mm of each other; every grasp refused as too uncertain)."""
+        if not f.robust or self._kernel is None or self.T_hat is None:
+            return 1.0
+        xi = np.asarray(gtsam.Pose3.Logmap(f.T.between(self.T_hat)))
+        r = math.sqrt(max(float(xi @ f.info @ xi), 0.0))
+        return float(self._kernel.weight(r))
 
     def n_factors(self) -> int:
         return len(self.raw) + (self.prior is not None)

@@ -496,3 +496,47 @@ def test_observation_of_an_object_moving_before_it_was_seen_has_no_estimate():
     assert not r.accepted and r.estimate is None
     with pytest.raises(KeyError):
         core.estimate(OBJ)
+
+
+def test_factors_the_kernel_ignores_add_nothing_to_the_published_covariance():
+    """Calibration "common": the published covariance is the consider covariance P M P + S
+    Sigma_bc S^T of the weighted fusion. TLS gives a gross outlier weight 0 in the solve; its
+    terms must weigh 0 too, or every ignored frame adds to M and B and nothing to P^-1, and the
+    covariance grows with them (the duck's rose to 556 mm of translation std over 136 frames that
+    agreed within 1 mm). Gate and bootstrap off, so the outliers stay in the graph."""
+    cfg = BackendConfig(gate_enabled=False, bootstrap_gnc=False)
+    rng = np.random.default_rng(5)
+    clean, dirty = FusionCore(cfg), FusionCore(cfg)
+    for k in range(40):
+        o = dataclasses.replace(obs(noisy_T_co(rng, T_BO_A), k), camera_id="fixed")
+        clean.add_observation(o)
+        dirty.add_observation(o)
+        if k % 3 == 2:  # a third more frames, all gross outliers
+            bad = dataclasses.replace(obs(gross_outlier(rng, noisy_T_co(rng, T_BO_A)), k), camera_id="fixed")
+            dirty.add_observation(bad)
+    a, b = clean.estimate(OBJ), dirty.estimate(OBJ)
+    assert pose_error(a.T_bo, b.T_bo)[0] < 1e-3  # TLS ignores them
+    sd = lambda e: np.sqrt(np.diag(e.cov_bo))  # noqa: E731
+    np.testing.assert_allclose(sd(b), sd(a), rtol=0.05)
+
+
+def test_a_loose_first_observation_does_not_hold_the_estimate_against_tighter_ones():
+    """The first registration 3 sigma off along its own, loose covariance (65 mrad at 22 mrad),
+    then tight ones (4 mrad) that agree: at the bootstrap's consensus the estimate moves to them
+    and its covariance shrinks with every frame. Linearised at the first one, the TLS kernel
+    gave each tight frame weight 0 (16 sigma of its own covariance) and the estimate stayed
+    there, 3.7 deg off, however many frames came."""
+    loose = np.diag([0.022, 0.011, 0.011, 0.0003, 0.0005, 0.0002]) ** 2
+    tight = np.diag([0.004, 0.004, 0.009, 0.0001, 0.00013, 0.0001]) ** 2
+    core = FusionCore(BackendConfig())
+    T_co_true = inv(T_BC) @ T_BO_A
+    first = T_co_true @ exp_se3(np.array([0.065, 0.0, 0.0, 0.0, 0.0, 0.0]))
+    core.add_observation(obs(first, 0, cov_co=loose))
+    rng = np.random.default_rng(3)
+    for k in range(1, 30):
+        xi = np.linalg.cholesky(tight) @ rng.standard_normal(6)
+        core.add_observation(obs(T_co_true @ exp_se3(xi), k, cov_co=tight))
+    e = core.estimate(OBJ)
+    assert e.fused == 30 and e.rejected == 0
+    assert pose_error(e.T_bo, T_BO_A)[1] < 0.005  # rad: at the tight ones, not the first
+    assert np.sqrt(e.cov_bo[0, 0]) < 0.004
