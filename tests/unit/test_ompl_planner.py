@@ -196,6 +196,21 @@ def test_outside_joint_limits_is_reported(pick):
     assert r.status == "start_invalid" and "joint 4" in r.reason
 
 
+def test_a_start_a_hair_past_a_limit_is_put_on_it(pick):
+    """A measured joint at its limit may read 1e-5 rad past it: planned from the limit itself;
+    0.01 rad past is still refused."""
+    from grasp_executor.ompl_planner import LIMIT_SLACK_RAD
+
+    sc, _ = pick
+    q = HOME.copy()
+    q[6] = sc.joint_upper_rad[6] + 1e-5  # the flange turned to its limit
+    r = plan_joint_path(sc, q, HOME, W_OPEN)
+    assert r.ok, r.reason
+    assert r.waypoints_q[0][6] == pytest.approx(sc.joint_upper_rad[6], abs=1e-12)
+    q[6] = sc.joint_upper_rad[6] + 10 * LIMIT_SLACK_RAD
+    assert plan_joint_path(sc, q, HOME, W_OPEN).status == "start_invalid"
+
+
 def test_timeout_reported(fenced):
     """Squeezing past the fences takes RRT-Connect > 1.4 s here; 0.2 s is not enough."""
     q_s, q_g = HOME.copy(), HOME.copy()
