@@ -38,9 +38,10 @@ __all__ = ["CHECK_TIMEOUT_S", "PLACE_CHECK_TIMEOUT_S", "attempt", "check_held", 
 log = logging.getLogger("grasp_executor.node")
 
 LIFTING, PLACING = CARRYING_STATES  # the states the back end and front end treat as carrying
-# Failures on the way to or back from the place that leave the arm holding (the object in the
-# hand, or just released): the place is planned again, or the retreat and the way home resumed,
-# from where the arm stopped, at most PLACE_RESUMES times in all. Measured on
+# Failures on the lift, on the way to or back from the place that leave the arm holding (the
+# object in the hand, or just released): the lift resumes, the place is planned again, or the
+# retreat and the way home resumed, from where the arm stopped, at most PLACE_RESUMES times in
+# all (the lift's count is its own). Measured on
 # held-out set b (2 cores, real-time factor 2): 3 of 15 failed trials had carried the object and
 # then failed on a joint state 0.1-0.2 s (wall) late or a command 0.78 s stale.
 PLACE_TRANSIENT_FAILURES = ("stale_joint_state", "trajectory_rejected")
@@ -173,7 +174,11 @@ def attempt(ex: PickContext, k: int) -> dict:
     lift = ex.planner.lift_path(ex.q_now(), g.width_m)
     if lift is None:
         raise ExecutionError("no_plan", "no straight lift from the grasp pose")
-    ex.move(lift, cfg.cartesian_velocity_fraction)
+    # a halt for late joint states (or a command found stale) mid-lift holds the object in the
+    # air: the lift resumes from where the arm stopped instead of failing the attempt, whose
+    # recovery would open the hand and drop it (assets duck at 5645782: dropped from mid-lift,
+    # then lost)
+    _move_resuming(ex, lift, cfg.cartesian_velocity_fraction, LIFTING, [])
     t_lifted = ex.now()
     ex.set_state("checking")
     try:

@@ -208,6 +208,18 @@ def test_a_place_interrupted_with_the_object_in_the_hand_is_planned_again_from_w
     np.testing.assert_allclose(run.robot.q, run.robot.cfg.home_q_rad, atol=1e-9)
 
 
+def test_a_lift_interrupted_with_the_object_in_the_hand_resumes():
+    """A halt for late joint states mid-lift holds the object in the air: with fresh states the
+    lift goes on from where the arm stopped, with no failed attempt (whose recovery would open
+    the hand over the table)."""
+    run = run_pick(_script(trajectories={("lifting", 0): "stale_joints"}))
+    assert run.rc == 0, run.failures()
+    assert run.failures() == [] and run.states.count("attempt_failed") == 0
+    assert len(run.robot.halts) == 1
+    assert [st for st, _, _ in run.robot.trajectories].count("lifting") == 2
+    assert run.states.count("lifting") == 2  # published again after the halt
+
+
 def test_a_place_interrupted_again_and_again_fails_without_a_new_attempt():
     """PLACE_RESUMES (3) resumes, then the failure stands; the object in the hand: no new attempt."""
     from grasp_executor.pick import PLACE_RESUMES
