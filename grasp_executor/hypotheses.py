@@ -38,7 +38,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from grasp_executor.config import ExecutorConfig
-from grasp_executor.mesh_grasps import MeshContext, db_config, eval_margins, evaluate_pose, mesh_context
+from grasp_executor.mesh_grasps import (
+    MeshContext,
+    db_config,
+    eval_margins,
+    evaluate_pose,
+    finger_blocked,
+    mesh_context,
+)
 from grasp_executor.uncertainty import REFUSAL_REASON, ToleranceRegion, p_success, tolerance_region
 from messages.objects import ObjectModel
 from messages.se3 import adjoint, inv, log_so3
@@ -87,7 +94,8 @@ class HypothesisGrasps:
         self._ctx: MeshContext | None = None
         self._cache: dict[tuple, _Conditional] = {}
 
-    def _context(self) -> MeshContext:
+    def context(self) -> MeshContext:
+        """The model's mesh context (the grasp generator's, built on first use)."""
         if self._ctx is None:
             self._ctx = mesh_context(self.model, self.cfg, db_config(self.cfg, None))
         return self._ctx
@@ -104,10 +112,11 @@ class HypothesisGrasps:
         if hit is not None:
             return hit
         T_k = inv(N) @ np.asarray(grasp.T_og, dtype=float)
-        ctx = self._context()
+        ctx = self.context()
         ev = evaluate_pose(ctx, T_k)
-        if isinstance(ev, str):
-            out = _Conditional(None, None, ev)
+        blocked = "" if isinstance(ev, str) else finger_blocked(ctx, ev.T, ev.width)
+        if isinstance(ev, str) or blocked:
+            out = _Conditional(None, None, ev if isinstance(ev, str) else blocked)
         else:
             margins = eval_margins(ctx, ev)
             region = tolerance_region(_Width(ev.width), margins, self.cfg, self.cfg.advanced.uncertainty)
@@ -161,6 +170,9 @@ class HypothesisGrasps:
             )
 
         def p_mix_bound(grasp, T_bg):
+            # every hypothesis counted as a success: evaluating each on the mesh for every grasp
+            # before IK (an outer-box bound per hypothesis) cost 2-5x the selection's wall time
+            # (lego 0.5 -> 2.3 s, an upright mug with 8 hypotheses 4 -> 10 s) and chose the same
             return p_hat * primary_bound(grasp, T_bg) + sum(t.probability for t in terms)
 
         return p_mix, p_mix_bound

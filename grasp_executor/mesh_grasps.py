@@ -41,6 +41,7 @@ __all__ = [
     "eval_margins",
     "evaluate_grasp",
     "evaluate_pose",
+    "finger_blocked",
     "grasp_margins",
     "mesh_context",
     "near_rect",
@@ -156,6 +157,44 @@ def body_collides(ctx: MeshContext, T: np.ndarray) -> bool:
     palm = (x <= h.palm_half_x_m + cp) & (y <= h.palm_half_y_m + cp) & (z <= -gc.tcp_to_palm_m + cp)
     palm &= z >= -gc.tcp_to_palm_m - h.palm_depth_m - ctx.pregrasp - cp
     return bool(np.any(finger) or np.any(palm))
+
+
+_FACE_ROWS, _FACE_COLS = 6, 5  # the scan of a finger's inner face above its pad (along z_g, x_g)
+
+
+def finger_blocked(ctx: MeshContext, T: np.ndarray, width: float) -> str:
+    """Why a finger of the grasp ``T`` (frame o; the TCP centred between the contacts, which lie
+    at +-``width`` / 2 along y_g) would meet the object above its pad before the pad touches it;
+    "" when neither does.
+
+    The pad window is what the generator evaluates, but a finger's inner face goes on, flat
+    (the Panda's within 2.5 mm of the pad's plane), from the pad up to the palm: a part of the
+    object wider there than between the pads (by more than ``contact_tol_m``) stops the closing
+    early: the contacts, and the quality and tolerance computed for the pads, are not the grasp's
+    (it may end "blocked" at that width). The face between the palm
+    (``tcp_to_palm_m`` behind the TCP) and the pad's upper end is scanned along y_g on a
+    6 x 5 grid across the finger's width."""
+    gc, tol = ctx.cfg.hardware.hand, ctx.db.contact_tol_m
+    z_top = gc.pad_center_z_m - 0.5 * gc.pad_length_m
+    z_palm = -gc.tcp_to_palm_m
+    if z_top <= z_palm:
+        return ""
+    R, t = np.asarray(T, float)[:3, :3], np.asarray(T, float)[:3, 3]
+    x, y, z = R[:, 0], R[:, 1], R[:, 2]
+    fz = z_palm + (z_top - z_palm) * (np.arange(_FACE_ROWS) + 0.5) / _FACE_ROWS
+    fx = gc.finger_width_m * ((np.arange(_FACE_COLS) + 0.5) / _FACE_COLS - 0.5)
+    zz, xx = (a.ravel() for a in np.meshgrid(fz, fx, indexing="ij"))
+    origins = t + np.outer(xx, x) + np.outer(zz, z)
+    s_lo, s_hi, _, _ = cast_lines(ctx, origins, y, near_rect(ctx, t, x, z, (fx[0], fx[-1]), (fz[0], fz[-1])))
+    half = 0.5 * width + tol
+    over = np.maximum(s_hi - half, -half - s_lo)  # past a pad's contact plane (-inf: a miss)
+    k = int(np.argmax(over))
+    if not over[k] > 0.0:
+        return ""
+    return (
+        f"a finger meets the object {1e3 * (z_top - zz[k]):.0f} mm above its pad, "
+        f"{1e3 * (over[k] + tol):.1f} mm before the pad touches"
+    )
 
 
 def contact_normal(ctx: MeshContext, tris: np.ndarray, d: np.ndarray, sign: float) -> np.ndarray:

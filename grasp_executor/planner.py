@@ -21,7 +21,7 @@ from grasp_executor.hypotheses import HypothesisGrasps
 from grasp_executor.ports import ViewPath
 from messages.objects import load_object_model
 from messages.se3 import adjoint, inv, make_T
-from messages.types import ObjectEstimate
+from messages.types import ObjectEstimate, PoseHypothesis
 from messages.validate import check_spd
 
 __all__ = ["NoFeasibleGrasp", "ScenePlanner", "failure_class_of", "format_best_rejections"]
@@ -111,6 +111,7 @@ class ScenePlanner:
         self.last_search = None  # the SearchResult of the last select (diagnostics)
         self._failed: list[tuple[str, np.ndarray, str]] = []  # (grasp id, T_og, class) executed and failed
         self._hypotheses = HypothesisGrasps(self.model, cfg)
+        self._blocked: dict[str, str] = {}  # grasp id -> finger_check's reason ("" clear)
         if scene is None:
             from grasp_executor.planning_scene import PlanningScene  # pybullet, late
 
@@ -167,6 +168,7 @@ class ScenePlanner:
             est = dataclasses.replace(est, cov_bo=gauge_free_covariance(est.cov_bo, self.model.symmetry_axis))
         p_success, p_bound = self._p_success_fns(est.cov_bo)
         if est.hypotheses:  # near-symmetric: the grasp must work under every live hypothesis
+            est = self.resting_hypotheses(est)
             p_success, p_bound = self._hypotheses.p_success_fns(est, p_success, p_bound)
         clock = time.monotonic if cfg.advanced.selection.max_ik_wall_s > 0 else None
         grasps = self.grasps_for(est.T_bo)
@@ -180,12 +182,50 @@ class ScenePlanner:
             p_success=p_success,
             p_bound=p_bound,
             clock=clock,
+            grasp_check=self.finger_check,
         )
         log.info("selection: %d IK solves, search stopped: %s; %s", res.ik_calls, res.stopped, res.counts)
         self.last_search = res
         if res.selection is not None:
             return res.selection
         raise NoFeasibleGrasp(len(grasps), res)
+
+    def finger_check(self, grasp) -> str:
+        """Why a finger of ``grasp`` would meet the object above its pad before the pad touches
+        (:func:`grasp_executor.mesh_grasps.finger_blocked`; "" when it would not), cached: the
+        database's generator judged the pad window only."""
+        why = self._blocked.get(grasp.grasp_id)
+        if why is None:
+            from grasp_executor.mesh_grasps import finger_blocked
+
+            why = finger_blocked(self._hypotheses.context(), grasp.T_og, grasp.width_m)
+            self._blocked[grasp.grasp_id] = why
+        return why
+
+    def resting_hypotheses(self, est: ObjectEstimate) -> ObjectEstimate:
+        """``est`` without the hypotheses that lie on no stored resting pose, when ``est`` itself
+        lies on one (``GraspDatabase.resting_pose_of``): an object left on the table rests on one
+        of its stable poses, so a pose it cannot rest in has prior 0 (a mug on its side, its
+        handle on the table, spun about its axis would hold the handle in the air or in the
+        table). The dropped probability is spread over the others in proportion (Bayes), so the
+        published total is kept."""
+        db = self.db
+        if not est.hypotheses or not db.resting or db.resting_pose_of(est.T_bo) is None:
+            return est
+        keep = tuple(h for h in est.hypotheses if db.resting_pose_of(h.T_bo) is not None)
+        if len(keep) == len(est.hypotheses):
+            return est
+        total = est.probability + sum(h.probability for h in est.hypotheses)
+        live = est.probability + sum(h.probability for h in keep)
+        s = total / live if live > 0 else 1.0
+        log.info(
+            "%s: %d of %d near-symmetric hypotheses lie on no resting pose (prior 0): kept %d, "
+            "estimate p %.2f -> %.2f",
+            self.object_id, len(est.hypotheses) - len(keep), len(est.hypotheses), len(keep),
+            est.probability, est.probability * s,
+        )  # fmt: skip
+        hyps = tuple(PoseHypothesis(h.T_bo, h.probability * s) for h in keep)
+        return dataclasses.replace(est, probability=est.probability * s, hypotheses=hyps)
 
     def grasps_for(self, T_bo: np.ndarray) -> list:
         """The grasps worth IK at ``T_bo``: those the database labels usable from the resting

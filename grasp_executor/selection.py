@@ -4,7 +4,8 @@ For each grasp, ``T_bg = T_bo_hat @ T_og``, the pre-grasp ``T_bg @ translation(0
 -pregrasp_offset_m)`` (backed off along the approach) and the lift ``+lift_height_m`` along z_b.
 
 1. Free checks on every grasp: approach direction ("approach_from_below"), pre-grasp height
-   ("pregrasp_below_table"), the reach bound ("out_of_reach").
+   ("pregrasp_below_table"), the reach bound ("out_of_reach"), and the optional ``grasp_check``
+   on the object's geometry ("finger_blocked": a finger would meet the object above its pad).
 2. A prior score ``quality * P`` orders the survivors: P is ``p_bound(grasp, T_bg)`` (a cheap
    upper bound of P(success)) if given, else ``p_success`` (computed here, once), else 1.
 3. Lazy IK, in the round-robin order of :mod:`grasp_executor.selection_order` (best first within
@@ -56,6 +57,7 @@ from grasp_executor.planning_scene import PlanningScene
 from grasp_executor.selection_order import RoundRobinSearch, best_per_reason
 from grasp_executor.selection_stages import (
     Candidate,
+    GraspCheckFn,
     PBoundFn,
     PSuccessFn,
     Rejection,
@@ -80,6 +82,7 @@ REJECTION_REASONS = (
     "approach_from_below",
     "pregrasp_below_table",
     "out_of_reach",
+    "finger_blocked",
     "estimate_too_uncertain",
     "ik_budget_spent",
     "not_reached",
@@ -182,15 +185,17 @@ def search_grasps(
     p_success: PSuccessFn | None = None,
     p_bound: PBoundFn | None = None,
     clock: Callable[[], float] | None = None,
+    grasp_check: GraspCheckFn | None = None,
 ) -> SearchResult:
     """The whole selection (module docstring) with its account: every grasp is chosen, an
     alternative (feasible, paths not checked) or rejected. ``clock`` (s, e.g. time.monotonic)
-    is only read for ``max_ik_wall_s``."""
+    is only read for ``max_ik_wall_s``; ``grasp_check`` (grasp -> reason or "") refuses grasps
+    on the object's geometry before any IK ("finger_blocked")."""
     cfg = cfg or scene.cfg
     T_bo_hat, q_current = _check_inputs(T_bo_hat, q_current)
     sc = cfg.advanced.selection
     rejections: list[Rejection] = []
-    pre = prescreen(grasps, T_bo_hat, scene, q_current, cfg, p_success, p_bound, rejections)
+    pre = prescreen(grasps, T_bo_hat, scene, q_current, cfg, p_success, p_bound, rejections, grasp_check)
     search = _search(pre, scene, q_current, cfg, object_id, p_success, clock)
     feasible = _feasible(search, rejections)
     chosen: Selection | None = None
@@ -223,6 +228,7 @@ def rank_grasps(
     p_success: PSuccessFn | None = None,
     p_bound: PBoundFn | None = None,
     validate_all: bool = False,
+    grasp_check: GraspCheckFn | None = None,
 ) -> tuple[list[Candidate], list[Rejection]]:
     """Steps 1-3 for every grasp within the IK budget (no feasible target): the feasible
     candidates sorted best first, and the rejections (diagnostics).
@@ -234,7 +240,7 @@ def rank_grasps(
     cfg = cfg or scene.cfg
     T_bo_hat, q_current = _check_inputs(T_bo_hat, q_current)
     rejections: list[Rejection] = []
-    pre = prescreen(grasps, T_bo_hat, scene, q_current, cfg, p_success, p_bound, rejections)
+    pre = prescreen(grasps, T_bo_hat, scene, q_current, cfg, p_success, p_bound, rejections, grasp_check)
     search = _search(pre, scene, q_current, cfg, object_id, p_success, None)
     cands = sorted(_feasible(search, rejections), key=lambda c: (-c.score, c.grasp.grasp_id))
     _close(search, cfg, False, rejections)

@@ -35,6 +35,8 @@ __all__ = [
 PSuccessFn = Callable[[Grasp, np.ndarray], "float | tuple[float, str | None]"]
 # p_bound(grasp, T_bg) -> an upper bound of P(success), cheap (orders the IK search)
 PBoundFn = Callable[[Grasp, np.ndarray], float]
+# grasp_check(grasp) -> why the grasp fails on the object's geometry ("" when it does not), cheap
+GraspCheckFn = Callable[[Grasp], str]
 
 
 @dataclass(frozen=True, eq=False)
@@ -123,14 +125,18 @@ def prescreen(
     p_success: PSuccessFn | None,
     p_bound: PBoundFn | None,
     rejections: list[Rejection],
+    grasp_check: GraspCheckFn | None = None,
 ) -> list[Prescreened]:
-    """Steps 1-2 of :mod:`grasp_executor.selection`: the grasps that pass the free checks, with
-    their prior score and approach bin (rejections of the others go to ``rejections``)."""
+    """Steps 1-2 of :mod:`grasp_executor.selection`: the grasps that pass the free checks (and
+    ``grasp_check``: "finger_blocked"), with their prior score and approach bin (rejections of
+    the others go to ``rejections``)."""
     bin_rad = math.radians(cfg.advanced.selection.approach_bin_deg)
     R_now = scene.fk(q_current)[:3, :3]
     out: list[Prescreened] = []
     for g in grasps:
         r = _free_checks(g, T_bo_hat, scene, cfg)
+        if not isinstance(r, Rejection) and grasp_check is not None and (why := grasp_check(g)):
+            r = Rejection(g.grasp_id, "finger_blocked", why, g.quality)
         if isinstance(r, Rejection):
             rejections.append(r)
             continue

@@ -143,3 +143,53 @@ def test_view_plan_with_hypotheses_ranks_separating_views_first(planner) -> None
     assert math.isfinite(plan.ranked[0].separation_nats) and seps[0] > 3.0
     plain = vp.plan(T_BO, COV, LEGO, g.T_og, q)
     assert all(math.isnan(v.separation_nats) for v in plain.ranked)
+
+
+# ------------------------------------------------------- hypotheses a resting object cannot be in
+MUG = load_object_model("mug")
+MUG_CFG = with_scenario(ExecutorConfig(), target_object_id="mug")
+
+
+@pytest.fixture(scope="module")
+def mug_planner():
+    from grasp_executor.planning_scene import PlanningScene
+
+    with PlanningScene(MUG_CFG) as sc:
+        yield ScenePlanner(MUG_CFG, scene=sc)
+
+
+def _mug_estimate(planner, pose_index: int) -> ObjectEstimate:
+    rest = planner.db.resting[pose_index]
+    T = make_T(rot_z(0.4) @ rest.R_bo, [0.5, 0.0, rest.height_m])
+    Ns = [n.N for n in near_symmetries(MUG)]
+    p = 0.5 / len(Ns)
+    return ObjectEstimate(
+        stamp_s=1.0, object_id="mug", T_bo=T, cov_bo=COV, observations_fused=5, probability=0.5,
+        hypotheses=tuple(PoseHypothesis(T @ N, p) for N in Ns),
+    )  # fmt: skip
+
+
+def test_a_mug_on_its_side_keeps_only_the_hypotheses_it_could_rest_in(mug_planner) -> None:
+    """On its side the mug rests on its body and handle: spun about its axis by most steps the
+    handle would float or sink into the table (no resting pose), and those hypotheses go, their
+    mass spread over the rest; the half turn that puts the handle on the other side stays."""
+    db = mug_planner.db
+    side = next(k for k, r in enumerate(db.resting) if abs(r.normal_o[2]) < 0.5)
+    est = _mug_estimate(mug_planner, side)
+    out = mug_planner.resting_hypotheses(est)
+    assert 0 < len(out.hypotheses) < len(est.hypotheses)
+    assert all(db.resting_pose_of(h.T_bo) is not None for h in out.hypotheses)
+    dropped = [h for h in est.hypotheses if db.resting_pose_of(h.T_bo) is None]
+    assert len(dropped) == len(est.hypotheses) - len(out.hypotheses)
+    total = lambda e: e.probability + sum(h.probability for h in e.hypotheses)  # noqa: E731
+    assert total(out) == pytest.approx(total(est))
+    assert out.probability > est.probability
+
+
+def test_an_upright_mug_keeps_every_spin(mug_planner) -> None:
+    """Upright, every spin about its axis rests on the same base: nothing to drop."""
+    up = next(k for k, r in enumerate(mug_planner.db.resting) if r.normal_o[2] < -0.9)
+    est = _mug_estimate(mug_planner, up)
+    spins = [h for h in est.hypotheses if mug_planner.db.resting_pose_of(h.T_bo) is not None]
+    out = mug_planner.resting_hypotheses(est)
+    assert len(out.hypotheses) == len(spins)
