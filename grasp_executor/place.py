@@ -8,10 +8,12 @@ the yaws within ``place_yaw_tolerance_rad`` of it are tried in steps of 45 deg, 
 (:func:`place_yaws`); the place check judges the position only. With the grasp ``T_og`` held,
 the hand must reach ``T_bg_place = T_bo_place @ T_og``; the pre-place is ``lift_height_m``
 above it. The plan: OMPL transit from the lifted configuration to the pre-place, a straight
-Cartesian descent, (open), and a straight retreat back up. The carried object is the scene's
+Cartesian descent, (open), and a straight retreat: back out along the approach (the reverse
+of the pick's approach, which the open fingers swept clear of the object), then up to the
+pre-place height (straight up when that has no path). The carried object is the scene's
 attached object (:meth:`PlanningScene.attach`): the transit and the descent are checked with
-it (the descent may let it touch the table); the retreat, after the release, with the arm and
-the open fingers only.
+it (the descent may let it touch the table); the retreat is not collision-checked (it leaves
+the way the fingers came in).
 """
 
 from __future__ import annotations
@@ -29,6 +31,8 @@ from grasp_executor.planning_scene import PlanningScene
 from messages.se3 import make_T, rot_z
 
 __all__ = ["PlacePlan", "place_pose", "place_yaws", "plan_place"]
+
+_VERTICAL_COS = math.cos(math.radians(5.0))  # an approach this near vertical backs out straight up
 
 
 @dataclass(frozen=True, eq=False)
@@ -134,15 +138,37 @@ def _plan_place_at(
         )
     if descend is None:
         return fail("no straight descent to the place pose")
-    retreat = cartesian_path(
-        scene,
-        T_bg,
-        T_pre,
-        descend[-1],
-        sc.cartesian_step_m,
-        max_joint_step_rad=sc.max_joint_step_rad,
-        merge_tol_m=sc.cartesian_merge_tol_m,
-    )
+    retreat = _retreat(scene, cfg, T_bg, T_pre, descend[-1])
     if retreat is None:
         return fail("no straight retreat from the place pose")
     return PlacePlan(T_bo, T_bg, plan.waypoints_q, descend, retreat)
+
+
+def _retreat(
+    scene: PlanningScene, cfg: ExecutorConfig, T_bg: np.ndarray, T_pre: np.ndarray, q_place: np.ndarray
+) -> np.ndarray | None:
+    """Joint waypoints from the released grasp pose ``T_bg`` (at ``q_place``) back out along the
+    approach (-z_g, ``pregrasp_offset_m``: the reverse of the pick's approach, which the open
+    fingers swept clear of the object) and then straight up to the pre-place height; else, when
+    that has no path, straight up to ``T_pre`` (an angled grasp's fingers then slide sideways
+    past the object, and may take a wider part of it along)."""
+    sc = cfg.advanced.selection
+
+    def line(T_a: np.ndarray, T_b: np.ndarray, q_a: np.ndarray) -> np.ndarray | None:
+        return cartesian_path(
+            scene, T_a, T_b, q_a, sc.cartesian_step_m,
+            max_joint_step_rad=sc.max_joint_step_rad, merge_tol_m=sc.cartesian_merge_tol_m,
+        )  # fmt: skip
+
+    if -float(T_bg[2, 2]) >= _VERTICAL_COS or cfg.pregrasp_offset_m <= 0:
+        return line(T_bg, T_pre, q_place)  # a vertical approach: backing out is going up
+    T_back = T_bg @ make_T(t=(0.0, 0.0, -cfg.pregrasp_offset_m))
+    out = line(T_bg, T_back, q_place)
+    if out is not None:
+        rise = float(T_pre[2, 3] - T_back[2, 3])
+        if rise > 1e-3:
+            up = line(T_back, make_T(t=(0.0, 0.0, rise)) @ T_back, out[-1])
+            out = None if up is None else np.vstack([out, up[1:]])
+        if out is not None:
+            return out
+    return line(T_bg, T_pre, q_place)

@@ -107,3 +107,32 @@ def test_another_yaw_is_tried_when_the_configured_one_has_no_plan(monkeypatch):
         plan.reason
         == f"no straight retreat from the place pose (yaw {cfg.place_yaw_rad:.2f}) (and at 7 other yaws)"
     )
+
+
+def test_the_retreat_backs_out_along_an_angled_approach_then_rises():
+    """Released from a grasp whose approach is 40 deg off vertical: the hand first backs out the
+    way the approach came in (-z_g, pregrasp_offset_m), then rises to the pre-place height;
+    straight up would slide the fingers sideways past (and under) the object."""
+    from grasp_executor.place import _retreat
+    from messages.se3 import rot_y
+
+    cfg = ExecutorConfig()
+    with PlanningScene(cfg) as scene:
+        T_bg = make_T(rot_y(0.7) @ np.diag([1.0, -1.0, -1.0]), (0.5, -0.2, 0.06))
+        q = scene.ik(T_bg, np.asarray(cfg.home_q_rad))
+        assert q is not None
+        T_pre = make_T(t=(0.0, 0.0, cfg.lift_height_m)) @ T_bg
+        path = _retreat(scene, cfg, T_bg, T_pre, q)
+        assert path is not None
+        tcp = np.array([scene.fk(qi)[:3, 3] for qi in path])
+        z_g, p0 = T_bg[:3, 2], T_bg[:3, 3]
+        back = p0 - cfg.pregrasp_offset_m * z_g
+        k = int(np.argmin(np.linalg.norm(tcp - back, axis=1)))
+        assert np.linalg.norm(tcp[k] - back) < 2e-3, "it passes the backed-out pose"
+        for p in tcp[: k + 1]:  # on the approach line until then
+            d = p - p0
+            assert np.linalg.norm(d - (d @ z_g) * z_g) < 2e-3
+        for p in tcp[k:]:  # then straight up
+            assert np.linalg.norm(p[:2] - back[:2]) < 2e-3
+        assert tcp[-1][2] == pytest.approx(T_pre[2, 3], abs=2e-3)
+        np.testing.assert_allclose(path[0], q)
