@@ -218,13 +218,13 @@ class InitConfig:
     candidate_source_points: int = 500
     refine_top_k: int = 2
     # With a table plane, also guesses of the object lying on it (registration.resting_candidates),
-    # tried when a first detection's PCA guesses fail a gate (not while tracking from a prior): its
-    # rest_max_poses most stable resting poses, each at
-    # rest_yaw_steps yaws (0: none). A pose found from them must still lie on the table: its lowest
-    # point at most rest_max_gap_m above the plane (the guess's premise). Without that check a
-    # 60 mm cube was accepted as the 50 x 70 x 110 mm box from one of them in 3 of 60 RANSAC seeds
-    # (every other gate passed; tests/unit/test_frontend_core.py::test_wrong_object_fails_the_icp_gates):
-    # the box on its side floating 10 mm above the table, its extra length hidden behind the cube.
+    # tried when a first detection's PCA guesses fail a gate (not while tracking from a prior):
+    # its rest_max_poses most stable resting poses, each at rest_yaw_steps yaws (0: none). A pose
+    # found from them must still lie on the table: its lowest point at most rest_max_gap_m above
+    # the plane (the guess's premise). Without that check a 60 mm cube was accepted as the
+    # 50 x 70 x 110 mm box from one of them in 3 of 60 RANSAC seeds (every other gate passed;
+    # tests/unit/test_frontend_core.py::test_wrong_object_fails_the_icp_gates): the box on its
+    # side floating 10 mm above the table, its extra length hidden behind the cube.
     rest_max_poses: int = 8
     rest_yaw_steps: int = 12
     rest_max_gap_m: float = 0.004
