@@ -249,7 +249,7 @@ class PickContext:
 
     def _move_once(self, waypoints: np.ndarray, vel_fraction: float) -> None:
         cfg = self.cfg
-        q0 = self.q_now()
+        q0 = self.planner.onto_limits(self.q_now())  # held at a limit it may read a hair past it
         W = np.vstack([q0, np.asarray(waypoints, dtype=float)])
         keep = np.r_[True, np.linalg.norm(np.diff(W, axis=0), axis=1) > 1e-9]  # planned paths start at q0
         W = W[keep]

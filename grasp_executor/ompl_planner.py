@@ -153,16 +153,6 @@ def _fmt_hits(hits: list[tuple[str, str, float]], n: int = 3) -> str:
     return "; ".join(f"{a}-{b} {d * 1e3:.1f} mm" for a, b, d in hits[:n]) + more
 
 
-LIMIT_SLACK_RAD = 1e-3  # a path end this little past a joint limit is put on it
-
-
-def _onto_limits(scene: PlanningScene, q: np.ndarray) -> np.ndarray:
-    """``q`` with every joint within LIMIT_SLACK_RAD past a limit put on that limit."""
-    lo, hi = scene.joint_lower_rad, scene.joint_upper_rad
-    near = (q >= lo - LIMIT_SLACK_RAD) & (q <= hi + LIMIT_SLACK_RAD)
-    return np.where(near, np.clip(q, lo, hi), q)
-
-
 def _endpoint_problem(scene: PlanningScene, q: np.ndarray, width: float, ignore: str | None) -> str:
     """Why ``q`` cannot be a path end ('' if it can)."""
     lo, hi = scene.joint_lower_rad, scene.joint_upper_rad
@@ -326,8 +316,8 @@ def plan_joint_path(
         )
 
     # a measured joint at its limit may read a hair past it (assets jenga: -2.96710 rad after a
-    # lift, the limit -2.9671): within LIMIT_SLACK_RAD it is the limit
-    q_start, q_goal = (_onto_limits(scene, q) for q in (q_start, q_goal))
+    # lift, the limit -2.9671): within LIMIT_SLACK_RAD it is the limit (PlanningScene.onto_limits)
+    q_start, q_goal = scene.onto_limits(q_start), scene.onto_limits(q_goal)
     for name, q, status in (("start", q_start, "start_invalid"), ("goal", q_goal, "goal_invalid")):
         problem = _endpoint_problem(scene, q, valid.width, ignore_object)
         if problem:

@@ -297,6 +297,10 @@ class ScenePlanner:
             self.scene, self.cfg.advanced.approach, grasp.T_og, self.object_id, self.model
         )
 
+    def onto_limits(self, q_rad: np.ndarray) -> np.ndarray:
+        """:meth:`PlanningScene.onto_limits`."""
+        return self.scene.onto_limits(q_rad)
+
     def lift_path(self, q_rad: np.ndarray, width_m: float) -> np.ndarray | None:
         """Straight up by ``lift_height_m`` from where the hand is at ``q_rad`` (the closed loop moved it)."""
         from grasp_executor.motion import cartesian_path

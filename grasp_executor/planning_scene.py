@@ -32,10 +32,13 @@ from messages.hardware import PANDA_URDF
 from messages.objects import ObjectModel
 from messages.se3 import R_to_quat, exp_so3, inv, log_so3, make_T, quat_to_R, rotation_angle_rad
 
-__all__ = ["ARM_JOINTS", "FINGER_JOINTS", "PlanningScene"]
+__all__ = ["ARM_JOINTS", "FINGER_JOINTS", "LIMIT_SLACK_RAD", "PlanningScene"]
 
 ARM_JOINTS = (0, 1, 2, 3, 4, 5, 6)
 FINGER_JOINTS = (9, 10)
+# a measured joint this little past its limit is at the limit: the PD controller holding the arm
+# at a limit overshoots it by ~1e-5 rad (assets jenga and duck: -2.96710 rad read at -2.9671)
+LIMIT_SLACK_RAD = 1e-3
 _HAND_LINK = 8
 # Link indices with collision geometry (-1 = panda_link0; 7 = panda_link8 has none).
 _GEOM_LINKS = (-1, 0, 1, 2, 3, 4, 5, 6, 8, 9, 10)
@@ -214,6 +217,14 @@ class PlanningScene:
         return tuple(self._objects)
 
     # -- kinematics ----------------------------------------------------------------------------
+    def onto_limits(self, q7: np.ndarray, slack_rad: float = LIMIT_SLACK_RAD) -> np.ndarray:
+        """``q7`` with every joint within ``slack_rad`` past a limit put on that limit (a measured
+        joint at its limit may read a hair past it: a path or trajectory must not start there)."""
+        q = np.asarray(q7, dtype=float)
+        lo, hi = self.joint_lower_rad, self.joint_upper_rad
+        near = (q >= lo - slack_rad) & (q <= hi + slack_rad)
+        return np.where(near, np.clip(q, lo, hi), q)
+
     def within_limits(self, q7: np.ndarray, tol_rad: float = 0.0) -> bool:
         """True if every arm joint is within its URDF limits (+- ``tol_rad``)."""
         q = np.asarray(q7, dtype=float)

@@ -150,6 +150,11 @@ class Planner(Protocol):
         """A closed-loop approach controller for ``grasp`` (a Grasp of the database)."""
         ...
 
+    def onto_limits(self, q_rad: np.ndarray) -> np.ndarray:
+        """``q_rad`` with a joint a hair past its limit (a measured state held at a limit) put on
+        the limit: a trajectory must not start outside the limits."""
+        ...
+
     def lift_path(self, q_rad: np.ndarray, width_m: float) -> np.ndarray | None:
         """Straight up by ``lift_height_m`` from ``q_rad`` with the fingers at ``width_m``."""
         ...

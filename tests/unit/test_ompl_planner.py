@@ -199,7 +199,7 @@ def test_outside_joint_limits_is_reported(pick):
 def test_a_start_a_hair_past_a_limit_is_put_on_it(pick):
     """A measured joint at its limit may read 1e-5 rad past it: planned from the limit itself;
     0.01 rad past is still refused."""
-    from grasp_executor.ompl_planner import LIMIT_SLACK_RAD
+    from grasp_executor.planning_scene import LIMIT_SLACK_RAD
 
     sc, _ = pick
     q = HOME.copy()
