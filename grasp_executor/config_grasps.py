@@ -78,6 +78,14 @@ class GraspDBConfig:
     # 10 mm high object lying on the table be taken from above with the fingertips
     # table_clearance_m above the collision margin (5.8 of the pad's 20 mm on the object)
     min_contact_fraction: float = 0.25
+    # A resting pose left with fewer than fallback_min_usable usable grasps (a plate lying flat,
+    # 8 mm high, whose pads the table keeps to 4 of their 20 mm; a cone, whose pads touch its
+    # slope on a 2 mm strip) is filled again from its remaining candidates with these lower
+    # bounds: the best grasps there are, stored with their (low) quality and contact factor,
+    # instead of none. 0 = no second pass.
+    fallback_min_usable: int = 10
+    fallback_contact_fraction: float = 0.08
+    fallback_min_quality: float = 0.005
     # resting poses: approaches defined in each pose, turned about the closing line from the
     # downward vertical (0: from above, pi/2: from the side), for lines at most
     # rest_max_line_tilt_rad from the table plane; a frame whose open hand reaches into the table
@@ -138,6 +146,12 @@ class GraspDBConfig:
             raise ValueError("grasp_db.min_quality must be in (0, 1]")
         if not 0.0 < self.min_contact_fraction <= 1.0:
             raise ValueError("grasp_db.min_contact_fraction must be in (0, 1]")
+        if self.fallback_min_usable < 0:
+            raise ValueError("grasp_db.fallback_min_usable must be >= 0 (0: no fallback pass)")
+        if not 0.0 < self.fallback_contact_fraction <= self.min_contact_fraction:
+            raise ValueError("grasp_db.fallback_contact_fraction must be in (0, min_contact_fraction]")
+        if not 0.0 < self.fallback_min_quality <= self.min_quality:
+            raise ValueError("grasp_db.fallback_min_quality must be in (0, min_quality]")
         if not all(math.isfinite(t) and abs(t) <= math.pi / 2 for t in self.rest_approach_tilts_rad):
             raise ValueError("grasp_db.rest_approach_tilts_rad must be finite angles in [-pi/2, pi/2]")
         if self.rest_level_lines < 0 or not 0.0 < self.rest_level_max_deg < 90.0:

@@ -62,8 +62,17 @@ def fill_database(
     cands: Candidates,
     poses: Sequence[RestingPose],
     report: Progress,
+    *,
+    prior: Sequence[KeptClass] = (),
+    groups: np.ndarray | None = None,
+    budget: int | None = None,
 ) -> list[KeptClass]:
-    """The kept symmetry classes, in the order they were kept (module docstring)."""
+    """The kept symmetry classes, in the order they were kept (module docstring).
+
+    A second pass (the generator's fallback for poorly served resting poses) passes the classes
+    already kept as ``prior`` (new grasps are deduplicated against them and the per-pose counts
+    start from theirs), the resting-pose ``groups`` (bool per pose) it fills, and its own
+    ``budget`` of stored poses (default ``max_grasps`` less the prior's)."""
     db = ctx.db
     counter = itertools.count()
 
@@ -71,11 +80,12 @@ def fill_database(
         return -round(q / db.quality_resolution)
 
     n_groups = cands.pose_ok.shape[1]
+    fill = np.ones(n_groups, bool) if groups is None else np.asarray(groups, bool)
     heaps: list[dict[int, list]] = [{} for _ in range(n_groups)]
     bins = np.argmax(cands.T_og[:, :3, 2] @ _BINS.T, axis=1) if len(cands.T_og) else np.zeros(0, int)
     for k, (bound, b) in enumerate(zip(cands.bounds, bins, strict=True)):
         entry_key = key(float(bound))
-        for g in np.flatnonzero(cands.pose_ok[k]):
+        for g in np.flatnonzero(cands.pose_ok[k] & fill):
             heaps[g].setdefault(int(b), []).append((entry_key, 1, next(counter), k))
     for hs in heaps:
         for h in hs.values():
@@ -83,9 +93,12 @@ def fill_database(
     evaluated: dict[int, KeptClass | None] = {}
     room_ok: dict[int, bool] = {}
     kept: list[KeptClass] = []
-    orbit_R, orbit_t = np.zeros((0, 3, 3)), np.zeros((0, 3))
+    members = [m[0] for e in prior for m in e.members]
+    orbit_R = np.array([T[:3, :3] for T in members]).reshape(-1, 3, 3)
+    orbit_t = np.array([T[:3, 3] for T in members]).reshape(-1, 3)
     cos_max = math.cos(db.dedupe_angle_rad)
     total, n_pops = 0, 0
+    max_total = db.max_grasps - len(members) if budget is None else budget
     n_all = max(1, sum(len(h) for hs in heaps for h in hs.values()))
 
     def near(T: np.ndarray) -> bool:
@@ -156,7 +169,9 @@ def fill_database(
     active = {g: sorted(heaps[g]) for g in range(n_groups) if heaps[g]}
     cursor = dict.fromkeys(active, 0)
     counts = np.zeros(n_groups, int)
-    while active and total < db.max_grasps:
+    for e in prior:
+        counts += e.usable.sum(axis=0) if e.usable.shape[1] else len(e.members)
+    while active and total < max_total:
         g = min(active, key=lambda r: (counts[r], r))
         bins_g = active[g]
         i = cursor[g] % len(bins_g)
@@ -171,12 +186,12 @@ def fill_database(
             continue
         e = evaluated[res]
         assert e is not None
-        if kept and total + len(e.members) > db.max_grasps:
+        if (kept or prior) and total + len(e.members) > max_total:
             break
         kept.append(e)
         total += len(e.members)
         counts += e.usable.sum(axis=0) if e.usable.shape[1] else len(e.members)
         orbit_R = np.concatenate([orbit_R, [m[0][:3, :3] for m in e.members]])
         orbit_t = np.concatenate([orbit_t, [m[0][:3, 3] for m in e.members]])
-        report(0.3 + 0.6 * max(total / db.max_grasps, n_pops / n_all), "grasps")
+        report(0.3 + 0.6 * max(total / max(1, max_total), n_pops / n_all), "grasps")
     return kept

@@ -93,7 +93,8 @@ def _add(args) -> int:
     out.write(f"  grasp database: {r.n_grasps} grasps in {r.database_path}\n")
     for k, (rp, u) in enumerate(zip(p.resting, r.usable, strict=True)):
         out.write(f"  resting pose {k}: face {np.round(rp.normal_o, 3).tolist()} down, tips at "
-                  f"{math.degrees(rp.tip_angle_rad):.1f} deg: {u.usable} usable grasps\n")  # fmt: skip
+                  f"{math.degrees(rp.tip_angle_rad):.1f} deg: {u.usable} usable grasps"
+                  + (f" ({u.low_contact} low-contact fallback)" if u.low_contact else "") + "\n")  # fmt: skip
     for w in r.warnings:
         sys.stderr.write(f"posegrasp objects add: warning: {w}\n")
     return 0
@@ -131,8 +132,10 @@ def _check(args) -> int:
             continue
         u = rep.usable[k]
         flag = "  WARNING: fewer than 10" if u.usable < 10 else ""
-        sys.stdout.write(f"{head}: {u.usable} usable grasps ({u.from_below} from below, {u.pregrasp_low} "
-                         f"pre-grasp too low, {u.hand_hits_table} hand hits the table){flag}\n")  # fmt: skip
+        low = f", {u.low_contact} of them low-contact fallback grasps" if u.low_contact else ""
+        why = f"{u.from_below} from below, {u.pregrasp_low} pre-grasp too low"
+        why += f", {u.hand_hits_table} hand hits the table"
+        sys.stdout.write(f"{head}: {u.usable} usable grasps{low} ({why}){flag}\n")
     if not rep.resting:
         sys.stdout.write("  no stable resting pose\n")
     return 0 if rep.current else 1

@@ -76,7 +76,8 @@ def test_committed_databases_are_fresh_and_small(dbs):
         npz = gdb.GRASP_DIR / f"{oid}.npz"
         header = json.loads((gdb.GRASP_DIR / f"{oid}.json").read_text())
         assert header == db.header and header["count"] == len(db) > 0
-        assert len(db) <= gdb.GraspDBConfig().max_grasps
+        c = gdb.GraspDBConfig()
+        assert len(db) <= c.max_grasps + (c.max_grasps // 2 if any(db.header["fallback_per_pose"]) else 0)
         assert npz.stat().st_size < 1_000_000
         assert db.header["n_classes"] >= 5, oid
 

@@ -193,3 +193,84 @@ def test_an_object_that_rolls_keeps_every_candidate_without_labels(tmp_path):
     gdb.save_database(db, tmp_path / "grasps")
     back = gdb.load_database("ball", db=fast, grasp_dir=tmp_path / "grasps", assets_dir=tmp_path / "objects")
     assert back.usable.shape == (20, 0) and usable_from_labels(back) == []
+
+
+def _grasp_rows(db) -> tuple:
+    return tuple((g.grasp_id, g.T_og.round(12).tobytes(), round(g.quality, 12)) for g in db.grasps)
+
+
+def test_a_plate_too_low_for_the_contact_bound_gets_fallback_grasps_from_above(tmp_path):
+    """8 mm thick, lying flat: the fingertips stop 4 mm above the table (margin 3 + clearance 1),
+    so a pad keeps 2 of its 10 rows on the edge (0.2 < min_contact_fraction 0.25). The first pass
+    gives the flat poses nothing; the fallback pass fills them from the remaining candidates at
+    fallback_contact_fraction, with the grasps' own (low) contact factor and quality."""
+    cfg = ExecutorConfig()
+    model = _plate(tmp_path, 0.008)
+    off = gdb.generate_database(model, progress=False, db=dataclasses.replace(FAST, fallback_min_usable=0))
+    db = gdb.generate_database(model, progress=False, db=FAST)
+    flat = [k for k, p in enumerate(db.resting) if abs(p.normal_o[2]) > 0.99]
+    assert len(flat) == 2
+    assert all(off.header["usable_per_pose"][k] == 0 for k in flat)
+    assert all(db.header["usable_per_pose"][k] >= 10 for k in flat), db.header["usable_per_pose"]
+    # the first pass's grasps are all still there, as they were
+    assert len(off) < len(db) <= len(off) + FAST.max_grasps // 2 + 4
+    T_db = np.array([g.T_og for g in db.grasps])
+    old = [int(np.argmin(np.abs(T_db - g.T_og).reshape(len(db), -1).max(axis=1))) for g in off.grasps]
+    for g, i in zip(off.grasps, old, strict=True):
+        assert np.allclose(db.grasps[i].T_og, g.T_og, atol=1e-12) and db.grasps[i].quality == g.quality
+    for k in range(len(db.resting)):
+        assert db.header["usable_per_pose"][k] >= off.header["usable_per_pose"][k]
+    new = sorted(set(range(len(db))) - set(old))
+    assert db.header["fallback_per_pose"] == db.usable[new].sum(axis=0).tolist()
+    boxes = hand_boxes_g(cfg, db.header["pregrasp_offset_m"])
+    for i in new:
+        contact = db.factors[i, 2]
+        assert FAST.fallback_contact_fraction <= contact < FAST.min_contact_fraction
+        assert db.grasps[i].quality >= FAST.fallback_min_quality
+        for k in np.flatnonzero(db.usable[i]):
+            T_bg = db.resting[k].T_bo @ db.grasps[i].T_og
+            assert T_bg[2, 2] < -0.5  # from above
+            assert _corners_b(T_bg, boxes)[:, 2].min() >= cfg.advanced.collision.env_margin_m - 1e-9
+        r = gdb.evaluate_grasp(model, db.grasps[i].T_og, db=FAST)  # the first pass refuses it, saying why
+        assert isinstance(r, str) and "contact fraction" in r
+
+
+def test_the_fallback_pass_changes_nothing_where_every_pose_is_served(tmp_path):
+    model = _plate(tmp_path, 0.012)
+    on = gdb.generate_database(model, progress=False, db=FAST)
+    off = gdb.generate_database(model, progress=False, db=dataclasses.replace(FAST, fallback_min_usable=0))
+    assert min(off.header["usable_per_pose"]) >= FAST.fallback_min_usable
+    assert _grasp_rows(on) == _grasp_rows(off)
+    assert np.array_equal(on.usable, off.usable)
+
+
+def test_fallback_bounds_are_checked():
+    with pytest.raises(ValueError, match="fallback_contact_fraction"):
+        gdb.GraspDBConfig(fallback_contact_fraction=0.3)
+    with pytest.raises(ValueError, match="fallback_min_quality"):
+        gdb.GraspDBConfig(fallback_min_quality=0.0)
+    with pytest.raises(ValueError, match="fallback_min_usable"):
+        gdb.GraspDBConfig(fallback_min_usable=-1)
+
+
+def test_a_cone_whose_pads_touch_its_slope_on_a_strip_gets_fallback_grasps(tmp_path):
+    """A cone standing on its base (54 mm across, 42 mm high: the side 33 deg off vertical):
+    the level pads touch its slope on a ~2 mm strip, contact fraction ~0.1, so the first pass
+    keeps nothing; the fallback pass stores level grasps across the cone, inside the friction
+    cone (atan 0.8 = 38.7 deg)."""
+    h, r = 0.042, 0.027
+    V, F = S.revolve([(0.0, -h / 4), (r, -h / 4), (0.0, 3 * h / 4)], 48)
+    write_model(tmp_path, "cone", V, F, mass_kg=0.02, axis=(0.0, 0.0, 1.0))
+    model = load_object_model("cone", tmp_path)
+    off = gdb.generate_database(model, progress=False, db=dataclasses.replace(FAST, fallback_min_usable=0))
+    db = gdb.generate_database(model, progress=False, db=FAST)
+    stand = next(k for k, p in enumerate(db.resting) if p.normal_o[2] < -0.99)
+    assert off.header["usable_per_pose"][stand] == 0
+    idx = db.usable_from(stand)
+    assert len(idx) >= 10, db.header["usable_per_pose"]
+    for i in idx:
+        y = db.grasps[i].T_og[:3, 1]
+        assert abs(y[2]) < 0.2  # closing (nearly) level, across the axis
+        assert db.factors[i, 0] > 0.0 and db.factors[i, 2] < FAST.min_contact_fraction
+        n = db.normals_o[i]
+        assert np.all(n[:, 2] > 0.4)  # both pads on the slope (outward normals 57 deg up)

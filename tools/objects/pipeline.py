@@ -218,6 +218,13 @@ def write_object(
             for k, (p, u) in enumerate(zip(prep.resting, usable, strict=True))
             if u.usable < opts.min_usable_grasps
         ]
+        low = opts.executor.advanced.grasp_db.min_contact_fraction
+        warnings += [
+            f"resting pose {k}: {u.low_contact} of its {u.usable} usable grasps are fallback grasps "
+            f"(pad contact below {low:g} of the pad: a low object, a slope; expect a lower P(success))"
+            for k, u in enumerate(usable)
+            if u.low_contact
+        ]
         if not database.grasps:
             warnings.insert(0, "the grasp database is empty: no antipodal grasp fits the hand")
         progress(0.98, "writing")

@@ -18,6 +18,7 @@ Frames: o object (origin = centre of mass), b base (table top z = 0). Units m, r
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -49,6 +50,7 @@ class UsableCount:
     from_below: int
     pregrasp_low: int
     hand_hits_table: int
+    low_contact: int = 0  # of the usable: fallback grasps, pad contact < grasp_db.min_contact_fraction
 
 
 def count_reasons(codes: np.ndarray) -> UsableCount:
@@ -77,9 +79,11 @@ def usable_from_labels(database: GraspDatabase, cfg: ExecutorConfig | None = Non
     T_og = np.array([g.T_og for g in database.grasps]).reshape(-1, 4, 4)
     pre = float(database.header.get("pregrasp_offset_m", cfg.pregrasp_offset_m))
     codes = table_reasons(T_og, database.resting, cfg, pre)
+    low = database.factors[:, 2] < cfg.advanced.grasp_db.min_contact_fraction
     out = []
     for k in range(len(database.resting)):
         c = codes[:, k].copy()
         c[database.usable[:, k]] = 0
-        out.append(count_reasons(c))
+        n_low = int(np.count_nonzero(low & database.usable[:, k]))
+        out.append(dataclasses.replace(count_reasons(c), low_contact=n_low))
     return out
