@@ -46,6 +46,12 @@ GRASP_FAILURES = ("blocked", "missed", "slipped", "dropped")
 # after the place within 1.1 mm of the object: it lay there (where it moved, in the fingers or set
 # down, is not traced).
 PICKED_AGAIN = ("misplaced",)
+# A move into the grasp that the arm could not finish in time: the hand stopped against the object
+# or the table on the way in, so that grasp is not chosen again either. Measured (assets mug at
+# 5b0bf8b): one grasp chosen in all three attempts, each approach halted "overrun" (a 0.10 s step
+# still running at 0.66 s).
+BLOCKED_APPROACH = ("overrun",)
+BLOCKED_APPROACH_STATES = ("approach", "closing")
 TOO_UNCERTAIN_MORE_OBSERVATIONS = 5  # a refused estimate: re-select after this many more fused
 VIEW_SETTLE_OBSERVATIONS = 3  # wrist-camera observations to wait for at a new view
 VIEW_SETTLE_TIMEOUT_S = 10.0  # sim s for them (the first at a new view may need a global registration)
@@ -77,7 +83,8 @@ def run_picks(cfg: ExecutorConfig, robot: Robot, planner: Planner) -> int:
                 if e.failure_class not in PICKED_AGAIN:  # failed with it in the hand: nothing to retry
                     break
                 ex.picked = False  # set down off the place position: picked again from where it lies
-            if e.failure_class in GRASP_FAILURES and ex.last_grasp is not None:
+            blocked_in = e.failure_class in BLOCKED_APPROACH and ex.halted_in in BLOCKED_APPROACH_STATES
+            if (e.failure_class in GRASP_FAILURES or blocked_in) and ex.last_grasp is not None:
                 planner.grasp_failed(ex.last_grasp, e.failure_class)  # not that grasp again
             est = ex.estimate()
             if e.failure_class == "too_uncertain" and est is not None:

@@ -95,6 +95,11 @@ class SelectionConfig:
     ik_feasible_target: int = 24  # candidates with verified IK to find before checking paths
     # IK solves per selection (pre-grasp, grasp and lift each count one; a solve costs ~3-30 ms)
     max_ik_calls: int = 400
+    # a selection that spent its IK budget with candidates left untried and found nothing: the
+    # next one (the retry) gets twice the budget, up to this factor (1: never more). Measured: a
+    # mug on its side with two live hypotheses (assets, 5b0bf8b) spent 400 solves with 137-157 of
+    # its 500 grasps untried in each of its three attempts, the same search each time.
+    max_ik_budget_factor: int = 4
     max_ik_wall_s: float = 0.0  # wall-time budget of the IK search, s (0: none)
 
     def __post_init__(self) -> None:
@@ -108,6 +113,7 @@ class SelectionConfig:
         _check(self.ik_feasible_target >= 1, "ik_feasible_target must be >= 1")
         _check(self.demote_bin_after_failures >= 0, "demote_bin_after_failures must be >= 0")
         _check(self.max_ik_calls >= 1, "max_ik_calls must be >= 1")
+        _check(self.max_ik_budget_factor >= 1, "max_ik_budget_factor must be >= 1")
         _check(
             math.isfinite(self.max_ik_wall_s) and self.max_ik_wall_s >= 0.0,
             "max_ik_wall_s must be >= 0 (0: no wall-time budget)",

@@ -64,6 +64,7 @@ class PickContext:
         self.need_fused = 0  # after "too_uncertain": wait for a better estimate (more observations)
         self.last_grasp = None  # the grasp chosen by the last selection (for the next view)
         self.views: list[dict] = []  # what each new view after a failure did
+        self.halted_in = ""  # the state the last halt stopped (e.g. "approach")
 
     # ------------------------------------------------------------ inputs
     def now(self) -> float:
@@ -110,6 +111,7 @@ class PickContext:
         """Stop and hold the robot, publish the abort (state "halted", last_error = the class,
         detail = the reason) and raise ExecutionError: the attempt fails and may be retried."""
         self.robot.halt(failure_class)
+        self.halted_in = self._stage[0] if self._stage is not None else self.status.state
         log.warning("abort (%s): %s", failure_class, reason)
         self.set_state("halted", last_error=failure_class, detail=reason)
         raise ExecutionError(failure_class, reason)

@@ -230,19 +230,26 @@ def _place(ex: PickContext, c, est: ObjectEstimate, held_width_m: float) -> dict
     ex.set_state(PLACING, detail=f"to {list(cfg.place_xyz_m)}")
     planner.hold(c.grasp)  # it is in the hand now
     resumed: list[str] = []
+    descending = False  # a halt stopped the arm in the descent: only its rest is planned again
+    plan = None
     try:
         while True:
-            plan = planner.plan_place(c.grasp.T_og, est.T_bo, ex.q_now(), held_width_m)
+            if descending and plan is not None:
+                plan = planner.plan_descent_rest(plan, ex.q_now(), held_width_m)
+            else:
+                plan = planner.plan_place(c.grasp.T_og, est.T_bo, ex.q_now(), held_width_m)
             if not plan.ok:
                 raise ExecutionError("no_place_plan", plan.reason)
             try:
                 ex.move(plan.transit_q, cfg.velocity_fraction)
                 check_held(ex, held_width_m, "the transit to the place")
+                descending = True
                 ex.move(plan.descend_q, cfg.cartesian_velocity_fraction)
                 break
             except ExecutionError as e:
                 # a halt for late joint states or a command the robot found stale: the arm holds
                 # with the object in the hand; with fresh states again, plan from where it stopped
+                # (in the descent the held object may already touch the table: the descent goes on)
                 _resume_after(ex, e, resumed, PLACING)
                 check_held(ex, held_width_m, "the halt on the way to the place")
         # lost while being set down: where it came to rest is judged by the place check below

@@ -30,7 +30,7 @@ from grasp_executor.motion import cartesian_path
 from grasp_executor.planning_scene import PlanningScene
 from messages.se3 import make_T, rot_z
 
-__all__ = ["PlacePlan", "place_pose", "place_yaws", "plan_place"]
+__all__ = ["PlacePlan", "place_pose", "place_yaws", "plan_descent_rest", "plan_place"]
 
 _VERTICAL_COS = math.cos(math.radians(5.0))  # an approach this near vertical backs out straight up
 
@@ -96,6 +96,40 @@ def plan_place(
     if len(yaws) > 1:
         return dataclasses.replace(first, reason=f"{first.reason} (and at {len(yaws) - 1} other yaws)")
     return first
+
+
+def plan_descent_rest(
+    scene: PlanningScene, cfg: ExecutorConfig, plan: PlacePlan, q_now: np.ndarray, held_width_m: float
+) -> PlacePlan:
+    """What is left of ``plan`` after a halt stopped the arm in its descent, at ``q_now``: the
+    straight descent from there to the place pose (the held object may touch the table, as in
+    the descent) and the retreat from its end; ``transit_q`` is ``q_now`` alone (no transit left).
+    A fresh :func:`plan_place` from there would start with the held object at the table, inside
+    the collision margin, and find no transit (box_a at 5b0bf8b: "start in collision: box_a-table
+    0.0 mm" at every yaw after a halt for a late joint state in the descent)."""
+    sc = cfg.advanced.selection
+    width = min(held_width_m, cfg.gripper_open_width_m)
+    T_pre = make_T(t=(0.0, 0.0, cfg.lift_height_m)) @ plan.T_bg_place
+    q_now = np.asarray(q_now, dtype=float)
+    with contextlib.ExitStack() as stack:
+        for oid in scene.attached:
+            stack.enter_context(scene.table_contact_allowed(oid))
+        descend = cartesian_path(
+            scene,
+            scene.fk(q_now),
+            plan.T_bg_place,
+            q_now,
+            sc.cartesian_step_m,
+            max_joint_step_rad=sc.max_joint_step_rad,
+            merge_tol_m=sc.cartesian_merge_tol_m,
+            finger_width_m=width,
+        )
+    if descend is None:
+        return dataclasses.replace(plan, reason="no straight descent to the place pose from where it halted")
+    retreat = _retreat(scene, cfg, plan.T_bg_place, T_pre, descend[-1])
+    if retreat is None:
+        return dataclasses.replace(plan, reason="no straight retreat from the place pose")
+    return PlacePlan(plan.T_bo_place, plan.T_bg_place, q_now[None, :], descend, retreat)
 
 
 def _plan_place_at(

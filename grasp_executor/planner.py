@@ -112,6 +112,7 @@ class ScenePlanner:
         self._failed: list[tuple[str, np.ndarray, str]] = []  # (grasp id, T_og, class) executed and failed
         self._hypotheses = HypothesisGrasps(self.model, cfg)
         self._blocked: dict[str, str] = {}  # grasp id -> finger_check's reason ("" clear)
+        self._ik_budget_factor = 1  # doubled after a search that ran out of IK budget (a retry)
         if scene is None:
             from grasp_executor.planning_scene import PlanningScene  # pybullet, late
 
@@ -172,6 +173,12 @@ class ScenePlanner:
             p_success, p_bound = self._hypotheses.p_success_fns(est, p_success, p_bound)
         clock = time.monotonic if cfg.advanced.selection.max_ik_wall_s > 0 else None
         grasps = self.grasps_for(est.T_bo)
+        sc = cfg.advanced.selection
+        if self._ik_budget_factor > 1:  # a retry after a search that ran out of IK budget
+            more = dataclasses.replace(sc, max_ik_calls=sc.max_ik_calls * self._ik_budget_factor)
+            cfg = dataclasses.replace(cfg, advanced=dataclasses.replace(cfg.advanced, selection=more))
+            log.info("selection: IK budget %d (x%d: the last search spent its budget)",
+                     more.max_ik_calls, self._ik_budget_factor)  # fmt: skip
         res = search_grasps(
             grasps,
             est.T_bo,
@@ -186,6 +193,10 @@ class ScenePlanner:
         )
         log.info("selection: %d IK solves, search stopped: %s; %s", res.ik_calls, res.stopped, res.counts)
         self.last_search = res
+        if res.selection is None and res.stopped == "calls":  # candidates left untried
+            self._ik_budget_factor = min(2 * self._ik_budget_factor, sc.max_ik_budget_factor)
+        elif res.selection is not None:
+            self._ik_budget_factor = 1
         if res.selection is not None:
             return res.selection
         raise NoFeasibleGrasp(len(grasps), res)
@@ -330,6 +341,12 @@ class ScenePlanner:
         from grasp_executor.place import plan_place
 
         return plan_place(self.scene, self.cfg, T_og, T_bo_before, q_rad, held_width_m)
+
+    def plan_descent_rest(self, plan, q_rad: np.ndarray, held_width_m: float):
+        """:func:`grasp_executor.place.plan_descent_rest` in this scene, with the held object."""
+        from grasp_executor.place import plan_descent_rest
+
+        return plan_descent_rest(self.scene, self.cfg, plan, q_rad, held_width_m)
 
     def release(self, T_bo: np.ndarray) -> None:
         """Released where it was set down."""

@@ -167,6 +167,11 @@ class Planner(Protocol):
         """A :class:`grasp_executor.place.PlacePlan` for the held object (``ok`` or a reason)."""
         ...
 
+    def plan_descent_rest(self, plan, q_rad: np.ndarray, held_width_m: float):
+        """The rest of ``plan`` after a halt in its descent, from ``q_rad``: a PlacePlan whose
+        transit is ``q_rad`` alone (``ok`` or a reason)."""
+        ...
+
     def release(self, T_bo: np.ndarray) -> None:
         """The held object was let go at ``T_bo`` (frame b)."""
         ...

@@ -14,8 +14,9 @@ The world behaves like the real processes in the ways a pick depends on:
   sent while the executor's status is ``state``) says otherwise: "rejected", "stale" (the
   driver's reason for a command that arrived too late), "start_rejected"
   (the driver's reason when the first point is off its current state), "aborted" (half way),
-  "overrun" (runs at half speed), "stale_joints" (joint states keep their stamp from the
-  send on: they no longer arrive) or "stall" (the sim clock and the joint states stop; only
+  "overrun" (runs at half speed), "crawl" (at a tenth: a short step held back by contact),
+  "stale_joints" (joint states keep their stamp from the send on: they no longer arrive) or
+  "stall" (the sim clock and the joint states stop; only
   wall time passes). With ``Script.joint_lag_s`` every joint state arrives that late (its stamp
   and the arm's position then), the command statuses on time. A halt cancels the trajectory and
   restores the joint states and the clock.
@@ -195,7 +196,7 @@ class FakeRobot:
             why = {"rejected": "scripted rejection", "stale": STALE_REJECTION}.get(outcome, START_REJECTION)
             self._results[cmd] = CommandStatus(self.t, "trajectory", cmd.seq, "rejected", why)
             return cmd
-        speed = 0.5 if outcome == "overrun" else 1.0
+        speed = {"overrun": 0.5, "crawl": 0.1}.get(outcome, 1.0)
         ends = self.t + float(t[-1]) / speed * (0.5 if outcome == "aborted" else 1.0)
         self._motion = _Motion(cmd, P, t, self.t, speed, ends, outcome)
         if outcome == "stale_joints":

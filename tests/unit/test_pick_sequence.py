@@ -201,11 +201,28 @@ def test_a_place_interrupted_with_the_object_in_the_hand_is_planned_again_from_w
     info = json.loads(run.final.detail)
     assert info["place_resumed_after"] == ["stale_joint_state", "trajectory_rejected", "stale_joint_state"]
     assert len(run.robot.halts) == 2 and info["place_error_mm"] == 0.0
-    # transit (halted), transit again, descent (rejected), transit from there, descent, retreat;
-    # home (halted), home again
+    # transit (halted), transit again, descent (rejected), the descent again from there (no
+    # transit left), retreat; home (halted), home again
     moves = [st for st, _, _ in run.robot.trajectories]
-    assert moves.count("placing") == 6 and moves.count("verifying_place") == 2, moves
+    assert moves.count("placing") == 5 and moves.count("verifying_place") == 2, moves
     np.testing.assert_allclose(run.robot.q, run.robot.cfg.home_q_rad, atol=1e-9)
+
+
+def test_a_descent_halted_with_the_object_at_the_table_goes_on():
+    """A halt for late joint states in the descent (box_a at 5b0bf8b: the held box at the table,
+    every fresh place plan refused as starting in collision): the rest of the descent is planned
+    from where the arm stopped and the place completes, no new attempt."""
+    run = run_pick(_script(trajectories={("placing", 1): "stale_joints"}))
+    assert run.rc == 0, run.failures()
+    assert run.failures() == [] and run.states.count("attempt_failed") == 0
+    info = json.loads(run.final.detail)
+    assert info["place_resumed_after"] == ["stale_joint_state"] and info["place_error_mm"] == 0.0
+    # transit, descent (halted), the rest of the descent from where it stopped (no transit left:
+    # nothing is sent for it), retreat
+    placing = [P for st, P, _ in run.robot.trajectories if st == "placing"]
+    assert len(placing) == 4, [len(P) for P in placing]
+    assert not np.allclose(placing[2][0], placing[1][0], atol=1e-4)  # it had moved on when halted
+    np.testing.assert_allclose(placing[2][-1], placing[1][-1], atol=1e-3)  # down to the same place
 
 
 def test_a_lift_interrupted_with_the_object_in_the_hand_resumes():
@@ -325,6 +342,21 @@ def test_a_grasp_that_failed_is_not_chosen_again_nor_its_neighbours():
                 near_t = np.linalg.norm(Ta[:3, 3] - Tb[:3, 3]) <= FAILED_NEIGHBOUR_M
                 ang = np.arccos(np.clip(0.5 * (np.trace(Ta[:3, :3].T @ Tb[:3, :3]) - 1.0), -1, 1))
                 assert not (near_t and ang <= FAILED_NEIGHBOUR_RAD), (a, b)
+
+
+def test_an_approach_the_arm_could_not_finish_leaves_that_grasp_out():
+    """An approach halted "overrun" (the hand stopped against something on the way in: assets mug
+    at 5b0bf8b chose one grasp in all three attempts, each approach halted) leaves its grasp out
+    of the next selection; an overrun on the way to the pre-grasp does not (nothing touched)."""
+    run = run_pick(_script(trajectories={("approach", 0): "crawl"}), fast_cfg(max_attempts=2))
+    assert run.rc == 0, run.failures()
+    assert [c for c, _ in run.failures()] == ["overrun"]
+    chosen = [s.grasp_id for s in run.robot.statuses if s.state == "pregrasp"]
+    assert len(chosen) == 2 and chosen[0] != chosen[1], chosen
+    run = run_pick(_script(trajectories={("pregrasp", 0): "overrun"}), fast_cfg(max_attempts=2))
+    assert run.rc == 0 and [c for c, _ in run.failures()] == ["overrun"]
+    chosen = [s.grasp_id for s in run.robot.statuses if s.state == "pregrasp"]
+    assert len(chosen) == 2 and chosen[0] == chosen[1], chosen
 
 
 def test_when_every_grasp_left_failed_they_are_tried_again():

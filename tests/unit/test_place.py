@@ -136,3 +136,26 @@ def test_the_retreat_backs_out_along_an_angled_approach_then_rises():
             assert np.linalg.norm(p[:2] - back[:2]) < 2e-3
         assert tcp[-1][2] == pytest.approx(T_pre[2, 3], abs=2e-3)
         np.testing.assert_allclose(path[0], q)
+
+
+def test_a_descent_halted_at_the_table_goes_on_from_where_it_stopped(held):
+    """A halt in the descent leaves the held box at (or near) the table, inside the collision
+    margin: a fresh place plan from there has no transit at any yaw (the start is in collision,
+    box_a at 5b0bf8b), the rest of the descent and the retreat do."""
+    from grasp_executor.place import plan_descent_rest
+
+    scene, cfg, T_bo, q_lift = held
+    plan = plan_place(scene, cfg, T_OG, T_bo, q_lift, 0.05)
+    assert plan.ok, plan.reason
+    for q_halt in (plan.descend_q[-1], plan.descend_q[len(plan.descend_q) // 2]):
+        if np.array_equal(q_halt, plan.descend_q[-1]):
+            again = plan_place(scene, cfg, T_OG, T_bo, q_halt, 0.05)
+            assert not again.ok and "start in collision" in again.reason, again.reason
+        rest = plan_descent_rest(scene, cfg, plan, q_halt, 0.05)
+        assert rest.ok, rest.reason
+        assert np.array_equal(rest.transit_q, q_halt[None, :])  # no transit left
+        np.testing.assert_allclose(rest.descend_q[0], q_halt, atol=1e-9)
+        T_end = scene.fk(rest.descend_q[-1])
+        np.testing.assert_allclose(T_end[:3, 3], plan.T_bg_place[:3, 3], atol=1e-3)
+        np.testing.assert_allclose(rest.retreat_q[0], rest.descend_q[-1], atol=1e-9)
+        assert scene.fk(rest.retreat_q[-1])[2, 3] > T_end[2, 3] + 0.5 * cfg.lift_height_m  # out and up

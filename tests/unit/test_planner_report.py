@@ -71,10 +71,16 @@ def test_ik_failures_and_the_spent_budget_are_reported_with_prior_scores(planner
         planner.scene.set_box(name, ext, make_T(t=t))
     try:
         e = _no_grasp(planner, T_bo)
+        # the retries search further: twice the budget each time, up to max_ik_budget_factor (4)
+        again = [_no_grasp(planner, T_bo) for _ in range(3)]
     finally:
         planner.cfg = CFG
+        planner._ik_budget_factor = 1
         for name in walls:
             planner.scene.remove_object(name)
+    assert [a.stopped for a in again] == ["calls"] * 3
+    calls = [a.ik_calls for a in again]
+    assert 6 <= calls[0] <= 8 and 12 <= calls[1] <= 14 and 12 <= calls[2] <= 14, calls
     assert e.failure_class == "unreachable" and e.stopped == "calls" and 3 <= e.ik_calls <= 5
     assert "ik_budget_spent" in e.counts and "pregrasp_in_collision" in e.counts
     assert "wall" in e.best["pregrasp_in_collision"][0].detail
