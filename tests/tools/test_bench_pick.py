@@ -293,6 +293,13 @@ def test_command_error_stats_pool_trials_against_the_prediction():
     assert st["n"] == 400
     assert np.allclose(st["ratio"], 1.0, atol=0.1)
     assert st["anees_over_6"] == pytest.approx(1.0, abs=0.1)
+    assert st["n_far_rotation"] == 0 and st["measured_std_without_far_mrad_mm"] == st["measured_std_mrad_mm"]
+    # one command on a near-symmetric hypothesis, 180 deg about z: counted apart
+    flip = {"approach_error": {**rs[0]["approach_error"], "eps_g": [0.0, 0.0, math.pi, 0.0, 0.0, 0.0]}}
+    st2 = command_error_stats([*rs, flip])
+    assert st2["n"] == 401 and st2["n_far_rotation"] == 1
+    assert st2["measured_std_mrad_mm"][2] > 100.0  # 1 of 401 at pi: 157 mrad of rms
+    assert st2["measured_std_without_far_mrad_mm"] == st["measured_std_mrad_mm"]
     assert command_error_stats([{"result": "failed"}]) is None
 
 

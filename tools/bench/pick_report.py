@@ -99,6 +99,12 @@ def _detail_lines(agg: dict, modes: typing.Sequence[str]) -> list[str]:
                 f"[rx ry rz tx ty tz]: {ce['ratio']} (measured {ce['measured_std_mrad_mm']} mrad/mm), "
                 f"ANEES/6 {ce['anees_over_6']}"
             )
+            if ce.get("n_far_rotation"):
+                out.append(
+                    f"{m}: of those, {ce['n_far_rotation']} commands more than 0.5 rad off in rotation "
+                    f"(made on another near-symmetric hypothesis); without them measured "
+                    f"{ce['measured_std_without_far_mrad_mm']} mrad/mm"
+                )
         pc = agg[m].get("p_success_calibration")
         if pc:
             bins = "; ".join(

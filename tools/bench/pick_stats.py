@@ -71,6 +71,11 @@ def failure_class(summary: dict) -> str | None:
     return f"{result}: {short}" if short else str(result)
 
 
+#: a grasp command this far (rad) in rotation from the truth was made on another near-symmetric
+#: hypothesis of the object (counted apart by :func:`command_error_stats`)
+FAR_ROTATION_RAD = 0.5
+
+
 def command_error_stats(summaries: list[dict]) -> dict | None:
     """Across trials: the true error of the final grasp command (``up``'s "approach_error":
     eps = Log(T_bg_cmd^-1 T_bo_true T_og), grasp frame, at closing) against the executor's
@@ -83,12 +88,22 @@ def command_error_stats(summaries: list[dict]) -> dict | None:
     var = np.array([np.diag(np.reshape(a["predicted_cov_g"], (6, 6))) for a in ae], dtype=float)
     meas, pred = np.sqrt(np.mean(eps**2, axis=0)), np.sqrt(np.mean(var, axis=0))
     nees = [a["nees"] for a in ae if isinstance(a.get("nees"), (int, float))]
+    # a command made on another near-symmetric hypothesis (a mug spun about its axis, its grasp on
+    # the body valid under every hypothesis) is off by tens of degrees and still holds: one such
+    # trial in 200 at 180 deg alone puts 222 mrad into the rotation RMS, so those trials are
+    # counted apart and the RMS is also given without them
+    far = np.linalg.norm(eps[:, :3], axis=1) > FAR_ROTATION_RAD
+    near = eps[~far]
     return {
         "n": len(ae),
         "measured_std_mrad_mm": np.round(1e3 * meas, 4).tolist(),
         "predicted_std_mrad_mm": np.round(1e3 * pred, 4).tolist(),
         "ratio": np.round(meas / np.maximum(pred, 1e-15), 3).tolist(),
         "anees_over_6": round(float(np.mean(nees)) / 6.0, 3) if nees else None,
+        "n_far_rotation": int(np.count_nonzero(far)),
+        "measured_std_without_far_mrad_mm": (
+            np.round(1e3 * np.sqrt(np.mean(near**2, axis=0)), 4).tolist() if len(near) else None
+        ),
     }
 
 
