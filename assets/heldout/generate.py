@@ -4,6 +4,7 @@ dir) with ``objects add``.
     .venv/bin/python assets/heldout/generate.py                # (re)build every object of set a
     .venv/bin/python assets/heldout/generate.py --set b        # ... of set b (assets/heldout_b/)
     .venv/bin/python assets/heldout/generate.py --set c        # ... of set c (assets/heldout_c/)
+    .venv/bin/python assets/heldout/generate.py --set d        # ... of set d (assets/heldout_d/)
     .venv/bin/python assets/heldout/generate.py --only bottle  # some of them
     .venv/bin/python assets/heldout/generate.py --check        # exit 1 if a source mesh differs
     .venv/bin/python assets/heldout/generate.py --list         # ids and sources
@@ -13,7 +14,11 @@ improved (sessions 20-21), so it is no longer unseen. Set b was chosen by rule b
 objects was looked at (``random_urdfs`` 100, 200, ..., 900; the toys' concave box; the teddy; seven
 generated shapes written down once) and was only benchmarked; its failures were read in session 23,
 so it is no longer unseen either. Set c was written down by the same kind of rule in session 23
-(``random_urdfs`` 050, 150, ..., 950; six generated shapes) and is only benchmarked.
+(``random_urdfs`` 050, 150, ..., 950; six generated shapes) and only benchmarked; the lines of its
+failures were read in sessions 24-26 (its cone's and rnd_350's empty databases led to the
+generator's fallback pass, developed on cones and plates of our own), so it is no longer fully
+unseen. Set d was written down in session 26 (``random_urdfs`` 025, 125, ..., 925; five generated
+shapes) before any of it was built, and is only benchmarked.
 
 No mesh here was ever in ``assets/objects/`` and nothing in the code was tuned on them: they are
 what a new user would bring. Two kinds:
@@ -173,11 +178,52 @@ PYBULLET_C: dict[str, tuple[str, float, str]] = {
     for k in range(50, 1000, 100)
 }
 
+#: set d, generated shapes (written down in session 26 before any was built, after sets a-c had
+#: been read; only benchmarked)
+GENERATED_D: dict[str, tuple[Callable[[], Mesh], str]] = {
+    "can_d": (
+        lambda: S.revolve([(0.0, 0.0), (0.024, 0.0), (0.024, 0.08), (0.0, 0.08)], 32),
+        "cylinder (32 sides), 48 mm across, 80 mm tall",
+    ),
+    "plank_d": (lambda: S.box((0.10, 0.03, 0.015)), "plank 100 x 30 x 15 mm"),
+    "pyramid_d": (
+        lambda: S.revolve([(0.0, 0.0), (0.035, 0.0), (0.0, 0.04)], 4),
+        "square pyramid, 50 mm base, 40 mm tall",
+    ),
+    "ellipsoid_d": (
+        lambda: S.revolve(
+            [
+                (0.0, 0.0),
+                *(
+                    (0.022 * math.sin(math.pi * k / 10), 0.032 * (1 - math.cos(math.pi * k / 10)))
+                    for k in range(1, 10)
+                ),
+                (0.0, 0.064),
+            ],
+            16,
+        ),
+        "ellipsoid of revolution (16 sides), 44 mm across, 64 mm tall",
+    ),
+    "l_beam_d": (
+        lambda: S.extrude_polygon(
+            [[0, 0], [0.05, 0], [0.05, 0.012], [0.012, 0.012], [0.012, 0.04], [0, 0.04]], 0.045
+        ),
+        "L-profile 50 x 40 mm, 12 mm thick, 45 mm deep",
+    ),
+}
+
+#: set d, from pybullet_data (by rule: random objects 025, 125, ..., 925 at 0.01)
+PYBULLET_D: dict[str, tuple[str, float, str]] = {
+    f"rnd_{k:03d}": (f"random_urdfs/{k:03d}/{k:03d}.obj", 0.01, f"procedural random object {k:03d}")
+    for k in range(25, 1000, 100)
+}
+
 #: set name -> (directory, generated, pybullet_data)
 SETS = {
     "a": (HERE, GENERATED, PYBULLET),
     "b": (HERE.parent / "heldout_b", GENERATED_B, PYBULLET_B),
     "c": (HERE.parent / "heldout_c", GENERATED_C, PYBULLET_C),
+    "d": (HERE.parent / "heldout_d", GENERATED_D, PYBULLET_D),
 }
 
 

@@ -1,10 +1,11 @@
-"""The held-out object sets (assets/heldout/ and assets/heldout_b/, each its own objects dir): at
-least 10 meshes each that were never in assets/objects/, each a model that loads with a current
-grasp database, reproducible from assets/heldout/generate.py, and small."""
+"""The held-out object sets (assets/heldout/ and assets/heldout_b/ to _d/, each its own objects
+dir): at least 10 meshes each that were never in assets/objects/, each a model that loads with a
+current grasp database, reproducible from assets/heldout/generate.py, and small."""
 
 from __future__ import annotations
 
 import importlib.util
+import itertools
 import tomllib
 
 import pytest
@@ -42,8 +43,9 @@ def test_each_set_is_at_least_ten_new_objects(name):
     assert not {f"pybullet_data:{rel}" for rel, _, _ in pybullet.values()} & used
 
 
-def test_the_sets_do_not_share_objects_or_meshes():
-    (_, ga, pa), (_, gb, pb) = GEN.SETS["a"], GEN.SETS["b"]
+@pytest.mark.parametrize(("one", "other"), list(itertools.combinations(sorted(GEN.SETS), 2)))
+def test_the_sets_do_not_share_objects_or_meshes(one, other):
+    (_, ga, pa), (_, gb, pb) = GEN.SETS[one], GEN.SETS[other]
     assert not ({*ga, *pa} & {*gb, *pb})
     assert not ({rel for rel, _, _ in pa.values()} & {rel for rel, _, _ in pb.values()})
 
