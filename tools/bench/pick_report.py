@@ -102,7 +102,7 @@ def _detail_lines(agg: dict, modes: typing.Sequence[str]) -> list[str]:
             if ce.get("n_far_rotation"):
                 out.append(
                     f"{m}: of those, {ce['n_far_rotation']} commands more than 0.5 rad off in rotation "
-                    f"(made on another near-symmetric hypothesis); without them measured "
+                    f"(the estimate on a near-symmetric pose of the object); without them measured "
                     f"{ce['measured_std_without_far_mrad_mm']} mrad/mm"
                 )
         pc = agg[m].get("p_success_calibration")

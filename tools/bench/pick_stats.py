@@ -71,8 +71,9 @@ def failure_class(summary: dict) -> str | None:
     return f"{result}: {short}" if short else str(result)
 
 
-#: a grasp command this far (rad) in rotation from the truth was made on another near-symmetric
-#: hypothesis of the object (counted apart by :func:`command_error_stats`)
+#: a grasp command this far (rad) in rotation from the truth was made on an estimate at a
+#: near-symmetric pose of the object, e.g. another hypothesis (counted apart by
+#: :func:`command_error_stats`)
 FAR_ROTATION_RAD = 0.5
 
 
