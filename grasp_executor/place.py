@@ -107,23 +107,10 @@ def plan_descent_rest(
     A fresh :func:`plan_place` from there would start with the held object at the table, inside
     the collision margin, and find no transit (box_a at 5b0bf8b: "start in collision: box_a-table
     0.0 mm" at every yaw after a halt for a late joint state in the descent)."""
-    sc = cfg.advanced.selection
     width = min(held_width_m, cfg.gripper_open_width_m)
     T_pre = make_T(t=(0.0, 0.0, cfg.lift_height_m)) @ plan.T_bg_place
     q_now = np.asarray(q_now, dtype=float)
-    with contextlib.ExitStack() as stack:
-        for oid in scene.attached:
-            stack.enter_context(scene.table_contact_allowed(oid))
-        descend = cartesian_path(
-            scene,
-            scene.fk(q_now),
-            plan.T_bg_place,
-            q_now,
-            sc.cartesian_step_m,
-            max_joint_step_rad=sc.max_joint_step_rad,
-            merge_tol_m=sc.cartesian_merge_tol_m,
-            finger_width_m=width,
-        )
+    descend = _descent(scene, cfg, scene.fk(q_now), plan.T_bg_place, q_now, width)
     if descend is None:
         return dataclasses.replace(plan, reason="no straight descent to the place pose from where it halted")
     retreat = _retreat(scene, cfg, plan.T_bg_place, T_pre, descend[-1])
@@ -141,7 +128,6 @@ def _plan_place_at(
 
     T_bg = T_bo @ np.asarray(T_og, dtype=float)
     T_pre = make_T(t=(0.0, 0.0, cfg.lift_height_m)) @ T_bg
-    sc = cfg.advanced.selection
     width = min(held_width_m, cfg.gripper_open_width_m)
 
     def fail(reason: str) -> PlacePlan:
@@ -149,7 +135,6 @@ def _plan_place_at(
 
     if not (scene.reach_ok(T_pre[:3, 3]) and scene.reach_ok(T_bg[:3, 3])):
         return fail("place pose out of reach")
-    held = scene.attached
     free = lambda q: not scene.in_collision(q, width)  # noqa: E731
     q_pre = scene.ik(T_pre, q_lift, accept=free)
     if q_pre is None:
@@ -157,25 +142,35 @@ def _plan_place_at(
     plan = plan_joint_path(scene, q_lift, q_pre, width, cfg.advanced.planner)
     if not plan.ok:
         return fail(f"no transit to the pre-place: {plan.status}: {plan.reason}")
-    with contextlib.ExitStack() as stack:  # setting it down: the held object meets the table
-        for oid in held:
-            stack.enter_context(scene.table_contact_allowed(oid))
-        descend = cartesian_path(
-            scene,
-            T_pre,
-            T_bg,
-            q_pre,
-            sc.cartesian_step_m,
-            max_joint_step_rad=sc.max_joint_step_rad,
-            merge_tol_m=sc.cartesian_merge_tol_m,
-            finger_width_m=width,
-        )
+    descend = _descent(scene, cfg, T_pre, T_bg, q_pre, width)
     if descend is None:
         return fail("no straight descent to the place pose")
     retreat = _retreat(scene, cfg, T_bg, T_pre, descend[-1])
     if retreat is None:
         return fail("no straight retreat from the place pose")
     return PlacePlan(T_bo, T_bg, plan.waypoints_q, descend, retreat)
+
+
+def _descent(
+    scene: PlanningScene, cfg: ExecutorConfig, T_from: np.ndarray, T_bg: np.ndarray, q_from: np.ndarray,
+    width_m: float,
+) -> np.ndarray | None:  # fmt: skip
+    """The straight descent from ``T_from`` (at ``q_from``) to the place pose ``T_bg``: setting it
+    down, the held objects may meet the table."""
+    sc = cfg.advanced.selection
+    with contextlib.ExitStack() as stack:
+        for oid in scene.attached:
+            stack.enter_context(scene.table_contact_allowed(oid))
+        return cartesian_path(
+            scene,
+            T_from,
+            T_bg,
+            q_from,
+            sc.cartesian_step_m,
+            max_joint_step_rad=sc.max_joint_step_rad,
+            merge_tol_m=sc.cartesian_merge_tol_m,
+            finger_width_m=width_m,
+        )
 
 
 def _retreat(
