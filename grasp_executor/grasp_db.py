@@ -93,7 +93,7 @@ import numpy as np
 
 from grasp_executor.config import ExecutorConfig, GraspDBConfig
 from grasp_executor.grasp_db_candidates import GraspSymmetry, candidate_poses
-from grasp_executor.grasp_db_fill import fill_database
+from grasp_executor.grasp_db_fill import fill_database, usable_counts
 from grasp_executor.grasps import Grasp
 from grasp_executor.mesh_grasps import (
     MeshContext,
@@ -254,19 +254,12 @@ def _stderr_bar(object_id: str) -> Progress:
     return report
 
 
-def _usable_counts(kept, n_poses: int) -> np.ndarray:
-    """Usable grasps per resting pose (one group, all stored poses, without resting poses)."""
-    if not n_poses:
-        return np.array([sum(len(k.members) for k in kept)])
-    return np.sum([k.usable.sum(axis=0) for k in kept], axis=0) if kept else np.zeros(n_poses, int)
-
-
 def _fallback_pass(ctx: MeshContext, sym, cands, poses, kept, report: Progress) -> list:
     """Step 4 again for the resting poses left with fewer than ``fallback_min_usable`` usable
     grasps, at ``fallback_contact_fraction`` and ``fallback_min_quality``, with a budget of half
     ``max_grasps`` (module docstring); [] when every pose is served or the pass is off."""
     db = ctx.db
-    short = _usable_counts(kept, len(poses)) < db.fallback_min_usable
+    short = usable_counts(kept, cands.pose_ok.shape[1]) < db.fallback_min_usable
     if (
         not db.fallback_min_usable
         or not short.any()

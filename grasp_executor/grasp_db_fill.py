@@ -30,7 +30,7 @@ from grasp_executor.mesh_grasps import MeshContext, PoseEval, eval_margins, eval
 from grasp_executor.resting_grasps import table_reasons
 from messages.resting import RestingPose
 
-__all__ = ["KeptClass", "fill_database"]
+__all__ = ["KeptClass", "fill_database", "usable_counts"]
 
 Progress = Callable[[float, str], None]
 _BINS = np.array([d for d in itertools.product((-1, 0, 1), repeat=3) if any(d)], float)
@@ -54,6 +54,15 @@ def _labels(ctx: MeshContext, poses: Sequence[RestingPose], members: list) -> np
     if not poses:
         return np.zeros((len(members), 0), bool)
     return table_reasons(np.array([m[0] for m in members]), poses, ctx.cfg, ctx.pregrasp) == 0
+
+
+def usable_counts(kept: Sequence[KeptClass], n_groups: int) -> np.ndarray:
+    """Usable grasps per resting pose of the classes ``kept`` (symmetric copies counted, each by
+    its own labels); without resting poses one group, every stored pose."""
+    counts = np.zeros(n_groups, int)
+    for e in kept:
+        counts += e.usable.sum(axis=0) if e.usable.shape[1] else len(e.members)
+    return counts
 
 
 def fill_database(
@@ -168,9 +177,7 @@ def fill_database(
 
     active = {g: sorted(heaps[g]) for g in range(n_groups) if heaps[g]}
     cursor = dict.fromkeys(active, 0)
-    counts = np.zeros(n_groups, int)
-    for e in prior:
-        counts += e.usable.sum(axis=0) if e.usable.shape[1] else len(e.members)
+    counts = usable_counts(prior, n_groups)
     while active and total < max_total:
         g = min(active, key=lambda r: (counts[r], r))
         bins_g = active[g]

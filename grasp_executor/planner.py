@@ -18,6 +18,7 @@ import numpy as np
 from grasp_executor.config import ExecutorConfig
 from grasp_executor.errors import ExecutionError
 from grasp_executor.hypotheses import HypothesisGrasps
+from grasp_executor.mesh_grasps import finger_blocked
 from grasp_executor.ports import ViewPath
 from messages.objects import load_object_model
 from messages.se3 import adjoint, inv, make_T
@@ -207,8 +208,6 @@ class ScenePlanner:
         database's generator judged the pad window only."""
         why = self._blocked.get(grasp.grasp_id)
         if why is None:
-            from grasp_executor.mesh_grasps import finger_blocked
-
             why = finger_blocked(self._hypotheses.context(), grasp.T_og, grasp.width_m)
             self._blocked[grasp.grasp_id] = why
         return why
