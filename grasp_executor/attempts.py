@@ -6,9 +6,11 @@ and reason); a failure with the object in the hand (``picked``, e.g. ``misplaced
 after a grasp failed when executed (blocked, missed, slipped, dropped) the planner leaves it and
 its neighbours out of the next selections; after "too_uncertain" the next selection waits for
 TOO_UNCERTAIN_MORE_OBSERVATIONS more fused observations; before the next attempt
-:func:`look_again` moves the wrist camera (if there is one) to the view that most reduces the
-covariance along the chosen grasp's critical axes and waits for the estimate to absorb it, then
-:func:`recover` opens the hand and returns home.
+:func:`release` opens the hand where it is and, when the attempt failed with the hand at the
+object (approach, closing, lift), backs it out along the approach line; then :func:`look_again`
+moves the wrist camera (if there is one) to the view that most reduces the covariance along the
+chosen grasp's critical axes and waits for the estimate to absorb it, and :func:`recover` returns
+home.
 The run ends "succeeded" (detail: the attempt's JSON report) or "failed" (the last class).
 """
 
@@ -32,6 +34,7 @@ __all__ = [
     "TOO_UNCERTAIN_MORE_OBSERVATIONS",
     "look_again",
     "recover",
+    "release",
     "run_picks",
 ]
 
@@ -52,6 +55,11 @@ PICKED_AGAIN = ("misplaced",)
 # still running at 0.66 s).
 BLOCKED_APPROACH = ("overrun",)
 BLOCKED_APPROACH_STATES = ("approach", "closing")
+# States whose failure leaves the hand at the object (in the approach, closed on it or on the
+# first part of the lift): the open hand backs out along the approach line before anything else
+# moves the arm. The way home from there is a joint-space move that swept the open fingers
+# through the object (held-out set d at 01e3281, rnd_125: blocked at 63 mm, then knocked away).
+AT_OBJECT_STATES = ("approach", "closing", pick.LIFTING)
 TOO_UNCERTAIN_MORE_OBSERVATIONS = 5  # a refused estimate: re-select after this many more fused
 VIEW_SETTLE_OBSERVATIONS = 3  # wrist-camera observations to wait for at a new view
 VIEW_SETTLE_TIMEOUT_S = 10.0  # sim s for them (the first at a new view may need a global registration)
@@ -77,7 +85,9 @@ def run_picks(cfg: ExecutorConfig, robot: Robot, planner: Planner) -> int:
             if e.failure_class == "stopped":
                 return 1
             last = (e.failure_class, e.reason)
-            log.warning("attempt %d failed: %s", k, e)
+            ex.last_failure = e.failure_class
+            failed_in = ex.halted_in if ex.status.state == "halted" else ex.status.state
+            log.warning("attempt %d failed in %s: %s", k, failed_in, e)
             ex.set_state("attempt_failed", last_error=e.failure_class, detail=e.reason)
             if ex.picked:
                 if e.failure_class not in PICKED_AGAIN:  # failed with it in the hand: nothing to retry
@@ -89,6 +99,7 @@ def run_picks(cfg: ExecutorConfig, robot: Robot, planner: Planner) -> int:
             est = ex.estimate()
             if e.failure_class == "too_uncertain" and est is not None:
                 ex.need_fused = est.observations_fused + TOO_UNCERTAIN_MORE_OBSERVATIONS
+            release(ex, failed_in)
             if k < cfg.max_attempts:
                 try:
                     ex.views.append(look_again(ex))
@@ -107,13 +118,36 @@ def run_picks(cfg: ExecutorConfig, robot: Robot, planner: Planner) -> int:
     return 1
 
 
-def recover(ex: PickContext) -> None:
-    """After a failed attempt: open, back off upward, return home (only with fresh joint
-    states: after a halt for stale ones, wait for them first)."""
+def release(ex: PickContext, failed_in: str) -> None:
+    """After a failed attempt, first: open the hand where it is (only with fresh joint states:
+    after a halt for stale ones, wait for them first) and, if the attempt failed in one of
+    AT_OBJECT_STATES, back it out straight along the approach line (``Planner.retreat_path``;
+    straight up if that line is blocked), so that no later move sweeps the fingers through the
+    object."""
     cfg = ex.cfg
     try:
         ex.wait_fresh_joint_states("fresh joint states before recovering")
         ex.grip(cfg.gripper_open_width_m, cfg.grasp_force_n)
+        if failed_in not in AT_OBJECT_STATES:
+            return
+        q, w = ex.q_now(), cfg.gripper_open_width_m
+        path = ex.planner.retreat_path(q, w)
+        if path is None:
+            log.warning("no straight retreat along the approach: backing out straight up")
+            path = ex.planner.lift_path(q, w)
+        if path is None:
+            log.warning("no straight way out of the grasp: going home from here")
+            return
+        ex.move(path, cfg.cartesian_velocity_fraction)
+    except ExecutionError as e:
+        log.warning("release failed: %s", e)
+
+
+def recover(ex: PickContext) -> None:
+    """After a failed attempt (and :func:`release`): return home (only with fresh joint states)."""
+    cfg = ex.cfg
+    try:
+        ex.wait_fresh_joint_states("fresh joint states before going home")
         ex.move(np.asarray(cfg.home_q_rad)[None, :], cfg.velocity_fraction)
     except ExecutionError as e:
         log.warning("recovery move failed: %s", e)

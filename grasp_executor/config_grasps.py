@@ -41,6 +41,10 @@ class UncertaintyConfig:
     """P(success) under the pose covariance (grasp_executor/uncertainty.py)."""
 
     min_p_success: float = 0.9  # candidates below are refused with REFUSAL_REASON
+    # the last attempt after a "too_uncertain" one (the estimate did not get certain enough in
+    # more observations: its floor is the cameras' calibration) takes the best grasp down to this
+    # P(success) rather than none; = min_p_success: never
+    last_resort_min_p_success: float = 0.5
     rotation_share: float = 0.5  # of each translation constraint's room the rotations may use
     finger_clearance_m: float = 0.0  # kept free between open finger and object (per side)
     max_rotation_rad: float = 0.3  # validity range of the first-order region
@@ -53,6 +57,11 @@ class UncertaintyConfig:
     def __post_init__(self) -> None:
         if not 0.0 <= self.min_p_success <= 1.0:
             raise ValueError(f"min_p_success must be in [0, 1], got {self.min_p_success}")
+        if not 0.0 <= self.last_resort_min_p_success <= self.min_p_success:
+            raise ValueError(
+                "last_resort_min_p_success must be in [0, min_p_success], got "
+                f"{self.last_resort_min_p_success} (min_p_success {self.min_p_success})"
+            )
         if not 0.0 < self.rotation_share < 1.0:
             raise ValueError(f"rotation_share must be in (0, 1), got {self.rotation_share}")
         if self.finger_clearance_m < 0.0 or not self.max_rotation_rad > 0.0:

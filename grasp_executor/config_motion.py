@@ -77,6 +77,17 @@ class SelectionConfig:
     """
 
     max_approach_up_cos: float = 0.1  # reject if z_g . z_b > this (approach from below)
+    # the planning scene's fingers (the simulator's shapes and collision margins: a grasp whose
+    # pads alone touch first touches ~4 mm wider than its width) must be clear of the object at
+    # the grasp's width plus this (m), else "finger_blocked": a part wider than the contacts
+    # (beyond the fingertips, beside the pads) would stop the closing outside the success band
+    # (success_width_band_m, 8 mm); 0 turns the check off
+    closure_clearance_m: float = 0.0075
+    # a grasp whose open hand (swept to its pre-grasp) comes within the collision margin of the
+    # table at the estimated pose (the estimate a mm low or tilted; the generator put a low
+    # object's fingertips 1 mm above that margin) is raised along -z_g by up to this (m), its
+    # P(success) that of the raised pose; 0: never
+    max_table_lift_m: float = 0.003
     min_pregrasp_height_m: float = 0.02  # pre-grasp TCP height above the table top
     joint_margin_ref: float = 0.15  # normalised joint-limit margin scale of the score
     travel_ref_rad: float = 6.0  # sum |dq| scale of the travel factor
@@ -104,6 +115,14 @@ class SelectionConfig:
 
     def __post_init__(self) -> None:
         _check(-1.0 <= self.max_approach_up_cos <= 1.0, "max_approach_up_cos in [-1, 1]")
+        _check(
+            math.isfinite(self.closure_clearance_m) and self.closure_clearance_m >= 0.0,
+            "closure_clearance_m must be >= 0",
+        )
+        _check(
+            math.isfinite(self.max_table_lift_m) and self.max_table_lift_m >= 0.0,
+            "max_table_lift_m must be >= 0",
+        )
         _check(self.joint_margin_ref > 0 and self.travel_ref_rad > 0, "score refs must be > 0")
         _check(self.cartesian_step_m > 0, "cartesian_step_m must be > 0")
         _check(self.cartesian_merge_tol_m >= 0, "cartesian_merge_tol_m must be >= 0")

@@ -65,6 +65,7 @@ class PickContext:
         self.last_grasp = None  # the grasp chosen by the last selection (for the next view)
         self.views: list[dict] = []  # what each new view after a failure did
         self.halted_in = ""  # the state the last halt stopped (e.g. "approach")
+        self.last_failure = ""  # the failure class of the last failed attempt
 
     # ------------------------------------------------------------ inputs
     def now(self) -> float:

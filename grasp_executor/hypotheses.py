@@ -31,6 +31,7 @@ An estimate without hypotheses takes the plain single-pose path, unchanged.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -134,13 +135,17 @@ class HypothesisGrasps:
         est: ObjectEstimate,
         primary: Callable[[object, np.ndarray], tuple[float, str | None]],
         primary_bound: Callable[[object, np.ndarray], float],
+        min_p: float | None = None,
     ):
         """(P(success) with refusal reason, its upper bound) of the mixture (module docstring),
-        from the single-pose ``primary`` pair; ``est`` without hypotheses returns them unchanged."""
+        from the single-pose ``primary`` pair; ``est`` without hypotheses returns them unchanged.
+        ``min_p``: the refusal threshold (default ``uncertainty.min_p_success``)."""
         terms = relative_symmetries(est)
         if not terms:
             return primary, primary_bound
         ucfg = self.cfg.advanced.uncertainty
+        if min_p is not None:
+            ucfg = dataclasses.replace(ucfg, min_p_success=min_p)
         p_hat = float(est.probability)
         cov = np.asarray(est.cov_bo, dtype=float)
         covs = []

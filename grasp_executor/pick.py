@@ -33,7 +33,14 @@ from grasp_executor.success import assess_closure, assess_grasp
 from grasp_executor.uncertainty import grasp_frame_covariance
 from messages.types import CARRYING_STATES, GripperState, ObjectEstimate
 
-__all__ = ["CHECK_TIMEOUT_S", "PLACE_CHECK_TIMEOUT_S", "attempt", "check_held", "lost_reason"]
+__all__ = [
+    "CHECK_TIMEOUT_S",
+    "PLACE_CHECK_TIMEOUT_S",
+    "attempt",
+    "check_held",
+    "last_resort_min_p",
+    "lost_reason",
+]
 
 log = logging.getLogger("grasp_executor.node")
 
@@ -118,6 +125,24 @@ def _epoch(ex: PickContext, default: int) -> int:
     return e.epoch if e is not None else default
 
 
+def last_resort_min_p(ex: PickContext, k: int) -> float | None:
+    """The refusal threshold of attempt ``k`` when it is a last resort, else None (the configured
+    one): the last attempt after one refused as too uncertain. The estimate did not get certain
+    enough from the observations waited for in between (its floor is the cameras' calibration,
+    which more frames of the same view do not lower), so the best grasp down to
+    ``uncertainty.last_resort_min_p_success`` is tried instead of none."""
+    ucfg = ex.cfg.advanced.uncertainty
+    if k < ex.cfg.max_attempts or k < 2 or ex.last_failure != "too_uncertain":
+        return None
+    if ucfg.last_resort_min_p_success >= ucfg.min_p_success:
+        return None
+    log.info(
+        "last attempt after a too-uncertain one: grasps down to P(success) %.2f (configured %.2f)",
+        ucfg.last_resort_min_p_success, ucfg.min_p_success,
+    )  # fmt: skip
+    return ucfg.last_resort_min_p_success
+
+
 def attempt(ex: PickContext, k: int) -> dict:
     """One attempt; returns its report (JSON-ready) or raises ExecutionError."""
     cfg = ex.cfg
@@ -126,11 +151,14 @@ def attempt(ex: PickContext, k: int) -> dict:
     est = ex.wait_estimate(max(cfg.min_estimate_observations, ex.need_fused), min_epoch=epoch0)
     est = ex.wait_fresh_estimate(est, "planning")
     sd_mm = 1e3 * float(np.sqrt(np.trace(est.cov_bo[3:, 3:])))
+    min_p = last_resort_min_p(ex, k)
     ex.set_state(
-        "planning", detail=f"estimate: {est.observations_fused} fused, translation std {sd_mm:.2f} mm"
+        "planning",
+        detail=f"estimate: {est.observations_fused} fused, translation std {sd_mm:.2f} mm"
+        + ("" if min_p is None else f"; last attempt: grasps down to P(success) {min_p:.2f}"),
     )
     w0 = time.monotonic()  # compute time of the selection, reported only
-    sel = ex.planner.select(est, ex.q_now())
+    sel = ex.planner.select(est, ex.q_now(), min_p_success=min_p)
     plan_wall_s = time.monotonic() - w0
     c = sel.chosen
     ex.last_grasp = c.grasp
@@ -217,6 +245,7 @@ def attempt(ex: PickContext, k: int) -> dict:
         "plan_wall_s": round(plan_wall_s, 3),
         "observations_fused_before_grasp": est.observations_fused,
         "estimate_std_t_mm": round(sd_mm, 3),
+        "min_p_success": cfg.advanced.uncertainty.min_p_success if min_p is None else min_p,
         "outcome": out.reason,
         "approach": approach,
         **place,

@@ -29,6 +29,8 @@ __all__ = ["NoFeasibleGrasp", "ScenePlanner", "failure_class_of", "format_best_r
 
 log = logging.getLogger("grasp_executor.node")
 
+TABLE_LIFT_CLEARANCE_M = 0.0005  # a raised grasp's open hand this far above the table's margin
+TABLE_LIFT_MIN_M = 0.0001  # less is not raised (the clearance covers it)
 BEST_REJECTED_PER_REASON = 3  # rejected candidates reported per reason when nothing is feasible
 REPORT_MAX_CHARS = 2400  # of that report in the error message (an ExecutorStatus detail: <= 4096)
 
@@ -132,13 +134,16 @@ class ScenePlanner:
             self._regions[grasp.grasp_id] = r
         return r
 
-    def _p_success_fns(self, cov_o: np.ndarray):
+    def _p_success_fns(self, cov_o: np.ndarray, min_p: float | None = None):
         """(P(success) with the refusal reason, its cheap upper bound) under the estimate's
         covariance: the bound is the smallest per-axis probability of the grasp-frame error
-        (P of all axes inside <= P of each), from the diagonal of Ad(T_og^-1) cov_o Ad(T_og^-1)^T."""
+        (P of all axes inside <= P of each), from the diagonal of Ad(T_og^-1) cov_o Ad(T_og^-1)^T.
+        ``min_p``: the refusal threshold (default ``uncertainty.min_p_success``)."""
         from grasp_executor.uncertainty import check_p_success, outer_box_bound
 
         ucfg = self.cfg.advanced.uncertainty
+        if min_p is not None:
+            ucfg = dataclasses.replace(ucfg, min_p_success=min_p)
         C = check_spd("cov_bo", cov_o, rel_tol=0.0)
 
         def p_success(grasp, T_bg):
@@ -156,10 +161,11 @@ class ScenePlanner:
 
         return p_success, p_bound
 
-    def select(self, est: ObjectEstimate, q_rad: np.ndarray):
+    def select(self, est: ObjectEstimate, q_rad: np.ndarray, min_p_success: float | None = None):
         """The best grasp that passes every check (a Selection); :class:`NoFeasibleGrasp` (an
         ExecutionError with the class of :func:`failure_class_of`, the rejection counts and the best
-        rejected candidates per reason) when none does."""
+        rejected candidates per reason) when none does. ``min_p_success``: refuse grasps below
+        this P(success) instead of ``uncertainty.min_p_success`` (a last resort)."""
         from grasp_executor.selection import search_grasps
 
         cfg, oid = self.cfg, self.object_id
@@ -168,12 +174,12 @@ class ScenePlanner:
             from grasp_executor.uncertainty import gauge_free_covariance
 
             est = dataclasses.replace(est, cov_bo=gauge_free_covariance(est.cov_bo, self.model.symmetry_axis))
-        p_success, p_bound = self._p_success_fns(est.cov_bo)
+        p_success, p_bound = self._p_success_fns(est.cov_bo, min_p_success)
         if est.hypotheses:  # near-symmetric: the grasp must work under every live hypothesis
             est = self.resting_hypotheses(est)
-            p_success, p_bound = self._hypotheses.p_success_fns(est, p_success, p_bound)
+            p_success, p_bound = self._hypotheses.p_success_fns(est, p_success, p_bound, min_p_success)
         clock = time.monotonic if cfg.advanced.selection.max_ik_wall_s > 0 else None
-        grasps = self.grasps_for(est.T_bo)
+        grasps = self.table_lifted(self.grasps_for(est.T_bo), est.T_bo)
         sc = cfg.advanced.selection
         if self._ik_budget_factor > 1:  # a retry after a search that ran out of IK budget
             more = dataclasses.replace(sc, max_ik_calls=sc.max_ik_calls * self._ik_budget_factor)
@@ -202,15 +208,79 @@ class ScenePlanner:
             return res.selection
         raise NoFeasibleGrasp(len(grasps), res)
 
+    def table_lifted(self, grasps: list, T_bo: np.ndarray) -> list:
+        """``grasps`` with each one whose open hand (the finger and palm boxes swept to the
+        pre-grasp, :func:`grasp_executor.resting_grasps.table_pullback_m`) would come within
+        ``collision.env_margin_m`` (+ 0.5 mm) of the table at ``T_bo`` raised along -z_g by
+        what it lacks, when that is at most ``selection.max_table_lift_m``: a low object's grasps
+        keep the fingertips 1 mm above the margin at the stored resting pose, so an estimate a mm
+        low or tilted would otherwise refuse them all ("grasp_in_collision", the fingers in the
+        table's margin: held-out rnd_625). The raised grasp is a new one (id ``<id>+<0.1 mm>``)
+        whose tolerance region is the original's shifted by the lift (less depth on the pads)."""
+        from grasp_executor.resting_grasps import lift_needed_m
+
+        max_lift = self.cfg.advanced.selection.max_table_lift_m
+        if max_lift <= 0.0 or not grasps:
+            return grasps
+        T_bg = np.einsum("ij,njk->nik", np.asarray(T_bo, float), np.array([g.T_og for g in grasps]))
+        need = lift_needed_m(T_bg, self.cfg, self.cfg.pregrasp_offset_m, TABLE_LIFT_CLEARANCE_M)
+        need = np.where(need < TABLE_LIFT_MIN_M, 0.0, need)  # within the clearance: as it is
+        out, n = [], 0
+        for g, d in zip(grasps, need, strict=True):
+            if TABLE_LIFT_MIN_M <= d <= max_lift:
+                g = self._lifted(g, float(d))
+                n += 1
+            out.append(g)
+        if n:
+            log.info("%d grasps raised by up to %.1f mm: their hand in the table's margin at the estimate",
+                     n, 1e3 * float(need[need <= max_lift].max()))  # fmt: skip
+        return out
+
+    def _lifted(self, grasp, d: float):
+        from grasp_executor.grasps import Grasp
+
+        gid = f"{grasp.grasp_id}+{round(d * 1e4)}"
+        if gid not in self._regions:
+            self._regions[gid] = self._region(grasp).shifted(np.array([0.0, 0.0, 0.0, 0.0, 0.0, -d]))
+            self.margins[gid] = self.margins[grasp.grasp_id]
+        T = np.asarray(grasp.T_og, float) @ make_T(t=(0.0, 0.0, -d))
+        return Grasp(gid, T, grasp.width_m, grasp.quality, grasp.approach_axis_o, grasp.equivalence_class)
+
     def finger_check(self, grasp) -> str:
-        """Why a finger of ``grasp`` would meet the object above its pad before the pad touches
-        (:func:`grasp_executor.mesh_grasps.finger_blocked`; "" when it would not), cached: the
-        database's generator judged the pad window only."""
+        """Why a finger of ``grasp`` would meet the object before its pad touches ("" when it
+        would not), cached: the database's generator judged the pad window only. First the
+        planning scene's own fingers (the simulator's shapes and margins) at the grasp's width
+        plus ``selection.closure_clearance_m`` (:meth:`PlanningScene.finger_distance`: a part of
+        the object beyond the fingertips or beside the pads that would stop the closing), then
+        the inner faces above the pads on the mesh
+        (:func:`grasp_executor.mesh_grasps.finger_blocked`).
+
+        Measured (session 27, each usable grasp at its resting pose, PyBullet's finger hulls
+        closed on the collision model): 254 of 774 grasps of held-out rnd_125 first touched at
+        about 63 mm where 22 mm was expected, all passed by the mesh check (their fingertips on
+        the object's body); the assets' duck and mug had 42 and 48 such grasps."""
         why = self._blocked.get(grasp.grasp_id)
         if why is None:
-            why = finger_blocked(self._hypotheses.context(), grasp.T_og, grasp.width_m)
+            why = self._closure_blocked(grasp) or finger_blocked(
+                self._hypotheses.context(), grasp.T_og, grasp.width_m
+            )
             self._blocked[grasp.grasp_id] = why
         return why
+
+    def _closure_blocked(self, grasp) -> str:
+        extra = self.cfg.advanced.selection.closure_clearance_m
+        if extra <= 0.0:
+            return ""
+        w = grasp.width_m + extra
+        if w > self.cfg.hardware.hand.max_width_m:  # not judged: the open hand is that wide
+            return ""
+        d = self.scene.finger_distance(self.object_id, grasp.T_og, w)
+        if d > 0.0:
+            return ""
+        return (
+            f"the fingers touch the object at {1e3 * w:.1f} mm ({1e3 * -d:.1f} mm deep), "
+            f"{1e3 * extra:.0f} mm wider than the grasp's {1e3 * grasp.width_m:.1f} mm"
+        )
 
     def resting_hypotheses(self, est: ObjectEstimate) -> ObjectEstimate:
         """``est`` without the hypotheses that lie on no stored resting pose, when ``est`` itself
@@ -313,15 +383,27 @@ class ScenePlanner:
 
     def lift_path(self, q_rad: np.ndarray, width_m: float) -> np.ndarray | None:
         """Straight up by ``lift_height_m`` from where the hand is at ``q_rad`` (the closed loop moved it)."""
+        T_now = self.scene.fk(q_rad)
+        return self._straight(q_rad, T_now, make_T(t=(0.0, 0.0, self.cfg.lift_height_m)) @ T_now, width_m)
+
+    def retreat_path(self, q_rad: np.ndarray, width_m: float) -> np.ndarray | None:
+        """Straight back along -z_g by ``pregrasp_offset_m`` from where the hand is at ``q_rad``:
+        the line an approach came in on, reversed (out of a grasp that failed)."""
+        T_now = self.scene.fk(q_rad)
+        return self._straight(
+            q_rad, T_now, T_now @ make_T(t=(0.0, 0.0, -self.cfg.pregrasp_offset_m)), width_m
+        )
+
+    def _straight(self, q_rad: np.ndarray, T_from: np.ndarray, T_to: np.ndarray, width_m: float):
+        """The verified straight TCP path ``T_from`` -> ``T_to`` from ``q_rad`` (the object's own
+        collision model ignored: the fingers are around it), or None."""
         from grasp_executor.motion import cartesian_path
 
         cfg, sc = self.cfg, self.cfg.advanced.selection
-        T_now = self.scene.fk(q_rad)
-        T_up = make_T(t=(0.0, 0.0, cfg.lift_height_m)) @ T_now
         return cartesian_path(
             self.scene,
-            T_now,
-            T_up,
+            T_from,
+            T_to,
             q_rad,
             sc.cartesian_step_m,
             max_joint_step_rad=sc.max_joint_step_rad,

@@ -444,6 +444,36 @@ class PlanningScene:
         finally:
             self._restore(saved)
 
+    def finger_distance(self, object_id: str, T_og: np.ndarray, finger_width_m: float) -> float:
+        """Smallest distance (m; <= 0: touching, the collision margins of the shapes included,
+        as in the simulator's physics) between the fingers opened to ``finger_width_m`` and
+        object ``object_id`` where the grasp ``T_og`` (frame o) puts it relative to the hand.
+
+        Only the relative geometry counts: the object is moved for the query to the arm's
+        current TCP times ``inv(T_og)``, then put back; the arm does not move. A grasp whose
+        fingers touch the object at a width well above its own (a part wider than the pads'
+        contacts, beyond the fingertips or beside the pads) closes "blocked" there."""
+        if object_id not in self._objects:
+            raise ValueError(f"finger_distance: unknown object {object_id!r}")
+        if not 0.0 <= finger_width_m <= self.cfg.hardware.hand.max_width_m + 1e-9:
+            raise ValueError(f"finger_width_m {finger_width_m} outside [0, max_width_m]")
+        c, body = self._client, self._objects[object_id][0]
+        pos, orn = p.getBasePositionAndOrientation(body, physicsClientId=c)
+        saved = self._get_joints()
+        try:
+            self._set_joints(np.asarray(saved[: len(ARM_JOINTS)]), finger_width_m)
+            T_bg = self._link_T(self.tcp_link) @ self.T_link_g
+            self._move_body(object_id, T_bg @ inv(np.asarray(T_og, dtype=float)))
+            probe = 0.05  # m: farther than that is "far"
+            d = probe
+            for link in FINGER_JOINTS:
+                for pt in p.getClosestPoints(self._robot, body, probe, linkIndexA=link, physicsClientId=c):
+                    d = min(d, float(pt[8]))
+            return d
+        finally:
+            p.resetBasePositionAndOrientation(body, pos, orn, physicsClientId=c)
+            self._restore(saved)
+
     def in_collision(self, q7: np.ndarray, finger_width_m: float, ignore_object: str | None = None) -> bool:
         """True if :meth:`collisions` reports any pair."""
         return bool(self.collisions(q7, finger_width_m, ignore_object))

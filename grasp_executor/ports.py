@@ -142,8 +142,9 @@ class Planner(Protocol):
     is left; the others return None (or a PlacePlan with a reason) when they find no motion.
     """
 
-    def select(self, est: ObjectEstimate, q_rad: np.ndarray):
-        """The chosen :class:`grasp_executor.selection.Selection` for estimate ``est`` from ``q_rad``."""
+    def select(self, est: ObjectEstimate, q_rad: np.ndarray, min_p_success: float | None = None):
+        """The chosen :class:`grasp_executor.selection.Selection` for estimate ``est`` from ``q_rad``
+        (grasps below ``min_p_success`` refused; default the configured threshold)."""
         ...
 
     def approach(self, grasp) -> Approach:
@@ -157,6 +158,11 @@ class Planner(Protocol):
 
     def lift_path(self, q_rad: np.ndarray, width_m: float) -> np.ndarray | None:
         """Straight up by ``lift_height_m`` from ``q_rad`` with the fingers at ``width_m``."""
+        ...
+
+    def retreat_path(self, q_rad: np.ndarray, width_m: float) -> np.ndarray | None:
+        """Straight back along -z_g by ``pregrasp_offset_m`` from ``q_rad`` (the fingers at
+        ``width_m``): out of a grasp the way its approach came in."""
         ...
 
     def hold(self, grasp) -> None:

@@ -37,6 +37,7 @@ from messages.resting import RestingPose
 __all__ = [
     "REASONS",
     "hand_boxes_g",
+    "lift_needed_m",
     "pose_approach_frames",
     "table_pullback_m",
     "table_reasons",
@@ -107,7 +108,16 @@ def table_pullback_m(
     the pre-grasp) ``collision.env_margin_m + clearance_m`` above the table in ``pose``; 0 where it
     is already that high, inf where the approach is not at least 17 deg downwards."""
     a, t_z = _heights(T_og, [pose])
-    a, t_z = a[:, 0], t_z[:, 0]
+    return _backoff(a[:, 0], t_z[:, 0], cfg, pregrasp_m, clearance_m)
+
+
+def lift_needed_m(T_bg: np.ndarray, cfg: ExecutorConfig, pregrasp_m: float, clearance_m: float) -> np.ndarray:
+    """:func:`table_pullback_m` of grasps at ``T_bg`` (N,4,4, frame b: e.g. at an estimated pose)."""
+    T = np.asarray(T_bg, float).reshape(-1, 4, 4)
+    return _backoff(T[:, 2, :3], T[:, 2, 3], cfg, pregrasp_m, clearance_m)
+
+
+def _backoff(a: np.ndarray, t_z: np.ndarray, cfg: ExecutorConfig, pregrasp_m: float, clearance_m: float):
     table_z = float(cfg.table_box_m()[1][2])
     need = (
         table_z

@@ -118,6 +118,7 @@ class FakeRobot:
         self.halts: list[str] = []
         self.trajectories: list[tuple[str, np.ndarray, np.ndarray]] = []  # (state, P, t)
         self.grips: list[tuple[str, float]] = []  # (state, width_m)
+        self.commands: list[tuple[str, str]] = []  # (state, "trajectory" / "gripper"), in order sent
         self._results: dict[Command, CommandStatus] = {}
         self._seq = 0
         self._motion: _Motion | None = None
@@ -177,6 +178,7 @@ class FakeRobot:
     # ------------------------------------------------------------ commands
     def _command(self, kind: str) -> Command:
         self._seq += 1
+        self.commands.append((self._state, kind))
         return Command(kind, self._seq)
 
     def _nth(self, kind: str) -> int:

@@ -22,7 +22,16 @@ from messages.se3 import make_T, rot_z
 from tests.support.configs import with_advanced
 from tests.support.fake_robot import FakeRobot, Script
 
-__all__ = ["BOX_T_BO", "FAST", "PickRun", "assert_implements", "big_cov", "fast_cfg", "run_pick"]
+__all__ = [
+    "BOX_T_BO",
+    "FAST",
+    "PickRun",
+    "assert_implements",
+    "big_cov",
+    "fast_cfg",
+    "planning_scene",
+    "run_pick",
+]
 
 #: the box on the table in front of the robot (as in tests/integration/test_pick_failures.py)
 BOX_T_BO = make_T(rot_z(0.4), (0.5, 0.0, 0.055))
@@ -38,7 +47,8 @@ def fast_cfg(**kw) -> ExecutorConfig:
 
 
 @functools.cache
-def _scene():
+def planning_scene():
+    """The planning scene every pick of the test process shares (FK for the tests' checks too)."""
     from grasp_executor.planning_scene import PlanningScene
 
     return PlanningScene(_DEFAULT)
@@ -67,7 +77,7 @@ class PickRun:
 def run_pick(script: Script | None = None, cfg: ExecutorConfig = FAST) -> PickRun:
     """The executor's whole run (:func:`run_picks`) on ``script`` (default: the box at BOX_T_BO)."""
     script = script if script is not None else Script(T_bo=BOX_T_BO)
-    planner = ScenePlanner(cfg, scene=_scene())
+    planner = ScenePlanner(cfg, scene=planning_scene())
     robot = FakeRobot(cfg, script, {g.grasp_id: g.width_m for g in planner.grasps})
     try:
         rc = run_picks(cfg, robot, planner)

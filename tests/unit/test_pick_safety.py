@@ -68,7 +68,7 @@ def test_a_trajectory_past_its_planned_time_is_halted():
     limit = float(reason.split("limit ")[1].split(" s")[0])
     assert limit == pytest.approx(1.1 * planned + 0.5, abs=0.01)
     running = float(reason.split("still running ")[1].split(" s")[0])
-    assert limit < running <= limit + 0.06
+    assert limit - 0.005 < running <= limit + 0.06  # past the limit (both printed to 0.01 s)
 
 
 def test_stale_estimate_at_planning_waits_then_halts():

@@ -16,10 +16,10 @@ import pytest
 
 from messages.camera_model import CameraConfig
 from messages.scenario import ScenarioConfig
-from messages.se3 import make_T
+from messages.se3 import inv, make_T, rotation_angle_rad
 from tests.support.configs import with_advanced, with_scenario
 from tests.support.fake_robot import Close, Script
-from tests.support.pick_rig import BOX_T_BO, FAST, big_cov, fast_cfg, run_pick
+from tests.support.pick_rig import BOX_T_BO, FAST, big_cov, fast_cfg, planning_scene, run_pick
 
 PICK_STATES = [
     "waiting_for_estimate",
@@ -158,6 +158,45 @@ def test_too_uncertain_waits_for_five_more_observations_then_succeeds():
     assert json.loads(run.final.detail)["observations_fused_before_grasp"] == 8
 
 
+def test_the_last_attempt_after_too_uncertain_ones_takes_the_best_grasp_above_the_last_resort():
+    """The covariance stays at 10 mm (the best box grasp at P 0.73) however many observations are
+    fused: refused twice at 0.9, the third and last attempt takes a grasp down to 0.5."""
+    run = run_pick(_script(cov_bo=lambda n: big_cov(0.010, 0.02)), fast_cfg(max_attempts=3))
+    assert run.rc == 0, run.failures()
+    assert [c for c, _ in run.failures()] == ["too_uncertain", "too_uncertain"]
+    planning = [s.detail for s in run.robot.statuses if s.state == "planning"]
+    assert ["last attempt" in d for d in planning] == [False, False, True]
+    info = json.loads(run.final.detail)
+    assert info["min_p_success"] == 0.5 and 0.5 <= info["factors"]["p_success"] < 0.9
+
+
+def test_no_last_resort_when_it_is_turned_off_or_the_last_failure_was_another():
+    cfg = fast_cfg(max_attempts=2)
+    off = with_advanced(
+        cfg, uncertainty=dataclasses.replace(cfg.advanced.uncertainty, last_resort_min_p_success=0.9)
+    )
+    run = run_pick(_script(cov_bo=lambda n: big_cov(0.010, 0.02)), off)
+    assert [c for c, _ in run.failures()] == ["too_uncertain", "too_uncertain"]
+    # a grasp that failed when executed (blocked), then a too-uncertain estimate: strict
+    run = run_pick(
+        _script(
+            closes=(Close(width_m=0.07),),
+            cov_bo=lambda n: big_cov(0.001, 0.003) if n < 8 else big_cov(0.010, 0.02),
+        ),
+        fast_cfg(max_attempts=2),
+    )
+    assert [c for c, _ in run.failures()] == ["blocked", "too_uncertain"]
+
+
+def test_the_last_resort_threshold_is_checked():
+    from grasp_executor.config import UncertaintyConfig
+
+    with pytest.raises(ValueError, match="last_resort_min_p_success"):
+        UncertaintyConfig(min_p_success=0.8, last_resort_min_p_success=0.85)
+    with pytest.raises(ValueError, match="last_resort_min_p_success"):
+        UncertaintyConfig(last_resort_min_p_success=-0.1)
+
+
 def test_a_failed_grasp_is_retried_after_recovering():
     run = run_pick(_script(closes=(Close(width_m=0.0, contact=False), Close())), fast_cfg(max_attempts=3))
     assert run.rc == 0, run.failures()
@@ -170,6 +209,38 @@ def test_a_failed_grasp_is_retried_after_recovering():
     assert recovery == [0.08]
     home = [P[-1] for s, P, _ in run.robot.trajectories if s == "attempt_failed"]
     np.testing.assert_allclose(home[-1], run.robot.cfg.home_q_rad, atol=1e-9)
+
+
+@pytest.mark.parametrize(
+    ("close", "failure"),
+    [(Close(width_m=0.07), "blocked"), (Close(width_m=0.0, contact=False), "missed")],
+)
+def test_a_failed_grasp_opens_and_backs_out_along_the_approach_before_going_home(close, failure):
+    """Closed on something wider, or on nothing: the hand opens where it is, then backs out
+    straight along -z_g by the pre-grasp offset (the approach reversed), then goes home; no
+    joint-space move leaves the grasp pose with the fingers at the object."""
+    run = run_pick(_script(closes=(close,)), fast_cfg(max_attempts=1))
+    assert _failed_once(run, failure)
+    after = [k for s, k in run.robot.commands if s == "attempt_failed"]
+    assert after == ["gripper", "trajectory", "trajectory"]  # open, retreat, home
+    assert [w for s, w in run.robot.grips if s == "attempt_failed"] == [0.08]
+    retreat, home = (P for s, P, _ in run.robot.trajectories if s == "attempt_failed")
+    scene = planning_scene()
+    T0, T1 = scene.fk(retreat[0]), scene.fk(retreat[-1])
+    back = inv(T0) @ T1  # in the grasp frame at the start: straight back along -z_g
+    np.testing.assert_allclose(back[:3, 3], [0.0, 0.0, -run.robot.cfg.pregrasp_offset_m], atol=1e-3)
+    assert rotation_angle_rad(back[:3, :3]) < 1e-2
+    for q in retreat:  # every waypoint on the line
+        d = (inv(T0) @ scene.fk(q))[:3, 3]
+        assert np.hypot(d[0], d[1]) < 2e-3
+    np.testing.assert_allclose(home[-1], run.robot.cfg.home_q_rad, atol=1e-9)
+
+
+def test_a_failure_away_from_the_object_goes_home_without_a_retreat():
+    run = run_pick(_script(cov_bo=lambda n: big_cov(0.05)), fast_cfg(max_attempts=1))
+    assert run.failures()[0][0] == "too_uncertain"
+    # the hand opens; the arm, at home for the planning, has nowhere to back out to (or go)
+    assert [k for s, k in run.robot.commands if s == "attempt_failed"] == ["gripper"]
 
 
 def test_the_budget_runs_out_with_the_same_cause():

@@ -136,3 +136,64 @@ def test_a_resting_pose_is_matched_up_to_half_the_angle_to_the_next(planner):
             assert got == planner.grasps
         else:
             assert len(got) == len(planner.db.usable_from(expect))
+
+
+# ------------------------------------------------------------ grasps raised off the table
+def _jenga_planner(**selection):
+    from tests.support.configs import with_scenario
+    from tests.support.pick_rig import planning_scene
+
+    cfg = with_scenario(CFG, target_object_id="jenga")
+    if selection:
+        cfg = with_advanced(cfg, selection=dataclasses.replace(cfg.advanced.selection, **selection))
+    return ScenePlanner(cfg, scene=planning_scene())
+
+
+def _lying_flat(pl, dz: float) -> tuple[np.ndarray, list]:
+    """The jenga block on its lowest resting pose, its estimate ``dz`` off in height, and the
+    grasps usable from that pose."""
+    k = int(np.argmin([r.height_m for r in pl.db.resting]))
+    rest = pl.db.resting[k]
+    T_bo = make_T(rot_z(0.3) @ rest.R_bo, (0.5, 0.05, rest.height_m + dz))
+    return T_bo, [pl.grasps[i] for i in pl.db.usable_from(k)]
+
+
+def test_grasps_whose_hand_an_estimate_too_low_puts_in_the_tables_margin_are_raised():
+    """2 mm low: the fingertips the generator kept 1 mm above the 3 mm margin come within it;
+    those grasps are raised along -z_g by what they lack (at most 3 mm), the others are kept, and
+    a raised grasp's tolerance region is the original's with its depth room moved by the lift."""
+    from grasp_executor.planner import TABLE_LIFT_CLEARANCE_M
+    from grasp_executor.resting_grasps import lift_needed_m
+
+    pl = _jenga_planner()
+    T_bo, grasps = _lying_flat(pl, -0.002)
+    out = pl.table_lifted(grasps, T_bo)
+    assert len(out) == len(grasps)
+    raised = [(g, h) for g, h in zip(grasps, out, strict=True) if h.grasp_id != g.grasp_id]
+    assert raised, "a low block 2 mm low: some grasps need raising"
+    for g, h in raised:
+        back = np.linalg.inv(g.T_og) @ h.T_og
+        d = -back[2, 3]
+        assert 0.0 < d <= 0.003 and np.allclose(back[:3, :3], np.eye(3)) and np.allclose(back[:2, 3], 0.0)
+        assert h.grasp_id == f"{g.grasp_id}+{round(d * 1e4)}" and h.width_m == g.width_m
+        left = lift_needed_m((T_bo @ h.T_og)[None], pl.cfg, pl.cfg.pregrasp_offset_m, TABLE_LIFT_CLEARANCE_M)
+        assert left[0] == pytest.approx(0.0, abs=1e-9)  # clear of the margin now
+        r0, r1 = pl._region(g), pl._region(h)
+        np.testing.assert_allclose(r1.lower, r0.lower + [0, 0, 0, 0, 0, d])
+        np.testing.assert_allclose(r1.upper, r0.upper + [0, 0, 0, 0, 0, d])
+    # at the true height nothing needs it; 10 mm low, the grasps that lack more than 3 mm are kept
+    # as they are (then refused in the table's margin)
+    T_true, _ = _lying_flat(pl, 0.0)
+    assert [h.grasp_id for h in pl.table_lifted(grasps, T_true)] == [g.grasp_id for g in grasps]
+    T_far, _ = _lying_flat(pl, -0.010)
+    need = lift_needed_m(
+        T_far @ np.array([g.T_og for g in grasps]), pl.cfg, pl.cfg.pregrasp_offset_m, TABLE_LIFT_CLEARANCE_M
+    )
+    kept = [h.grasp_id == g.grasp_id for g, h in zip(grasps, pl.table_lifted(grasps, T_far), strict=True)]
+    assert any(need > 0.003) and all(k for k, n in zip(kept, need, strict=True) if n > 0.003)
+
+
+def test_no_grasp_is_raised_when_it_is_turned_off():
+    pl = _jenga_planner(max_table_lift_m=0.0)
+    T_bo, grasps = _lying_flat(pl, -0.002)
+    assert pl.table_lifted(grasps, T_bo) == grasps
