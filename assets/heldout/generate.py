@@ -5,6 +5,7 @@ dir) with ``objects add``.
     .venv/bin/python assets/heldout/generate.py --set b        # ... of set b (assets/heldout_b/)
     .venv/bin/python assets/heldout/generate.py --set c        # ... of set c (assets/heldout_c/)
     .venv/bin/python assets/heldout/generate.py --set d        # ... of set d (assets/heldout_d/)
+    .venv/bin/python assets/heldout/generate.py --set e        # ... of set e (assets/heldout_e/)
     .venv/bin/python assets/heldout/generate.py --only bottle  # some of them
     .venv/bin/python assets/heldout/generate.py --check        # exit 1 if a source mesh differs
     .venv/bin/python assets/heldout/generate.py --list         # ids and sources
@@ -18,7 +19,9 @@ so it is no longer unseen either. Set c was written down by the same kind of rul
 failures were read in sessions 24-26 (its cone's and rnd_350's empty databases led to the
 generator's fallback pass, developed on cones and plates of our own), so it is no longer fully
 unseen. Set d was written down in session 26 (``random_urdfs`` 025, 125, ..., 925; five generated
-shapes) before any of it was built, and is only benchmarked.
+shapes) before any of it was built and only benchmarked; its failures were read in sessions 26-27,
+so it is no longer unseen. Set e was written down in session 27 (``random_urdfs`` 075, 175, ...,
+975; five generated shapes) before any of it was built, and is only benchmarked.
 
 No mesh here was ever in ``assets/objects/`` and nothing in the code was tuned on them: they are
 what a new user would bring. Two kinds:
@@ -218,12 +221,55 @@ PYBULLET_D: dict[str, tuple[str, float, str]] = {
     for k in range(25, 1000, 100)
 }
 
+#: set e, generated shapes (written down in session 27 before any was built, after sets a-d had
+#: been read; only benchmarked)
+GENERATED_E: dict[str, tuple[Callable[[], Mesh], str]] = {
+    "bottle_e": (
+        lambda: S.revolve(
+            [(0.0, 0.0), (0.025, 0.0), (0.025, 0.07), (0.012, 0.085), (0.012, 0.105), (0.0, 0.105)], 24
+        ),
+        "bottle (24 sides), 50 mm body, 24 mm neck, 105 mm tall",
+    ),
+    "puck_e": (
+        lambda: S.revolve([(0.0, 0.0), (0.035, 0.0), (0.035, 0.02), (0.0, 0.02)], 32),
+        "puck (32 sides), 70 mm across, 20 mm tall",
+    ),
+    "tri_bar_e": (
+        lambda: S.extrude_polygon(S.ngon(3, 0.02), 0.09),
+        "triangular bar, 35 mm sides, 90 mm long",
+    ),
+    "dumbbell_e": (
+        lambda: S.revolve(
+            [
+                (0.0, 0.0),
+                (0.022, 0.0),
+                (0.022, 0.025),
+                (0.01, 0.025),
+                (0.01, 0.075),
+                (0.022, 0.075),
+                (0.022, 0.1),
+                (0.0, 0.1),
+            ],
+            20,
+        ),  # fmt: skip
+        "dumbbell (20 sides): two 44 mm discs 25 mm thick on a 20 mm bar, 100 mm long",
+    ),
+    "box_tall_e": (lambda: S.box((0.04, 0.045, 0.1)), "box 40 x 45 x 100 mm"),
+}
+
+#: set e, from pybullet_data (by rule: random objects 075, 175, ..., 975 at 0.01)
+PYBULLET_E: dict[str, tuple[str, float, str]] = {
+    f"rnd_{k:03d}": (f"random_urdfs/{k:03d}/{k:03d}.obj", 0.01, f"procedural random object {k:03d}")
+    for k in range(75, 1000, 100)
+}
+
 #: set name -> (directory, generated, pybullet_data)
 SETS = {
     "a": (HERE, GENERATED, PYBULLET),
     "b": (HERE.parent / "heldout_b", GENERATED_B, PYBULLET_B),
     "c": (HERE.parent / "heldout_c", GENERATED_C, PYBULLET_C),
     "d": (HERE.parent / "heldout_d", GENERATED_D, PYBULLET_D),
+    "e": (HERE.parent / "heldout_e", GENERATED_E, PYBULLET_E),
 }
 
 
