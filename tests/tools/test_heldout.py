@@ -1,4 +1,4 @@
-"""The held-out object sets (assets/heldout/ and assets/heldout_b/ to _d/, each its own objects
+"""The held-out object sets (assets/heldout/ and assets/heldout_b/ to _e/, each its own objects
 dir): at least 10 meshes each that were never in assets/objects/, each a model that loads with a
 current grasp database, reproducible from assets/heldout/generate.py, and small."""
 
