@@ -31,14 +31,13 @@ An estimate without hypotheses takes the plain single-pose path, unchanged.
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 
-from grasp_executor.config import ExecutorConfig
+from grasp_executor.config import ExecutorConfig, UncertaintyConfig
 from grasp_executor.mesh_grasps import (
     MeshContext,
     db_config,
@@ -135,17 +134,15 @@ class HypothesisGrasps:
         est: ObjectEstimate,
         primary: Callable[[object, np.ndarray], tuple[float, str | None]],
         primary_bound: Callable[[object, np.ndarray], float],
-        min_p: float | None = None,
+        ucfg: UncertaintyConfig | None = None,
     ):
         """(P(success) with refusal reason, its upper bound) of the mixture (module docstring),
         from the single-pose ``primary`` pair; ``est`` without hypotheses returns them unchanged.
-        ``min_p``: the refusal threshold (default ``uncertainty.min_p_success``)."""
+        ``ucfg``: the P(success) settings and threshold (default ``cfg.advanced.uncertainty``)."""
         terms = relative_symmetries(est)
         if not terms:
             return primary, primary_bound
-        ucfg = self.cfg.advanced.uncertainty
-        if min_p is not None:
-            ucfg = dataclasses.replace(ucfg, min_p_success=min_p)
+        ucfg = ucfg or self.cfg.advanced.uncertainty
         p_hat = float(est.probability)
         cov = np.asarray(est.cov_bo, dtype=float)
         covs = []

@@ -134,16 +134,14 @@ class ScenePlanner:
             self._regions[grasp.grasp_id] = r
         return r
 
-    def _p_success_fns(self, cov_o: np.ndarray, min_p: float | None = None):
+    def _p_success_fns(self, cov_o: np.ndarray, ucfg=None):
         """(P(success) with the refusal reason, its cheap upper bound) under the estimate's
-        covariance: the bound is the smallest per-axis probability of the grasp-frame error
-        (P of all axes inside <= P of each), from the diagonal of Ad(T_og^-1) cov_o Ad(T_og^-1)^T.
-        ``min_p``: the refusal threshold (default ``uncertainty.min_p_success``)."""
+        covariance, with the settings and threshold ``ucfg`` (default ``advanced.uncertainty``):
+        the bound is the smallest per-axis probability of the grasp-frame error (P of all axes
+        inside <= P of each), from the diagonal of Ad(T_og^-1) cov_o Ad(T_og^-1)^T."""
         from grasp_executor.uncertainty import check_p_success, outer_box_bound
 
-        ucfg = self.cfg.advanced.uncertainty
-        if min_p is not None:
-            ucfg = dataclasses.replace(ucfg, min_p_success=min_p)
+        ucfg = ucfg or self.cfg.advanced.uncertainty
         C = check_spd("cov_bo", cov_o, rel_tol=0.0)
 
         def p_success(grasp, T_bg):
@@ -174,10 +172,13 @@ class ScenePlanner:
             from grasp_executor.uncertainty import gauge_free_covariance
 
             est = dataclasses.replace(est, cov_bo=gauge_free_covariance(est.cov_bo, self.model.symmetry_axis))
-        p_success, p_bound = self._p_success_fns(est.cov_bo, min_p_success)
+        ucfg = cfg.advanced.uncertainty
+        if min_p_success is not None:
+            ucfg = dataclasses.replace(ucfg, min_p_success=min_p_success)
+        p_success, p_bound = self._p_success_fns(est.cov_bo, ucfg)
         if est.hypotheses:  # near-symmetric: the grasp must work under every live hypothesis
             est = self.resting_hypotheses(est)
-            p_success, p_bound = self._hypotheses.p_success_fns(est, p_success, p_bound, min_p_success)
+            p_success, p_bound = self._hypotheses.p_success_fns(est, p_success, p_bound, ucfg)
         clock = time.monotonic if cfg.advanced.selection.max_ik_wall_s > 0 else None
         grasps = self.table_lifted(self.grasps_for(est.T_bo), est.T_bo)
         sc = cfg.advanced.selection
@@ -224,25 +225,23 @@ class ScenePlanner:
             return grasps
         T_bg = np.einsum("ij,njk->nik", np.asarray(T_bo, float), np.array([g.T_og for g in grasps]))
         need = lift_needed_m(T_bg, self.cfg, self.cfg.pregrasp_offset_m, TABLE_LIFT_CLEARANCE_M)
-        need = np.where(need < TABLE_LIFT_MIN_M, 0.0, need)  # within the clearance: as it is
-        out, n = [], 0
-        for g, d in zip(grasps, need, strict=True):
-            if TABLE_LIFT_MIN_M <= d <= max_lift:
-                g = self._lifted(g, float(d))
-                n += 1
-            out.append(g)
-        if n:
+        lift = (need >= TABLE_LIFT_MIN_M) & (need <= max_lift)  # less: the clearance covers it
+        out = [self._lifted(g, float(d)) if up else g for g, d, up in zip(grasps, need, lift, strict=True)]
+        if lift.any():
             log.info("%d grasps raised by up to %.1f mm: their hand in the table's margin at the estimate",
-                     n, 1e3 * float(need[need <= max_lift].max()))  # fmt: skip
+                     int(lift.sum()), 1e3 * float(need[lift].max()))  # fmt: skip
         return out
 
     def _lifted(self, grasp, d: float):
+        """``grasp`` raised by ``d`` (m), rounded up to 0.1 mm (never less than it lacks) so that
+        its id, pose and region agree."""
         from grasp_executor.grasps import Grasp
 
-        gid = f"{grasp.grasp_id}+{round(d * 1e4)}"
+        steps = math.ceil(d * 1e4 - 1e-9)
+        d = steps * 1e-4
+        gid = f"{grasp.grasp_id}+{steps}"
         if gid not in self._regions:
             self._regions[gid] = self._region(grasp).shifted(np.array([0.0, 0.0, 0.0, 0.0, 0.0, -d]))
-            self.margins[gid] = self.margins[grasp.grasp_id]
         T = np.asarray(grasp.T_og, float) @ make_T(t=(0.0, 0.0, -d))
         return Grasp(gid, T, grasp.width_m, grasp.quality, grasp.approach_axis_o, grasp.equivalence_class)
 
