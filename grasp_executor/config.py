@@ -86,8 +86,12 @@ class ExecutorConfig:
     (robot at rest) a stale estimate is not yet a failure: wait up to ``estimate_fresh_wait_s`` (sim
     s) for a fresh one, then halt "stale_estimate". After a verified grasp, with ``place``, carry
     the object to the scenario's place pose and set it down; the place counts when the re-perceived
-    object lies within ``place_tolerance_m`` of it. ``wrist_camera_id`` ("" = none): the scenario
-    camera the executor moves to the next-best view after a failed attempt.
+    object lies within ``place_tolerance_m`` of it. At the pre-place the arm waits up to
+    ``in_hand_check_s`` (sim s; 0 = never) for the cameras to see the held object and, when it lies
+    in the hand measurably away from the grasp (by more than 3 standard deviations of that estimate,
+    at most ``max_in_hand_correction_m`` / ``max_in_hand_correction_rad``: beyond that the sighting
+    is distrusted), sets it down from where it is seen. ``wrist_camera_id`` ("" = none): the
+    scenario camera the executor moves to the next-best view after a failed attempt.
     """
 
     hardware: HardwareConfig = field(default_factory=HardwareConfig)
@@ -115,6 +119,10 @@ class ExecutorConfig:
     place_tolerance_m: float = 0.02
     # how far the place may turn from the scenario's place yaw when that yaw has no plan
     place_yaw_tolerance_rad: float = math.pi
+    # the held object seen at the pre-place corrects the descent (a grasp that slipped in the hand)
+    in_hand_check_s: float = 3.0
+    max_in_hand_correction_m: float = 0.04
+    max_in_hand_correction_rad: float = 0.6
     wrist_camera_id: str = ""
     advanced: ExecutorAdvanced = field(default_factory=ExecutorAdvanced)
 
@@ -139,6 +147,11 @@ class ExecutorConfig:
         _check(self.overrun_slack_s >= 0.0, "overrun_slack_s must be >= 0")
         _check(self.place_tolerance_m > 0, "place_tolerance_m must be > 0")
         _check(0.0 <= self.place_yaw_tolerance_rad <= math.pi, "place_yaw_tolerance_rad must be in [0, pi]")
+        _check(self.in_hand_check_s >= 0.0, "in_hand_check_s must be >= 0 (0: no check)")
+        _check(self.max_in_hand_correction_m > 0.0, "max_in_hand_correction_m must be > 0")
+        _check(
+            0.0 < self.max_in_hand_correction_rad <= math.pi, "max_in_hand_correction_rad must be in (0, pi]"
+        )
         if self.wrist_camera_id:
             self.scenario.camera(self.wrist_camera_id)  # ValueError naming the known cameras
 

@@ -3,7 +3,8 @@
 estimate -> select (grasp database x reachability x clearance x P(success)) -> open -> OMPL
 transit to the pre-grasp -> closed-loop approach (a correction per new estimate, see
 :mod:`grasp_executor.closed_loop`) -> close -> closure check (width band and finger contact) ->
-lift -> re-perception (the object rose with the hand) -> place. Every failure raises
+lift -> re-perception (the object rose with the hand) -> place (the held object, seen at the
+pre-place, corrects the descent when it slipped in the hand). Every failure raises
 :class:`ExecutionError` with its class:
 
 * ``missed``: closed on nothing (width below the band, or no finger contact);
@@ -22,7 +23,9 @@ The attempt loop around it (retries, recovery, the new wrist view) is
 
 from __future__ import annotations
 
+import dataclasses
 import logging
+import math
 import time
 
 import numpy as np
@@ -31,10 +34,13 @@ from grasp_executor.context import PickContext
 from grasp_executor.errors import ExecutionError
 from grasp_executor.success import assess_closure, assess_grasp
 from grasp_executor.uncertainty import grasp_frame_covariance
+from messages.se3 import inv, make_T
 from messages.types import CARRYING_STATES, GripperState, ObjectEstimate
 
 __all__ = [
     "CHECK_TIMEOUT_S",
+    "DESCENT_STOPPED_SHORT",
+    "IN_HAND",
     "PLACE_CHECK_TIMEOUT_S",
     "attempt",
     "check_held",
@@ -59,6 +65,10 @@ CHECK_TIMEOUT_S = 4.0  # sim s to wait for a re-perceived estimate after the lif
 # run at real-time factor 2 (its logs were not kept, so the cause is not traced: bench pick
 # --keep-failed keeps them now)
 PLACE_CHECK_TIMEOUT_S = 10.0
+# A descent halted for running over its time: the held object met the table before the place
+# pose (it sits lower in the hand than the grasp), so it is let go there.
+DESCENT_STOPPED_SHORT = ("overrun",)
+IN_HAND = "checking_in_hand"  # at the pre-place, at rest: the cameras see the held object
 STEP_ESTIMATE_WAIT_S = 1.0  # sim s an approach step waits for a new estimate (else reuses the last)
 
 
@@ -260,7 +270,7 @@ def _place(ex: PickContext, c, est: ObjectEstimate, held_width_m: float) -> dict
     planner.hold(c.grasp)  # it is in the hand now
     resumed: list[str] = []
     descending = False  # a halt stopped the arm in the descent: only its rest is planned again
-    plan = None
+    plan, in_hand, stopped_short = None, None, ""
     try:
         while True:
             if descending and plan is not None:
@@ -270,12 +280,24 @@ def _place(ex: PickContext, c, est: ObjectEstimate, held_width_m: float) -> dict
             if not plan.ok:
                 raise ExecutionError("no_place_plan", plan.reason)
             try:
-                ex.move(plan.transit_q, cfg.velocity_fraction)
-                check_held(ex, held_width_m, "the transit to the place")
+                if not descending:
+                    ex.move(plan.transit_q, cfg.velocity_fraction)
+                    check_held(ex, held_width_m, "the transit to the place")
+                    if in_hand is None:
+                        plan, in_hand = _check_in_hand(ex, c, plan, held_width_m)
                 descending = True
                 ex.move(plan.descend_q, cfg.cartesian_velocity_fraction)
                 break
             except ExecutionError as e:
+                if descending and e.failure_class in DESCENT_STOPPED_SHORT:
+                    # the held object met the table above the place pose (it sits lower in the
+                    # hand than planned): it is set down where it stopped (assets mug at 1489411:
+                    # the descent overran and the attempt failed with the mug in the hand)
+                    stopped_short = e.reason
+                    log.warning("the descent stopped short (%s): setting the object down here", e.reason)
+                    ex.wait_fresh_joint_states("fresh joint states before letting go")
+                    ex.set_state(PLACING, detail=f"set down where the descent stopped: {e.reason}")
+                    break
                 # a halt for late joint states or a command the robot found stale: the arm holds
                 # with the object in the hand; with fresh states again, plan from where it stopped
                 # (in the descent the held object may already touch the table: the descent goes on)
@@ -288,7 +310,15 @@ def _place(ex: PickContext, c, est: ObjectEstimate, held_width_m: float) -> dict
         ex.picked = False  # on the table again: a failure from here on is retried from where it lies
     finally:
         planner.forget_held()  # failed while holding it: where it is is unknown
-    _move_resuming(ex, plan.retreat_q, cfg.cartesian_velocity_fraction, PLACING, resumed)
+    retreat = plan.retreat_q
+    if stopped_short:  # out along the approach from where the hand stopped, not from the place pose
+        q = ex.q_now()
+        retreat = planner.retreat_path(q, cfg.gripper_open_width_m)
+        if retreat is None:
+            retreat = planner.lift_path(q, cfg.gripper_open_width_m)
+        if retreat is None:
+            raise ExecutionError("no_place_plan", "no straight retreat from where the descent stopped")
+    _move_resuming(ex, retreat, cfg.cartesian_velocity_fraction, PLACING, resumed)
     t_released = ex.now()
     epoch = _epoch(ex, 0)
     ex.set_state("verifying_place")
@@ -311,10 +341,69 @@ def _place(ex: PickContext, c, est: ObjectEstimate, held_width_m: float) -> dict
         )
     return {
         "place_resumed_after": resumed,
+        "in_hand": in_hand or {},
+        "descent_stopped_short": stopped_short,
         "left_fingers_before_release": left_early,
         "place_error_mm": round(1e3 * err, 1),
         "placed_at": [round(float(v), 4) for v in after.T_bo[:3, 3]],
     }
+
+
+def _check_in_hand(ex: PickContext, c, plan, held_width_m: float):
+    """At the pre-place, at rest: wait up to ``in_hand_check_s`` for the cameras to see the held
+    object (state IN_HAND, in which the estimators fuse it: a new epoch) and, when it slipped in
+    the hand (:func:`grasp_executor.in_hand.in_hand_offset`), plan the rest of the place from the
+    grasp as seen: the descent that puts the object at the place pose, else (that descent has no
+    path) the hand moved by the object's offset, keeping its orientation, else the plan as it
+    was. Returns (plan, report)."""
+    from grasp_executor.in_hand import in_hand_offset
+
+    cfg, planner = ex.cfg, ex.planner
+    if cfg.in_hand_check_s <= 0.0:
+        return plan, {"checked": False}
+    epoch, t0 = _epoch(ex, 0), ex.now()
+    ex.set_state(IN_HAND, detail="the held object, seen at the pre-place")
+    try:
+        seen = ex.wait_estimate(1, min_epoch=epoch + 1, newer_than_s=t0, timeout_s=cfg.in_hand_check_s)
+    except ExecutionError as e:
+        if e.failure_class != "timeout":
+            raise
+        seen = None
+    ex.set_state(PLACING, detail="descending")
+    if seen is None:
+        log.info(
+            "the held object not seen at the pre-place in %.1f s: set down as grasped", cfg.in_hand_check_s
+        )
+        return plan, {"checked": True, "seen": False}
+    q = ex.q_now()
+    off = in_hand_offset(
+        c.grasp.T_og, planner.hand_pose(q), seen.T_bo, seen.cov_bo,
+        cfg.max_in_hand_correction_m, cfg.max_in_hand_correction_rad,
+    )  # fmt: skip
+    report = {"checked": True, "seen": True, "observations": seen.observations_fused, **off.report()}
+    if off.verdict != "slipped":
+        log.info("held object seen %.1f mm / %.1f deg from the grasp: %s", 1e3 * off.offset_m,
+                 math.degrees(off.angle_rad), off.verdict)  # fmt: skip
+        return plan, {**report, "applied": "none"}
+    T_bo_planned = plan.T_bg_place @ inv(c.grasp.T_og)
+    T_bo_seen_there = plan.T_bg_place @ inv(off.T_og_seen)  # where the object would land as planned
+    shift = T_bo_planned[:3, 3] - T_bo_seen_there[:3, 3]
+    candidates = (
+        ("pose", plan.T_bo_place @ off.T_og_seen),  # the object at the place pose, as it rested
+        ("position", make_T(plan.T_bg_place[:3, :3], plan.T_bg_place[:3, 3] + shift)),
+    )
+    planner.hold(c.grasp, off.T_og_seen)
+    for applied, T_bg in candidates:
+        rest = planner.plan_descent_rest(dataclasses.replace(plan, T_bg_place=T_bg), q, held_width_m)
+        if rest.ok:
+            log.info(
+                "held object slipped %.1f mm / %.1f deg in the hand: the descent corrected (%s)",
+                1e3 * off.offset_m, math.degrees(off.angle_rad), applied,
+            )  # fmt: skip
+            return rest, {**report, "applied": applied}
+    log.warning("held object slipped %.1f mm in the hand, but no corrected descent has a path: "
+                "set down as grasped", 1e3 * off.offset_m)  # fmt: skip
+    return plan, {**report, "applied": "none (no path)"}
 
 
 def _resume_after(ex: PickContext, e: ExecutionError, resumed: list[str], state: str) -> None:

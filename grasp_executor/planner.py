@@ -412,9 +412,13 @@ class ScenePlanner:
         )
 
     # ------------------------------------------------------------ place
-    def hold(self, grasp) -> None:
-        """The object is in the hand, at ``inv(T_og)`` from the grasp frame."""
-        self.scene.attach(self.object_id, self.model, inv(grasp.T_og))
+    def hold(self, grasp, T_og: np.ndarray | None = None) -> None:
+        """The object is in the hand, at ``inv(T_og)`` from the grasp frame (default the grasp's)."""
+        self.scene.attach(self.object_id, self.model, inv(grasp.T_og if T_og is None else T_og))
+
+    def hand_pose(self, q_rad: np.ndarray) -> np.ndarray:
+        """``T_bg`` of the grasp frame at arm joints ``q_rad``."""
+        return self.scene.fk(q_rad)
 
     def plan_place(self, T_og: np.ndarray, T_bo_before: np.ndarray, q_rad: np.ndarray, held_width_m: float):
         """:func:`grasp_executor.place.plan_place` in this scene, with the held object."""

@@ -165,8 +165,13 @@ class Planner(Protocol):
         ``width_m``): out of a grasp the way its approach came in."""
         ...
 
-    def hold(self, grasp) -> None:
-        """The object is in the hand from now on (held at ``grasp``)."""
+    def hold(self, grasp, T_og: np.ndarray | None = None) -> None:
+        """The object is in the hand from now on (held at ``grasp``; at ``T_og`` when the held
+        object was seen elsewhere in the hand)."""
+        ...
+
+    def hand_pose(self, q_rad: np.ndarray) -> np.ndarray:
+        """``T_bg`` (4x4) of the grasp frame at arm joints ``q_rad`` (forward kinematics)."""
         ...
 
     def plan_place(self, T_og: np.ndarray, T_bo_before: np.ndarray, q_rad: np.ndarray, held_width_m: float):

@@ -27,7 +27,10 @@ The world behaves like the real processes in the ways a pick depends on:
 * **Object**: rises by ``lift_height_m`` when held through the lift, lands at the configured
   place position + ``Script.place_offset_m`` when set down (the first ``Script.offset_places``
   times, None = always), and lies back at its start pose
-  after a failed attempt that did not place it.
+  after a failed attempt that did not place it. With ``Script.in_hand_slip`` (a 4x4: the held
+  object lies at ``inv(T_og) @ in_hand_slip`` in the hand, not at the grasp) the held object
+  moves with the hand (forward kinematics ``fk``): it is seen there while the executor checks it
+  in the hand (state "checking_in_hand"), and lands where the hand lets it go.
 """
 
 from __future__ import annotations
@@ -93,6 +96,7 @@ class Script:
     joint_lag_s: float = 0.0
     robot_present: bool = True
     wrist_camera: bool = False  # wrist observations of the object while at a new view
+    in_hand_slip: np.ndarray | None = None  # the held object at inv(T_og) @ this in the hand
 
 
 @dataclass
@@ -109,8 +113,18 @@ class _Motion:
 class FakeRobot:
     """:class:`grasp_executor.ports.Robot` over a :class:`Script`; records what the executor did."""
 
-    def __init__(self, cfg: ExecutorConfig, script: Script, grasp_widths: dict[str, float]) -> None:
+    def __init__(
+        self,
+        cfg: ExecutorConfig,
+        script: Script,
+        grasp_widths: dict[str, float],
+        grasp_poses: dict[str, np.ndarray] | None = None,
+        fk: Callable[[np.ndarray], np.ndarray] | None = None,
+    ) -> None:
         self.cfg, self.script, self.grasp_widths = cfg, script, grasp_widths
+        self.grasp_poses, self.fk = grasp_poses or {}, fk  # T_og by grasp id; q -> T_bg
+        if script.in_hand_slip is not None and (fk is None or not self.grasp_poses):
+            raise ValueError("Script.in_hand_slip needs grasp_poses and fk")
         self.t = self.wall = 0.0
         self.q = np.asarray(cfg.home_q_rad, dtype=float)
         self.T_bo = np.asarray(script.T_bo, dtype=float).copy()
@@ -296,6 +310,11 @@ class FakeRobot:
         if c is not None and c.lost_in == self._state and self._gripper.contact:
             self._gripper = GripperState(self.t, 0.0, 0.0, False, True, False)
 
+    def _held_pose(self) -> np.ndarray:
+        """Where the held object is: with the hand, at ``inv(T_og) @ in_hand_slip`` from it."""
+        T_og = np.asarray(self.grasp_poses[self._grasp_id], dtype=float)
+        return self.fk(self.q) @ np.linalg.inv(T_og) @ np.asarray(self.script.in_hand_slip, dtype=float)
+
     def _gripper_done(self) -> None:
         cmd, _, width, outcome = self._grip
         self._grip = None
@@ -305,7 +324,11 @@ class FakeRobot:
         if width >= self._gripper.width_m or width >= self.cfg.gripper_open_width_m - 1e-9:
             self._gripper = GripperState(self.t, width, 0.0, False, False, False)
             if self._close is not None and self._state != "closing":  # let go of it
-                if self._state == "placing":
+                if self._state == "placing" and self.script.in_hand_slip is not None:
+                    self._n_places += 1
+                    self.T_bo = self._held_pose()
+                    self.T_bo[2, 3] = self.script.T_bo[2, 3]  # it drops onto the table
+                elif self._state == "placing":
                     x, y, _ = self.cfg.place_xyz_m
                     dx, dy = self.script.place_offset_m
                     if self.script.offset_places is not None and self._n_places >= self.script.offset_places:
@@ -336,6 +359,8 @@ class FakeRobot:
             else None
         )
         T = self.T_bo if off is None else self.T_bo @ off
+        if self._state == "checking_in_hand" and self._close is not None and s.in_hand_slip is not None:
+            T = self._held_pose()
         self._estimate = ObjectEstimate(
             stamp_s=self.t - s.estimate_lag_s,
             object_id=self.cfg.object_id,

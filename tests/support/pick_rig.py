@@ -78,7 +78,13 @@ def run_pick(script: Script | None = None, cfg: ExecutorConfig = FAST) -> PickRu
     """The executor's whole run (:func:`run_picks`) on ``script`` (default: the box at BOX_T_BO)."""
     script = script if script is not None else Script(T_bo=BOX_T_BO)
     planner = ScenePlanner(cfg, scene=planning_scene())
-    robot = FakeRobot(cfg, script, {g.grasp_id: g.width_m for g in planner.grasps})
+    robot = FakeRobot(
+        cfg,
+        script,
+        {g.grasp_id: g.width_m for g in planner.grasps},
+        {g.grasp_id: g.T_og for g in planner.grasps},
+        planning_scene().fk,
+    )
     try:
         rc = run_picks(cfg, robot, planner)
     finally:

@@ -30,6 +30,8 @@ PICK_STATES = [
     "lifting",
     "checking",
     "placing",
+    "checking_in_hand",  # at the pre-place: the held object seen
+    "placing",
     "verifying_place",
 ]
 
