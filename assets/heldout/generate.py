@@ -6,6 +6,7 @@ dir) with ``objects add``.
     .venv/bin/python assets/heldout/generate.py --set c        # ... of set c (assets/heldout_c/)
     .venv/bin/python assets/heldout/generate.py --set d        # ... of set d (assets/heldout_d/)
     .venv/bin/python assets/heldout/generate.py --set e        # ... of set e (assets/heldout_e/)
+    .venv/bin/python assets/heldout/generate.py --set f        # ... of set f (assets/heldout_f/)
     .venv/bin/python assets/heldout/generate.py --only bottle  # some of them
     .venv/bin/python assets/heldout/generate.py --check        # exit 1 if a source mesh differs
     .venv/bin/python assets/heldout/generate.py --list         # ids and sources
@@ -21,7 +22,10 @@ generator's fallback pass, developed on cones and plates of our own), so it is n
 unseen. Set d was written down in session 26 (``random_urdfs`` 025, 125, ..., 925; five generated
 shapes) before any of it was built and only benchmarked; its failures were read in sessions 26-27,
 so it is no longer unseen. Set e was written down in session 27 (``random_urdfs`` 075, 175, ...,
-975; five generated shapes) before any of it was built, and is only benchmarked.
+975; five generated shapes) before any of it was built and only benchmarked; its failure lines
+were read in session 28, so it is no longer unseen. Set f was written down in session 28
+(``random_urdfs`` 010, 110, ..., 910; five generated shapes) before any of it was built, and is
+only benchmarked.
 
 No mesh here was ever in ``assets/objects/`` and nothing in the code was tuned on them: they are
 what a new user would bring. Two kinds:
@@ -263,6 +267,49 @@ PYBULLET_E: dict[str, tuple[str, float, str]] = {
     for k in range(75, 1000, 100)
 }
 
+H_BEAM_PROFILE = [[-0.025, 0.0], [0.025, 0.0], [0.025, 0.008], [0.004, 0.008], [0.004, 0.042],
+                  [0.025, 0.042], [0.025, 0.05], [-0.025, 0.05], [-0.025, 0.042], [-0.004, 0.042],
+                  [-0.004, 0.008], [-0.025, 0.008]]  # fmt: skip
+
+
+def _hourglass() -> Mesh:
+    """Solid of revolution, radius 30 mm at both ends narrowing smoothly to 15 mm at mid-height."""
+    zs = [0.08 * k / 16 for k in range(17)]
+    return S.revolve([(0.0, 0.0), *((0.015 + 0.015 * (z / 0.04 - 1.0) ** 2, z) for z in zs), (0.0, 0.08)], 24)
+
+
+#: set f, generated shapes (written down in session 28 before any was built, after sets a-e had
+#: been read; only benchmarked)
+GENERATED_F: dict[str, tuple[Callable[[], Mesh], str]] = {
+    "h_beam_f": (
+        lambda: S.extrude_polygon(H_BEAM_PROFILE, 0.07),
+        "H-beam profile 50 x 50 mm (8 mm flanges, 8 mm web), 70 mm long",
+    ),
+    "cup_f": (
+        lambda: S.revolve(
+            [(0.0, 0.0), (0.03, 0.0), (0.03, 0.06), (0.026, 0.06), (0.026, 0.006), (0.0, 0.006)], 32
+        ),
+        "open cup (32 sides), 60 mm across, 60 mm tall, 4 mm wall, 6 mm floor",
+    ),
+    "bicone_f": (
+        lambda: S.revolve([(0.0, 0.0), (0.025, 0.045), (0.0, 0.09)], 24),
+        "double cone (24 sides), 50 mm across the middle, 90 mm tip to tip",
+    ),
+    "half_round_f": (
+        lambda: S.extrude_polygon(
+            [[0.03 * math.cos(math.pi * k / 16), 0.03 * math.sin(math.pi * k / 16)] for k in range(17)], 0.08
+        ),
+        "half-round bar (D profile, 16 facets), 60 x 30 mm, 80 mm long",
+    ),
+    "hourglass_f": (_hourglass, "hourglass (24 sides), 60 mm ends, 30 mm waist, 80 mm tall, smoothly curved"),
+}
+
+#: set f, from pybullet_data (by rule: random objects 010, 110, ..., 910 at 0.01)
+PYBULLET_F: dict[str, tuple[str, float, str]] = {
+    f"rnd_{k:03d}": (f"random_urdfs/{k:03d}/{k:03d}.obj", 0.01, f"procedural random object {k:03d}")
+    for k in range(10, 1000, 100)
+}
+
 #: set name -> (directory, generated, pybullet_data)
 SETS = {
     "a": (HERE, GENERATED, PYBULLET),
@@ -270,6 +317,7 @@ SETS = {
     "c": (HERE.parent / "heldout_c", GENERATED_C, PYBULLET_C),
     "d": (HERE.parent / "heldout_d", GENERATED_D, PYBULLET_D),
     "e": (HERE.parent / "heldout_e", GENERATED_E, PYBULLET_E),
+    "f": (HERE.parent / "heldout_f", GENERATED_F, PYBULLET_F),
 }
 
 
