@@ -4,6 +4,7 @@ a repaired random_urdfs mesh) is a retry with other settings, then V-HACD, then 
 from __future__ import annotations
 
 import os
+import time
 
 import numpy as np
 import pytest
@@ -18,6 +19,19 @@ def test_a_worker_that_dies_is_an_error_and_the_next_call_gets_a_fresh_worker():
     with D._Isolated() as worker:
         with pytest.raises(D.DecompositionError, match="native crash"):
             worker.run(os.abort)
+        assert worker.run(abs, -3) == 3
+
+
+def test_a_worker_that_times_out_is_ended_not_left_running():
+    """A decomposition that takes too long: an error, and its worker process is gone (not left
+    taking a core beside the next attempt), and the next call gets a fresh worker."""
+    with D._Isolated() as worker:
+        worker.run(abs, -1)  # the worker is up
+        (proc,) = worker._pool._processes.values()
+        with pytest.raises(D.DecompositionError, match="no result within 1 s"):
+            worker.run(time.sleep, 60.0, timeout_s=1.0)
+        proc.join(10.0)
+        assert not proc.is_alive()
         assert worker.run(abs, -3) == 3
 
 

@@ -158,8 +158,13 @@ def test_inside_out_mesh_and_stl_ply_files(tmp_path):
         (lambda: S.box((0.003, 0.003, 0.004)), "unknown units"),
         (lambda: S.box((50.0, 70.0, 110.0)), r"unknown units.*millimetres, pass --scale 0.001"),
         (lambda: ball(0.03), "no stable resting pose"),
+        # a 3 mm square rod: its best face tips at 45 deg, but holds the centre of mass 1.5 mm in
+        (
+            lambda: S.box((0.003, 0.003, 0.02)),
+            r"no stable resting pose: the best face holds the centre of mass 1\.5 mm inside it \(",
+        ),
     ],
-    ids=["open", "zero_volume", "too_large", "too_heavy", "tiny", "millimetres", "ball"],
+    ids=["open", "zero_volume", "too_large", "too_heavy", "tiny", "millimetres", "ball", "thin_rod"],
 )
 def test_bad_meshes_are_refused_naming_the_problem(tmp_path, mesh, match):
     V, F = mesh()

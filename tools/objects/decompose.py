@@ -142,13 +142,28 @@ class _Isolated:
         if self._pool is not None:
             self._pool.shutdown(wait=True, cancel_futures=True)
 
+    def _stop_workers(self) -> None:
+        """Shut the pool down and end its worker: one still running a timed-out decomposition
+        would go on taking a core beside the next attempt and hold the caller's exit (the pool's
+        shutdown does not stop a running task; set f's rnd_610 at b1c052c: the worker ran on
+        after its 600 s)."""
+        procs = list((getattr(self._pool, "_processes", None) or {}).values())  # CPython's pool
+        self._pool.shutdown(wait=False, cancel_futures=True)
+        for proc in procs:
+            if proc.is_alive():
+                proc.terminate()
+                proc.join(5.0)
+                if proc.is_alive():
+                    proc.kill()
+                    proc.join(5.0)
+
     def run(self, fn, *args, timeout_s: float = 600.0):
         if self._pool is None:
             self._pool = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"))
         try:
             return self._pool.submit(fn, *args).result(timeout=timeout_s)
         except (BrokenProcessPool, TimeoutError) as e:
-            self._pool.shutdown(wait=False, cancel_futures=True)
+            self._stop_workers()
             self._pool = None
             raise DecompositionError("the worker died (native crash)" if isinstance(e, BrokenProcessPool)
                                      else f"no result within {timeout_s:.0f} s") from e  # fmt: skip

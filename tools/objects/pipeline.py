@@ -114,7 +114,14 @@ def prepare_object(
     rest_c = resting_poses(Vc)
     if not rest_c:
         best = support_faces(Vc)
-        tip = f"the best face tips over at {math.degrees(best[0].tip_angle_rad):.1f} deg" if best else ""
+        tip = ""
+        if best:  # the face nearest to stable, and which of the two conditions it fails
+            b, fails = best[0], []
+            if b.tip_angle_rad < MIN_TIP_RAD:
+                fails.append(f"tips over at {math.degrees(b.tip_angle_rad):.1f} deg")
+            if b.margin_m < MARGIN_M:
+                fails.append(f"holds the centre of mass {1e3 * b.margin_m:.1f} mm inside it")
+            tip = f"the best face {' and '.join(fails)}"
         raise ObjectInputError(
             f"no stable resting pose: {tip or 'no hull face holds the centre of mass'} (a face needs the "
             f"centre of mass {1e3 * MARGIN_M:g} mm inside it and a tip angle of "
