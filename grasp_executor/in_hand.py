@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from messages.se3 import inv
+from messages.se3 import inv, nearest_symmetric
 
 __all__ = ["InHandOffset", "in_hand_offset", "SIGNIFICANCE"]
 
@@ -54,13 +54,20 @@ def in_hand_offset(
     cov_bo: np.ndarray,
     max_t_m: float,
     max_r_rad: float,
+    symmetries: tuple[np.ndarray, ...] = (),
+    axis: np.ndarray | None = None,
 ) -> InHandOffset:
     """The sighting ``T_bo_seen`` (covariance ``cov_bo``, 6x6 rotation first, frame o) of the
-    object held at ``T_og_planned`` by the hand at ``T_bg`` (see the module docstring)."""
+    object held at ``T_og_planned`` by the hand at ``T_bg`` (see the module docstring). For a
+    symmetric object (its discrete ``symmetries``, 4x4 in frame o, and continuous ``axis``) the
+    sighting is first taken to its equivalent pose nearest the grasp's: a turn that maps the
+    object onto itself is no slip (and a sighting 180 deg off a symmetric one no misregistration)."""
     T_og_planned, T_bg, T_bo_seen = (np.asarray(a, dtype=float) for a in (T_og_planned, T_bg, T_bo_seen))
     cov = np.asarray(cov_bo, dtype=float)
     if cov.shape != (6, 6) or not np.all(np.isfinite(cov)):
         raise ValueError(f"cov_bo must be a finite 6x6 array, got shape {cov.shape}")
+    if symmetries or axis is not None:
+        T_bo_seen = T_bo_seen @ nearest_symmetric(T_bo_seen, symmetries, axis, T_bg @ inv(T_og_planned))
     T_og_seen = inv(T_bo_seen) @ T_bg
     T_go_plan, T_go_seen = inv(T_og_planned), inv(T_og_seen)
     offset = float(np.linalg.norm(T_go_seen[:3, 3] - T_go_plan[:3, 3]))

@@ -356,8 +356,6 @@ def _check_in_hand(ex: PickContext, c, plan, held_width_m: float):
     grasp as seen: the descent that puts the object at the place pose, else (that descent has no
     path) the hand moved by the object's offset, keeping its orientation, else the plan as it
     was. Returns (plan, report)."""
-    from grasp_executor.in_hand import in_hand_offset
-
     cfg, planner = ex.cfg, ex.planner
     if cfg.in_hand_check_s <= 0.0:
         return plan, {"checked": False}
@@ -376,10 +374,7 @@ def _check_in_hand(ex: PickContext, c, plan, held_width_m: float):
         )
         return plan, {"checked": True, "seen": False}
     q = ex.q_now()
-    off = in_hand_offset(
-        c.grasp.T_og, planner.hand_pose(q), seen.T_bo, seen.cov_bo,
-        cfg.max_in_hand_correction_m, cfg.max_in_hand_correction_rad,
-    )  # fmt: skip
+    off = planner.in_hand_offset(c.grasp, q, seen)
     report = {"checked": True, "seen": True, "observations": seen.observations_fused, **off.report()}
     if off.verdict != "slipped":
         log.info("held object seen %.1f mm / %.1f deg from the grasp: %s", 1e3 * off.offset_m,

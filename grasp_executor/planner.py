@@ -416,9 +416,17 @@ class ScenePlanner:
         """The object is in the hand, at ``inv(T_og)`` from the grasp frame (default the grasp's)."""
         self.scene.attach(self.object_id, self.model, inv(grasp.T_og if T_og is None else T_og))
 
-    def hand_pose(self, q_rad: np.ndarray) -> np.ndarray:
-        """``T_bg`` of the grasp frame at arm joints ``q_rad``."""
-        return self.scene.fk(q_rad)
+    def in_hand_offset(self, grasp, q_rad: np.ndarray, seen: ObjectEstimate):
+        """:func:`grasp_executor.in_hand.in_hand_offset` of the held object ``seen`` against
+        ``grasp``, the hand at ``q_rad``, up to the model's symmetries."""
+        from grasp_executor.in_hand import in_hand_offset
+
+        m, cfg = self.model, self.cfg
+        axis = None if m.symmetry != "continuous" or m.symmetry_axis is None else np.asarray(m.symmetry_axis)
+        return in_hand_offset(
+            grasp.T_og, self.scene.fk(q_rad), seen.T_bo, seen.cov_bo,
+            cfg.max_in_hand_correction_m, cfg.max_in_hand_correction_rad, tuple(m.symmetries), axis,
+        )  # fmt: skip
 
     def plan_place(self, T_og: np.ndarray, T_bo_before: np.ndarray, q_rad: np.ndarray, held_width_m: float):
         """:func:`grasp_executor.place.plan_place` in this scene, with the held object."""

@@ -170,8 +170,9 @@ class Planner(Protocol):
         object was seen elsewhere in the hand)."""
         ...
 
-    def hand_pose(self, q_rad: np.ndarray) -> np.ndarray:
-        """``T_bg`` (4x4) of the grasp frame at arm joints ``q_rad`` (forward kinematics)."""
+    def in_hand_offset(self, grasp, q_rad: np.ndarray, seen: ObjectEstimate):
+        """The held object's sighting ``seen`` against ``grasp``, the hand at ``q_rad``: a
+        :class:`grasp_executor.in_hand.InHandOffset` (up to the object's symmetries)."""
         ...
 
     def plan_place(self, T_og: np.ndarray, T_bo_before: np.ndarray, q_rad: np.ndarray, held_width_m: float):

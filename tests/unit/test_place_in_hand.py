@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from grasp_executor.in_hand import in_hand_offset
-from messages.se3 import inv, make_T, rot_x
+from messages.se3 import inv, make_T, rot_x, rot_z
 from tests.support.fake_robot import Script
 from tests.support.pick_rig import BOX_T_BO, fast_cfg, planning_scene, run_pick
 
@@ -108,6 +108,14 @@ def test_in_hand_offset_verdicts_and_inputs():
     assert in_hand_offset(T_og, T_bg, T_bo @ make_T(rot_x(0.1)), cov, **kw).verdict == "slipped"
     assert in_hand_offset(T_og, T_bg, T_bo @ make_T(rot_x(0.7)), cov, **kw).verdict == "distrusted"
     assert in_hand_offset(T_og, T_bg, T_bo @ make_T(t=(0.05, 0, 0)), cov, **kw).verdict == "distrusted"
+    # a turn that maps a symmetric object onto itself is no slip, about a continuous axis too
+    half_turn = make_T(rot_z(np.pi))
+    flipped = T_bo @ half_turn @ make_T(t=(0.01, 0.0, 0.0))
+    assert in_hand_offset(T_og, T_bg, T_bo @ half_turn, cov, **kw).verdict == "distrusted"
+    off = in_hand_offset(T_og, T_bg, flipped, cov, **kw, symmetries=(half_turn,))
+    assert off.verdict == "slipped" and off.offset_m == pytest.approx(0.01) and off.angle_rad < 1e-9
+    spun = in_hand_offset(T_og, T_bg, T_bo @ make_T(rot_z(0.3)), cov, **kw, axis=np.array([0.0, 0.0, 1.0]))
+    assert spun.verdict == "within_noise" and spun.angle_rad < 1e-9
     with pytest.raises(ValueError, match="6x6"):
         in_hand_offset(T_og, T_bg, T_bo, np.eye(3), **kw)
 
