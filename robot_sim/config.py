@@ -51,13 +51,23 @@ class SimAdvanced:
     finger_lateral_friction: float = 1.0
     finger_spinning_friction: float = 0.1
     object_spinning_friction: float = 0.01
-    object_rolling_friction: float = 0.0
+    # Rolling resistance (m: the lever arm of the resisting torque per newton of normal force;
+    # Bullet multiplies it by the other body's lateral friction, 0.6 on the table: 0.3 mm, a
+    # rolling resistance coefficient of 0.012 for a 25 mm radius). At 0 a 24-sided bottle on its
+    # side, nudged at 60 mm/s, gained speed on the level table (53 -> 109 mm/s in 5 s: Bullet's
+    # facet contacts add energy) and rolled off it; held-out bottle_e, set down on its side, rolled
+    # away from the place (509c6fa and b1c052c). At 0.0005 the same nudge stops within 7-37 mm
+    # (tests/unit/test_sim_world.py).
+    object_rolling_friction: float = 0.0005
 
     def __post_init__(self) -> None:
         _check(self.physics_hz > 0.0, f"physics_hz must be positive: {self.physics_hz}")
         _check(self.gripper_timeout_s > 0.0, "gripper_timeout_s must be positive")
         _check(self.settle_s >= 0.0, "settle_s must be >= 0")
         _check(self.solver_iterations > 0, "solver_iterations must be positive")
+        for name in ("finger_lateral_friction", "finger_spinning_friction", "object_spinning_friction",
+                     "object_rolling_friction"):  # fmt: skip
+            _check(getattr(self, name) >= 0.0, f"{name} must be >= 0")
         _check(min(self.spawn_keep_out_half_xy_m) >= 0.0, "spawn_keep_out_half_xy_m must be >= 0")
         _check(self.spawn_drop_m >= 0.0, "spawn_drop_m must be >= 0")
         _check(self.spawn_max_tries >= 1, "spawn_max_tries must be >= 1")

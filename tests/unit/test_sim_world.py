@@ -90,6 +90,33 @@ def test_config_validation() -> None:
         SimWorld(sim_config(objects=(ObjectSpawn(object_id="nope"),)), assets_dir=Path("/nonexist"))
 
 
+@pytest.mark.parametrize(("rolling", "rolls"), [(None, False), (0.0, True)])
+def test_a_bottle_on_its_side_nudged_comes_to_rest(rolling, rolls) -> None:
+    """The held-out bottle_e (24 sides) lying on its side, nudged at 60 mm/s, comes to rest within
+    50 mm with the default rolling resistance; without any, Bullet's facet contacts keep it rolling,
+    speeding up (the artifact the default removes: it rolled off the table after being set down)."""
+    spawn = ObjectSpawn(object_id="bottle_e", xyz_m=(0.45, -0.3, 0.0), rpy_rad=(np.pi / 2, 0.0, 0.0))
+    kw = {} if rolling is None else {"object_rolling_friction": rolling}
+    heldout_e = Path(__file__).resolve().parents[2] / "assets" / "heldout_e"
+    with SimWorld(sim_config(objects=(spawn,), settle_s=1.0, **kw), assets_dir=heldout_e) as w:
+        body, cid = w._objects["bottle_e"], w._cid
+        assert p.getDynamicsInfo(body, -1, physicsClientId=cid)[6] == pytest.approx(
+            w.cfg.advanced.object_rolling_friction
+        )
+        x0 = w.object_poses()["bottle_e"][:3, 3].copy()
+        p.resetBaseVelocity(body, [0.06, 0.0, 0.0], [0.0, 0.06 / 0.025, 0.0], physicsClientId=cid)
+        w.step(3 * 240)
+        moved = float(np.linalg.norm(w.object_poses()["bottle_e"][:2, 3] - x0[:2]))
+        speed = float(np.linalg.norm(p.getBaseVelocity(body, physicsClientId=cid)[0]))
+    why = f"moved {1e3 * moved:.1f} mm, at {1e3 * speed:.1f} mm/s after 3 s"
+    assert (moved > 0.1 and speed > 0.03) if rolls else (moved < 0.05 and speed < 0.002), why
+
+
+def test_negative_friction_is_refused() -> None:
+    with pytest.raises(ValueError, match="object_rolling_friction must be >= 0"):
+        sim_config(object_rolling_friction=-1e-4)
+
+
 # --------------------------------------------------------------------- cameras
 def test_depth_backprojects_onto_box_surface(world: SimWorld) -> None:
     f = world.render_depth("fixed")
