@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from messages.se3 import inv, nearest_symmetric
+from messages.se3 import inv, nearest_symmetric, rotation_angle_rad
 
 __all__ = ["InHandOffset", "in_hand_offset", "SIGNIFICANCE"]
 
@@ -71,8 +71,7 @@ def in_hand_offset(
     T_og_seen = inv(T_bo_seen) @ T_bg
     T_go_plan, T_go_seen = inv(T_og_planned), inv(T_og_seen)
     offset = float(np.linalg.norm(T_go_seen[:3, 3] - T_go_plan[:3, 3]))
-    R = T_go_plan[:3, :3].T @ T_go_seen[:3, :3]
-    angle = float(math.acos(np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0)))
+    angle = rotation_angle_rad(T_go_plan[:3, :3].T @ T_go_seen[:3, :3])
     std_r = math.sqrt(max(0.0, float(np.linalg.eigvalsh(cov[:3, :3])[-1])))
     std_t = math.sqrt(max(0.0, float(np.linalg.eigvalsh(cov[3:, 3:])[-1])))
     if offset > max_t_m or angle > max_r_rad:

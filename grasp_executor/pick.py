@@ -380,9 +380,8 @@ def _check_in_hand(ex: PickContext, c, plan, held_width_m: float):
         log.info("held object seen %.1f mm / %.1f deg from the grasp: %s", 1e3 * off.offset_m,
                  math.degrees(off.angle_rad), off.verdict)  # fmt: skip
         return plan, {**report, "applied": "none"}
-    T_bo_planned = plan.T_bg_place @ inv(c.grasp.T_og)
     T_bo_seen_there = plan.T_bg_place @ inv(off.T_og_seen)  # where the object would land as planned
-    shift = T_bo_planned[:3, 3] - T_bo_seen_there[:3, 3]
+    shift = plan.T_bo_place[:3, 3] - T_bo_seen_there[:3, 3]
     candidates = (
         ("pose", plan.T_bo_place @ off.T_og_seen),  # the object at the place pose, as it rested
         ("position", make_T(plan.T_bg_place[:3, :3], plan.T_bg_place[:3, 3] + shift)),
