@@ -246,6 +246,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="keep the TOML and run folder (every node's log) of each trial that did not succeed, "
         "in <json stem>_failed/ beside --json",
     )
+    bp.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue the interrupted run in --json (same settings, same unmodified commit): the "
+        "trials it holds in every mode are kept, the rest are run",
+    )
     bsel = bsub.add_parser(
         "select",
         help="grasp selection per object at seeded resting poses: found, score, time, IK solves, reasons",

@@ -5,6 +5,7 @@ the per-object aggregation, the table and the plot, the face flags."""
 from __future__ import annotations
 
 import io
+import json
 import tomllib
 from argparse import Namespace
 from collections import Counter
@@ -262,3 +263,74 @@ def test_a_trial_whose_objects_cannot_be_placed_fails_and_the_others_run(tmp_pat
     P._run_trials(st, tmp_path, records, lambda: None)
     assert [r["summary"]["result"] for r in records] == ["error", "succeeded"]
     assert failure_class(records[0]["summary"]) == "error: cannot place the objects"
+
+
+def test_an_interrupted_bench_resumes_where_it_stopped_on_the_same_commit_only(tmp_path, monkeypatch, capsys):
+    """run_trial stubbed: a first run is interrupted in trial 1 between its two modes; --resume
+    keeps trial 0 (both modes), runs trial 1 whole and trial 2, and the JSON is complete. Another
+    seed, another commit, or a modified tree is refused naming it."""
+    import tools.bench.machine as M
+    import tools.bench.pick as P
+
+    clean = {
+        "cpus": 2,
+        "cpu": "x",
+        "python": "3.11",
+        "platform": "p",
+        "commit": "a" * 40,
+        "tree_dirty": False,
+    }
+    monkeypatch.setattr(M, "machine_info", lambda: dict(clean))
+    calls = []
+
+    def fake_run(path, timeout_s):
+        calls.append(path.name)
+        if len(calls) == 4 and not getattr(fake_run, "resumed", False):
+            raise KeyboardInterrupt  # stopped in trial 1, its first mode done
+        return {"summary": {"result": "succeeded", "attempts": 1}, "exit_code": 0, "wall_s": 1.0}
+
+    monkeypatch.setattr(P, "run_trial", fake_run)
+    out = tmp_path / "pick.json"
+    args = _args(trials=3, modes=["closed_loop", "open_loop"], json=str(out), png=None, keep_failed=False)
+    assert P.run_bench_pick(args) == 130
+    first = json.loads(out.read_text())
+    assert not first["complete"] and first["machine"]["commit"] == "a" * 40
+    assert [(r["trial"], r["mode"]) for r in first["trials"]] == [
+        (0, "closed_loop"),
+        (0, "open_loop"),
+        (1, "open_loop"),
+    ]
+
+    fake_run.resumed = True
+    calls.clear()
+    args.resume = True
+    assert P.run_bench_pick(args) == 0
+    assert calls == [
+        "trial_0001_open_loop.toml",
+        "trial_0001_closed_loop.toml",
+        "trial_0002_closed_loop.toml",
+        "trial_0002_open_loop.toml",
+    ]
+    done = json.loads(out.read_text())
+    assert done["complete"] and sorted((r["trial"], r["mode"]) for r in done["trials"]) == [
+        (i, m) for i in range(3) for m in ("closed_loop", "open_loop")
+    ]
+    assert (
+        done["aggregates"]["closed_loop"]["trials"] == 3
+        and done["aggregates"]["closed_loop"]["succeeded"] == 3
+    )
+    assert "1 of 3 trials kept" in capsys.readouterr().out  # trial 1, cut between its modes, ran again
+
+    out.write_text(json.dumps(first))
+    with pytest.raises(ConfigError, match=r"settings differ .*'seed'"):
+        P.run_bench_pick(_args(**{**vars(args), "seed": 5}))
+    for changed in ({"commit": "b" * 40}, {"tree_dirty": True}):
+        monkeypatch.setattr(M, "machine_info", lambda c=changed: {**clean, **c})
+        with pytest.raises(ConfigError, match="resume only on the same unmodified commit"):
+            P.run_bench_pick(args)
+    out.write_text('{"bench": "frontend"}')
+    monkeypatch.setattr(M, "machine_info", lambda: dict(clean))
+    with pytest.raises(ConfigError, match="not a bench pick result"):
+        P.run_bench_pick(args)
+    with pytest.raises(ConfigError, match="give --json"):
+        P.run_bench_pick(_args(**{**vars(args), "json": None}))

@@ -44,6 +44,7 @@ __all__ = [
     "TrialSpace",
     "check_overrides",
     "parse_summary",
+    "resume_records",
     "run_bench_pick",
     "run_trial",
     "select_objects",
@@ -348,10 +349,16 @@ def _setup(args) -> dict:
 
 def _run_trials(st: dict, cfg_dir: Path, records: list[dict], on_pair) -> None:
     """Every trial in every mode (order alternating per trial), appending to ``records``; a
-    progress line on stderr before each run."""
+    progress line on stderr before each run. Trials already in ``records`` (a resumed bench:
+    :func:`resume_records`) are not run again."""
     modes, n = st["modes"], st["trials"]
-    ok = dict.fromkeys(modes, 0)
+    ok = {
+        m: sum(r["mode"] == m and r["summary"].get("result") == "succeeded" for r in records) for m in modes
+    }
+    done = {r["trial"] for r in records}
     for i in range(n):
+        if i in done:
+            continue
         params = trial_params(i, st["seed"], st["space"], st["world_cameras_with_calib_error"])
         for m in modes if i % 2 == 0 else modes[::-1]:
             path = cfg_dir / f"trial_{i:04d}_{m}.toml"
@@ -382,12 +389,63 @@ def _run_trials(st: dict, cfg_dir: Path, records: list[dict], on_pair) -> None:
     sys.stderr.write(bar(len(records), n * len(modes), "done", ok) + "\n")
 
 
+# Settings that may differ between an interrupted bench and its resumption (where the failed runs
+# are kept is a path, not a condition of the trials).
+_RESUME_FREE = ("keep_failed_dir",)
+
+
+def resume_records(previous: dict, settings: dict, machine: dict) -> list[dict]:
+    """The records of an interrupted ``bench pick`` JSON that a resumed run keeps: every trial
+    run in all of its modes (a trial cut off between its modes is run again, whole). Refused
+    (ConfigError, naming what differs) when the JSON is another bench, its settings are not
+    these (seed, trials, modes, objects, scenario, noise, ...), or it ran on another commit or
+    on a modified tree: a figure is one commit's."""
+    if previous.get("bench") != "pick" or not isinstance(previous.get("trials"), list):
+        raise ConfigError("bench pick --resume: the --json file is not a bench pick result")
+    old = previous.get("settings", {})
+    differ = sorted(
+        k
+        for k in set(old) | set(settings)
+        if k not in _RESUME_FREE
+        and json.dumps(old.get(k), sort_keys=True) != json.dumps(settings.get(k), sort_keys=True)
+    )
+    if differ:
+        raise ConfigError(f"bench pick --resume: the settings differ from the recorded run in {differ}")
+    was = previous.get("machine", {})
+    same = was.get("commit") is not None and was.get("commit") == machine.get("commit")
+    if not same or was.get("tree_dirty") is not False or machine.get("tree_dirty") is not False:
+        raise ConfigError(
+            f"bench pick --resume: the recorded run is at commit {was.get('commit')} (modified tree: "
+            f"{was.get('tree_dirty')}), this checkout at {machine.get('commit')} (modified tree: "
+            f"{machine.get('tree_dirty')}); resume only on the same unmodified commit"
+        )
+    modes = settings["modes"]
+    by_trial: dict[int, list[dict]] = {}
+    for r in previous["trials"]:
+        by_trial.setdefault(int(r["trial"]), []).append(r)
+    keep = [i for i, rs in sorted(by_trial.items()) if sorted(r["mode"] for r in rs) == sorted(modes)]
+    return [r for i in keep for r in by_trial[i]]
+
+
 def run_bench_pick(args) -> int:
     from tools.bench.machine import machine_info
 
     st = _setup(args)
     modes, space = st["modes"], st["space"]
     machine = machine_info()
+    settings = {k: to_dict(v) for k, v in st.items() if k not in ("base_tables", "T_bc_true")}
+    settings = json.loads(json.dumps(settings))  # as the JSON holds them (tuples are lists)
+    records: list[dict] = []
+    if getattr(args, "resume", False):
+        if not args.json:
+            raise ConfigError("bench pick: --resume continues the --json file; give --json")
+        path = Path(args.json)
+        if path.exists():
+            try:
+                previous = json.loads(path.read_text())
+            except (OSError, ValueError) as e:
+                raise ConfigError(f"bench pick --resume: cannot read {path}: {e}") from e
+            records = resume_records(previous, settings, machine)
     per = -(-st["trials"] // len(space.objects))
     print(f"posegrasp bench pick — {machine['cpus']} cpus, {machine['cpu']}")
     print(
@@ -400,9 +458,9 @@ def run_bench_pick(args) -> int:
     )
     if st["objects_dirs"]:
         print(f"objects searched first in {', '.join(st['objects_dirs'])}")
+    if records:
+        print(f"resumed {args.json}: {len({r['trial'] for r in records})} of {st['trials']} trials kept")
     sys.stdout.flush()
-    settings = {k: to_dict(v) for k, v in st.items() if k not in ("base_tables", "T_bc_true")}
-    records: list[dict] = []
     out: dict = {"bench": "pick", "machine": machine, "settings": settings, "complete": False}
 
     def dump() -> None:
