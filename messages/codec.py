@@ -708,6 +708,50 @@ def _dec_object_poses(r) -> m.ObjectPoses:
     )
 
 
+def _enc_obstacles(o: m.SceneObstacles):
+    n = len(o.T_bx)
+    if len(o.size_m) != n or len(o.n_points) != n or n > m.MAX_OBSTACLES:
+        raise MessageError(
+            f"scene_obstacles: boxes, sizes and point counts differ in length or more than {m.MAX_OBSTACLES}"
+        )
+    check_camera_id("camera_id", o.camera_id)
+    V = _T("geometry_msgs/msg/Vector3")
+    sizes = [_obstacle_size(f"sizes[{k}]", s) for k, s in enumerate(o.size_m)]
+    return _T("posegrasp_msgs/msg/SceneObstacles")(
+        header=_header(o.stamp_s, FRAME_BASE),
+        camera_id=o.camera_id,
+        boxes=[_pose(T) for T in o.T_bx],
+        sizes=[V(x=s[0], y=s[1], z=s[2]) for s in sizes],
+        point_counts=np.array([_uint("point_counts", c, 32) for c in o.n_points], dtype=np.uint32),
+    )
+
+
+def _obstacle_size(name: str, size) -> list[float]:
+    s = check_finite(name, size)
+    if s.shape != (3,) or np.any(s < 0.0) or np.any(s > m.MAX_OBSTACLE_SIZE_M):
+        raise MessageError(
+            f"{name} must be 3 edge lengths in [0, {m.MAX_OBSTACLE_SIZE_M}] m, got {s.tolist()}"
+        )
+    return [float(v) for v in s]
+
+
+def _dec_obstacles(r) -> m.SceneObstacles:
+    check_frame_id("header.frame_id", r.header.frame_id, "base")
+    check_camera_id("camera_id", r.camera_id)
+    n = len(r.boxes)
+    if len(r.sizes) != n or len(r.point_counts) != n or n > m.MAX_OBSTACLES:
+        raise MessageError(
+            f"scene_obstacles: boxes, sizes and point counts differ in length or more than {m.MAX_OBSTACLES}"
+        )
+    return m.SceneObstacles(
+        stamp_s=_stamp(r.header.stamp),
+        camera_id=r.camera_id,
+        T_bx=tuple(_unpose(f"boxes[{k}]", p) for k, p in enumerate(r.boxes)),
+        size_m=tuple(np.array(_obstacle_size(f"sizes[{k}]", [v.x, v.y, v.z])) for k, v in enumerate(r.sizes)),
+        n_points=tuple(int(c) for c in r.point_counts),
+    )
+
+
 # ---------------------------------------------------------------- registry
 # domain class -> (ROS msgtype, encoder, decoder taking (ros_msg, camera_id|None))
 _CODECS = {
@@ -745,6 +789,11 @@ _CODECS = {
         lambda r, c: _dec_exec_status(r),
     ),
     m.ObjectPoses: ("posegrasp_msgs/msg/ObjectPoses", _enc_object_poses, lambda r, c: _dec_object_poses(r)),
+    m.SceneObstacles: (
+        "posegrasp_msgs/msg/SceneObstacles",
+        _enc_obstacles,
+        lambda r, c: _dec_obstacles(r),
+    ),
 }
 _BY_MSGTYPE = {v[0]: k for k, v in _CODECS.items()}
 

@@ -131,6 +131,14 @@ TOPICS: tuple[Topic, ...] = (
         "T_co with covariance, ICP quality, T_bc used.",
     ),
     Topic(
+        "estimator/obstacles",
+        "posegrasp_msgs/msg/SceneObstacles",
+        "1 Hz per camera",
+        "frontend",
+        "executor",
+        "Clusters no object model explains, as boxes on the table (unknown obstacles).",
+    ),
+    Topic(
         "estimator/estimates",
         "posegrasp_msgs/msg/ObjectEstimate",
         "per observation",

@@ -25,6 +25,7 @@ __all__ = [
     "ObjectEstimate",
     "ExecutorStatus",
     "ObjectPoses",
+    "SceneObstacles",
     "Symmetry",
     "AlternativePose",
     "PoseHypothesis",
@@ -230,3 +231,22 @@ class ObjectPoses:
     stamp_s: float
     object_ids: tuple[str, ...]
     T_bo: tuple[np.ndarray, ...]
+
+
+#: at most this many boxes in one SceneObstacles message
+MAX_OBSTACLES = 64
+#: an obstacle box edge is at most this long (m)
+MAX_OBSTACLE_SIZE_M = 5.0
+
+
+@dataclass(frozen=True)
+class SceneObstacles:
+    """Unknown obstacles seen by one camera (``estimator/obstacles``): box k has centre and axes
+    ``T_bx[k]`` (frame b, z along z_b), edge lengths ``size_m[k]`` (3,) and ``n_points[k]``
+    depth points behind it."""
+
+    stamp_s: float
+    camera_id: str
+    T_bx: tuple[np.ndarray, ...] = ()
+    size_m: tuple[np.ndarray, ...] = ()
+    n_points: tuple[int, ...] = ()

@@ -85,6 +85,9 @@ class BackendConfig:
     calibration_model: str = "common"
     # How often (sim s) the estimate of every object is republished without new data (0 = never).
     republish_period_s: float = 1.0
+    # An object no frame has observed for this long (sim s; not while the executor moves it) is
+    # republished as lost (status_reason "lost: ..."): taken away, or hidden. 0 = never.
+    lost_after_s: float = 10.0
     # Near-symmetric hypotheses: kept apart, weighed, published (estimator/backend/hypotheses.py)
     hypotheses: HypothesisConfig = field(default_factory=HypothesisConfig)
 
@@ -112,6 +115,8 @@ class BackendConfig:
             raise ValueError(
                 f"calibration_model must be one of {CALIBRATION_MODELS}, got {self.calibration_model!r}"
             )
+        if not (math.isfinite(self.lost_after_s) and self.lost_after_s >= 0):
+            raise ValueError(f"lost_after_s must be >= 0 (0 = never), got {self.lost_after_s}")
         if self.epoch_walk_sigma_t_m <= 0 or self.epoch_walk_sigma_r_rad <= 0:
             raise ValueError("epoch_walk_sigma_t_m and epoch_walk_sigma_r_rad must be > 0")
 

@@ -12,6 +12,7 @@ declaration its observations carry (the newest wins; a change is logged once per
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import os
 import threading
@@ -72,6 +73,8 @@ class _Backend:
         # wall time of the last fusion updates (log + gate + iSAM2 + marginal), for the exit report
         self.update_s: deque[float] = deque(maxlen=10_000)
         self._q_seq = 0
+        self.last_seen_s: dict[str, float] = {}  # object id -> stamp of its newest observation
+        self._lost: set[str] = set()
 
     def message(self, e: Estimate) -> ObjectEstimate:
         return to_message(e)
@@ -100,6 +103,9 @@ class _Backend:
         if self.node.stop.is_set():
             return  # shutting down: the log is (being) closed
         with self.lock:
+            self.last_seen_s[obs.object_id] = max(
+                obs.stamp_s, self.last_seen_s.get(obs.object_id, obs.stamp_s)
+            )
             t0 = time.perf_counter()
             try:
                 fused, r = self.core.add_observation(obs)  # logged (fsync) before it is fused
@@ -171,6 +177,27 @@ class _Backend:
         with self.lock:
             return [self.message(self.core.core.estimate(o)) for o in self.core.core.objects()]
 
+    def republished(self, now_s: float | None) -> list[ObjectEstimate]:
+        """Every estimate, one no frame has observed for ``lost_after_s`` (and not being moved)
+        marked ``status_reason = "lost: ..."`` (logged once per loss)."""
+        out = []
+        for e in self.estimates():
+            seen = self.last_seen_s.get(e.object_id, e.stamp_s)
+            moving = self.core.moving.get(e.object_id, False)
+            gone = self.cfg.lost_after_s > 0 and now_s is not None and not moving
+            gone = gone and now_s - seen > self.cfg.lost_after_s
+            if gone:
+                e = dataclasses.replace(e, status_reason=f"lost: no observation for {now_s - seen:.1f} s")
+                if e.object_id not in self._lost:
+                    self._lost.add(e.object_id)
+                    self.node.count("objects_lost")
+                    log.warning("%s: %s (last at %.2f s)", e.object_id, e.status_reason, seen)
+            elif e.object_id in self._lost:
+                self._lost.discard(e.object_id)
+                log.info("%s: observed again (at %.2f s)", e.object_id, seen)
+            out.append(e)
+        return out
+
     def answer_query(self, selector: str) -> list[tuple[str, bytes, bytes]]:
         want = selector.rsplit("/", 1)[-1]
         out = []
@@ -234,7 +261,7 @@ def run(node_cfg: BackendNodeConfig, node: Node) -> int:
                 continue
             if not node.clock.sleep(cfg.republish_period_s, node.stop):
                 break
-            for e in be.estimates():
+            for e in be.republished(node.clock.now()):
                 be.pub.put(e)
     finally:
         if be.core.writer is not None:

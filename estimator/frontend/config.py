@@ -24,6 +24,7 @@ __all__ = [
     "GateConfig",
     "IcpConfig",
     "InitConfig",
+    "ObstacleConfig",
     "PlaneConfig",
     "SelfFilterConfig",
     "WorkspaceConfig",
@@ -51,8 +52,8 @@ class WorkspaceConfig:
 
     x_min_m: float = 0.2
     x_max_m: float = 0.9
-    y_min_m: float = -0.4
-    y_max_m: float = 0.4
+    y_min_m: float = -0.5  # the place region reaches y = -0.40 (an object there to -0.45)
+    y_max_m: float = 0.5
     z_min_m: float = -0.02
     z_max_m: float = 0.6
 
@@ -160,6 +161,13 @@ class ClusterConfig:
     # reaches accept_fitness (without one every candidate is judged: a neighbour can pass the gates).
     max_candidates: int = 3
     accept_fitness: float = 0.9
+    # Several models (estimator.frontend.multi): two observations whose model boxes, each shrunk
+    # by this on every side, still overlap cannot both be right (objects touching stay apart)
+    association_clearance_m: float = 0.005
+    # ... and the points within another object's model box grown by this (it observed in this
+    # frame, else its prior) are left out of an object's tracking window (two objects set down
+    # 10 cm apart: box_a's points in cyl_a's window failed every cyl_a registration, high RMSE)
+    neighbour_exclusion_m: float = 0.005
 
     def __post_init__(self) -> None:
         _positive("cluster.eps_m", self.eps_m)
@@ -172,6 +180,8 @@ class ClusterConfig:
         if self.max_candidates < 1:
             raise ValueError("cluster.max_candidates must be >= 1")
         _fraction("cluster.accept_fitness", self.accept_fitness)
+        _non_negative("cluster.association_clearance_m", self.association_clearance_m)
+        _non_negative("cluster.neighbour_exclusion_m", self.neighbour_exclusion_m)
         _non_negative("cluster.extent_tolerance", self.extent_tolerance)
         _fraction("cluster.min_extent_fraction", self.min_extent_fraction)
 
@@ -228,8 +238,22 @@ class InitConfig:
     rest_max_poses: int = 8
     rest_yaw_steps: int = 12
     rest_max_gap_m: float = 0.004
+    # Several models per frame (estimator.frontend.multi): a model without a usable prior (never
+    # seen, or lost for reinit_after_failures frames) is searched for on the whole frame, the
+    # expensive step (global registration, ~150-200 ms). The first model (the target) is
+    # searched in every frame; the others take turns for the remaining searches_per_frame - 1
+    # slots, so a frame costs the tracked models plus at most this many searches.
+    searches_per_frame: int = 2
+    # ... and of the tracked models (a prior, ~20-40 ms each) at most this many per frame: the one
+    # the executor works on, then those processed longest ago
+    tracked_per_frame: int = 4
 
     def __post_init__(self) -> None:
+        if self.searches_per_frame < 1 or self.tracked_per_frame < 1:
+            raise ValueError(
+                f"init.searches_per_frame and tracked_per_frame must be >= 1, got {self.searches_per_frame}, "
+                f"{self.tracked_per_frame}"
+            )
         if not self.view_push_fractions:
             raise ValueError("init.view_push_fractions must not be empty")
         _positive("init.rest_max_gap_m", self.rest_max_gap_m)
@@ -612,6 +636,34 @@ class TableCalibrationConfig:
 
 
 @dataclass(frozen=True)
+class ObstacleConfig:
+    """Unknown obstacles (:mod:`estimator.frontend.obstacles`): every ``every_s`` of sim time
+    the whole frame's clusters that no registered model explains are published as boxes on
+    ``estimator/obstacles`` (a whole-frame segmentation is run for it when every model tracked
+    in its window that frame). A cluster point is explained within ``margin_m`` of a known
+    object's model bounds; a cluster is an obstacle with at most ``max_explained_fraction`` of
+    its points explained and at least ``min_points`` unexplained; at most ``max_obstacles`` (the
+    largest) per report."""
+
+    enabled: bool = True
+    every_s: float = 1.0
+    margin_m: float = 0.01
+    max_explained_fraction: float = 0.5
+    min_points: int = 30
+    max_obstacles: int = 32
+
+    def __post_init__(self) -> None:
+        _positive("obstacles.every_s", self.every_s)
+        _non_negative("obstacles.margin_m", self.margin_m)
+        _fraction("obstacles.max_explained_fraction", self.max_explained_fraction)
+        if self.min_points < 1 or not 1 <= self.max_obstacles <= 64:
+            raise ValueError(
+                f"obstacles.min_points must be >= 1 and max_obstacles in [1, 64], got "
+                f"{self.min_points}, {self.max_obstacles}"
+            )
+
+
+@dataclass(frozen=True)
 class FrontendConfig:
     """The front end's tuning (``[frontend.advanced]``). ``pixel_stride`` subsamples the depth
     image (1 = all). ``joint_state_max_skew_s``: the node pairs each depth frame with the joint
@@ -632,6 +684,7 @@ class FrontendConfig:
     global_registration: GlobalRegConfig = field(default_factory=GlobalRegConfig)
     hypotheses: HypothesisConfig = field(default_factory=HypothesisConfig)
     table_calibration: TableCalibrationConfig = field(default_factory=TableCalibrationConfig)
+    obstacles: ObstacleConfig = field(default_factory=ObstacleConfig)
 
     def __post_init__(self) -> None:
         d_last = self.icp.max_corr_dist_m[-1]
@@ -659,14 +712,18 @@ class FrontendNodeConfig:
     ``[frontend.advanced]`` (:class:`FrontendConfig`).
 
     ``camera_id``: the scenario camera this front end serves (one front end per camera). It
-    registers the scenario's target object and the models in ``object_ids``, each cluster by one
-    model at most (:class:`estimator.frontend.multi.MultiFrontEnd`); the robot self filter cuts out
-    the arm and hand of ``hardware``.
+    registers the scenario's target object, with ``scene_objects`` (the default) the model of
+    every object the scenario names, and the models in ``object_ids``; each cluster by one model
+    at most (:class:`estimator.frontend.multi.MultiFrontEnd`), the clusters none explains as
+    unknown obstacles (``advanced.obstacles``). One estimate per model: two objects of the same
+    model in a scene are not told apart. The robot self filter cuts out the arm and hand of
+    ``hardware``.
     """
 
     hardware: HardwareConfig = field(default_factory=HardwareConfig)
     scenario: ScenarioConfig = field(default_factory=ScenarioConfig)
     camera_id: str = "fixed"
+    scene_objects: bool = True
     object_ids: tuple[str, ...] = ()
     advanced: FrontendConfig = field(default_factory=FrontendConfig)
 
@@ -679,5 +736,7 @@ class FrontendNodeConfig:
 
     @property
     def registered_ids(self) -> tuple[str, ...]:
-        """The object models this front end registers: the target first, then ``object_ids``."""
-        return tuple(dict.fromkeys((self.scenario.target, *self.object_ids)))
+        """The object models this front end registers: the target first, then (with
+        ``scene_objects``) the scenario's other objects in their order, then ``object_ids``."""
+        scene = tuple(o.object_id for o in self.scenario.objects) if self.scene_objects else ()
+        return tuple(dict.fromkeys((self.scenario.target, *scene, *self.object_ids)))

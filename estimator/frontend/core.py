@@ -23,6 +23,7 @@ from estimator.frontend import registration as reg
 from estimator.frontend import segmentation as seg
 from estimator.frontend.config import FrontendConfig, GateConfig
 from estimator.frontend.self_filter import self_filter_mask
+from messages.boxes import inside_boxes
 from messages.hardware import HandDescription
 from messages.near_symmetry import near_symmetries
 from messages.objects import ObjectModel
@@ -39,6 +40,7 @@ __all__ = [
     "FrameResult",
     "FrontEnd",
     "Observation",
+    "WholeFrame",
 ]
 
 REASON_NO_POINTS = "no_points"
@@ -100,6 +102,19 @@ class Observation:
     def close_alternatives(self) -> tuple[hyp.Alternative, ...]:
         """The alternatives whose score is within the noise of this pose's (hypotheses.close_margin_nats)."""
         return tuple(a for a in self.alternatives if a.close)
+
+
+@dataclass(frozen=True)
+class WholeFrame:
+    """A whole frame segmented (:meth:`FrontEnd.whole_frame`): the points above the table with
+    the robot cut out, in the camera (``pts_c``) and base (``pts_b``) frames, their DBSCAN
+    ``labels`` (-1 noise), the table plane; or ``reason`` (non-empty) and no points."""
+
+    pts_c: np.ndarray | None
+    pts_b: np.ndarray | None
+    plane: seg.TablePlane | None
+    labels: np.ndarray | None
+    reason: str = ""
 
 
 @dataclass(frozen=True)
@@ -406,6 +421,7 @@ class FrontEnd:
         gripper_width_m: float | None = None,
         T_bo_ref: np.ndarray | None = None,
         exclude_b: tuple[np.ndarray, ...] = (),
+        exclude_boxes: tuple = (),
     ) -> FrameResult:
         """Estimate the object pose from one depth frame.
 
@@ -416,6 +432,9 @@ class FrontEnd:
         ties; while tracking (``init.roi_enabled``) only the pixels around it are processed
         first, and the whole frame only if that gives no observation. ``exclude_b``: object
         centres (frame b) of other models' observations; clusters there are not considered.
+        ``exclude_boxes``: boxes ((T_b, half extents), frame b) where other objects are: their
+        points are left out of the window around the prior (a neighbour set down next to the
+        object must not enter its tracking ICP).
         Raises ValueError on malformed inputs; a frame without a usable observation is
         a FrameResult with ``observation=None`` and the reason.
         """
@@ -445,8 +464,9 @@ class FrontEnd:
             roi = self._roi_window(depth_np.shape, K_np, T_bc, T_init_ref)
             if roi is not None:
                 result = self._process_view(
-                    depth_np, K_np, T_bc, arm_q, gripper_width_m, T_bo_ref, T_init_ref, lap, roi, exclude_b
-                )
+                    depth_np, K_np, T_bc, arm_q, gripper_width_m, T_bo_ref, T_init_ref, lap, roi, exclude_b,
+                    exclude_boxes,
+                )  # fmt: skip
         if result is None or not result[0]:
             result = self._process_view(
                 depth_np, K_np, T_bc, arm_q, gripper_width_m, T_bo_ref, T_init_ref, lap, None, exclude_b
@@ -457,41 +477,41 @@ class FrontEnd:
         seed = self._obs_seed if obs is not None else None
         return FrameResult(obs, reason, times, counts, coeffs, used_roi, cluster_c, seed)
 
-    def _process_view(self, depth_m, K, T_bc, arm_q, width, T_bo_ref, T_init_ref, lap, roi, exclude_b):
-        """(observation or None, reason, plane, used roi, cluster points c) of the whole frame
-        (``roi`` None) or of the pixel window ``roi`` from :meth:`_roi_window`."""
-        cfg = self.cfg
-
-        def fail(reason: str, plane: seg.TablePlane | None = None):
-            return None, reason, plane, roi is not None, None
-
+    def whole_frame(self, depth_m, K, T_bc, arm_q=None, width=None, lap=None) -> WholeFrame:
+        """Steps 1-5 on the whole frame (back-projection, workspace crop, table plane, robot self
+        filter, clustering): the segmented points with their cluster labels, or the reason there
+        are none. Computed once per frame for all the models sharing ``shared_segmentation``
+        (:class:`~estimator.frontend.multi.MultiFrontEnd`; the scene's unknown obstacles come
+        from it too). ``lap``: the stage timer of :meth:`process` (None: not timed)."""
+        lap = lap or (lambda stage, n=None: None)
         shared = self.shared_segmentation
         key = (
             "frame",
             id(depth_m),
-            T_bc.tobytes(),
+            np.asarray(T_bc).tobytes(),
             None if arm_q is None else np.asarray(arm_q).tobytes(),
             width,
         )
-        if roi is None and shared is not None and key in shared:  # another model segmented it
-            pts_c, pts_b, plane, labels = shared[key]
-            lap("shared_segmentation", len(pts_b))
-            if plane is not None:
-                self._table_plane = plane
-            return self._register_view(
-                depth_m,
-                K,
-                T_bc,
-                T_bo_ref,
-                T_init_ref,
-                lap,
-                roi,
-                exclude_b,
-                pts_c,
-                pts_b,
-                plane,
-                labels.copy(),
-            )
+        if shared is not None and key in shared:  # another model segmented it
+            wf = shared[key]
+            lap("shared_segmentation", 0 if wf.pts_b is None else len(wf.pts_b))
+            if wf.plane is not None:
+                self._table_plane = wf.plane
+            return wf
+        r = self._segment(depth_m, K, T_bc, arm_q, width, lap, None)
+        if isinstance(r[0], str):
+            wf = WholeFrame(None, None, r[1], None, r[0])
+        else:
+            pts_c, pts_b, plane = r
+            wf = WholeFrame(pts_c, pts_b, plane, seg.cluster_points(pts_b, self.cfg.cluster), "")
+        if shared is not None:
+            shared[key] = wf
+        return wf
+
+    def _segment(self, depth_m, K, T_bc, arm_q, width, lap, roi):
+        """Steps 1-4 of the whole frame (``roi`` None) or of the pixel window ``roi`` from
+        :meth:`_roi_window`: (points c, points b, plane), or (reason, plane) when none are left."""
+        cfg = self.cfg
         # 1. back-projection to the camera and base frames
         st = cfg.pixel_stride
         xz, yz = self._rays(K, depth_m.shape)
@@ -504,14 +524,14 @@ class FrontEnd:
         lap("back_projection", len(pts_c))
         if len(pts_c) == 0:
             if roi is not None:
-                return fail(f"{REASON_NO_POINTS}: no valid depth above the table near the prior")
-            return fail(f"{REASON_NO_POINTS}: no valid depth in the image")
+                return f"{REASON_NO_POINTS}: no valid depth above the table near the prior", plane
+            return f"{REASON_NO_POINTS}: no valid depth in the image", plane
         # 2. workspace crop
         keep = seg.crop_mask(pts_b, cfg.workspace)
         pts_c, pts_b = pts_c[keep], pts_b[keep]
         lap("crop", len(pts_b))
         if len(pts_b) == 0:
-            return fail(f"{REASON_EMPTY_WORKSPACE}: no points left after the workspace crop")
+            return f"{REASON_EMPTY_WORKSPACE}: no points left after the workspace crop", plane
         # 3-4. table plane removal, then the robot self filter on what stands above the table (a
         # window reuses the last whole frame's plane, removed with the sphere above; a whole frame
         # fits it first: the robot's points are RANSAC outliers, and the filter then tests the few
@@ -529,10 +549,47 @@ class FrontEnd:
             pts_c, pts_b = pts_c[keep], pts_b[keep]
         lap("self_filter", len(pts_b))
         if len(pts_b) == 0 and plane is None:  # nothing but the robot (a bare table: no cluster)
-            return fail(f"{REASON_EMPTY_WORKSPACE}: no points left after crop and self filter")
+            return f"{REASON_EMPTY_WORKSPACE}: no points left after crop and self filter", plane
         if plane is None and cfg.plane.require_plane:
-            return fail(f"{REASON_NO_TABLE}: no near-horizontal table plane found")
-        if roi is not None and cfg.init.track_direct:
+            return f"{REASON_NO_TABLE}: no near-horizontal table plane found", plane
+        return pts_c, pts_b, plane
+
+    def _process_view(
+        self, depth_m, K, T_bc, arm_q, width, T_bo_ref, T_init_ref, lap, roi, exclude_b, exclude_boxes=()
+    ):
+        """(observation or None, reason, plane, used roi, cluster points c) of the whole frame
+        (``roi`` None) or of the pixel window ``roi`` from :meth:`_roi_window`."""
+        cfg = self.cfg
+
+        def fail(reason: str, plane: seg.TablePlane | None = None):
+            return None, reason, plane, roi is not None, None
+
+        if roi is None:
+            wf = self.whole_frame(depth_m, K, T_bc, arm_q, width, lap)
+            if wf.reason:
+                return fail(wf.reason, wf.plane)
+            return self._register_view(
+                depth_m,
+                K,
+                T_bc,
+                T_bo_ref,
+                T_init_ref,
+                lap,
+                roi,
+                exclude_b,
+                wf.pts_c,
+                wf.pts_b,
+                wf.plane,
+                wf.labels.copy(),
+            )
+        r = self._segment(depth_m, K, T_bc, arm_q, width, lap, roi)
+        if isinstance(r[0], str):
+            return fail(*r)
+        pts_c, pts_b, plane = r
+        if exclude_boxes:  # the points of the neighbours in the window are theirs
+            keep = ~inside_boxes(pts_b, exclude_boxes)
+            pts_c, pts_b = pts_c[keep], pts_b[keep]
+        if cfg.init.track_direct:
             # tracking: the points near the prior registered from it directly; clustering only
             # when that fails a gate or the fitness (foreign points lower it)
             r_near = self.target.half_diag_m + cfg.init.track_direct_margin_m
@@ -548,10 +605,8 @@ class FrontEnd:
                 if not isinstance(r, str):
                     view = (pts_c[near], depth_m, K, plane, T_init_ref)
                     return self._observation(r, T_bc, T_bo_ref, lap, view), "", plane, True, pts_c[near]
-        # 5. clustering (shared with the other models of this frame) and the object's cluster
+        # 5. clustering and the object's cluster
         labels = seg.cluster_points(pts_b, cfg.cluster)
-        if roi is None and shared is not None:
-            shared[key] = (pts_c, pts_b, plane, labels.copy())
         return self._register_view(
             depth_m, K, T_bc, T_bo_ref, T_init_ref, lap, roi, exclude_b, pts_c, pts_b, plane, labels
         )

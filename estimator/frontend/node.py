@@ -33,6 +33,7 @@ from messages.types import (
     JointState,
     ObjectEstimate,
     PoseObservation,
+    SceneObstacles,
     Symmetry,
 )
 from runtime.node import Node
@@ -136,6 +137,9 @@ class _Frontend:
         self.symmetry = {m.object_id: Symmetry.of_model(m) for m in models}
         self.core = MultiFrontEnd(cfg.advanced, models, cfg.hardware.hand)
         self.pub = node.publisher("estimator/observations", PoseObservation)
+        self.pub_obstacles = node.publisher("estimator/obstacles", SceneObstacles)
+        self._obstacles_at: float | None = None  # sim stamp of the last obstacle report
+        self._n_obstacles = -1  # boxes in the last report (-1: none yet)
         self.info: CameraInfo | None = None
         self.extrinsics: deque[CameraExtrinsic] = deque(maxlen=50)
         self.joints = _JointHistory(JOINT_STATE_HISTORY)
@@ -146,6 +150,7 @@ class _Frontend:
         self.last_T_bo: dict[str, np.ndarray] = {}
         self._min_epoch: dict[str, int] = {}  # estimates of older epochs are stale (object moved)
         self._moving: set[str] = set()
+        self.focus: str | None = None  # the object the executor works on (its status says)
         self._frame: DepthImage | None = None
         self._cv = threading.Condition()
         self.n_ok = 0
@@ -178,10 +183,12 @@ class _Frontend:
             self.estimates[oid] = e
 
     def on_status(self, st: ExecutorStatus) -> None:
-        """While the executor carries an object, forget the back end's estimate of it."""
+        """While the executor carries an object, forget the back end's estimate of it. The object
+        it works on is processed in every frame (``MultiFrontEnd.process(focus=...)``)."""
         oid = st.object_id
         if oid not in self.symmetry:
             return
+        self.focus = oid
         if st.state in MOVING_STATES and oid not in self._moving:
             self._moving.add(oid)
             e = self.estimates.pop(oid, None)
@@ -239,13 +246,66 @@ class _Frontend:
         for oid, e in self.estimates.items():
             priors[oid], covs[oid] = e.T_bo, e.cov_bo
         results = self.core.process(
-            d.depth_m, info.K, ext.T_bc, arm_q=arm_q, gripper_width_m=width, priors=priors, prior_covs=covs
+            d.depth_m,
+            info.K,
+            ext.T_bc,
+            arm_q=arm_q,
+            gripper_width_m=width,
+            priors=priors,
+            prior_covs=covs,
+            focus=self.focus,
         )
         self.n_frames += 1
         for oid, r in results.items():
             for k, v in r.timings_s.items():
                 self.stage_sum_s[k] = self.stage_sum_s.get(k, 0.0) + v
             self._publish(d, ext, oid, r)
+        self._report_obstacles(d, info, ext, arm_q, width, priors, results)
+
+    def _report_obstacles(
+        self, d: DepthImage, info: CameraInfo, ext: CameraExtrinsic, arm_q, width, priors, results
+    ):
+        """Every ``obstacles.every_s`` of sim time: the clusters no model explains, on
+        ``estimator/obstacles`` (the objects where this frame observed them, else where the
+        estimates, the hand or the last observation put them)."""
+        oc = self.cfg.advanced.obstacles
+        due = (
+            self._obstacles_at is None
+            or d.stamp_s - self._obstacles_at >= oc.every_s
+            or d.stamp_s < self._obstacles_at
+        )
+        if not oc.enabled or not due:
+            return
+        known = dict(priors)
+        for oid, r in results.items():
+            if r.ok:
+                known[oid] = r.observation.T_bo
+        boxes, reason = self.core.obstacles(d.depth_m, info.K, ext.T_bc, known, arm_q, width)
+        self._obstacles_at = d.stamp_s
+        if reason:
+            self.node.count("obstacle_reports_without_segmentation")
+            return
+        self.pub_obstacles.put(
+            SceneObstacles(
+                stamp_s=d.stamp_s,
+                camera_id=self.cfg.camera_id,
+                T_bx=tuple(b.T_bx for b in boxes),
+                size_m=tuple(b.size_m for b in boxes),
+                n_points=tuple(b.n_points for b in boxes),
+            )
+        )
+        if len(boxes) != self._n_obstacles:
+            log.info(
+                "unknown obstacles at %.2f s: %d%s",
+                d.stamp_s,
+                len(boxes),
+                "".join(
+                    f"; [{b.T_bx[0, 3]:.3f}, {b.T_bx[1, 3]:.3f}] m, {1e3 * b.size_m[0]:.0f} x "
+                    f"{1e3 * b.size_m[1]:.0f} x {1e3 * b.size_m[2]:.0f} mm, {b.n_points} pts"
+                    for b in boxes[:5]
+                ),
+            )
+            self._n_obstacles = len(boxes)
 
     def _calibrated(self, ext: CameraExtrinsic, r) -> tuple[np.ndarray, np.ndarray]:
         """The extrinsic corrected by the table plane (estimator.frontend.table_calibration): the

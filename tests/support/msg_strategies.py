@@ -261,6 +261,9 @@ def sample_objects() -> dict[str, object]:
         ),
         "ExecutorStatus": m.ExecutorStatus(1.0, "planning", 1, "box_a", "g0", T.copy()),
         "ObjectPoses": m.ObjectPoses(1.0, ("box_a", "box_b"), (T.copy(), np.eye(4))),
+        "SceneObstacles": m.SceneObstacles(
+            1.0, "fixed", (T.copy(), np.eye(4)), (np.array([0.05, 0.04, 0.03]), np.zeros(3)), (120, 30)
+        ),
     }
 
 

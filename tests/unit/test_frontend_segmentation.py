@@ -68,7 +68,7 @@ def test_backproject_rejects_bad_inputs():
 
 def test_crop_mask_keeps_the_workspace_box():
     ws = WorkspaceConfig()
-    pts = np.array([[0.5, 0.0, 0.1], [0.1, 0.0, 0.1], [0.5, 0.5, 0.1], [0.5, 0.0, -0.05]])
+    pts = np.array([[0.5, 0.0, 0.1], [0.1, 0.0, 0.1], [0.5, 0.6, 0.1], [0.5, 0.0, -0.05]])
     np.testing.assert_array_equal(crop_mask(pts, ws), [True, False, False, False])
 
 

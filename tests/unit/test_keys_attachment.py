@@ -191,7 +191,7 @@ def test_liveliness_keys():
 def test_project_types_are_registered_with_their_msg_fields():
     defs = project_msg_definitions()
     assert set(defs) == {f"{PROJECT_PACKAGE}/msg/{p.stem}" for p in MSG_DIR.glob("*.msg")}
-    assert len(defs) == 8
+    assert len(defs) == 9
     for name, text in defs.items():
         fields, consts = [], {}
         for line in text.splitlines():

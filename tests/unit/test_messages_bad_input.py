@@ -34,6 +34,7 @@ POSE_CARRIERS = {  # type -> attribute path(s) of the geometry_msgs/Pose on the 
     "ObjectEstimate": [("pose", "pose"), ("hypothesis_poses", 0)],
     "ExecutorStatus": [("grasp_pose",)],
     "ObjectPoses": [("poses", 0)],
+    "SceneObstacles": [("boxes", 1)],
 }
 COV_CARRIERS = {
     "CameraExtrinsic": [("pose",)],
@@ -302,6 +303,7 @@ FRAME_CASES = [
     ("ExecutorStatus", "map"),
     ("ObjectPoses", "odom"),
     ("ObjectPoses", ""),
+    ("SceneObstacles", "camera_fixed_optical"),
 ]
 
 
@@ -836,3 +838,38 @@ def test_huge_quaternion_is_message_error_even_with_warnings_as_errors():
         warnings.simplefilter("error")
         with pytest.raises(MessageError, match="quaternion norm"):
             codec.decode(m.CameraExtrinsic, raw, camera_id="front")
+
+
+def _sizes(r, v):
+    r.sizes[0].x = v
+
+
+@pytest.mark.parametrize(
+    ("mutate", "match"),
+    [
+        (lambda r: r.sizes.pop(), r"boxes, sizes and point counts differ in length"),
+        (lambda r: setattr(r, "point_counts", r.point_counts[:1]), r"differ in length"),
+        (lambda r: setattr(r, "camera_id", "Fixed"), r"bad camera id"),
+        (lambda r: _sizes(r, -0.01), r"sizes\[0\] must be 3 edge lengths in \[0, 5.0\] m"),
+        (lambda r: _sizes(r, 5.5), r"sizes\[0\] must be 3 edge lengths"),
+        (lambda r: _sizes(r, float("nan")), r"sizes\[0\]"),
+        (lambda r: (r.boxes.extend([r.boxes[0]] * 63), r.sizes.extend([r.sizes[0]] * 63),
+                    setattr(r, "point_counts", np.repeat(r.point_counts[:1], 65))), r"more than 64"),
+    ],
+)  # fmt: skip
+def test_scene_obstacles_bad_rejected(mutate, match):
+    rejects("SceneObstacles", bad("SceneObstacles", mutate), match)
+
+
+def test_scene_obstacles_bad_encode_is_message_error():
+    T = np.eye(4)
+    for o, match in (
+        (m.SceneObstacles(0.0, "fixed", (T,), (), (1,)), "differ in length"),
+        (m.SceneObstacles(0.0, "fixed", (T,), (np.array([0.1, -0.1, 0.1]),), (1,)), "edge lengths"),
+        (m.SceneObstacles(0.0, "fixed", (T,), (np.array([0.1, 0.1]),), (1,)), "edge lengths"),
+        (m.SceneObstacles(0.0, "fixed", (T,), (np.ones(3) * 0.1,), (-1,)), "out of range for uint32"),
+        (m.SceneObstacles(0.0, "no such", (), (), ()), "bad camera id"),
+        (m.SceneObstacles(0.0, "fixed", (T,) * 65, (np.ones(3) * 0.1,) * 65, (1,) * 65), "more than 64"),
+    ):
+        with pytest.raises(MessageError, match=match):
+            codec.encode(o)

@@ -401,3 +401,15 @@ def assert_fields_equal(out, o) -> None:
             assert_stamp_close(a, b)
         else:
             assert a == b, f.name
+
+
+def test_scene_obstacles_roundtrip():
+    T = make_T(rot_z(0.4), (0.6, 0.1, 0.02))
+    o = m.SceneObstacles(3.25, "wrist", (T, np.eye(4)), (np.array([0.08, 0.03, 0.04]), np.zeros(3)), (600, 0))
+    out = roundtrip(o)
+    assert out.stamp_s == pytest.approx(3.25) and out.camera_id == "wrist" and out.n_points == (600, 0)
+    for a, b in zip(out.T_bx, o.T_bx, strict=True):
+        np.testing.assert_allclose(a, b, atol=1e-12)
+    for a, b in zip(out.size_m, o.size_m, strict=True):
+        np.testing.assert_allclose(a, b, atol=0)
+    assert roundtrip(m.SceneObstacles(1.0, "fixed")).T_bx == ()
