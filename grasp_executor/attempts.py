@@ -33,9 +33,11 @@ __all__ = [
     "PICKED_AGAIN",
     "TOO_UNCERTAIN_MORE_OBSERVATIONS",
     "look_again",
+    "pick_object",
     "recover",
     "release",
     "run_picks",
+    "start",
 ]
 
 log = logging.getLogger("grasp_executor.node")
@@ -68,14 +70,39 @@ VIEW_SETTLE_TIMEOUT_S = 10.0  # sim s for them (the first at a new view may need
 def run_picks(cfg: ExecutorConfig, robot: Robot, planner: Planner) -> int:
     """The whole run; 0 after a verified pick (and place), 1 when it failed or was stopped."""
     ex = PickContext(cfg, robot, planner)
+    if not start(ex):
+        return 1
+    outcome, info = pick_object(ex)
+    if outcome == "stopped":
+        return 1
+    if outcome == "succeeded":
+        ex.set_state("succeeded", last_error="", detail=json.dumps(info))
+        return 0
+    ex.set_state(
+        "failed", last_error=info["class"], detail=f"{info['attempts']} attempt(s): {info['reason']}"
+    )
+    return 1
+
+
+def start(ex: PickContext) -> bool:
+    """State "starting" until the robot is there; False (state "failed" when it never came)
+    when it did not come or the process is stopping."""
     ex.set_state("starting", detail="waiting for clock and joint states")
     try:
-        if not robot.wait_for_robot():
+        if not ex.robot.wait_for_robot():
             ex.set_state("failed", last_error="no_robot", detail="no clock/joint states")
-            return 1
+            return False
     except ExecutionError as e:  # stopped while waiting
         log.info("not started: %s", e)
-        return 1
+        return False
+    return True
+
+
+def pick_object(ex: PickContext) -> tuple[str, dict]:
+    """Up to ``max_attempts`` attempts at ``ex``'s object, with the recovery between them:
+    ("succeeded", the attempt's report with ``stage_sim_s``, ``sim_time_to_success_s`` and the new
+    ``views``), ("failed", {"class", "reason", "attempts"}) or ("stopped", {})."""
+    cfg, planner = ex.cfg, ex.planner
     t0 = ex.now()
     last = ("", "")
     for k in range(1, cfg.max_attempts + 1):
@@ -83,7 +110,7 @@ def run_picks(cfg: ExecutorConfig, robot: Robot, planner: Planner) -> int:
             info = pick.attempt(ex, k)
         except ExecutionError as e:
             if e.failure_class == "stopped":
-                return 1
+                return "stopped", {}
             last = (e.failure_class, e.reason)
             ex.last_failure = e.failure_class
             failed_in = ex.halted_in if ex.status.state == "halted" else ex.status.state
@@ -112,10 +139,8 @@ def run_picks(cfg: ExecutorConfig, robot: Robot, planner: Planner) -> int:
         info["sim_time_to_success_s"] = round(ex.now() - t0, 2)
         if ex.views:
             info["views"] = ex.views
-        ex.set_state("succeeded", last_error="", detail=json.dumps(info))
-        return 0
-    ex.set_state("failed", last_error=last[0], detail=f"{k} attempt(s): {last[1]}")
-    return 1
+        return "succeeded", info
+    return "failed", {"class": last[0], "reason": last[1], "attempts": k}
 
 
 def release(ex: PickContext, failed_in: str) -> None:
@@ -164,6 +189,7 @@ def look_again(ex: PickContext) -> dict:
         return {}
     grasp = ex.last_grasp or ex.planner.best_by_quality()
     ex.set_state("new_view", detail=f"planning a wrist view for grasp {grasp.grasp_id}")
+    ex.update_scene(est.T_bo)
     view = ex.planner.view_path(est, grasp, ex.q_now())
     if view is None:
         return {"view": "none reachable"}

@@ -25,8 +25,10 @@ from grasp_executor.config_motion import (
     CollisionConfig,
     IKConfig,
     OmplPlannerConfig,
+    SceneConfig,
     SelectionConfig,
 )
+from grasp_executor.task_spec import Task, parse_task, place_spots
 from messages.hardware import HardwareConfig
 from messages.scenario import ScenarioConfig
 from messages.validate import require as _check
@@ -41,6 +43,7 @@ __all__ = [
     "GraspGenConfig",
     "IKConfig",
     "OmplPlannerConfig",
+    "SceneConfig",
     "SelectionConfig",
     "UncertaintyConfig",
     "ViewPlanningConfig",
@@ -61,6 +64,7 @@ class ExecutorAdvanced:
     grasp_gen: GraspGenConfig = field(default_factory=GraspGenConfig)
     ik: IKConfig = field(default_factory=IKConfig)
     collision: CollisionConfig = field(default_factory=CollisionConfig)
+    scene: SceneConfig = field(default_factory=SceneConfig)
     selection: SelectionConfig = field(default_factory=SelectionConfig)
     planner: OmplPlannerConfig = field(default_factory=OmplPlannerConfig)
     uncertainty: UncertaintyConfig = field(default_factory=UncertaintyConfig)
@@ -124,6 +128,16 @@ class ExecutorConfig:
     max_in_hand_correction_m: float = 0.04
     max_in_hand_correction_rad: float = 0.6
     wrist_camera_id: str = ""
+    # the task (grasp_executor.task_spec): "" the scenario's target, "pick ID [ID ...]", "clear";
+    # every object after the first is set down at its own spot: a grid of place_spacing_m in
+    # place_region_xy_m = (x_min, x_max, y_min, y_max) through the scenario's place pose
+    task: str = ""
+    place_spacing_m: float = 0.1
+    # (a row at y = -0.30: the fixed camera sees y = -0.40 only for x <= 0.45, and objects 10 cm
+    # apart along its view hide each other)
+    place_region_xy_m: tuple[float, float, float, float] = (0.35, 0.65, -0.30, -0.30)
+    # clear: the next object is the one with the fewest estimated neighbours this close (m)
+    clear_crowd_radius_m: float = 0.1
     advanced: ExecutorAdvanced = field(default_factory=ExecutorAdvanced)
 
     def __post_init__(self) -> None:
@@ -154,6 +168,20 @@ class ExecutorConfig:
         )
         if self.wrist_camera_id:
             self.scenario.camera(self.wrist_camera_id)  # ValueError naming the known cameras
+        _check(
+            len(self.place_region_xy_m) == 4 and all(math.isfinite(v) for v in self.place_region_xy_m),
+            "place_region_xy_m needs 4 finite values (x_min, x_max, y_min, y_max)",
+        )
+        _check(self.place_spacing_m > 0, "place_spacing_m must be > 0")
+        _check(self.clear_crowd_radius_m >= 0, "clear_crowd_radius_m must be >= 0")
+        task = self.parsed_task  # ValueError naming the problem (unknown ids: the known ones)
+        if not task.single:
+            place_spots(self.place_xyz_m, self.place_region_xy_m, self.place_spacing_m, len(task.object_ids))
+
+    @property
+    def parsed_task(self) -> Task:
+        """The task (:func:`grasp_executor.task_spec.parse_task`) over the scenario's objects."""
+        return parse_task(self.task, [o.object_id for o in self.scenario.objects], self.object_id)
 
     # the shared tables, under the names the executor's modules read
     @property

@@ -63,6 +63,39 @@ class CollisionConfig:
 
 
 @dataclass(frozen=True)
+class SceneConfig:
+    """What else is on the table, in the planning scene (``[executor.advanced.scene]``).
+
+    Every other object the estimator estimates (``neighbours``) stands in the scene with its
+    collision model at its estimate, its collision margin grown by ``neighbour_sigma_factor`` x
+    its position std along its least certain direction plus its rotation std x its model's half
+    diagonal (at most ``neighbour_max_margin_m``), where it was last estimated. The unknown obstacles of
+    each camera's newest report (``obstacles``, at most ``obstacle_max_age_s`` old) stand in it as
+    boxes, their edges grown by ``obstacle_padding_m`` on every side; a box that reaches into the
+    target's own model box (grown by ``target_exclusion_m``) is left out: those points are the
+    target's, seen off its estimate."""
+
+    neighbours: bool = True
+    neighbour_sigma_factor: float = 2.0
+    neighbour_max_margin_m: float = 0.03
+    obstacles: bool = True
+    obstacle_max_age_s: float = 3.0
+    obstacle_padding_m: float = 0.005
+    target_exclusion_m: float = 0.01
+
+    def __post_init__(self) -> None:
+        _check(
+            self.neighbour_sigma_factor >= 0 and self.neighbour_max_margin_m >= 0,
+            "scene: neighbour_sigma_factor and neighbour_max_margin_m must be >= 0",
+        )
+        _check(self.obstacle_max_age_s > 0, "scene: obstacle_max_age_s must be > 0")
+        _check(
+            self.obstacle_padding_m >= 0 and self.target_exclusion_m >= 0,
+            "scene: obstacle_padding_m and target_exclusion_m must be >= 0",
+        )
+
+
+@dataclass(frozen=True)
 class SelectionConfig:
     """Grasp candidate filtering and ranking (selection.py).
 

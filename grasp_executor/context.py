@@ -66,6 +66,7 @@ class PickContext:
         self.views: list[dict] = []  # what each new view after a failure did
         self.halted_in = ""  # the state the last halt stopped (e.g. "approach")
         self.last_failure = ""  # the failure class of the last failed attempt
+        self._scene_summary = ""  # the planning scene's last summary (logged when it changes)
 
     # ------------------------------------------------------------ inputs
     def now(self) -> float:
@@ -83,6 +84,18 @@ class PickContext:
 
     def estimate(self) -> ObjectEstimate | None:
         return self.robot.estimate()
+
+    def update_scene(self, T_bo_target: np.ndarray | None) -> None:
+        """Give the planning scene the estimator's newest view of the rest of the table (the
+        other objects, the unknown obstacles) before planning; the target at ``T_bo_target``
+        (None while it is held)."""
+        g = self.gripper()
+        w_max = self.cfg.hardware.hand.max_width_m
+        width = self.cfg.gripper_open_width_m if g is None else min(max(g.width_m, 0.0), w_max)
+        summary = self.planner.update_scene(self.robot.scene(), T_bo_target, self.q_now(), width)
+        if summary != self._scene_summary:
+            log.info("planning scene: %s", summary)
+            self._scene_summary = summary
 
     # ------------------------------------------------------------ status
     def close_stage(self) -> None:

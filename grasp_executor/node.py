@@ -24,7 +24,8 @@ from grasp_executor.attempts import run_picks
 from grasp_executor.config import ExecutorConfig
 from grasp_executor.errors import ExecutionError
 from grasp_executor.planner import ScenePlanner
-from grasp_executor.ports import Command, JointReading
+from grasp_executor.ports import Command, JointReading, SceneView
+from grasp_executor.task import run_task
 from messages.robot import PANDA_ARM_JOINTS, arm_and_gripper
 from messages.types import (
     CommandStatus,
@@ -36,6 +37,7 @@ from messages.types import (
     ObjectEstimate,
     PoseObservation,
     RobotStop,
+    SceneObstacles,
 )
 from runtime.node import Node
 
@@ -61,7 +63,8 @@ class ZenohRobot:
         self.pub_stop = node.publisher("robot/stop", RobotStop)
         self.pub_status = node.publisher("executor/status", ExecutorStatus)
         self._cv = threading.Condition()  # an RLock: ``ready`` of a wait may read the inputs
-        self._estimate: ObjectEstimate | None = None
+        self._estimates: dict[str, ObjectEstimate] = {}  # every object's newest estimate
+        self._obstacles: dict[str, SceneObstacles] = {}  # camera id -> its newest report
         self._joints: JointState | None = None
         self._joints_wall = -float("inf")  # time.monotonic() of the newest joint state
         self._gripper: GripperState | None = None
@@ -76,6 +79,7 @@ class ZenohRobot:
         node = self.node
         node.follow_clock()
         node.subscribe("estimator/estimates", ObjectEstimate, self.on_estimate)
+        node.subscribe("estimator/obstacles", SceneObstacles, self.on_obstacles)
         if self.cfg.wrist_camera_id:
             node.subscribe("estimator/observations", PoseObservation, self.on_observation)
         node.subscribe("robot/joint_states", JointState, self.on_joints)
@@ -83,11 +87,16 @@ class ZenohRobot:
         node.subscribe("robot/command_status", CommandStatus, self.on_command_status)
 
     def on_estimate(self, e: ObjectEstimate) -> None:
-        if e.object_id != self.object_id:
-            return
         with self._cv:
-            self._estimate = e
-            self._cv.notify_all()
+            self._estimates[e.object_id] = e
+            if e.object_id == self.object_id:
+                self._cv.notify_all()
+
+    def on_obstacles(self, o: SceneObstacles) -> None:
+        with self._cv:
+            old = self._obstacles.get(o.camera_id)
+            if old is None or o.stamp_s >= old.stamp_s or o.stamp_s < old.stamp_s - 60.0:  # a restarted sim
+                self._obstacles[o.camera_id] = o
 
     def on_observation(self, o: PoseObservation) -> None:
         """Front-end output: the executor only notes when the wrist camera saw its object."""
@@ -132,11 +141,24 @@ class ZenohRobot:
         return self._gripper
 
     def estimate(self) -> ObjectEstimate | None:
-        return self._estimate
+        return self._estimates.get(self.object_id)
+
+    def focus(self, object_id: str) -> None:
+        with self._cv:
+            if object_id != self.object_id:
+                self._wrist_obs_s.clear()
+            self.object_id = object_id
 
     def wrist_observations_since(self, t_s: float) -> tuple[float, ...]:
         with self._cv:
             return tuple(t for t in self._wrist_obs_s if t >= t_s)
+
+    def scene(self) -> SceneView:
+        now, max_age = self.now(), self.cfg.advanced.scene.obstacle_max_age_s
+        with self._cv:
+            fresh = tuple(o for o in self._obstacles.values() if abs(now - o.stamp_s) <= max_age)
+            others = {k: e for k, e in self._estimates.items() if k != self.object_id}
+            return SceneView(others, fresh)
 
     def wait(self, ready: Callable[[], T | None], timeout_s: float) -> T | None:
         t_end = self.now() + timeout_s
@@ -183,10 +205,24 @@ class ZenohRobot:
 
 def run(cfg: ExecutorConfig, node: Node) -> int:
     log.info("executor config: %s", cfg)
-    planner = ScenePlanner(cfg)
+    task = cfg.parsed_task
     robot = ZenohRobot(cfg, node)
-    robot.subscribe()
-    threading.Thread(target=robot.heartbeat, daemon=True).start()
-    rc = run_picks(cfg, robot, planner)
+    if task.single:
+        planner = ScenePlanner(cfg)
+        robot.subscribe()
+        threading.Thread(target=robot.heartbeat, daemon=True).start()
+        rc = run_picks(cfg, robot, planner)
+    else:
+        log.info("task: %s %s", task.kind, list(task.object_ids))
+        shared: list = []  # the one planning scene every object's planner shares
+
+        def planner_for(cfg_i: ExecutorConfig) -> ScenePlanner:
+            pl = ScenePlanner(cfg_i, scene=shared[0] if shared else None)
+            shared[:] = [pl.scene]
+            return pl
+
+        robot.subscribe()
+        threading.Thread(target=robot.heartbeat, daemon=True).start()
+        rc = run_task(cfg, robot, planner_for)
     node.stop.wait(1.0)  # let the final status reach subscribers
     return rc

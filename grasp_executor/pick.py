@@ -167,6 +167,7 @@ def attempt(ex: PickContext, k: int) -> dict:
         detail=f"estimate: {est.observations_fused} fused, translation std {sd_mm:.2f} mm"
         + ("" if min_p is None else f"; last attempt: grasps down to P(success) {min_p:.2f}"),
     )
+    ex.update_scene(est.T_bo)
     w0 = time.monotonic()  # compute time of the selection, reported only
     sel = ex.planner.select(est, ex.q_now(), min_p_success=min_p)
     plan_wall_s = time.monotonic() - w0
@@ -276,6 +277,7 @@ def _place(ex: PickContext, c, est: ObjectEstimate, held_width_m: float) -> dict
             if descending and plan is not None:
                 plan = planner.plan_descent_rest(plan, ex.q_now(), held_width_m)
             else:
+                ex.update_scene(None)
                 plan = planner.plan_place(c.grasp.T_og, est.T_bo, ex.q_now(), held_width_m)
             if not plan.ok:
                 raise ExecutionError("no_place_plan", plan.reason)

@@ -19,7 +19,7 @@ from grasp_executor.config import ExecutorConfig
 from grasp_executor.errors import ExecutionError
 from grasp_executor.hypotheses import HypothesisGrasps
 from grasp_executor.mesh_grasps import finger_blocked
-from grasp_executor.ports import ViewPath
+from grasp_executor.ports import SceneView, ViewPath
 from messages.objects import load_object_model
 from messages.se3 import adjoint, inv, make_T
 from messages.types import ObjectEstimate, PoseHypothesis
@@ -116,11 +116,102 @@ class ScenePlanner:
         self._hypotheses = HypothesisGrasps(self.model, cfg)
         self._blocked: dict[str, str] = {}  # grasp id -> finger_check's reason ("" clear)
         self._ik_budget_factor = 1  # doubled after a search that ran out of IK budget (a retry)
+        self._scene_ids: list[str] = []  # the neighbours and boxes update_scene put in the scene
+        self._models: dict = {cfg.object_id: self.model}  # object id -> model (None: not found)
+        self._bounds: dict = {}  # object id -> collision-mesh bounds in o
         if scene is None:
             from grasp_executor.planning_scene import PlanningScene  # pybullet, late
 
             scene = PlanningScene(cfg)
         self.scene = scene
+
+    # ------------------------------------------------------------ the rest of the table
+    def update_scene(
+        self, view: SceneView, T_bo_target: np.ndarray | None, q_rad: np.ndarray, width_m: float
+    ) -> str:
+        """Put the estimator's ``view`` of the other objects and unknown obstacles into the
+        planning scene (:mod:`grasp_executor.scene_view`), replacing the previous one. Left out,
+        and counted in the summary: a neighbour whose model is not on the search path; an
+        obstacle box reaching into the target's model box at ``T_bo_target`` (the target's own
+        points, seen off its estimate); a neighbour or box the robot at ``q_rad`` (fingers at
+        ``width_m``, the held object included) already touches: what the arm is in contact with
+        is the arm, what it holds, or an estimate off the truth, and an obstacle inside the start
+        of every path would refuse them all. Returns a one-line summary for the log."""
+        from grasp_executor.scene_view import neighbour_margin_m
+        from messages.boxes import boxes_overlap, model_box
+
+        sc, scene = self.cfg.advanced.scene, self.scene
+        self.clear_scene()
+        skipped: dict[str, int] = {}
+        target_box = None
+        if T_bo_target is not None:
+            target_box = model_box(T_bo_target, *self._bounds_o(self.model), sc.target_exclusion_m)
+
+        def touching(oid: str) -> bool:
+            return any(other == oid for _, other, _ in scene.collisions(q_rad, width_m))
+
+        def add(oid: str, place, why_left_out: str) -> None:
+            place()
+            if touching(oid):
+                scene.remove_object(oid)
+                skipped[why_left_out] = skipped.get(why_left_out, 0) + 1
+            else:
+                self._scene_ids.append(oid)
+
+        n_obj = n_box = 0
+        for oid, e in view.neighbours.items() if sc.neighbours else ():
+            if oid == self.object_id or oid in scene.attached:
+                continue
+            model = self._neighbour_model(oid)
+            if model is None:
+                skipped["unknown model"] = skipped.get("unknown model", 0) + 1
+                continue
+            margin = neighbour_margin_m(
+                e.cov_bo, model.half_diagonal_m, sc.neighbour_sigma_factor, sc.neighbour_max_margin_m
+            )
+            add(
+                oid,
+                lambda m=model, e=e, mg=margin, o=oid: scene.set_object(o, m, e.T_bo, mg),
+                "neighbour touching the robot",
+            )
+            n_obj += oid in self._scene_ids
+        for rep in view.obstacles if sc.obstacles else ():
+            for k, (T_bx, size) in enumerate(zip(rep.T_bx, rep.size_m, strict=True)):
+                half = 0.5 * np.asarray(size, float) + sc.obstacle_padding_m
+                if target_box is not None and boxes_overlap(T_bx, half, *target_box):
+                    skipped["box on the target"] = skipped.get("box on the target", 0) + 1
+                    continue
+                bid = f"obstacle/{rep.camera_id}/{k}"
+                ext = tuple(np.maximum(2.0 * half, 1e-3))
+                add(bid, lambda b=bid, x=ext, T=T_bx: scene.set_box(b, x, T), "box touching the robot")
+                n_box += bid in self._scene_ids
+        left = ", ".join(f"{v} {k}" for k, v in sorted(skipped.items()))
+        return f"{n_obj} neighbours, {n_box} obstacle boxes" + (f" (left out: {left})" if left else "")
+
+    def clear_scene(self) -> None:
+        """Remove the neighbours and boxes :meth:`update_scene` put into the scene."""
+        for oid in self._scene_ids:
+            if oid in self.scene.object_ids and oid not in self.scene.attached:
+                self.scene.remove_object(oid)
+        self._scene_ids = []
+
+    def _neighbour_model(self, oid: str):
+        """The model of neighbour ``oid`` (cached), None when it is not on the search path."""
+        if oid not in self._models:
+            try:
+                self._models[oid] = load_object_model(oid)
+            except (KeyError, ValueError, OSError) as e:
+                log.warning("neighbour %s: no model (%s); not in the planning scene", oid, e)
+                self._models[oid] = None
+        return self._models[oid]
+
+    def _bounds_o(self, model) -> tuple[np.ndarray, np.ndarray]:
+        """The axis-aligned bounds (lo, hi) of ``model``'s collision mesh in o (cached)."""
+        b = self._bounds.get(model.object_id)
+        if b is None:
+            V = model.collision_mesh()[0]
+            b = self._bounds[model.object_id] = (V.min(axis=0), V.max(axis=0))
+        return b
 
     # ------------------------------------------------------------ grasp
     def _region(self, grasp):

@@ -7,7 +7,8 @@ simulator gives it (``robot_sim.bullet_world``): the file ``model.collision_path
 ``model.mesh_scale`` and placed by ``model.T_o_mesh`` in frame o, which PyBullet builds as one
 convex hull per ``o`` part of a multi-part OBJ (a single-part mesh: its convex hull), with
 PyBullet's 1 mm mesh margin. Shapes are built once per model and shared by every body using
-them. :meth:`PlanningScene.set_box` adds a plain box obstacle. An object the hand holds is
+them. :meth:`PlanningScene.set_box` adds a plain box obstacle; either may carry a margin of its
+own on top of the configured one (an uncertain neighbour is kept further from). An object the hand holds is
 *attached* (:meth:`PlanningScene.attach`): it follows the grasp frame in every collision
 query and is checked against the table, the other objects and the arm (not the hand and
 fingers holding it), so a transit that would drag the carried object through something fails.
@@ -98,6 +99,7 @@ class PlanningScene:
         self._shapes: dict[tuple, int] = {}  # shape key -> PyBullet collision shape (per model)
         self._attached: dict[str, np.ndarray] = {}  # object id -> T_go (object in grasp frame)
         self._table_contact: set[str] = set()  # attached objects allowed to touch the table
+        self._margins: dict[str, float] = {}  # object id -> collision margin on top of env_margin_m
         self._set_joints(np.asarray(self.cfg.home_q_rad, float), self.cfg.gripper_open_width_m)
 
     # -- lifecycle ---------------------------------------------------------------------------
@@ -114,23 +116,33 @@ class PlanningScene:
         self.close()
 
     # -- world ---------------------------------------------------------------------------------
-    def set_object(self, object_id: str, model: ObjectModel, T_bo: np.ndarray) -> None:
-        """Add or move object ``object_id`` (model ``model``'s collision mesh) at pose ``T_bo``."""
+    def set_object(self, object_id: str, model: ObjectModel, T_bo: np.ndarray, margin_m: float = 0.0) -> None:
+        """Add or move object ``object_id`` (model ``model``'s collision mesh) at pose ``T_bo``;
+        the robot keeps ``margin_m`` more than ``env_margin_m`` from it (an uncertain neighbour)."""
         T = model.T_o_mesh
         key = ("mesh", str(model.collision_path), tuple(model.mesh_scale), tuple(np.round(T, 12).ravel()))
-        self._place(object_id, key, T_bo)
+        self._place(object_id, key, T_bo, margin_m)
 
-    def set_box(self, object_id: str, extent_m: tuple[float, float, float], T_bo: np.ndarray) -> None:
-        """Add or move a box obstacle of size ``extent_m`` (m, along its x/y/z) centred at ``T_bo``."""
+    def set_box(
+        self, object_id: str, extent_m: tuple[float, float, float], T_bo: np.ndarray, margin_m: float = 0.0
+    ) -> None:
+        """Add or move a box obstacle of size ``extent_m`` (m, along its x/y/z) centred at ``T_bo``
+        (``margin_m`` as in :meth:`set_object`)."""
         ext = tuple(float(e) for e in extent_m)
         if len(ext) != 3 or not all(math.isfinite(e) and e > 0 for e in ext):
             raise ValueError(f"set_box({object_id!r}): extent_m must be 3 positive lengths, got {extent_m}")
-        self._place(object_id, ("box", ext), T_bo)
+        self._place(object_id, ("box", ext), T_bo, margin_m)
 
-    def _place(self, object_id: str, key: tuple, T_bo: np.ndarray) -> None:
+    def _place(self, object_id: str, key: tuple, T_bo: np.ndarray, margin_m: float = 0.0) -> None:
         T_bo = np.asarray(T_bo, dtype=float)
         if T_bo.shape != (4, 4) or not np.all(np.isfinite(T_bo)):
             raise ValueError(f"set_object({object_id!r}): T_bo must be a finite 4x4 array")
+        if not (math.isfinite(margin_m) and margin_m >= 0.0):
+            raise ValueError(f"set_object({object_id!r}): margin_m must be finite and >= 0, got {margin_m}")
+        if margin_m > 0.0:
+            self._margins[object_id] = float(margin_m)
+        else:
+            self._margins.pop(object_id, None)
         if object_id in self._objects and self._objects[object_id][1] != key:
             self.remove_object(object_id)
         if object_id not in self._objects:
@@ -177,6 +189,7 @@ class PlanningScene:
             raise ValueError(f"remove_object: unknown object {object_id!r}")
         self._attached.pop(object_id, None)
         self._table_contact.discard(object_id)
+        self._margins.pop(object_id, None)
         p.removeBody(self._objects.pop(object_id)[0], physicsClientId=self._client)
 
     def attach(self, object_id: str, model: ObjectModel, T_go: np.ndarray) -> None:
@@ -417,7 +430,8 @@ class PlanningScene:
             others = [("table", self._table)] + [(k, v[0]) for k, v in self._objects.items()]
             for name, body in others:
                 held = name in self._attached
-                for pt in p.getClosestPoints(r, body, cc.env_margin_m, physicsClientId=c):
+                margin = cc.env_margin_m + self._margins.get(name, 0.0)
+                for pt in p.getClosestPoints(r, body, margin, physicsClientId=c):
                     link = pt[3]
                     if name == "table" and link in _TABLE_EXEMPT:
                         continue
@@ -425,15 +439,16 @@ class PlanningScene:
                         continue
                     if held and link == _HAND_LINK:
                         continue
-                    if pt[8] < cc.env_margin_m:
+                    if pt[8] < margin:
                         hits.append((self.link_names[link], name, float(pt[8])))
             for oid in self._attached:
                 body = self._objects[oid][0]
                 for name, other in others:
                     if other == body or (name == "table" and oid in self._table_contact):
                         continue
-                    for pt in p.getClosestPoints(body, other, cc.env_margin_m, physicsClientId=c):
-                        if pt[8] < cc.env_margin_m:
+                    margin = cc.env_margin_m + self._margins.get(name, 0.0)
+                    for pt in p.getClosestPoints(body, other, margin, physicsClientId=c):
+                        if pt[8] < margin:
                             hits.append((oid, name, float(pt[8])))
                             break
             for a, b in _SELF_PAIRS:

@@ -14,15 +14,15 @@ implements it with PyBullet + OMPL.
 
 from __future__ import annotations
 
-from collections.abc import Callable
-from dataclasses import dataclass
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
 from typing import NamedTuple, Protocol, TypeVar
 
 import numpy as np
 
-from messages.types import CommandStatus, ExecutorStatus, GripperState, ObjectEstimate
+from messages.types import CommandStatus, ExecutorStatus, GripperState, ObjectEstimate, SceneObstacles
 
-__all__ = ["Approach", "Command", "JointReading", "Planner", "Robot", "ViewPath"]
+__all__ = ["Approach", "Command", "JointReading", "Planner", "Robot", "SceneView", "ViewPath"]
 
 T = TypeVar("T")
 
@@ -36,6 +36,16 @@ class JointReading:
     q_rad: np.ndarray
     stamp_s: float
     wall_age_s: float
+
+
+@dataclass(frozen=True, eq=False)
+class SceneView:
+    """What else the estimator sees on the table: the newest estimate of every other object
+    (``neighbours``, by object id) and each camera's newest unknown-obstacle report that is
+    recent enough (``obstacles``)."""
+
+    neighbours: Mapping[str, ObjectEstimate] = field(default_factory=dict)
+    obstacles: tuple[SceneObstacles, ...] = ()
 
 
 class Command(NamedTuple):
@@ -72,6 +82,16 @@ class Robot(Protocol):
     def wrist_observations_since(self, t_s: float) -> tuple[float, ...]:
         """Stamps (sim s, oldest first) of the wrist camera's observations of the object since
         ``t_s``; () without a wrist camera."""
+        ...
+
+    def focus(self, object_id: str) -> None:
+        """From now on :meth:`estimate` and :meth:`wrist_observations_since` are of ``object_id``
+        (a task picks one object after another); "" = none (every estimate a neighbour)."""
+        ...
+
+    def scene(self) -> SceneView:
+        """The other objects and the unknown obstacles the estimator reports (sim time: an
+        obstacle report older than ``executor.advanced.scene.obstacle_max_age_s`` is left out)."""
         ...
 
     def wait(self, ready: Callable[[], T | None], timeout_s: float) -> T | None:
@@ -145,6 +165,20 @@ class Planner(Protocol):
     def select(self, est: ObjectEstimate, q_rad: np.ndarray, min_p_success: float | None = None):
         """The chosen :class:`grasp_executor.selection.Selection` for estimate ``est`` from ``q_rad``
         (grasps below ``min_p_success`` refused; default the configured threshold)."""
+        ...
+
+    def update_scene(
+        self, view: SceneView, T_bo_target: np.ndarray | None, q_rad: np.ndarray, width_m: float
+    ) -> str:
+        """Put ``view`` into the planning scene (the neighbours at their estimates with margins
+        from their covariances, the obstacle boxes; the target at ``T_bo_target`` keeps its own
+        place; what the arm at ``q_rad`` with the fingers at ``width_m`` touches is left out),
+        replacing the previous view; a one-line summary for the log."""
+        ...
+
+    def clear_scene(self) -> None:
+        """Take out of the planning scene what :meth:`update_scene` put in (another object's
+        planner takes over the scene)."""
         ...
 
     def approach(self, grasp) -> Approach:

@@ -41,7 +41,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from grasp_executor.config import ExecutorConfig
-from grasp_executor.ports import Command, JointReading
+from grasp_executor.ports import Command, JointReading, SceneView
 from messages.types import CARRYING_STATES, CommandStatus, ExecutorStatus, GripperState, ObjectEstimate
 
 __all__ = ["Close", "FakeRobot", "POLL_S", "Script"]
@@ -97,6 +97,7 @@ class Script:
     robot_present: bool = True
     wrist_camera: bool = False  # wrist observations of the object while at a new view
     in_hand_slip: np.ndarray | None = None  # the held object at inv(T_og) @ this in the hand
+    scene: SceneView = field(default_factory=SceneView)  # the other objects and obstacles reported
 
 
 @dataclass
@@ -178,6 +179,12 @@ class FakeRobot:
 
     def wrist_observations_since(self, t_s: float) -> tuple[float, ...]:
         return tuple(t for t in self._wrist if t >= t_s)
+
+    def scene(self) -> SceneView:
+        return self.script.scene
+
+    def focus(self, object_id: str) -> None:
+        self.focused = object_id  # one scripted object: what a task focused on is only recorded
 
     def wait(self, ready, timeout_s: float):
         t_end = self.t + timeout_s

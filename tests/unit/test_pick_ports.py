@@ -15,7 +15,7 @@ from tests.support.fake_robot import FakeRobot
 from tests.support.pick_rig import assert_implements
 
 ROOT = Path(__file__).resolve().parents[2]
-SEQUENCE = ("attempts", "context", "pick", "planner", "ports", "safety")
+SEQUENCE = ("attempts", "context", "pick", "planner", "ports", "safety", "task", "task_spec")
 FORBIDDEN = ("grasp_executor.node", "runtime", "zenoh")
 
 
