@@ -262,6 +262,17 @@ def build_parser() -> argparse.ArgumentParser:
     from tools.bench.select import add_select_args
 
     add_select_args(bsel)
+    bcl = bsub.add_parser(
+        "clear",
+        help="randomized cluttered tables cleared through the real processes (task clear)",
+        description="N randomized scenes of 5 to 10 objects (random spots, yaws, resting faces; in half "
+        'of them objects may touch), each cleared by `posegrasp up` with [executor] task = "clear": '
+        "per scene the fraction placed and the neighbours moved > 1 cm while another was picked, per "
+        "object the success rate and the sim time of its pick.",
+    )
+    from tools.bench.clear import add_clear_args
+
+    add_clear_args(bcl)
     grasps = sub.add_parser("grasps", help="the offline grasp databases (assets/grasps/)")
     gsub = grasps.add_subparsers(dest="grasps", required=True)
     # tools.grasps_cli.main parses the options (--objects, --check, ...): see main()
@@ -313,6 +324,10 @@ def main(argv: list[str] | None = None) -> int:
                 from tools.bench.select import run_bench_select
 
                 return run_bench_select(args)
+            if args.bench == "clear":
+                from tools.bench.clear import run_bench_clear
+
+                return run_bench_clear(args)
             from tools.bench.sim import run_bench_sim
 
             return {"sim": run_bench_sim}[args.bench](args)

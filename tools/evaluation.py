@@ -16,11 +16,11 @@ from messages.objects import load_object_model
 from messages.se3 import inv, log_se3, nearest_symmetric, pose_error
 from messages.types import ExecutorStatus, ObjectEstimate, ObjectPoses
 
-__all__ = ["approach_error", "committed_grasp", "final_error", "grasp_outcomes"]
+__all__ = ["DISTURBED_M", "approach_error", "committed_grasp", "disturbed", "final_error", "grasp_outcomes"]
 
 _P_SUCCESS = re.compile(r"P\(success\) ([0-9]*\.?[0-9]+)")
 #: states after which the object was in the hand after the lift (the grasp held)
-_HELD_STATES = {"placing", "verifying_place", "succeeded"}
+_HELD_STATES = {"placing", "verifying_place", "succeeded", "object_placed"}
 
 
 def committed_grasp(status: ExecutorStatus) -> dict:
@@ -103,3 +103,26 @@ def approach_error(detail, truth: ObjectPoses | None, object_id: str) -> dict | 
         "predicted_cov_g": P.ravel().tolist(),
         "nees": None if nees is None else round(nees, 4),
     }
+
+
+#: an object that moved more than this while another was being picked was disturbed (m)
+DISTURBED_M = 0.01
+
+
+def disturbed(
+    before: ObjectPoses | None, after: ObjectPoses | None, picking: str, min_m: float = DISTURBED_M
+) -> list[dict]:
+    """The objects other than ``picking`` that moved more than ``min_m`` (position, frame b)
+    between the truths ``before`` and ``after``: ``{"during": picking, "object", "moved_mm"}``
+    each; [] without both truths."""
+    if before is None or after is None:
+        return []
+    now = dict(zip(after.object_ids, after.T_bo, strict=True))
+    out = []
+    for oid, T0 in zip(before.object_ids, before.T_bo, strict=True):
+        if oid == picking or oid not in now:
+            continue
+        d = float(np.linalg.norm(now[oid][:3, 3] - T0[:3, 3]))
+        if d > min_m:
+            out.append({"during": picking, "object": oid, "moved_mm": round(1e3 * d, 1)})
+    return out

@@ -27,7 +27,7 @@ from runtime.config import check_tables, dumps_toml, read_toml, to_dict
 from runtime.node import Node, setup_logging
 from runtime.ports import free_port
 from runtime.zenoh_io import ZenohSettings
-from tools.evaluation import approach_error, committed_grasp, final_error, grasp_outcomes
+from tools.evaluation import approach_error, committed_grasp, disturbed, final_error, grasp_outcomes
 from tools.nodes import TABLES, check_config_objects, dump_all, load_all, load_node_config
 
 __all__ = ["up", "Launcher"]
@@ -107,8 +107,13 @@ class _Watch:
     alive: dict = field(default_factory=dict)
     status: ExecutorStatus | None = None
     states: list = field(default_factory=list)
-    estimate: ObjectEstimate | None = None
+    target: str = ""  # the model id the executor picks
+    estimate: ObjectEstimate | None = None  # the newest estimate of the target
     n_estimates: int = 0
+    # every object's newest estimate, count and first/last stamp (sim s)
+    estimates: dict = field(default_factory=dict)
+    est_counts: dict = field(default_factory=dict)
+    est_span_s: dict = field(default_factory=dict)
     truth: ObjectPoses | None = None
     first_truth: ObjectPoses | None = None
     # (estimate, truth) when the executor committed to a grasp (entered "pregrasp")
@@ -119,6 +124,10 @@ class _Watch:
     attempt_failures: list = field(default_factory=list)
     # every grasp the executor committed to (entered "pregrasp"): {"attempt", "grasp_id", "p_success"}
     committed: list = field(default_factory=list)
+    # the object the executor works on and the truth when it began; the other objects that moved
+    # more than 1 cm while it did (tools.evaluation.disturbed)
+    focus: tuple[str, ObjectPoses | None] | None = None
+    disturbances: list = field(default_factory=list)
     lock: threading.Lock = field(default_factory=threading.Lock)
     changed: threading.Event = field(default_factory=threading.Event)
 
@@ -130,7 +139,7 @@ class Launcher:
         self.procs: dict[str, subprocess.Popen] = {}
         self.names_and_cmds = self.plan()
         self.names = [n for n, _ in self.names_and_cmds]
-        self.watch = _Watch()
+        self.watch = _Watch(target=self.scenario.target)
         self._threads: list[threading.Thread] = []
 
     # ------------------------------------------------------------ processes
@@ -247,6 +256,10 @@ class Launcher:
             with w.lock:
                 new = w.status is None or (s.state, s.attempt) != (w.status.state, w.status.attempt)
                 w.status = s
+                if s.object_id and (w.focus is None or w.focus[0] != s.object_id):
+                    if w.focus is not None:
+                        w.disturbances += disturbed(w.focus[1], w.truth, w.focus[0])
+                    w.focus = (s.object_id, w.truth)
                 if new:
                     w.states.append((s.state, s.attempt))
                     if s.state == "pregrasp":
@@ -269,9 +282,14 @@ class Launcher:
 
         def estimate(e: ObjectEstimate) -> None:
             with w.lock:
-                w.estimate = e
-                w.n_estimates += 1
-                n = w.n_estimates
+                oid = e.object_id
+                w.estimates[oid] = e
+                n = w.est_counts[oid] = w.est_counts.get(oid, 0) + 1
+                first = w.est_span_s.get(oid, (e.stamp_s, e.stamp_s))[0]
+                w.est_span_s[oid] = (min(first, e.stamp_s), e.stamp_s)
+                if oid == w.target:
+                    w.estimate = e
+                    w.n_estimates += 1
             if n == 1 or n % 10 == 0:
                 sd = (
                     "n/a"
@@ -293,6 +311,23 @@ class Launcher:
         node.subscribe("executor/status", ExecutorStatus, status)
         node.subscribe("estimator/estimates", ObjectEstimate, estimate)
         node.subscribe("sim/truth", ObjectPoses, truth)
+
+
+def estimates_report(estimates: dict, counts: dict, spans: dict, truth: ObjectPoses | None) -> dict:
+    """Per estimated object: how many estimates arrived, their rate over the sim time between
+    the first and the last (Hz, sim time; None from fewer than two), and the last one's error
+    against the truth (mm, deg; None for an object the simulator does not report)."""
+    out = {}
+    for oid in sorted(estimates):
+        n, (t0, t1) = counts.get(oid, 0), spans.get(oid, (0.0, 0.0))
+        e_mm, e_deg = final_error(estimates[oid], truth)
+        out[oid] = {
+            "estimates": n,
+            "rate_hz_sim": round((n - 1) / (t1 - t0), 2) if n > 1 and t1 > t0 else None,
+            "final_error_mm": None if e_mm is None else round(e_mm, 2),
+            "final_error_deg": None if e_deg is None else round(e_deg, 3),
+        }
+    return out
 
 
 def progress(msg: str) -> None:
@@ -402,11 +437,17 @@ def up(args) -> int:
     finally:
         with la.watch.lock:
             est, truth, st = la.watch.estimate, la.watch.truth, la.watch.status
+            all_est = dict(la.watch.estimates)
+            est_counts, est_span = dict(la.watch.est_counts), dict(la.watch.est_span_s)
             at_grasp, first_truth = la.watch.at_grasp, la.watch.first_truth
             at_closing = la.watch.at_closing
             attempt_failures = list(la.watch.attempt_failures)
             states = list(la.watch.states)
             committed = list(la.watch.committed)
+            if la.watch.focus is not None:  # the last object's pick: what moved while it ran
+                la.watch.disturbances += disturbed(la.watch.focus[1], truth, la.watch.focus[0])
+                la.watch.focus = None
+            disturbances = list(la.watch.disturbances)
         node.close()
         codes = la.stop_all()
     e_mm, e_deg = final_error(est, truth)
@@ -414,8 +455,9 @@ def up(args) -> int:
     g_mm, g_deg = final_error(*at_grasp) if at_grasp else (None, None)
     g_est = at_grasp[0] if at_grasp else None
     start = None
-    if first_truth is not None and first_truth.T_bo:
-        T0 = first_truth.T_bo[0]
+    target = la.watch.target
+    if first_truth is not None and target in first_truth.object_ids:
+        T0 = first_truth.T_bo[first_truth.object_ids.index(target)]
         start = [
             round(float(T0[0, 3]), 4),
             round(float(T0[1, 3]), 4),
@@ -431,6 +473,23 @@ def up(args) -> int:
         "observations_fused": est.observations_fused if est else 0,
         "observations_rejected": est.observations_rejected if est else 0,
         "estimate_epoch": est.epoch if est else None,
+        "estimates": estimates_report(all_est, est_counts, est_span, truth),
+        # a task over several objects (executor.task): each object's result, attempts and reason
+        "objects": detail.get("objects") if isinstance(detail, dict) else None,
+        # objects other than the one being picked that moved more than 1 cm meanwhile (sim/truth)
+        "disturbances": disturbances,
+        # where every object ended (sim/truth: x, y, z m and yaw rad in b)
+        "final_truth": None
+        if truth is None
+        else {
+            oid: [
+                round(float(T[0, 3]), 4),
+                round(float(T[1, 3]), 4),
+                round(float(T[2, 3]), 4),
+                round(float(np.arctan2(T[1, 0], T[0, 0])), 4),
+            ]
+            for oid, T in zip(truth.object_ids, truth.T_bo, strict=True)
+        },  # fmt: skip
         "executor_detail": detail,
         "approach_error": approach_error(detail, at_closing, st.object_id if st else ""),
         "states": [s for s, _ in states],

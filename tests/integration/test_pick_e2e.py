@@ -78,47 +78,55 @@ class _Recorder:
         return f
 
 
-@pytest.mark.parametrize("scenario", ["default", "clutter5"])
-def test_up_picks_the_box(tmp_path, scenario):
-    port = free_port()
-    proc = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "tools.cli",
-            "up",
-            "--scenario",
-            scenario,
-            "--port",
-            str(port),
-            "--quiet",
-            "--timeout-s",
-            str(RUN_TIMEOUT_S - 30),
-            "--run-dir",
-            str(tmp_path / "run"),
-        ],
-        cwd=ROOT,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT,
-        text=True,
-        start_new_session=True,
-    )
+def _scenario_with(tmp_path: Path, name: str, **over) -> str:
+    """Scenario ``name`` written to ``tmp_path`` with its tables updated by ``over`` (one level)."""
+    import tomllib
+
+    from runtime.config import dumps_toml
+
+    data = tomllib.loads((ROOT / "scenarios" / f"{name}.toml").read_text())
+    for table, values in over.items():
+        data[table] = {**data.get(table, {}), **values}
+    path = tmp_path / f"{name}.toml"
+    path.write_text(dumps_toml(data))
+    return str(path)
+
+
+def _up(tmp_path: Path, scenario: str, port: int, timeout_s: float) -> subprocess.Popen:
+    return subprocess.Popen(
+        [sys.executable, "-m", "tools.cli", "up", "--scenario", scenario, "--port", str(port), "--quiet",
+         "--timeout-s", str(timeout_s), "--run-dir", str(tmp_path / "run")],
+        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True,
+    )  # fmt: skip
+
+
+def _watch(proc: subprocess.Popen, port: int, subs: dict):
+    """Our own observer (a peer connecting to the simulator's listener) on the topics ``subs``
+    (recorder field -> message type) until the run ends; every process stopped, also on failure.
+    Returns (the recorder, the closed node with its counters, the output lines, the summary)."""
     rec = _Recorder()
     node = None
     try:
-        # our own observer: a peer connecting to the simulator's listener
         node = Node("test_observer", ZenohSettings.loopback_peer(port))
-        node.subscribe("estimator/observations", PoseObservation, rec.add("obs"))
-        node.subscribe("estimator/estimates", ObjectEstimate, rec.add("est"))
-        node.subscribe("sim/truth", ObjectPoses, rec.add("truth"))
-        node.subscribe("executor/status", ExecutorStatus, rec.add("status"))
+        topics = {"obs": "estimator/observations", "est": "estimator/estimates", "truth": "sim/truth"}
+        topics["status"] = "executor/status"
+        for field, cls in subs.items():
+            node.subscribe(topics[field], cls, rec.add(field))
         out, _ = proc.communicate(timeout=RUN_TIMEOUT_S)
     finally:
         if node is not None:
             node.close()
         _kill_all(proc, port)
     lines = [ln for ln in out.splitlines() if ln.strip()]
-    summary = json.loads(lines[-1])
+    return rec, node, lines, json.loads(lines[-1])
+
+
+@pytest.mark.parametrize("scenario", ["default", "clutter5"])
+def test_up_picks_the_box(tmp_path, scenario):
+    port = free_port()
+    proc = _up(tmp_path, scenario, port, RUN_TIMEOUT_S - 30)
+    subs = {"obs": PoseObservation, "est": ObjectEstimate, "truth": ObjectPoses, "status": ExecutorStatus}
+    rec, node, lines, summary = _watch(proc, port, subs)
     assert proc.returncode == 0, f"launcher failed: {summary}\n" + "\n".join(lines[-40:])
     assert summary["result"] == "succeeded"
     assert summary["attempts"] >= 1 and summary["duration_s"] > 0
@@ -137,7 +145,7 @@ def test_up_picks_the_box(tmp_path, scenario):
 
     # (b) the estimate the grasp was planned on is within 1 cm / 5 deg of truth
     t_pregrasp = min(s.stamp_s for s in rec.status if s.state == "pregrasp")
-    before = [e for e in rec.est if e.stamp_s <= t_pregrasp and e.epoch == 0]
+    before = [e for e in rec.est if e.object_id == "box_a" and e.stamp_s <= t_pregrasp and e.epoch == 0]
     assert before, "no estimate before the grasp"
     e = before[-1]
     truth = min(rec.truth, key=lambda t: abs(t.stamp_s - e.stamp_s))
@@ -159,5 +167,39 @@ def test_up_picks_the_box(tmp_path, scenario):
     assert "placing" in summary["states"] and summary["executor_detail"]["place_error_mm"] < 20.0
 
     # no process left behind
+    time.sleep(0.5)
+    assert _children_with(port) == []
+    if "clutter5" in scenario:  # every object estimated; the others were in the planning scene
+        assert set(summary["estimates"]) >= {"box_a"} and len(summary["estimates"]) >= 4, summary["estimates"]
+        assert "planning scene: " in logs["executor"] and "neighbours" in logs["executor"]
+        assert summary["disturbances"] == [], summary["disturbances"]
+
+
+def test_up_clears_a_table_of_two_objects(tmp_path):
+    """Task "clear" over box_a and cyl_a: both picked, each set down at its own spot (within 2 cm,
+    5 cm or more apart), none moved while the other was picked; the summary says so per object."""
+    scenario = _scenario_with(tmp_path, "clutter5", sim={"real_time_factor": 2.0}, executor={"task": "clear"})
+    import tomllib
+
+    data = tomllib.loads(Path(scenario).read_text())
+    data["scenario"]["objects"] = [
+        o for o in data["scenario"]["objects"] if o["object_id"] in ("box_a", "cyl_a")
+    ]
+    from runtime.config import dumps_toml
+
+    Path(scenario).write_text(dumps_toml(data))
+    port = free_port()
+    proc = _up(tmp_path, scenario, port, RUN_TIMEOUT_S - 30)
+    rec, _, lines, summary = _watch(proc, port, {"truth": ObjectPoses})
+    assert proc.returncode == 0 and summary["result"] == "succeeded", "\n".join(lines[-40:])
+    objs = summary["objects"]
+    assert set(objs) == {"box_a", "cyl_a"} and all(o["result"] == "placed" for o in objs.values()), objs
+    assert summary["disturbances"] == [] and set(summary["estimates"]) == {"box_a", "cyl_a"}
+    spots = json.loads((tmp_path / "run" / "summary.json").read_text())["executor_detail"]["place_spots"]
+    end = rec.truth[-1]
+    for oid in ("box_a", "cyl_a"):
+        p = end.T_bo[end.object_ids.index(oid)][:2, 3]
+        assert np.linalg.norm(p - np.asarray(spots[oid][:2])) < 0.02, (oid, p, spots[oid])
+    assert np.linalg.norm(np.subtract(spots["box_a"][:2], spots["cyl_a"][:2])) >= 0.05
     time.sleep(0.5)
     assert _children_with(port) == []

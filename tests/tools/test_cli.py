@@ -162,3 +162,47 @@ def test_readme_topic_table_is_generated_from_the_registry():
     assert topics_markdown() in readme + "\n", (
         "README topic table is stale: regenerate with `posegrasp topics`"
     )
+
+
+def test_the_run_summary_reports_every_estimated_object_with_its_rate_and_error():
+    from messages.se3 import make_T
+    from messages.types import ObjectEstimate, ObjectPoses
+    from tools.launcher import estimates_report
+
+    T = make_T(t=(0.5, 0.0, 0.055))
+    est = {
+        "box_a": ObjectEstimate(4.0, "box_a", make_T(t=(0.503, 0.0, 0.055)), None),
+        "duck": ObjectEstimate(2.0, "duck", T, None),
+        "ghost": ObjectEstimate(2.0, "ghost", T, None),
+    }
+    truth = ObjectPoses(4.0, ("box_a", "duck"), (T, T))
+    rep = estimates_report(
+        est,
+        {"box_a": 31, "duck": 1, "ghost": 3},
+        {"box_a": (1.0, 4.0), "duck": (2.0, 2.0), "ghost": (1.0, 2.0)},
+        truth,
+    )
+    assert list(rep) == ["box_a", "duck", "ghost"]
+    assert rep["box_a"] == {
+        "estimates": 31,
+        "rate_hz_sim": 10.0,
+        "final_error_mm": 3.0,
+        "final_error_deg": 0.0,
+    }
+    assert rep["duck"]["rate_hz_sim"] is None and rep["duck"]["final_error_mm"] == 0.0
+    assert rep["ghost"]["rate_hz_sim"] == 2.0 and rep["ghost"]["final_error_mm"] is None  # not in the truth
+
+
+def test_objects_that_moved_while_another_was_picked_are_disturbances():
+    from messages.se3 import make_T
+    from messages.types import ObjectPoses
+    from tools.evaluation import disturbed
+
+    before = ObjectPoses(
+        1.0, ("a", "b", "c"), (make_T(t=(0.5, 0, 0)), make_T(t=(0.6, 0, 0)), make_T(t=(0.7, 0, 0)))
+    )
+    after = ObjectPoses(
+        9.0, ("a", "b", "c"), (make_T(t=(0.2, 0, 0)), make_T(t=(0.6, 0.015, 0)), make_T(t=(0.7, 0.005, 0)))
+    )
+    assert disturbed(before, after, "a") == [{"during": "a", "object": "b", "moved_mm": 15.0}]
+    assert disturbed(None, after, "a") == [] and disturbed(before, after, "b")[0]["object"] == "a"

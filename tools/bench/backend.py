@@ -38,7 +38,7 @@ from estimator.backend.synthetic import Stream, make_stream
 from messages.se3 import exp_se3, inv
 from tools.bench.machine import machine_info
 
-__all__ = ["run_bench_backend", "METHODS"]
+__all__ = ["run_bench_backend", "METHODS", "object_scaling"]
 
 OUTLIER_LEVELS = (0.0, 0.1, 0.3)
 CHECKPOINTS = (1, 2, 3, 5, 10, 20, 50, 100, 200, 500, 1000)
@@ -254,6 +254,59 @@ def timing(ns: tuple[int, ...], repeats: int, seed: int, full_graph_max: int) ->
     return out
 
 
+OBJECT_COUNTS = (1, 6, 20)
+
+
+def _scaling_one(n_objects: int, n_per_object: int, seed: int) -> dict:
+    """One core fusing ``n_objects`` objects, their observation streams interleaved round-robin
+    (one object's observation after another's, stamps rising): the per-update time (update +
+    marginal, updates of the second half of every stream) and the resident memory the process
+    grew by (``/proc/self/statm``; run in a fresh process so that nothing else has grown it)."""
+    rss0 = _rss_bytes()
+    streams = [
+        make_stream(np.random.default_rng([seed, 97, n_objects, i]), n_per_object, 0.1)
+        for i in range(n_objects)
+    ]
+    core = FusionCore(BackendConfig(), timer=time.perf_counter)
+    um: list[float] = []
+    for j in range(n_per_object):
+        for i, st in enumerate(streams):
+            o = dataclasses.replace(st.obs[j], object_id=f"obj{i}", stamp_s=0.1 * (j * n_objects + i))
+            core.add_observation(o)
+            t = core.timing
+            if j >= n_per_object // 2 and "update_s" in t:
+                um.append(t["update_s"] + t["marginal_s"])
+    return {
+        "objects": n_objects,
+        "observations_per_object": n_per_object,
+        "update_marginal_median_us": 1e6 * float(np.median(um)),
+        "update_marginal_p90_us": 1e6 * float(np.percentile(um, 90)),
+        "factors_held_per_object": max(core.graph_size(f"obj{i}") for i in range(n_objects)),
+        "rss_growth_mib": (_rss_bytes() - rss0) / 2**20,
+    }
+
+
+def _rss_bytes() -> int:
+    """This process's resident set size (bytes; Linux ``/proc/self/statm``)."""
+    import os
+
+    with open("/proc/self/statm") as f:
+        return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
+
+
+def object_scaling(counts: tuple[int, ...], n_per_object: int, seed: int) -> list[dict]:
+    """:func:`_scaling_one` for each object count, each in its own fresh process (spawned, one
+    after the other)."""
+    import multiprocessing
+
+    ctx = multiprocessing.get_context("spawn")
+    out = []
+    for n in counts:
+        with ctx.Pool(1) as pool:
+            out.append(pool.apply(_scaling_one, (n, n_per_object, seed)))
+    return out
+
+
 # ---------------------------------------------------------------- targets, output
 def targets(mc: dict, tm: dict) -> dict:
     """The issue's targets, each with its numbers and whether it is met."""
@@ -394,9 +447,22 @@ def run_bench_backend(args) -> int:
     )
     t_rec = time.perf_counter()
     rec = recovery(RECOVERY_NS[:1] if quick else RECOVERY_NS, args.seed)
+    t_sc = time.perf_counter()
+    sc = object_scaling(OBJECT_COUNTS[:2] if quick else OBJECT_COUNTS, 50 if quick else 500, args.seed)
+    print(
+        "\nobjects in one back end (streams interleaved, 10% outliers; median over each stream's second half)"
+    )
+    head = (("objects", 7), ("obs/object", 10), ("upd+marg us", 12), ("p90 us", 8), ("factors/obj", 11))
+    print(" ".join(f"{h:>{w}}" for h, w in head) + f" {'RSS +MiB':>9}")
+    for r in sc:
+        print(
+            f"{r['objects']:>7} {r['observations_per_object']:>10} {r['update_marginal_median_us']:12.1f} "
+            f"{r['update_marginal_p90_us']:8.1f} {r['factors_held_per_object']:>11} "
+            f"{r['rss_growth_mib']:9.1f}"
+        )
     print(
         f"\nwall time: Monte Carlo {t_mc:.1f} s, timing {t_rec - t0 - t_mc:.1f} s, "
-        f"recovery {time.perf_counter() - t_rec:.1f} s"
+        f"recovery {t_sc - t_rec:.1f} s, objects {time.perf_counter() - t_sc:.1f} s"
     )
     data = {
         "bench": "backend",
@@ -416,6 +482,7 @@ def run_bench_backend(args) -> int:
         "timing": tm,
         "targets": tg,
         "recovery": rec,
+        "object_scaling": sc,
         "wall_s": time.perf_counter() - t0,
     }
     if args.json:

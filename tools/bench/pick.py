@@ -24,7 +24,6 @@ import dataclasses
 import json
 import math
 import shutil
-import signal
 import sys
 import tempfile
 import typing
@@ -34,7 +33,7 @@ import numpy as np
 
 from runtime.config import ConfigError, dumps_toml, from_dict, to_dict
 from tools.bench.pick_report import bar, print_table, write_png
-from tools.bench.pick_run import parse_summary, run_trial, stop_run
+from tools.bench.pick_run import parse_summary, run_interruptible, run_trial, stop_run
 from tools.bench.pick_stats import aggregate, aggregate_per_object
 
 __all__ = [
@@ -150,7 +149,8 @@ def trial_config(params: dict, executor_overrides: dict, base: dict | None = Non
 
     The target (the base's first object, or the default one) is replaced by the trial's object
     at a fixed pose; other objects of the base stay (they avoid the target), except instances of
-    the trial object's model. ``[scenario] objects_dirs`` is the base's. Every camera keeps
+    the trial object's model; the executor picks the target alone (``task = ""``). ``[scenario]
+    objects_dirs`` is the base's. Every camera keeps
     its base settings with the axial noise scaled; fixed cameras get the drawn calibration error.
     """
     from messages.scenario import ObjectSpawn, ScenarioConfig
@@ -188,7 +188,8 @@ def trial_config(params: dict, executor_overrides: dict, base: dict | None = Non
     out = {**base, "scenario": scenario}
     if "real_time_factor" in params:
         out["sim"] = {**base.get("sim", {}), "real_time_factor": params["real_time_factor"]}
-    out["executor"] = _merge(base.get("executor", {}), executor_overrides)
+    # one pick of the trial's object (a base that clears its table, clutter5, picks the target only)
+    out["executor"] = {**_merge(base.get("executor", {}), executor_overrides), "task": ""}
     return out
 
 
@@ -477,14 +478,9 @@ def run_bench_pick(args) -> int:
     if args.keep_configs:
         cfg_dir = Path(args.json).with_name(Path(args.json).stem + "_configs")
         cfg_dir.mkdir(parents=True, exist_ok=True)
-    old_term = signal.signal(signal.SIGTERM, signal.default_int_handler)
     try:
-        _run_trials(st, cfg_dir, records, dump)
-        out["complete"] = True
-    except KeyboardInterrupt:
-        sys.stderr.write("\ninterrupted: the running trial was stopped; partial results follow\n")
+        out["complete"] = run_interruptible(lambda: _run_trials(st, cfg_dir, records, dump), "trial")
     finally:
-        signal.signal(signal.SIGTERM, old_term)
         tmp.cleanup()
     dump()
     print_table(out["aggregates"], modes, out["per_object"])

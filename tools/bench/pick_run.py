@@ -12,7 +12,7 @@ import sys
 import time
 from pathlib import Path
 
-__all__ = ["KILL_MARGIN_S", "parse_summary", "run_trial", "stop_run"]
+__all__ = ["KILL_MARGIN_S", "parse_summary", "run_interruptible", "run_trial", "stop_run"]
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -100,3 +100,18 @@ def run_trial(config: Path, timeout_s: float) -> dict:
         synthetic.update(attempts=0, duration_s=wall, stderr_tail=err[-STDERR_TAIL_CHARS:])
         summary = {**synthetic, "up_summary": summary} if summary is not None else synthetic
     return {"summary": summary, "exit_code": proc.returncode, "wall_s": wall}
+
+
+def run_interruptible(body, what: str) -> bool:
+    """Run ``body()`` with SIGTERM raised as KeyboardInterrupt (a run is stopped cleanly either
+    way: :func:`run_trial` stops its processes); True when it finished, False when interrupted
+    (said on stderr: the results so far follow)."""
+    old_term = signal.signal(signal.SIGTERM, signal.default_int_handler)
+    try:
+        body()
+        return True
+    except KeyboardInterrupt:
+        sys.stderr.write(f"\ninterrupted: the running {what} was stopped; partial results follow\n")
+        return False
+    finally:
+        signal.signal(signal.SIGTERM, old_term)
