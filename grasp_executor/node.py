@@ -93,10 +93,8 @@ class ZenohRobot:
                 self._cv.notify_all()
 
     def on_obstacles(self, o: SceneObstacles) -> None:
-        with self._cv:
-            old = self._obstacles.get(o.camera_id)
-            if old is None or o.stamp_s >= old.stamp_s or o.stamp_s < old.stamp_s - 60.0:  # a restarted sim
-                self._obstacles[o.camera_id] = o
+        with self._cv:  # the newest report of each camera (scene() leaves out the too old)
+            self._obstacles[o.camera_id] = o
 
     def on_observation(self, o: PoseObservation) -> None:
         """Front-end output: the executor only notes when the wrist camera saw its object."""

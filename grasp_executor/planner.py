@@ -135,7 +135,7 @@ class ScenePlanner:
         obstacle box reaching into the target's model box at ``T_bo_target`` (the target's own
         points, seen off its estimate); a neighbour or box the robot at ``q_rad`` (fingers at
         ``width_m``, the held object included) already touches: what the arm is in contact with
-        is the arm, what it holds, or an estimate off the truth, and an obstacle inside the start
+        is the arm, what it holds, or a wrong estimate, and an obstacle inside the start
         of every path would refuse them all. Returns a one-line summary for the log."""
         from grasp_executor.scene_view import neighbour_margin_m
         from messages.boxes import boxes_overlap, model_box
@@ -207,10 +207,11 @@ class ScenePlanner:
 
     def _bounds_o(self, model) -> tuple[np.ndarray, np.ndarray]:
         """The axis-aligned bounds (lo, hi) of ``model``'s collision mesh in o (cached)."""
+        from messages.boxes import mesh_bounds
+
         b = self._bounds.get(model.object_id)
         if b is None:
-            V = model.collision_mesh()[0]
-            b = self._bounds[model.object_id] = (V.min(axis=0), V.max(axis=0))
+            b = self._bounds[model.object_id] = mesh_bounds(model.collision_mesh()[0])
         return b
 
     # ------------------------------------------------------------ grasp

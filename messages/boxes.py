@@ -6,7 +6,13 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["boxes_overlap", "inside_boxes", "model_box"]
+__all__ = ["boxes_overlap", "inside_boxes", "mesh_bounds", "model_box"]
+
+
+def mesh_bounds(V_o: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The axis-aligned bounds (lo, hi) of a model's vertices ``V_o`` (N x 3) in its frame o."""
+    V = np.asarray(V_o, dtype=float)
+    return V.min(axis=0), V.max(axis=0)
 
 
 def model_box(

@@ -33,8 +33,8 @@ import numpy as np
 
 from estimator.frontend.config import FrontendConfig
 from estimator.frontend.core import FrameResult, FrontEnd
-from estimator.frontend.obstacles import KnownBox, Obstacle, model_bounds, unknown_obstacles
-from messages.boxes import boxes_overlap, model_box
+from estimator.frontend.obstacles import Obstacle, unknown_obstacles
+from messages.boxes import boxes_overlap, mesh_bounds, model_box
 from messages.hardware import HandDescription
 from messages.objects import ObjectModel
 
@@ -56,7 +56,7 @@ class MultiFrontEnd:
             raise ValueError(f"object models must be distinct, got {ids}")
         self.cfg = cfg
         self.fronts: dict[str, FrontEnd] = {m.object_id: FrontEnd(cfg, m, hand) for m in models}
-        self.bounds_o = {m.object_id: model_bounds(m.mesh()[0]) for m in models}
+        self.bounds_o = {m.object_id: mesh_bounds(m.mesh()[0]) for m in models}
         self._shared: dict = {}
         self._turn = 0  # the round-robin cursor over the models searched in turns
         self._frame = 0  # frames processed
@@ -186,13 +186,12 @@ class MultiFrontEnd:
         if wf.reason:
             return [], wf.reason
         c = self.cfg.obstacles
-        boxes = [KnownBox(np.asarray(T, dtype=float), *self.bounds_o[oid]) for oid, T in known.items()]
+        boxes = [model_box(T, *self.bounds_o[oid], c.margin_m) for oid, T in known.items()]
         found = unknown_obstacles(
             wf.pts_b,
             wf.labels,
             wf.plane,
             boxes,
-            margin_m=c.margin_m,
             max_explained_fraction=c.max_explained_fraction,
             min_points=c.min_points,
             max_obstacles=c.max_obstacles,

@@ -19,22 +19,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from messages.boxes import inside_boxes
 from messages.se3 import make_T, rot_z
 
-__all__ = ["KnownBox", "Obstacle", "model_bounds", "unknown_obstacles"]
-
-
-@dataclass(frozen=True)
-class KnownBox:
-    """Where an object the front end knows is: its pose ``T_bo`` and its model's bounds in o."""
-
-    T_bo: np.ndarray
-    lo_o: np.ndarray
-    hi_o: np.ndarray
-
-    def contains(self, pts_b: np.ndarray, margin_m: float) -> np.ndarray:
-        p_o = (pts_b - self.T_bo[:3, 3]) @ self.T_bo[:3, :3]
-        return np.all((p_o >= self.lo_o - margin_m) & (p_o <= self.hi_o + margin_m), axis=1)
+__all__ = ["Obstacle", "unknown_obstacles"]
 
 
 @dataclass(frozen=True)
@@ -83,15 +71,15 @@ def unknown_obstacles(
     pts_b: np.ndarray,
     labels: np.ndarray,
     plane,
-    known: Sequence[KnownBox],
+    known: Sequence[tuple[np.ndarray, np.ndarray]],
     *,
-    margin_m: float,
     max_explained_fraction: float,
     min_points: int,
     max_obstacles: int,
 ) -> list[Obstacle]:
     """The obstacles among the clusters ``labels`` (-1 noise) of the points ``pts_b`` (N x 3,
-    frame b) given the boxes of the ``known`` objects (see the module docstring); the largest
+    frame b) given the boxes ((T, half extents), :func:`messages.boxes.model_box`, already grown
+    by the margin) of the ``known`` objects (see the module docstring); the largest
     first, at most ``max_obstacles``. ``plane``: the table plane (``normal_b``, ``offset_m``) or
     None."""
     pts_b = np.asarray(pts_b, dtype=float)
@@ -101,18 +89,10 @@ def unknown_obstacles(
     out: list[Obstacle] = []
     for k in np.unique(labels[labels >= 0]):
         members = pts_b[labels == k]
-        explained = np.zeros(len(members), dtype=bool)
-        for box in known:
-            explained |= box.contains(members, margin_m)
+        explained = inside_boxes(members, known)
         n_free = int(np.count_nonzero(~explained))
         if n_free < min_points or np.count_nonzero(explained) > max_explained_fraction * len(members):
             continue
         out.append(_box(members[~explained], plane))
     out.sort(key=lambda o: -o.n_points)
     return out[:max_obstacles]
-
-
-def model_bounds(V_o: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The axis-aligned bounds (lo, hi) of a model's vertices in o."""
-    V = np.asarray(V_o, dtype=float)
-    return V.min(axis=0), V.max(axis=0)

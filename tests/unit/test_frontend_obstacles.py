@@ -8,16 +8,15 @@ import pytest
 
 from estimator.frontend.config import FrontendConfig, FrontendNodeConfig, ObstacleConfig
 from estimator.frontend.multi import MultiFrontEnd
-from estimator.frontend.obstacles import KnownBox, unknown_obstacles
+from estimator.frontend.obstacles import unknown_obstacles
+from messages.boxes import model_box
 from messages.objects import load_object_model
 from messages.scenario import ObjectSpawn, ScenarioConfig
 from messages.se3 import make_T, rot_z
 from tests.support.synthetic_scene import TABLE, box_mesh, camera, render
 
 OC = ObstacleConfig()
-KW = dict(
-    margin_m=OC.margin_m, max_explained_fraction=OC.max_explained_fraction, min_points=30, max_obstacles=8
-)
+KW = dict(max_explained_fraction=OC.max_explained_fraction, min_points=30, max_obstacles=8)
 
 
 class _Plane:
@@ -38,7 +37,7 @@ def test_an_unexplained_cluster_is_a_box_standing_on_the_table_and_an_explained_
     other = _slab((0.6, 0.15, 0.02), (0.08, 0.03, 0.02), np.deg2rad(40.0), 600, rng)
     pts = np.vstack([inside, other])
     labels = np.r_[np.zeros(len(inside), int), np.ones(len(other), int)]
-    known = [KnownBox(known_T, np.array([-0.03, -0.02, -0.015]), np.array([0.03, 0.02, 0.015]))]
+    known = [model_box(known_T, np.array([-0.03, -0.02, -0.015]), np.array([0.03, 0.02, 0.015]), OC.margin_m)]
     obs = unknown_obstacles(pts, labels, _Plane(), known, **KW)
     assert len(obs) == 1
     o = obs[0]
